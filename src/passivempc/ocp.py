@@ -1,0 +1,215 @@
+"""The optimal control problem P(x, z) of eq. (6), as a pure description.
+
+    V(x, z) = min  int_0^T l(x, u) dt
+              s.t. x' = f(x, u), x(0) = x,  y = h(x)
+                   z' = u'y + gamma u'u,  z(0) = z
+                   u in U, x in X, z <= beta on [0, T]
+                   x(T) = x_bar
+
+Nothing here is discretised or solved: see :mod:`passivempc.transcription` and
+:mod:`passivempc.solvers`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ._errors import DimensionError, InvalidArgumentError
+from ._validation import positive, positive_int, vector
+from .model import Model
+
+__all__ = ["Box", "Passivity", "QuadraticCost", "Equilibrium", "TerminalEquality", "PassiveOCP"]
+
+
+@dataclass(frozen=True, eq=False)
+class Box:
+    """A box {v : lower <= v <= upper}; entries may be +-inf."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def __post_init__(self):
+        lo = vector("Box.lower", self.lower, allow_inf=True)
+        hi = vector("Box.upper", self.upper, lo.shape[0], allow_inf=True)
+        bad = np.flatnonzero(lo > hi)
+        if bad.size:
+            i = int(bad[0])
+            raise InvalidArgumentError(
+                f"Box: lower[{i}] = {lo[i]} is above upper[{i}] = {hi[i]}; swap them or fix the bounds"
+            )
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+
+    @classmethod
+    def symmetric(cls, bound) -> Box:
+        b = np.abs(vector("bound", bound, allow_inf=True))
+        return cls(-b, b)
+
+    @classmethod
+    def unbounded(cls, size: int) -> Box:
+        return cls(np.full(size, -np.inf), np.full(size, np.inf))
+
+    @property
+    def size(self) -> int:
+        return self.lower.shape[0]
+
+    def violation(self, values) -> np.ndarray:
+        """Amount by which each row of ``values`` leaves the box (0 inside)."""
+        v = np.atleast_2d(np.asarray(values, dtype=float))
+        return np.maximum(np.maximum(self.lower - v, v - self.upper), 0.0).max(axis=-1)
+
+    def contains(self, values, tol: float = 0.0) -> bool:
+        return bool(np.all(self.violation(values) <= tol))
+
+
+@dataclass(frozen=True)
+class Passivity:
+    """The passivity constraint of eqs. (4)-(5): z' = u'y + gamma u'u, z <= beta.
+
+    ``beta > 0`` bounds the energy the controller may deliver; ``gamma >= 0`` weights u'u
+    (gamma > 0 makes the controller strictly passive).
+    """
+
+    beta: float = 1000.0
+    gamma: float = 0.01
+
+    def __post_init__(self):
+        object.__setattr__(self, "beta", positive("beta", self.beta, fix="beta bounds the supplied energy; pick it > 0"))
+        object.__setattr__(self, "gamma", positive("gamma", self.gamma, strict=False, fix="use gamma >= 0"))
+
+    def rate(self, u, y):
+        """The integrand z' = u'y + gamma u'u (CasADi or numpy)."""
+        return ca.dot(u, y) + self.gamma * ca.dot(u, u)
+
+
+@dataclass(frozen=True, eq=False)
+class QuadraticCost:
+    """l(x, u) = (x - x_ref)'Q(x - x_ref) + (u - u_ref)'R(u - u_ref); Q, R diagonal vectors or matrices."""
+
+    state_weight: np.ndarray
+    input_weight: np.ndarray
+    state_ref: np.ndarray
+    input_ref: np.ndarray
+
+    def __post_init__(self):
+        n = np.asarray(self.state_ref).size
+        m = np.asarray(self.input_ref).size
+        object.__setattr__(self, "state_ref", vector("state_ref", self.state_ref, n))
+        object.__setattr__(self, "input_ref", vector("input_ref", self.input_ref, m))
+        object.__setattr__(self, "state_weight", _weight("state_weight", self.state_weight, n))
+        object.__setattr__(self, "input_weight", _weight("input_weight", self.input_weight, m))
+
+    def __call__(self, x, u):
+        dx = x - self.state_ref
+        du = u - self.input_ref
+        return ca.dot(dx, ca.DM(self.state_weight) @ dx) + ca.dot(du, ca.DM(self.input_weight) @ du)
+
+
+def _weight(name: str, w, size: int) -> np.ndarray:
+    arr = np.asarray(w, dtype=float)
+    if arr.ndim <= 1:
+        arr = np.diag(vector(name, arr if arr.ndim else np.full(size, float(arr)), size))
+    if arr.shape != (size, size) or not np.all(np.isfinite(arr)):
+        raise DimensionError(f"{name} has shape {np.shape(w)}; pass {size} diagonal entries or a {size}x{size} matrix")
+    if np.any(np.linalg.eigvalsh(0.5 * (arr + arr.T)) < -1e-12):
+        raise InvalidArgumentError(f"{name} is not positive semidefinite; the stage cost must be >= 0")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Equilibrium:
+    """The target pair (x_bar, u_bar) with f(x_bar, u_bar) = 0."""
+
+    state: np.ndarray
+    input: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "state", vector("equilibrium.state", self.state))
+        object.__setattr__(self, "input", vector("equilibrium.input", self.input))
+
+
+@dataclass(frozen=True)
+class TerminalEquality:
+    """Terminal constraint x(T) = x_bar of eq. (6)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PassiveOCP:
+    """P(x, z) of eq. (6). ``passivity=None`` gives the standard MPC (no z <= beta bound)."""
+
+    model: Model
+    stage_cost: Callable
+    horizon: float
+    intervals: int
+    state_bounds: Box
+    input_bounds: Box
+    equilibrium: Equilibrium
+    passivity: Passivity | None = field(default_factory=Passivity)
+    terminal: TerminalEquality = field(default_factory=TerminalEquality)
+    equilibrium_tol: float = 1e-8
+
+    def __post_init__(self):
+        model = self.model
+        n, m = model.n_states, model.n_inputs
+        object.__setattr__(self, "horizon", positive("horizon", self.horizon, fix="the prediction horizon T in seconds"))
+        object.__setattr__(self, "intervals", positive_int("intervals", self.intervals))
+        if not isinstance(self.state_bounds, Box) or self.state_bounds.size != n:
+            raise DimensionError(f"state_bounds must be a Box of size {n} ({', '.join(model.states)}); got {self.state_bounds!r}")
+        if not isinstance(self.input_bounds, Box) or self.input_bounds.size != m:
+            raise DimensionError(f"input_bounds must be a Box of size {m} ({', '.join(model.inputs)}); got {self.input_bounds!r}")
+        eq = self.equilibrium
+        vector("equilibrium.state", eq.state, n, names=model.states)
+        vector("equilibrium.input", eq.input, m, names=model.inputs)
+        if not self.state_bounds.contains(eq.state):
+            raise InvalidArgumentError(f"equilibrium.state = {eq.state} is outside state_bounds; the target must lie in X")
+        if not self.input_bounds.contains(eq.input):
+            raise InvalidArgumentError(f"equilibrium.input = {eq.input} is outside input_bounds; the target must lie in U")
+        res = np.max(np.abs(model.rhs(eq.state, eq.input)))
+        if not res <= self.equilibrium_tol:
+            raise InvalidArgumentError(
+                f"equilibrium (x_bar, u_bar) is not an equilibrium of {model.name!r}: |f(x_bar, u_bar)| = {res:.3g}; "
+                "pick u_bar with f(x_bar, u_bar) = 0"
+            )
+        try:
+            cost = self.stage_cost(ca.SX.sym("x", n), ca.SX.sym("u", m))
+        except Exception as exc:
+            raise InvalidArgumentError(f"stage_cost(x, u) failed on CasADi symbols: {exc}") from exc
+        if not hasattr(cost, "numel") or cost.numel() != 1:
+            raise DimensionError("stage_cost(x, u) must return a scalar CasADi expression")
+        l_bar = float(ca.Function("l", [], [self.stage_cost(ca.DM(eq.state), ca.DM(eq.input))])()["o0"])
+        if abs(l_bar) > 1e-9:
+            raise InvalidArgumentError(f"stage_cost(x_bar, u_bar) = {l_bar:.3g}; the stage cost must vanish at the target")
+
+    @property
+    def interval(self) -> float:
+        """Length T/N of one shooting interval."""
+        return self.horizon / self.intervals
+
+    def steps_per_sample(self, sampling_period: float) -> int:
+        """How many intervals one sampling period delta spans; raise if not a whole number."""
+        delta = positive("sampling_period", sampling_period, fix="delta in seconds")
+        ratio = delta / self.interval
+        d = round(ratio)
+        if d < 1 or abs(ratio - d) > 1e-9 * max(1.0, ratio):
+            raise InvalidArgumentError(
+                f"sampling_period={sampling_period} is {ratio:.6g} intervals of T/N = {self.interval:.6g} s; "
+                "it must be a whole number of intervals (change intervals or sampling_period)"
+            )
+        if d > self.intervals:
+            raise InvalidArgumentError(f"sampling_period={sampling_period} is longer than the horizon {self.horizon}")
+        return d
+
+    def check_initial_state(self, x0, name: str = "x0") -> np.ndarray:
+        x0 = vector(name, x0, self.model.n_states, names=self.model.states)
+        viol = self.state_bounds.violation(x0)[0]
+        if viol > 0:
+            i = int(np.argmax(np.maximum(self.state_bounds.lower - x0, x0 - self.state_bounds.upper)))
+            raise InvalidArgumentError(
+                f"{name}[{self.model.states[i]}] = {x0[i]} is outside X = [{self.state_bounds.lower[i]}, "
+                f"{self.state_bounds.upper[i]}]; start inside the state bounds"
+            )
+        return x0

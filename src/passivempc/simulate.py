@@ -1,0 +1,193 @@
+"""Closed-loop simulation of the passive controller against a plant model.
+
+The plant (any :class:`Model` with the controller's dimensions, e.g. the mismatched arm) is
+integrated by CVODES with tight tolerances under the piecewise-constant inputs the controller
+applies. Along with the state, the integrator accumulates the measured supply int u'w and
+int w'w, with w the plant's output, which give z in the ``measured`` mode (eq. 12) and the
+dissipation check.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ._errors import DimensionError, InvalidArgumentError
+from ._validation import positive, vector
+from .controller import ControlStep, PassiveMPC
+from .model import Model
+
+__all__ = ["Plant", "ClosedLoopResult", "simulate"]
+
+
+class Plant:
+    """A model integrated over one shooting interval with a constant input (CVODES)."""
+
+    def __init__(self, model: Model, interval: float, *, rtol: float = 1e-10, atol: float = 1e-10):
+        self.model = model
+        self.interval = positive("interval", interval)
+        x = ca.SX.sym("x", model.n_states)
+        u = ca.SX.sym("u", model.n_inputs)
+        w = model.output_map(x)
+        dae = {"x": x, "p": u, "ode": model.dynamics(x, u), "quad": ca.vertcat(ca.dot(u, w), ca.dot(w, w))}
+        self._F = ca.integrator("plant", "cvodes", dae, 0.0, self.interval, {"reltol": rtol, "abstol": atol})
+
+    def advance(self, x, u) -> tuple[np.ndarray, float, float]:
+        """State after one interval, and the integrals of u'w and w'w over it."""
+        r = self._F(x0=x, p=u)
+        q = np.asarray(r["qf"], dtype=float).reshape(-1)
+        return np.asarray(r["xf"], dtype=float).reshape(-1), float(q[0]), float(q[1])
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """The log of a closed-loop run: one entry per sampling instant, plus the interval grid.
+
+    Per sampling instant k (K of them): ``t, x, y, z`` at the instant, the first applied input
+    ``u``, the value ``V`` of P(x, z), solver ``status``/``iterations``/``solve_time`` and
+    whether a ``fallback`` was applied. ``x_final``, ``z_final`` close the run. The interval
+    grid (``t_fine``, ``x_fine``, ``u_fine``, ``supply_fine``) holds every applied input.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+    V: np.ndarray
+    status: list[str]
+    iterations: np.ndarray
+    solve_time: np.ndarray
+    fallback: np.ndarray
+    plan_exhausted: np.ndarray
+    z_predicted: np.ndarray
+    predicted_cost: np.ndarray
+    x_final: np.ndarray
+    z_final: float
+    t_fine: np.ndarray
+    x_fine: np.ndarray
+    u_fine: np.ndarray
+    supply_fine: np.ndarray
+    output_sq_fine: np.ndarray
+    applied_cost: float
+    events: list[str]
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.t)
+
+    @property
+    def fallbacks(self) -> int:
+        return int(np.sum(self.fallback))
+
+
+def simulate(
+    controller: PassiveMPC,
+    plant: Model,
+    x0,
+    duration: float,
+    *,
+    z0: float = 0.0,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    progress: Callable[[int, int, float, ControlStep], None] | None = None,
+) -> ClosedLoopResult:
+    """Run the receding-horizon loop for ``duration`` seconds from (x0, z0) on ``plant``.
+
+    ``progress(k, K, t, step)`` is called after every sampling instant. A failed solve inside
+    the loop falls back (see :class:`PassiveMPC`) and is logged in ``status``, ``fallback`` and
+    ``events``; only the first problem may raise (:class:`InfeasibleProblemError`).
+    """
+    ocp = controller.ocp
+    if not isinstance(plant, Model):
+        raise InvalidArgumentError(f"plant must be a Model, got {type(plant).__name__}")
+    if not plant.same_signals(ocp.model):
+        raise DimensionError(
+            f"plant {plant.name!r} has {plant.n_states} states and {plant.n_inputs} inputs; the controller's model "
+            f"has {ocp.model.n_states} and {ocp.model.n_inputs}"
+        )
+    delta = controller.sampling_period
+    duration = positive("duration", duration, fix="the simulated time in seconds")
+    K = round(duration / delta)
+    if K < 1 or not math.isclose(K * delta, duration, rel_tol=1e-9, abs_tol=1e-12):
+        raise InvalidArgumentError(
+            f"duration={duration} is not a whole number of sampling periods ({delta} s); use a multiple of {delta}"
+        )
+    x = ocp.check_initial_state(x0)
+    z = float(vector("z0", z0, 1)[0])
+    d = controller.steps_per_sample
+    dt = ocp.interval
+    gamma = controller.layout.gamma
+    sim = Plant(plant, dt, rtol=rtol, atol=atol)
+    n, m = plant.n_states, plant.n_inputs
+
+    T = np.arange(K) * delta
+    X = np.empty((K, n))
+    Y = np.empty((K, m))
+    Z = np.empty(K)
+    U = np.empty((K, m))
+    V = np.empty(K)
+    status: list[str] = []
+    iters = np.zeros(K, dtype=int)
+    stime = np.zeros(K)
+    fb = np.zeros(K, dtype=bool)
+    exhausted = np.zeros(K, dtype=bool)
+    zpred = np.empty(K)
+    pcost = np.empty(K)
+    Xf = np.empty((K * d + 1, n))
+    Uf = np.empty((K * d, m))
+    supply = np.empty(K * d)
+    wsq = np.empty(K * d)
+    events: list[str] = []
+    applied_cost = 0.0
+    xs, us = ca.SX.sym("x", n), ca.SX.sym("u", m)
+    stage_cost = ca.Function("l", [xs, us], [ocp.stage_cost(xs, us)])
+    Xf[0] = x
+    wall = time.perf_counter()
+    for k in range(K):
+        step = controller.step(x, z)
+        sol = step.solution
+        X[k], Z[k], Y[k] = x, z, plant.output(x)
+        V[k] = sol.value if sol.ok else np.nan
+        status.append(sol.status.value)
+        iters[k], stime[k] = sol.iterations, sol.solve_time
+        fb[k], exhausted[k] = step.fallback, step.plan_exhausted
+        zpred[k], pcost[k] = step.z_predicted, step.predicted_cost
+        U[k] = step.inputs[0]
+        if step.fallback:
+            what = "u_bar (plan exhausted)" if step.plan_exhausted else "the shifted previous plan"
+            events.append(f"t={T[k]:.4f}: solve failed ({sol.message}); applied {what}")
+        dz = 0.0
+        for j in range(d):
+            u = step.inputs[j]
+            i = k * d + j
+            # the applied cost, integrated on the plant trajectory by the trapezoidal rule
+            c0 = float(stage_cost(x, u))
+            x, supply[i], wsq[i] = sim.advance(x, u)
+            applied_cost += 0.5 * dt * (c0 + float(stage_cost(x, u)))
+            Uf[i], Xf[i + 1] = u, x
+            dz += supply[i] + gamma * float(u @ u) * dt
+        z = z + dz if controller.z_update == "measured" else step.z_predicted
+        if progress is not None:
+            progress(k, K, (k + 1) * delta, step)
+    settings = {
+        "duration": duration, "sampling_period": delta, "horizon": ocp.horizon, "intervals": ocp.intervals,
+        "z_update": controller.z_update, "plant": plant.name, "plant_params": dict(plant.params),
+        "model_params": dict(ocp.model.params), "beta": None if ocp.passivity is None else ocp.passivity.beta,
+        "gamma": gamma, "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
+    }
+    return ClosedLoopResult(
+        t=T, x=X, y=Y, z=Z, u=U, V=V, status=status, iterations=iters, solve_time=stime, fallback=fb,
+        plan_exhausted=exhausted, z_predicted=zpred, predicted_cost=pcost, x_final=x, z_final=z,
+        t_fine=np.arange(K * d + 1) * dt, x_fine=Xf, u_fine=Uf, supply_fine=supply, output_sq_fine=wsq,
+        applied_cost=applied_cost, events=events, state_names=plant.states, input_names=plant.inputs,
+        settings=settings,
+    )

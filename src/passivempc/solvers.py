@@ -1,0 +1,181 @@
+"""Solver strategies for the transcribed NLP.
+
+A strategy is a small frozen options object with ``build(nlp, layout) -> instance``; the
+instance solves the NLP for given parameters and warm start and returns a
+:class:`SolverResult`. IPOPT through CasADi is the paper's solver; faster strategies plug in
+through the same two methods.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Literal, Protocol
+
+import casadi as ca
+import numpy as np
+
+from ._errors import InvalidArgumentError, UnknownOptionError
+from ._validation import positive, positive_int
+from .transcription import NLP, Layout
+
+__all__ = ["SolveStatus", "SolverResult", "Solver", "SolverInstance", "Ipopt"]
+
+
+class SolveStatus(enum.Enum):
+    """Outcome of one solve; ``hint`` says what to try next."""
+
+    SUCCESS = "success"
+    ACCEPTABLE = "acceptable"
+    MAX_ITERATIONS = "max_iterations"
+    INFEASIBLE = "infeasible"
+    FAILED = "failed"
+
+    @property
+    def ok(self) -> bool:
+        return self in (SolveStatus.SUCCESS, SolveStatus.ACCEPTABLE)
+
+    @property
+    def hint(self) -> str:
+        return {
+            SolveStatus.SUCCESS: "converged to the requested tolerance",
+            SolveStatus.ACCEPTABLE: "converged to the acceptable tolerance only; tighten tol or raise max_iter",
+            SolveStatus.MAX_ITERATIONS: "iteration or time limit reached; raise max_iter or improve the initial guess",
+            SolveStatus.INFEASIBLE: "the problem looks infeasible: check x0 against X, beta, and whether the target is reachable within the horizon",
+            SolveStatus.FAILED: "the solver stopped with an error; see the message",
+        }[self]
+
+
+@dataclass(frozen=True)
+class SolverResult:
+    w: np.ndarray
+    cost: float
+    status: SolveStatus
+    iterations: int
+    solve_time: float
+    message: str
+    lam_g: np.ndarray | None = None
+    lam_w: np.ndarray | None = None
+
+
+class SolverInstance(Protocol):
+    def solve(self, p: np.ndarray, w0: np.ndarray, *, lam_g0=None, lam_w0=None) -> SolverResult: ...
+
+
+class Solver(Protocol):
+    name: str
+
+    def build(self, nlp: NLP, layout: Layout) -> SolverInstance: ...
+
+
+_IPOPT_STATUS = {
+    "Solve_Succeeded": SolveStatus.SUCCESS,
+    "Solved_To_Acceptable_Level": SolveStatus.ACCEPTABLE,
+    "Maximum_Iterations_Exceeded": SolveStatus.MAX_ITERATIONS,
+    "Maximum_CpuTime_Exceeded": SolveStatus.MAX_ITERATIONS,
+    "Maximum_WallTime_Exceeded": SolveStatus.MAX_ITERATIONS,
+    "Infeasible_Problem_Detected": SolveStatus.INFEASIBLE,
+    "Restoration_Failed": SolveStatus.INFEASIBLE,
+}
+
+# IPOPT options that this wrapper sets itself from typed fields.
+_OWN = {"tol", "acceptable_tol", "max_iter", "max_wall_time", "linear_solver", "print_level", "warm_start_init_point", "mu_init"}
+
+
+@dataclass(frozen=True)
+class Ipopt:
+    """IPOPT (interior point, exact Hessian) through CasADi's ``nlpsol``.
+
+    Warm starts take the primal guess (the shifted plan); ``warm_start_multipliers`` also passes
+    the previous multipliers with ``mu_init`` (measured to be slower on the arm, so off by
+    default). ``options`` passes further raw IPOPT options by name (checked against IPOPT's list).
+    """
+
+    tol: float = 1e-8
+    acceptable_tol: float = 1e-6
+    max_iter: int = 500
+    max_wall_time: float | None = None
+    linear_solver: Literal["mumps", "ma27", "ma57", "ma86", "ma97"] = "mumps"
+    expand: bool = False
+    warm_start_multipliers: bool = False
+    mu_init: float | None = None
+    print_level: int = 0
+    options: Mapping[str, object] = field(default_factory=dict)
+    name: str = field(default="ipopt", init=False)
+
+    def __post_init__(self):
+        positive("tol", self.tol)
+        positive("acceptable_tol", self.acceptable_tol)
+        positive_int("max_iter", self.max_iter)
+        if self.max_wall_time is not None:
+            positive("max_wall_time", self.max_wall_time)
+        if self.linear_solver not in ("mumps", "ma27", "ma57", "ma86", "ma97"):
+            raise InvalidArgumentError(f"linear_solver={self.linear_solver!r}; use 'mumps' (bundled) or an HSL solver name")
+        clash = sorted(set(self.options) & _OWN)
+        if clash:
+            raise UnknownOptionError(f"options={dict(self.options)!r} sets {clash}; pass these as Ipopt(...) fields instead")
+        if self.options:
+            _check_ipopt_options(self.options)
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+    def ipopt_options(self) -> dict:
+        opts = {
+            "tol": self.tol, "acceptable_tol": self.acceptable_tol, "max_iter": self.max_iter,
+            "linear_solver": self.linear_solver, "print_level": self.print_level, "sb": "yes",
+        }
+        if self.max_wall_time is not None:
+            opts["max_wall_time"] = self.max_wall_time
+        if self.warm_start_multipliers:
+            opts["warm_start_init_point"] = "yes"
+            opts["mu_init"] = 1e-4 if self.mu_init is None else self.mu_init
+        elif self.mu_init is not None:
+            opts["mu_init"] = self.mu_init
+        opts.update(self.options)
+        return opts
+
+    def build(self, nlp: NLP, layout: Layout) -> IpoptInstance:
+        return IpoptInstance(self, nlp)
+
+
+class IpoptInstance:
+    def __init__(self, options: Ipopt, nlp: NLP):
+        self.options = options
+        self.nlp = nlp
+        prob = {"x": nlp.w, "p": nlp.p, "f": nlp.f, "g": nlp.g}
+        self._solver = ca.nlpsol(
+            "passive_mpc", "ipopt", prob,
+            {"ipopt": options.ipopt_options(), "print_time": False, "expand": options.expand, "error_on_fail": False},
+        )
+
+    def solve(self, p, w0, *, lam_g0=None, lam_w0=None) -> SolverResult:
+        nlp = self.nlp
+        args = dict(x0=w0, p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg)
+        if self.options.warm_start_multipliers and lam_g0 is not None:
+            args.update(lam_g0=lam_g0, lam_x0=lam_w0)
+        t0 = time.perf_counter()
+        sol = self._solver(**args)
+        elapsed = time.perf_counter() - t0
+        stats = self._solver.stats()
+        msg = str(stats.get("return_status", "unknown"))
+        status = _IPOPT_STATUS.get(msg, SolveStatus.FAILED)
+        return SolverResult(
+            w=np.asarray(sol["x"], dtype=float).reshape(-1), cost=float(sol["f"]), status=status,
+            iterations=int(stats.get("iter_count", 0)), solve_time=elapsed, message=msg,
+            lam_g=np.asarray(sol["lam_g"], dtype=float).reshape(-1),
+            lam_w=np.asarray(sol["lam_x"], dtype=float).reshape(-1),
+        )
+
+
+def _check_ipopt_options(options: Mapping[str, object]) -> None:
+    """Let IPOPT itself reject unknown names or bad values, on a one-variable probe problem."""
+    x = ca.SX.sym("x")
+    try:
+        ca.nlpsol("probe", "ipopt", {"x": x, "f": x**2}, {"ipopt": {"print_level": 0, "sb": "yes", **options}, "print_time": False})
+    except RuntimeError as exc:
+        reason = str(exc).strip().splitlines()[-1]
+        raise UnknownOptionError(
+            f"Ipopt(options={dict(options)!r}) was refused by IPOPT ({reason}); check the name and type against IPOPT's option list"
+        ) from None

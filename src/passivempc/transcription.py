@@ -1,0 +1,253 @@
+"""Direct multiple shooting of P(x, z): ``transcribe(ocp) -> (NLP, Layout)``.
+
+Each of the N intervals of length dt = T/N carries a piecewise-constant input u_k and is
+integrated by RK4 with ``substeps`` sub-steps on the augmented state s = [x; z] with
+z' = u'h(x) + gamma u'u. The stage cost integral over an interval is integrated by the same
+RK4 steps (as a quadrature state), so the discrete cost is sum_k L_k(x_k, u_k) with
+L_k ~= int_{t_k}^{t_k+dt} l(x(t), u_k) dt to RK4 accuracy. Because L_k depends only on
+(x_k, u_k), the cost of a shifted plan is exactly the old cost minus the first intervals'
+(Theorem 1 holds for the discrete problem, not only in the limit).
+
+Decision vector, stage-wise: w = [s_0, u_0, s_1, u_1, ..., s_{N-1}, u_{N-1}, s_N].
+Constraints g = [s_0 - (x, z);  F(s_k, u_k) - s_{k+1} for k < N;  x_N - x_bar].
+Bounds: x_k in X and z_k <= beta for k >= 1, u_k in U. Nobody outside this module indexes w.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ._validation import positive_int
+from .ocp import PassiveOCP
+
+__all__ = ["MultipleShooting", "NLP", "Layout", "Trajectory", "Residuals"]
+
+
+@dataclass(frozen=True)
+class MultipleShooting:
+    """Direct multiple shooting with RK4; ``substeps`` RK4 steps per interval."""
+
+    substeps: int = 1
+
+    def __post_init__(self):
+        positive_int("substeps", self.substeps)
+
+    def transcribe(self, ocp: PassiveOCP) -> tuple[NLP, Layout]:
+        layout = Layout(ocp, self)
+        return layout.nlp, layout
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Named trajectories on the shooting grid: x, y, z at N+1 nodes, u on N intervals."""
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    stage_costs: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+
+    @property
+    def cost(self) -> float:
+        return float(np.sum(self.stage_costs))
+
+    def state(self, name: str) -> np.ndarray:
+        return self.x[:, self.state_names.index(name)]
+
+    def input(self, name: str) -> np.ndarray:
+        return self.u[:, self.input_names.index(name)]
+
+
+@dataclass(frozen=True)
+class NLP:
+    """min f(w, p) s.t. lbg <= g(w, p) <= ubg, lbw <= w <= ubw; p = [x0; z0]."""
+
+    w: ca.MX
+    p: ca.MX
+    f: ca.MX
+    g: ca.MX
+    lbw: np.ndarray
+    ubw: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+
+@dataclass(frozen=True)
+class Residuals:
+    """Constraint residuals of a point: the worst value and the worst entries by name."""
+
+    max_violation: float
+    worst: list[tuple[str, float]]
+    max_gap: float
+    max_bound: float
+
+    def describe(self, k: int = 5) -> str:
+        return "; ".join(f"{name}: {val:.3g}" for name, val in self.worst[:k]) or "none"
+
+
+class Layout:
+    """Encodes and decodes the NLP vector of one transcription (cvxpy's apply/invert)."""
+
+    def __init__(self, ocp: PassiveOCP, method: MultipleShooting):
+        self.ocp = ocp
+        self.method = method
+        model = ocp.model
+        self.n, self.m, self.N = model.n_states, model.n_inputs, ocp.intervals
+        self.nx = self.n + 1  # augmented state [x; z]
+        self.stage = self.nx + self.m
+        self.size = self.stage * self.N + self.nx
+        self.dt = ocp.interval
+        gamma = 0.0 if ocp.passivity is None else ocp.passivity.gamma
+        self.gamma = gamma
+        self.step = self._rk4_step(ocp, method.substeps, gamma)
+        self._build()
+
+    # ---------------------------------------------------------------- construction
+    def _rk4_step(self, ocp: PassiveOCP, substeps: int, gamma: float) -> ca.Function:
+        model = ocp.model
+        s = ca.SX.sym("s", self.nx)
+        u = ca.SX.sym("u", self.m)
+        f, h = model.dynamics, model.output_map
+
+        def aug(sv):
+            xv = sv[: self.n]
+            y = h(xv)
+            return ca.vertcat(f(xv, u), ca.dot(u, y) + gamma * ca.dot(u, u)), ocp.stage_cost(xv, u)
+
+        h_sub = self.dt / substeps
+        sk, q = s, 0
+        for _ in range(substeps):
+            k1, l1 = aug(sk)
+            k2, l2 = aug(sk + h_sub / 2 * k1)
+            k3, l3 = aug(sk + h_sub / 2 * k2)
+            k4, l4 = aug(sk + h_sub * k3)
+            sk = sk + h_sub / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            q = q + h_sub / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+        return ca.Function("rk4", [s, u], [sk, q], ["s", "u"], ["s_next", "cost"])
+
+    def _build(self):
+        ocp, n, m, N, nx = self.ocp, self.n, self.m, self.N, self.nx
+        w = ca.MX.sym("w", self.size)
+        p = ca.MX.sym("p", nx)
+        V = ca.reshape(w[: self.stage * N], self.stage, N)
+        S, U = V[:nx, :], V[nx:, :]
+        S_all = ca.horzcat(S, w[self.stage * N :])
+        S_next, L = self.step.map(N)(S, U)
+        gaps = S_next - S_all[:, 1:]
+        terminal = S_all[:n, N] - ca.DM(ocp.equilibrium.state)
+        g = ca.vertcat(S_all[:, 0] - p, ca.vec(gaps), terminal)
+        f = ca.sum2(L)
+
+        lbw = np.full(self.size, -np.inf)
+        ubw = np.full(self.size, np.inf)
+        Xb, Ub = ocp.state_bounds, ocp.input_bounds
+        beta = np.inf if ocp.passivity is None else ocp.passivity.beta
+        for k in range(N + 1):
+            o = k * self.stage
+            if k >= 1:
+                lbw[o : o + n], ubw[o : o + n] = Xb.lower, Xb.upper
+                ubw[o + n] = beta
+            if k < N:
+                lbw[o + nx : o + nx + m], ubw[o + nx : o + nx + m] = Ub.lower, Ub.upper
+        ng = nx + nx * N + n
+        self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=np.zeros(ng), ubg=np.zeros(ng))
+        self.ng = ng
+        self._fg = ca.Function("fg", [w, p], [f, g], ["w", "p"], ["f", "g"])
+        self._stage_costs = ca.Function("L", [w], [L])
+        self._outputs = self.ocp.model.output_map.map(N + 1)
+
+    # ---------------------------------------------------------------- encode / decode
+    def split(self, w) -> tuple[np.ndarray, np.ndarray]:
+        """(S, U): augmented states (N+1, n+1) and inputs (N, m) from a raw vector."""
+        w = np.asarray(w, dtype=float).reshape(-1)
+        V = w[: self.stage * self.N].reshape(self.N, self.stage)
+        S = np.vstack([V[:, : self.nx], w[self.stage * self.N :][None, :]])
+        return S, V[:, self.nx :]
+
+    def join(self, S, U) -> np.ndarray:
+        S = np.asarray(S, dtype=float)
+        U = np.asarray(U, dtype=float)
+        return np.concatenate([np.hstack([S[:-1], U]).reshape(-1), S[-1]])
+
+    def parameters(self, x, z) -> np.ndarray:
+        return np.concatenate([np.asarray(x, dtype=float).reshape(-1), [float(z)]])
+
+    def decode(self, w) -> Trajectory:
+        S, U = self.split(w)
+        model = self.ocp.model
+        y = np.asarray(self._outputs(S[:, : self.n].T), dtype=float).T
+        L = np.asarray(self._stage_costs(np.asarray(w, dtype=float)), dtype=float).reshape(-1)
+        return Trajectory(
+            t=np.arange(self.N + 1) * self.dt, x=S[:, : self.n].copy(), u=U.copy(), y=y, z=S[:, self.n].copy(),
+            stage_costs=L, state_names=model.states, input_names=model.inputs,
+        )
+
+    def initial_guess(self, x0, z0) -> np.ndarray:
+        """States interpolated linearly from x0 to x_bar, z = z0, u = u_bar."""
+        xbar, ubar = self.ocp.equilibrium.state, self.ocp.equilibrium.input
+        a = np.linspace(0.0, 1.0, self.N + 1)[:, None]
+        X = (1 - a) * np.asarray(x0, dtype=float) + a * xbar
+        S = np.hstack([X, np.full((self.N + 1, 1), float(z0))])
+        return self.join(S, np.tile(ubar, (self.N, 1)))
+
+    def shift(self, w, d: int) -> np.ndarray:
+        """The shifted plan of eqs. (9)-(10): drop d intervals, append u = u_bar from x_bar.
+
+        The tail is rolled out through the same RK4 step, so its states stay at x_bar (an
+        equilibrium) and z follows u_bar'h(x_bar) + gamma u_bar'u_bar exactly as the NLP does.
+        """
+        S, U = self.split(w)
+        ubar = self.ocp.equilibrium.input
+        S_new = np.empty_like(S)
+        U_new = np.empty_like(U)
+        keep = self.N - d
+        S_new[: keep + 1], U_new[:keep] = S[d:], U[d:]
+        for k in range(keep, self.N):
+            U_new[k] = ubar
+            S_new[k + 1] = np.asarray(self.step(S_new[k], ubar)[0], dtype=float).reshape(-1)
+        return self.join(S_new, U_new)
+
+    # ---------------------------------------------------------------- checks
+    def evaluate(self, w, p) -> tuple[float, np.ndarray]:
+        f, g = self._fg(np.asarray(w, dtype=float), np.asarray(p, dtype=float))
+        return float(f), np.asarray(g, dtype=float).reshape(-1)
+
+    def residuals(self, w, p, k: int = 5) -> Residuals:
+        """Constraint violation of ``w`` for the problem with parameters ``p``, worst entries named."""
+        w = np.asarray(w, dtype=float)
+        _, g = self.evaluate(w, p)
+        gv = np.maximum(np.maximum(self.nlp.lbg - g, g - self.nlp.ubg), 0.0)
+        bv = np.maximum(np.maximum(self.nlp.lbw - w, w - self.nlp.ubw), 0.0)
+        order_g = np.argsort(gv)[::-1][:k]
+        order_b = np.argsort(bv)[::-1][:k]
+        worst = [(self.g_label(int(i)), float(gv[i])) for i in order_g if gv[i] > 0]
+        worst += [(self.w_label(int(i)) + " bound", float(bv[i])) for i in order_b if bv[i] > 0]
+        worst.sort(key=lambda item: -item[1])
+        return Residuals(
+            max_violation=float(max(gv.max(initial=0.0), bv.max(initial=0.0))),
+            worst=worst[:k], max_gap=float(gv.max(initial=0.0)), max_bound=float(bv.max(initial=0.0)),
+        )
+
+    def _s_name(self, j: int) -> str:
+        return self.ocp.model.states[j] if j < self.n else "z"
+
+    def w_label(self, i: int) -> str:
+        k, j = divmod(i, self.stage)
+        if k == self.N or j < self.nx:
+            return f"{self._s_name(j)}[k={k}]"
+        return f"{self.ocp.model.inputs[j - self.nx]}[k={k}]"
+
+    def g_label(self, i: int) -> str:
+        if i < self.nx:
+            return f"initial condition {self._s_name(i)}"
+        i -= self.nx
+        if i < self.nx * self.N:
+            k, j = divmod(i, self.nx)
+            return f"dynamics gap {self._s_name(j)}[k={k}->{k + 1}]"
+        return f"terminal equality {self.ocp.model.states[i - self.nx * self.N]}"
