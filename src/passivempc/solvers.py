@@ -82,7 +82,7 @@ _IPOPT_STATUS = {
 }
 
 # IPOPT options that this wrapper sets itself from typed fields.
-_OWN = {"tol", "acceptable_tol", "max_iter", "max_wall_time", "linear_solver", "print_level", "warm_start_init_point", "mu_init"}
+_OWN = {"bound_relax_factor", "tol", "acceptable_tol", "max_iter", "max_wall_time", "linear_solver", "print_level", "warm_start_init_point", "mu_init"}
 
 
 @dataclass(frozen=True)
@@ -91,13 +91,15 @@ class Ipopt:
 
     Warm starts take the primal guess (the shifted plan); ``warm_start_multipliers`` also passes
     the previous multipliers with ``mu_init`` (measured to be slower on the arm, so off by
-    default). ``options`` passes further raw IPOPT options by name (checked against IPOPT's list).
+    default). ``bound_relax_factor`` is IPOPT's bound relaxation, 0 here (IPOPT's default 1e-8 lets
+    inputs leave U by 1e-5 at |u| = 1000, which the plant would then receive). ``options`` passes further raw IPOPT options by name (checked against IPOPT's list).
     """
 
     tol: float = 1e-8
     acceptable_tol: float = 1e-6
     max_iter: int = 500
     max_wall_time: float | None = None
+    bound_relax_factor: float = 0.0
     linear_solver: Literal["mumps", "ma27", "ma57", "ma86", "ma97"] = "mumps"
     expand: bool = False
     warm_start_multipliers: bool = False
@@ -109,6 +111,7 @@ class Ipopt:
     def __post_init__(self):
         positive("tol", self.tol)
         positive("acceptable_tol", self.acceptable_tol)
+        positive("bound_relax_factor", self.bound_relax_factor, strict=False)
         positive_int("max_iter", self.max_iter)
         if self.max_wall_time is not None:
             positive("max_wall_time", self.max_wall_time)
@@ -123,7 +126,7 @@ class Ipopt:
 
     def ipopt_options(self) -> dict:
         opts = {
-            "tol": self.tol, "acceptable_tol": self.acceptable_tol, "max_iter": self.max_iter,
+            "tol": self.tol, "bound_relax_factor": self.bound_relax_factor, "acceptable_tol": self.acceptable_tol, "max_iter": self.max_iter,
             "linear_solver": self.linear_solver, "print_level": self.print_level, "sb": "yes",
         }
         if self.max_wall_time is not None:

@@ -22,7 +22,7 @@ from ..ocp import Box, Equilibrium, PassiveOCP, Passivity, QuadraticCost
 
 __all__ = [
     "NOMINAL_PARAMS", "REAL_PARAMS", "PAPER_SETTINGS", "TARGET_ANGLES", "flexible_joint_robot", "paper_problem",
-    "robot_matrices", "robot_target",
+    "paper_figures", "robot_matrices", "robot_target",
 ]
 
 #: The paper's nominal parameters (de = delta_e, b1, b2 the friction coefficients beta1, beta2).
@@ -142,3 +142,19 @@ def paper_problem(
         model=model, stage_cost=cost, horizon=horizon, intervals=intervals, state_bounds=X, input_bounds=U,
         equilibrium=Equilibrium(state=xbar, input=np.zeros(2)), passivity=passivity,
     )
+
+
+def paper_figures(result, ocp: PassiveOCP) -> dict:
+    """The paper's Figs. 3-8 for a run of the arm, keyed by file name."""
+    from ..plots import plot_signals, plot_z_over_beta
+
+    figs = {
+        "fig3_q.png": plot_signals(result, ["q1", "q2"], ocp=ocp, title="Fig. 3: q (q1 dashed, q2 solid)", ylabel="rad"),
+        "fig4_theta.png": plot_signals(result, ["theta1", "theta2"], ocp=ocp, title="Fig. 4: theta", ylabel="rad"),
+        "fig5_dq.png": plot_signals(result, ["dq1", "dq2"], ocp=ocp, title="Fig. 5: dq", ylabel="rad/s"),
+        "fig6_dtheta.png": plot_signals(result, ["dtheta1", "dtheta2"], ocp=ocp, title="Fig. 6: dtheta", ylabel="rad/s"),
+        "fig8_u.png": plot_signals(result, ["u1", "u2"], ocp=ocp, title="Fig. 8: u (u1 dashed, u2 solid)", ylabel="N m"),
+    }
+    if ocp.passivity is not None:
+        figs["fig7_z_over_beta.png"] = plot_z_over_beta(result, ocp.passivity.beta, title="Fig. 7: z(t)/beta")
+    return dict(sorted(figs.items()))

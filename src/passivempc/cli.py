@@ -1,0 +1,140 @@
+"""Command line: ``passivempc robot`` runs the paper's example and writes results and figures."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ._threads import limit_threads
+
+DEFAULT_DURATION = 20.0  # seconds; long enough for the real arm to settle (see README)
+
+
+class Progress:
+    """A live progress line on a terminal; a line every 5 % otherwise (logs)."""
+
+    def __init__(self, stream=sys.stderr, width: int = 30):
+        self.stream, self.width = stream, width
+        self.tty = stream.isatty()
+        self.start = time.perf_counter()
+        self._last_pct = -1
+
+    def __call__(self, k, K, t, step):
+        frac = (k + 1) / K
+        pct = int(100 * frac)
+        sol = step.solution
+        eta = (time.perf_counter() - self.start) / frac * (1 - frac)
+        fb = " FALLBACK" if step.fallback else ""
+        line = (
+            f"[{'#' * int(self.width * frac):<{self.width}}] t={t:7.3f} s  step {k + 1}/{K}  "
+            f"solve {sol.solve_time * 1e3:7.1f} ms  {sol.iterations:3d} it  {sol.status.value}{fb}  eta {eta:5.0f} s"
+        )
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if k + 1 == K else ""))
+            self.stream.flush()
+        elif pct // 5 != self._last_pct // 5 or k + 1 == K:
+            self.stream.write(line + "\n")
+            self.stream.flush()
+        self._last_pct = pct
+
+
+def _add_run_options(p: argparse.ArgumentParser, *, duration: float, intervals: int):
+    p.add_argument("--duration", type=float, default=duration, metavar="SECONDS", help="simulated time (default %(default)s)")
+    p.add_argument("--intervals", type=int, default=intervals, metavar="N", help="shooting intervals N over the horizon (default %(default)s)")
+    p.add_argument("--horizon", type=float, default=3.5, metavar="SECONDS", help="prediction horizon T (default %(default)s)")
+    p.add_argument("--sampling-period", type=float, default=0.01, metavar="SECONDS", help="delta, a whole number of intervals (default %(default)s)")
+    p.add_argument("--solver", choices=["ipopt"], default="ipopt", help="NLP solver (default %(default)s)")
+    p.add_argument("--z-update", choices=["measured", "predicted"], default="measured", help="how z is carried between solves (default %(default)s)")
+    p.add_argument("--beta", type=float, default=1000.0, help="passivity bound beta (default %(default)s)")
+    p.add_argument("--gamma", type=float, default=0.01, help="passivity weight gamma (default %(default)s)")
+    p.add_argument("--no-passivity", action="store_true", help="drop the passivity constraint (standard MPC)")
+    p.add_argument("--tolerance", type=float, default=1e-2, help="max abs state error counted as converged (default %(default)s)")
+    p.add_argument("--out", type=Path, default=Path("results/robot"), metavar="DIR", help="output folder (default %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress output")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="passivempc", description="Passive nonlinear MPC (\"Model predictive control: a passive scheme\").")
+    sub = parser.add_subparsers(dest="command", required=True)
+    robot = sub.add_parser("robot", help="the paper's flexible-joint arm (section 5)")
+    _add_run_options(robot, duration=DEFAULT_DURATION, intervals=1750)
+    robot.add_argument("--plant", choices=["real", "nominal"], default="real", help="the simulated arm (default %(default)s)")
+    return parser
+
+
+def make_solver(name: str):
+    from .solvers import Ipopt
+
+    return {"ipopt": Ipopt}[name]()
+
+
+def run_robot(args) -> dict:
+    import numpy as np
+
+    from .controller import PassiveMPC
+    from .models import NOMINAL_PARAMS, REAL_PARAMS, flexible_joint_robot
+    from .models.robot import paper_figures, paper_problem
+    from .ocp import Passivity
+    from .plots import save_figures
+    from .report import summarize, write_csv, write_summary
+    from .simulate import simulate
+
+    threads = limit_threads()
+    passivity = None if args.no_passivity else Passivity(beta=args.beta, gamma=args.gamma)
+    ocp = paper_problem(horizon=args.horizon, intervals=args.intervals, passivity=passivity)
+    plant = flexible_joint_robot(REAL_PARAMS if args.plant == "real" else NOMINAL_PARAMS)
+    solver = make_solver(args.solver)
+    t0 = time.perf_counter()
+    mpc = PassiveMPC(ocp, sampling_period=args.sampling_period, solver=solver, z_update=args.z_update)
+    build = time.perf_counter() - t0
+    progress = None if args.no_progress else Progress()
+    result = simulate(mpc, plant, np.zeros(8), args.duration, progress=progress)
+    summary = summarize(
+        result, ocp, solver=solver, tolerance=args.tolerance,
+        extra={"build_time_s": build, "threads": threads, "plant_kind": args.plant, "command": " ".join(sys.argv)},
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(result, out / "results.csv")
+    write_summary(summary, out / "summary.json")
+    save_figures(paper_figures(result, ocp), out)
+    return summary
+
+
+def print_summary(summary: dict, out: Path, stream=sys.stdout) -> None:
+    st = summary["solve_time_s"]
+    zb = summary["max_z_over_beta"]
+    lines = [
+        f"converged            {summary['converged']} (final error {summary['final_error']:.3g}, tolerance {summary['tolerance']})",
+        f"settle time          {summary['settle_time_s']} s",
+        f"first cost V(x0, 0)  {summary['first_cost']:.6g}",
+        f"applied cost         {summary['applied_cost']:.6g}",
+        f"max z/beta           {'n/a' if zb is None else f'{zb:.6f}'}",
+        f"max violation        state {summary['max_state_violation']:.3g}, input {summary['max_input_violation']:.3g}",
+        f"first solve          {summary['first_solve_time_s']:.3f} s, {summary['first_solve_iterations']} iterations",
+        f"solve time           median {st['median'] * 1e3:.1f} ms, p95 {st['p95'] * 1e3:.1f} ms, max {st['max'] * 1e3:.1f} ms",
+        f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['fallbacks']} fallbacks)",
+        f"written to           {out}/ (results.csv, summary.json, fig3..fig8 PNG)",
+    ]
+    stream.write("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    limit_threads()
+    args = build_parser().parse_args(argv)
+    from ._errors import PassiveMPCError
+
+    try:
+        if args.command == "robot":
+            summary = run_robot(args)
+    except PassiveMPCError as exc:
+        print(f"passivempc: error: {exc}", file=sys.stderr)
+        return 2
+    print_summary(summary, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

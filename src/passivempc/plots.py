@@ -1,0 +1,88 @@
+"""Figures of a closed-loop run in the style of the paper's Figs. 3-8.
+
+Each function returns a matplotlib Figure and never calls ``show()``. Index 1 of a pair is
+dashed and index 2 solid, as in the paper; bounds are drawn where they apply.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .ocp import PassiveOCP
+from .simulate import ClosedLoopResult
+
+__all__ = ["plot_signals", "plot_z_over_beta", "save_figures"]
+
+_STYLES = ("--", "-", ":", "-.")
+
+
+def _figure():
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 3.6), layout="constrained")
+    return fig, fig.add_subplot()
+
+
+def plot_signals(
+    result: ClosedLoopResult,
+    names: Sequence[str],
+    *,
+    ocp: PassiveOCP | None = None,
+    title: str = "",
+    ylabel: str = "",
+    labels: Sequence[str] | None = None,
+):
+    """States or inputs named ``names`` against time; the state/input bounds of ``ocp`` as grey lines."""
+    fig, ax = _figure()
+    labels = list(names) if labels is None else list(labels)
+    for i, name in enumerate(names):
+        style = _STYLES[i % len(_STYLES)]
+        if name in result.state_names:
+            j = result.state_names.index(name)
+            ax.plot(result.t_fine, result.x_fine[:, j], style, color="k", label=labels[i])
+            box, target = (ocp.state_bounds, ocp.equilibrium.state) if ocp else (None, None)
+        else:
+            j = result.input_names.index(name)
+            u = np.append(result.u_fine[:, j], result.u_fine[-1, j])
+            ax.step(result.t_fine, u, style, where="post", color="k", label=labels[i])
+            box, target = (ocp.input_bounds, ocp.equilibrium.input) if ocp else (None, None)
+        if box is not None:
+            for b in (box.lower[j], box.upper[j]):
+                if np.isfinite(b):
+                    ax.axhline(b, color="0.6", lw=0.8, ls="-")
+            ax.axhline(target[j], color="tab:blue", lw=0.6, ls=":")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.set_xlim(result.t_fine[0], result.t_fine[-1])
+    ax.legend(loc="best")
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def plot_z_over_beta(result: ClosedLoopResult, beta: float, *, title: str = "z(t)/beta"):
+    """The passivity state relative to its bound (Fig. 7), with the bound z/beta = 1."""
+    fig, ax = _figure()
+    t = np.append(result.t, result.t[-1] + result.settings.get("sampling_period", 0.0))
+    ax.plot(t, np.append(result.z, result.z_final) / beta, "-", color="k", label="z/beta")
+    ax.axhline(1.0, color="0.6", lw=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("z / beta")
+    ax.set_title(title)
+    ax.set_xlim(t[0], t[-1])
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def save_figures(figures: dict, out_dir: str | Path, *, dpi: int = 120) -> list[Path]:
+    """Write ``{filename: Figure}`` as PNG files into ``out_dir``."""
+    out = Path(out_dir)
+    paths = []
+    for name, fig in figures.items():
+        path = out / name
+        fig.savefig(path, dpi=dpi)
+        paths.append(path)
+    return paths

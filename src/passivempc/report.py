@@ -1,0 +1,132 @@
+"""Summaries and files of a closed-loop run: results.csv, summary.json."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import platform
+import sys
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from .ocp import PassiveOCP
+from .simulate import ClosedLoopResult
+
+__all__ = ["summarize", "write_csv", "write_summary", "versions", "settle_time"]
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and the packages that made a result."""
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for pkg in ("passivempc", "casadi", "numpy", "scipy", "matplotlib"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def settle_time(result: ClosedLoopResult, target: np.ndarray, tolerance: float) -> float | None:
+    """First time after which the plant stays within ``tolerance`` (max abs) of ``target``; None if never."""
+    err = np.max(np.abs(result.x_fine - target), axis=1)
+    outside = np.flatnonzero(err > tolerance)
+    if outside.size == 0:
+        return 0.0
+    if outside[-1] == len(err) - 1:
+        return None
+    return float(result.t_fine[outside[-1] + 1])
+
+
+def _stats(values: np.ndarray) -> dict[str, float]:
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"median": float("nan"), "p95": float("nan"), "p99": float("nan"), "max": float("nan")}
+    return {
+        "median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "p99": float(np.percentile(v, 99)),
+        "max": float(np.max(v)), "mean": float(np.mean(v)),
+    }
+
+
+def summarize(result: ClosedLoopResult, ocp: PassiveOCP, *, solver=None, tolerance: float = 1e-2, extra: dict | None = None) -> dict:
+    """The headline numbers of a run, as written to summary.json.
+
+    ``converged`` means the final state is within ``tolerance`` (max abs) of the target.
+    Solve-time statistics exclude the first (cold) solve, reported on its own.
+    """
+    target = ocp.equilibrium.state
+    final_error = float(np.max(np.abs(result.x_final - target)))
+    beta = None if ocp.passivity is None else ocp.passivity.beta
+    z_all = np.append(result.z, result.z_final)
+    solver_info = {}
+    if solver is not None:
+        solver_info = {"name": getattr(solver, "name", type(solver).__name__)}
+        if dataclasses.is_dataclass(solver):
+            solver_info["options"] = {f.name: _jsonable(getattr(solver, f.name)) for f in dataclasses.fields(solver)}
+    summary = {
+        "converged": bool(final_error <= tolerance),
+        "tolerance": tolerance,
+        "final_error": final_error,
+        "final_state": dict(zip(result.state_names, map(float, result.x_final))),
+        "settle_time_s": settle_time(result, target, tolerance),
+        "first_cost": float(result.V[0]),
+        "applied_cost": float(result.applied_cost),
+        "max_z_over_beta": None if beta is None else float(np.max(z_all) / beta),
+        "max_state_violation": float(np.max(ocp.state_bounds.violation(result.x_fine))),
+        "max_input_violation": float(np.max(ocp.input_bounds.violation(result.u_fine))),
+        "first_solve_time_s": float(result.solve_time[0]),
+        "first_solve_iterations": int(result.iterations[0]),
+        "solve_time_s": _stats(result.solve_time[1:]),
+        "iterations": _stats(result.iterations[1:]),
+        "steps": int(result.steps),
+        "failed_solves": int(sum(s not in ("success", "acceptable") for s in result.status)),
+        "fallbacks": int(result.fallbacks),
+        "plan_exhausted_steps": int(np.sum(result.plan_exhausted)),
+        "events": list(result.events),
+        "solver": solver_info,
+        "settings": {k: _jsonable(v) for k, v in result.settings.items()},
+        "versions": versions(),
+    }
+    if extra:
+        summary.update(extra)
+    return summary
+
+
+def _jsonable(v):
+    if isinstance(v, dict) or hasattr(v, "items"):
+        return {str(k): _jsonable(x) for k, x in dict(v).items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (np.floating, np.integer, np.bool_)):
+        return _jsonable(v.item())
+    if isinstance(v, float) and not np.isfinite(v):
+        return str(v)
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return v
+    return repr(v)
+
+
+def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
+    """results.csv: one row per sampling instant."""
+    path = Path(path)
+    cols = ["t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "iterations", "status", "fallback"]
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for k in range(result.steps):
+            w.writerow(
+                [f"{result.t[k]:.6f}", *(repr(float(v)) for v in result.x[k]), *(repr(float(v)) for v in result.u[k]),
+                 repr(float(result.z[k])), repr(float(result.V[k])), f"{result.solve_time[k]:.6f}",
+                 int(result.iterations[k]), result.status[k], int(result.fallback[k])]
+            )
+    return path
+
+
+def write_summary(summary: dict, path: str | Path) -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
+    return path
