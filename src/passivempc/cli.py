@@ -15,9 +15,9 @@ DEFAULT_DURATION = 20.0  # seconds; long enough for the real arm to settle (see 
 class Progress:
     """A live progress line on a terminal; a line every 5 % otherwise (logs)."""
 
-    def __init__(self, stream=sys.stderr, width: int = 30):
-        self.stream, self.width = stream, width
-        self.tty = stream.isatty()
+    def __init__(self, stream=None, width: int = 30):
+        self.stream, self.width = (sys.stderr if stream is None else stream), width
+        self.tty = self.stream.isatty()
         self.start = time.perf_counter()
         self._last_pct = -1
 
@@ -103,7 +103,8 @@ def run_robot(args) -> dict:
     return summary
 
 
-def print_summary(summary: dict, out: Path, stream=sys.stdout) -> None:
+def print_summary(summary: dict, out: Path, stream=None) -> None:
+    stream = sys.stdout if stream is None else stream
     st = summary["solve_time_s"]
     zb = summary["max_z_over_beta"]
     lines = [
