@@ -91,3 +91,37 @@ def test_layout_round_trip_and_labels(arm_mpc, arm_first):
     assert layout.w_label(layout.nx) == "u1[k=0]"
     assert layout.g_label(layout.ng - 1) == "terminal equality dq2"
     assert layout.g_label(layout.nx) == "dynamics gap theta1[k=0->1]"
+
+
+def test_compile_cache_reused_and_invalidated(tmp_path, arm_ocp, arm_first):
+    """A second construction loads the cached library; a changed problem compiles its own."""
+    opts = pm.CompileOptions(cache_dir=tmp_path)
+    first = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=pm.Ipopt(compile=opts))
+    report = first._instance.compile_report
+    assert report.compiled and not report.cache_hit and report.library.exists()
+    again = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=pm.Ipopt(compile=opts))
+    assert again._instance.compile_report.cache_hit
+    assert again._instance.compile_report.library == report.library
+    # beta enters only the bounds, not the compiled functions: same library.
+    bounds_only = paper_problem(intervals=arm_ocp.intervals, passivity=pm.Passivity(beta=900.0, gamma=0.01))
+    same = pm.PassiveMPC(bounds_only, sampling_period=0.02, solver=pm.Ipopt(compile=opts))
+    assert same._instance.compile_report.cache_hit
+    other = paper_problem(intervals=arm_ocp.intervals, passivity=pm.Passivity(beta=1000.0, gamma=0.02))
+    changed = pm.PassiveMPC(other, sampling_period=0.02, solver=pm.Ipopt(compile=opts))
+    assert not changed._instance.compile_report.cache_hit
+    assert changed._instance.compile_report.library != report.library
+    # Compiled and interpreted derivatives give the same optimum.
+    sol = again.solve(np.zeros(8), 0.0)
+    assert sol.value == pytest.approx(arm_first.value, rel=1e-9)
+    plain = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=pm.Ipopt(compile=None)).solve(np.zeros(8), 0.0)
+    assert plain.value == pytest.approx(sol.value, rel=1e-9)
+
+
+def test_missing_compiler_falls_back_with_a_message(tmp_path):
+    from conftest import msd_problem
+
+    opts = pm.CompileOptions(compiler="no-such-cc", cache_dir=tmp_path)
+    mpc = pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver=pm.Ipopt(compile=opts))
+    report = mpc._instance.compile_report
+    assert not report.compiled and "no C compiler 'no-such-cc'" in report.message
+    assert mpc.solve([0.0, 0.0]).ok

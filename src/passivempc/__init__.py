@@ -12,6 +12,7 @@ from ._errors import (
     PassiveMPCError,
     UnknownOptionError,
 )
+from ._codegen import CompileOptions, CompileReport
 from .controller import ControlStep, PassiveMPC, Solution
 from .model import Model
 from .ocp import Box, Equilibrium, PassiveOCP, Passivity, QuadraticCost, TerminalEquality
@@ -22,7 +23,7 @@ from .transcription import MultipleShooting, Residuals, Trajectory
 __version__ = "0.1.0"
 
 __all__ = [
-    "Box", "ClosedLoopResult", "ControlStep", "DimensionError", "Equilibrium", "InfeasibleProblemError",
+    "Box", "ClosedLoopResult", "CompileOptions", "CompileReport", "ControlStep", "DimensionError", "Equilibrium", "InfeasibleProblemError",
     "InvalidArgumentError", "Ipopt", "Model", "MultipleShooting", "PassiveMPC", "PassiveMPCError", "PassiveOCP",
     "Passivity", "Plant", "QuadraticCost", "Residuals", "SolveStatus", "Solution", "SolverResult",
     "TerminalEquality", "Trajectory", "UnknownOptionError", "simulate",

@@ -18,6 +18,7 @@ from typing import Literal, Protocol
 import casadi as ca
 import numpy as np
 
+from ._codegen import CompileOptions, CompileReport, compile_functions
 from ._errors import InvalidArgumentError, UnknownOptionError
 from ._validation import positive, positive_int
 from .transcription import NLP, Layout
@@ -91,7 +92,9 @@ class Ipopt:
 
     Warm starts take the primal guess (the shifted plan); ``warm_start_multipliers`` also passes
     the previous multipliers with ``mu_init`` (measured to be slower on the arm, so off by
-    default). ``bound_relax_factor`` is IPOPT's bound relaxation, 0 here (IPOPT's default 1e-8 lets
+    default). ``compile`` generates C for the derivative functions IPOPT calls (gradient, constraint
+    Jacobian, Lagrangian Hessian), compiles them once and caches them on disk (``None``: CasADi's
+    virtual machine; about 3x slower per iteration on the arm). ``bound_relax_factor`` is IPOPT's bound relaxation, 0 here (IPOPT's default 1e-8 lets
     inputs leave U by 1e-5 at |u| = 1000, which the plant would then receive). ``options`` passes further raw IPOPT options by name (checked against IPOPT's list).
     """
 
@@ -105,6 +108,7 @@ class Ipopt:
     warm_start_multipliers: bool = False
     mu_init: float | None = None
     print_level: int = 0
+    compile: CompileOptions | None = field(default_factory=CompileOptions)
     options: Mapping[str, object] = field(default_factory=dict)
     name: str = field(default="ipopt", init=False)
 
@@ -143,15 +147,24 @@ class Ipopt:
         return IpoptInstance(self, nlp)
 
 
+_DERIVATIVES = {"grad_f": "nlp_grad_f", "jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l"}
+
+
 class IpoptInstance:
     def __init__(self, options: Ipopt, nlp: NLP):
         self.options = options
         self.nlp = nlp
         prob = {"x": nlp.w, "p": nlp.p, "f": nlp.f, "g": nlp.g}
-        self._solver = ca.nlpsol(
-            "passive_mpc", "ipopt", prob,
-            {"ipopt": options.ipopt_options(), "print_time": False, "expand": options.expand, "error_on_fail": False},
-        )
+        base = {"ipopt": options.ipopt_options(), "print_time": False, "expand": options.expand, "error_on_fail": False}
+        self._solver = ca.nlpsol("passive_mpc", "ipopt", prob, base)
+        self.compile_report: CompileReport | None = None
+        if options.compile is not None:
+            # IPOPT's hot functions, as CasADi derived them, compiled to C and handed back to it.
+            funcs = [self._solver.get_function(name) for name in _DERIVATIVES.values()]
+            compiled, self.compile_report = compile_functions(funcs, options.compile)
+            if self.compile_report.compiled:
+                extra = dict(zip(_DERIVATIVES, compiled))
+                self._solver = ca.nlpsol("passive_mpc", "ipopt", prob, {**base, **extra, "calc_lam_p": False})
 
     def solve(self, p, w0, *, lam_g0=None, lam_w0=None) -> SolverResult:
         nlp = self.nlp
