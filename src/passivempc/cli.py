@@ -70,9 +70,11 @@ def make_solver(name: str):
     return {"ipopt": Ipopt}[name]()
 
 
-def run_robot(args) -> dict:
+def run_robot(args):
+    """Run the arm scenario of ``args``; write the files; return (summary, certificate)."""
     import numpy as np
 
+    from .certificates import certify
     from .controller import PassiveMPC
     from .models import NOMINAL_PARAMS, REAL_PARAMS, flexible_joint_robot
     from .models.robot import paper_figures, paper_problem
@@ -91,8 +93,9 @@ def run_robot(args) -> dict:
     build = time.perf_counter() - t0
     progress = None if args.no_progress else Progress()
     result = simulate(mpc, plant, np.zeros(8), args.duration, progress=progress)
+    certificate = certify(result, ocp, plant)
     summary = summarize(
-        result, ocp, solver=solver, tolerance=args.tolerance,
+        result, ocp, solver=solver, tolerance=args.tolerance, certificate=certificate,
         extra={"build_time_s": build, "threads": threads, "plant_kind": args.plant, "command": " ".join(sys.argv)},
     )
     out = Path(args.out)
@@ -100,10 +103,10 @@ def run_robot(args) -> dict:
     write_csv(result, out / "results.csv")
     write_summary(summary, out / "summary.json")
     save_figures(paper_figures(result, ocp), out)
-    return summary
+    return summary, certificate
 
 
-def print_summary(summary: dict, out: Path, stream=None) -> None:
+def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> None:
     stream = sys.stdout if stream is None else stream
     st = summary["solve_time_s"]
     zb = summary["max_z_over_beta"]
@@ -119,6 +122,8 @@ def print_summary(summary: dict, out: Path, stream=None) -> None:
         f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['fallbacks']} fallbacks)",
         f"written to           {out}/ (results.csv, summary.json, fig3..fig8 PNG)",
     ]
+    if certificate is not None:
+        lines += ["", "certificate", *("  " + line for line in certificate.lines())]
     stream.write("\n".join(lines) + "\n")
 
 
@@ -129,11 +134,11 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.command == "robot":
-            summary = run_robot(args)
+            summary, certificate = run_robot(args)
     except PassiveMPCError as exc:
         print(f"passivempc: error: {exc}", file=sys.stderr)
         return 2
-    print_summary(summary, args.out)
+    print_summary(summary, args.out, certificate)
     return 0
 
 

@@ -105,6 +105,11 @@ class PassiveMPC:
         self._lam: tuple | None = None
 
     @property
+    def warm_start(self) -> np.ndarray | None:
+        """The shifted plan (eqs. 9-10) the next solve starts from: Theorem 1's candidate."""
+        return self._guess
+
+    @property
     def plan(self) -> Solution | None:
         """The last successful solution the controller follows."""
         return self._plan

@@ -50,7 +50,9 @@ def _stats(values: np.ndarray) -> dict[str, float]:
     }
 
 
-def summarize(result: ClosedLoopResult, ocp: PassiveOCP, *, solver=None, tolerance: float = 1e-2, extra: dict | None = None) -> dict:
+def summarize(
+    result: ClosedLoopResult, ocp: PassiveOCP, *, solver=None, tolerance: float = 1e-2, certificate=None, extra: dict | None = None
+) -> dict:
     """The headline numbers of a run, as written to summary.json.
 
     ``converged`` means the final state is within ``tolerance`` (max abs) of the target.
@@ -70,6 +72,7 @@ def summarize(result: ClosedLoopResult, ocp: PassiveOCP, *, solver=None, toleran
         "tolerance": tolerance,
         "final_error": final_error,
         "final_state": dict(zip(result.state_names, map(float, result.x_final))),
+        "final_z": float(result.z_final),
         "settle_time_s": settle_time(result, target, tolerance),
         "first_cost": float(result.V[0]),
         "applied_cost": float(result.applied_cost),
@@ -89,6 +92,8 @@ def summarize(result: ClosedLoopResult, ocp: PassiveOCP, *, solver=None, toleran
         "settings": {k: _jsonable(v) for k, v in result.settings.items()},
         "versions": versions(),
     }
+    if certificate is not None:
+        summary["certificate"] = certificate.as_dict()
     if extra:
         summary.update(extra)
     return summary
@@ -111,9 +116,22 @@ def _jsonable(v):
 
 
 def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
-    """results.csv: one row per sampling instant."""
+    """results.csv: one row per sampling instant.
+
+    Besides the state, the first applied input, z, V and the solver's report, each row holds what
+    the certificate needs over the period that starts there: the plan's cost of the applied
+    intervals (``stage_cost_applied``), the measured integrals ``supply`` = int u'w,
+    ``output_sq`` = int w'w and ``input_sq`` = int u'u, and the residual of the shifted candidate
+    for the next problem (``candidate_mismatch``, ``candidate_residual``).
+    """
+    from .certificates import per_step
+
     path = Path(path)
-    cols = ["t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "iterations", "status", "fallback"]
+    steps = per_step(result)
+    cols = [
+        "t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "iterations", "status", "fallback",
+        "stage_cost_applied", "supply", "output_sq", "input_sq", "candidate_mismatch", "candidate_residual",
+    ]
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
@@ -121,7 +139,10 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
             w.writerow(
                 [f"{result.t[k]:.6f}", *(repr(float(v)) for v in result.x[k]), *(repr(float(v)) for v in result.u[k]),
                  repr(float(result.z[k])), repr(float(result.V[k])), f"{result.solve_time[k]:.6f}",
-                 int(result.iterations[k]), result.status[k], int(result.fallback[k])]
+                 int(result.iterations[k]), result.status[k], int(result.fallback[k]),
+                 repr(float(result.predicted_cost[k])), repr(float(steps["supply"][k])), repr(float(steps["output_sq"][k])),
+                 repr(float(steps["input_sq"][k])), repr(float(result.candidate_mismatch[k])),
+                 repr(float(result.candidate_residual[k]))]
             )
     return path
 

@@ -50,7 +50,10 @@ class ClosedLoopResult:
 
     Per sampling instant k (K of them): ``t, x, y, z`` at the instant, the first applied input
     ``u``, the value ``V`` of P(x, z), solver ``status``/``iterations``/``solve_time`` and
-    whether a ``fallback`` was applied. ``x_final``, ``z_final`` close the run. The interval
+    whether a ``fallback`` was applied, the plan's ``z_predicted`` = z0(delta), the plan's cost of
+    the applied intervals ``predicted_cost`` and Theorem 1's check of the shifted candidate for the next
+    problem: ``candidate_mismatch`` (relative distance of its initial state from the measured one)
+    and ``candidate_residual`` (worst other constraint, named in ``candidate_worst``). ``x_final``, ``z_final`` close the run. The interval
     grid (``t_fine``, ``x_fine``, ``u_fine``, ``supply_fine``) holds every applied input.
     """
 
@@ -67,6 +70,9 @@ class ClosedLoopResult:
     plan_exhausted: np.ndarray
     z_predicted: np.ndarray
     predicted_cost: np.ndarray
+    candidate_mismatch: np.ndarray
+    candidate_residual: np.ndarray
+    candidate_worst: list[str]
     x_final: np.ndarray
     z_final: float
     t_fine: np.ndarray
@@ -99,10 +105,13 @@ def simulate(
     rtol: float = 1e-10,
     atol: float = 1e-10,
     progress: Callable[[int, int, float, ControlStep], None] | None = None,
+    check_candidates: bool = True,
 ) -> ClosedLoopResult:
     """Run the receding-horizon loop for ``duration`` seconds from (x0, z0) on ``plant``.
 
-    ``progress(k, K, t, step)`` is called after every sampling instant. A failed solve inside
+    ``progress(k, K, t, step)`` is called after every sampling instant. With
+    ``check_candidates`` the shifted plan (Theorem 1's candidate) is checked against each new
+    problem P(x(t+delta), z(t+delta)) and its worst residual logged (``candidate_residual``). A failed solve inside
     the loop falls back (see :class:`PassiveMPC`) and is logged in ``status``, ``fallback`` and
     ``events``; only the first problem may raise (:class:`InfeasibleProblemError`).
     """
@@ -142,6 +151,9 @@ def simulate(
     exhausted = np.zeros(K, dtype=bool)
     zpred = np.empty(K)
     pcost = np.empty(K)
+    cand_mismatch = np.full(K, np.nan)
+    cand_res = np.full(K, np.nan)
+    cand_worst: list[str] = [""] * K
     Xf = np.empty((K * d + 1, n))
     Uf = np.empty((K * d, m))
     supply = np.empty(K * d)
@@ -176,6 +188,8 @@ def simulate(
             Uf[i], Xf[i + 1] = u, x
             dz += supply[i] + gamma * float(u @ u) * dt
         z = z + dz if controller.z_update == "measured" else step.z_predicted
+        if check_candidates and controller.warm_start is not None:
+            cand_mismatch[k], cand_res[k], cand_worst[k] = controller.layout.candidate_check(controller.warm_start, x, z)
         if progress is not None:
             progress(k, K, (k + 1) * delta, step)
     settings = {
@@ -186,7 +200,8 @@ def simulate(
     }
     return ClosedLoopResult(
         t=T, x=X, y=Y, z=Z, u=U, V=V, status=status, iterations=iters, solve_time=stime, fallback=fb,
-        plan_exhausted=exhausted, z_predicted=zpred, predicted_cost=pcost, x_final=x, z_final=z,
+        plan_exhausted=exhausted, z_predicted=zpred, predicted_cost=pcost,
+        candidate_mismatch=cand_mismatch, candidate_residual=cand_res, candidate_worst=cand_worst, x_final=x, z_final=z,
         t_fine=np.arange(K * d + 1) * dt, x_fine=Xf, u_fine=Uf, supply_fine=supply, output_sq_fine=wsq,
         applied_cost=applied_cost, events=events, state_names=plant.states, input_names=plant.inputs,
         settings=settings,

@@ -234,6 +234,19 @@ class Layout:
             worst=worst[:k], max_gap=float(gv.max(initial=0.0)), max_bound=float(bv.max(initial=0.0)),
         )
 
+    def candidate_check(self, w, x, z) -> tuple[float, float, str]:
+        """Theorem 1's check of a candidate plan ``w`` for P(x, z).
+
+        Returns the relative initial mismatch max |s_0 - (x, z)| / (1 + |(x, z)|) (the plant's
+        deviation from the prediction: RK4 error on a nominal plant, model error otherwise),
+        the worst residual of every other constraint (gaps, bounds, terminal), and its name.
+        """
+        S, _ = self.split(w)
+        p = self.parameters(x, z)
+        mismatch = float(np.max(np.abs(S[0] - p) / (1.0 + np.abs(p))))
+        rest = self.residuals(w, S[0], k=1)
+        return mismatch, rest.max_violation, (rest.worst[0][0] if rest.worst else "")
+
     def _s_name(self, j: int) -> str:
         return self.ocp.model.states[j] if j < self.n else "z"
 

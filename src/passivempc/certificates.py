@@ -1,0 +1,147 @@
+"""Evidence, on every closed-loop run, that what the theorems promise held.
+
+- Theorem 1 (recursive feasibility): the shifted plan (9)-(10) was feasible for each new problem:
+  its constraint residuals (gaps, bounds, terminal) and the relative mismatch of its initial state
+  with the measured one (on the nominal plant, the RK4-vs-CVODES error of one period).
+- Lyapunov decrease: V(x(t+delta), z(t+delta)) - V(x, z) + int_0^delta l <= 0 per step (the
+  integral is the plan's stage cost over the applied intervals). Expected to hold on the nominal
+  plant; informative on a mismatched one.
+- Theorem 2: the controller's passivity inequality int_0^t (-v'w + gamma v'v) <= beta with v = -u
+  and w the plant's measured output, i.e. z0 + int (u'w + gamma u'u) <= beta.
+- The plant's dissipation inequality int (u'y - rho y'y) >= S(x(t)) - S(x(0)) on the measured
+  data, where the plant model has a storage function.
+
+Everything is computed from per-sampling-instant numbers that ``results.csv`` also holds, so the
+certificate can be recomputed independently from the file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .model import Model
+from .ocp import PassiveOCP
+from .simulate import ClosedLoopResult
+
+__all__ = ["Certificate", "certify", "per_step"]
+
+
+def per_step(result: ClosedLoopResult) -> dict[str, np.ndarray]:
+    """Integrals over each sampling period: supply int u'w, int w'w and int u'u."""
+    K = result.steps
+    d = len(result.u_fine) // K
+    dt = float(result.t_fine[1] - result.t_fine[0])
+    return {
+        "supply": result.supply_fine.reshape(K, d).sum(axis=1),
+        "output_sq": result.output_sq_fine.reshape(K, d).sum(axis=1),
+        "input_sq": (np.sum(result.u_fine**2, axis=1) * dt).reshape(K, d).sum(axis=1),
+    }
+
+
+@dataclass(frozen=True)
+class Certificate:
+    recursive_feasibility: dict
+    lyapunov: dict
+    controller_passivity: dict
+    plant_dissipation: dict | None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def lines(self) -> list[str]:
+        f, ly, cp, pd = self.recursive_feasibility, self.lyapunov, self.controller_passivity, self.plant_dissipation
+        out = [
+            f"Theorem 1   shifted plan feasible for the next problem in {f['feasible_steps']}/{f['checked_steps']} steps "
+            f"(tolerance {f['tolerance']:.1e}); worst residual {f['worst_residual']:.3g} ({f['worst_entry'] or 'none'}), "
+            f"worst relative initial mismatch {f['worst_initial_mismatch']:.3g}",
+            f"Lyapunov    V(next) - V + int l <= {ly['tolerance']:.3g} in {ly['checked_steps'] - ly['violations']}/{ly['checked_steps']} steps; "
+            f"worst {ly['worst']:.3g} at t={ly['worst_time']}",
+            f"Theorem 2   z0 + int(u'w + gamma u'u) <= beta: max {cp['max_integral']:.6g} of beta {cp['beta']}, "
+            f"margin {cp['margin']:.6g} ({'holds' if cp['holds'] else 'VIOLATED'})",
+        ]
+        if pd is None:
+            out.append("plant       no storage function: dissipation not checked")
+        else:
+            out.append(
+                f"plant       int(u'y - rho y'y) >= S(x(t)) - S(x(0)) with rho={pd['rho']}: min slack {pd['min_slack']:.3g} "
+                f"at t={pd['min_slack_time']:.4g} ({'holds' if pd['holds'] else 'VIOLATED'})"
+            )
+        return out
+
+
+def certify(
+    result: ClosedLoopResult,
+    ocp: PassiveOCP,
+    plant: Model | None = None,
+    *,
+    rho: float = 0.0,
+    feasibility_tol: float = 1e-6,
+    decrease_tol: float | None = None,
+    dissipation_tol: float = 1e-6,
+) -> Certificate:
+    """The certificate of a run; ``decrease_tol`` defaults to 1e-6 |V(x0, z0)| (solver accuracy)."""
+    K = result.steps
+    steps = per_step(result)
+    # Theorem 1
+    res, mis = result.candidate_residual, result.candidate_mismatch
+    checked = np.isfinite(res)
+    worst_i = int(np.nanargmax(res)) if checked.any() else None
+    worst_m = int(np.nanargmax(mis)) if checked.any() else None
+    feas = {
+        "checked_steps": int(checked.sum()),
+        "feasible_steps": int(np.sum((res[checked] <= feasibility_tol) & (mis[checked] <= feasibility_tol))),
+        "tolerance": feasibility_tol,
+        "worst_residual": float(res[worst_i]) if worst_i is not None else 0.0,
+        "worst_entry": result.candidate_worst[worst_i] if worst_i is not None else "",
+        "worst_initial_mismatch": float(mis[worst_m]) if worst_m is not None else 0.0,
+        "worst_initial_mismatch_time": float(result.t[worst_m]) if worst_m is not None else None,
+    }
+    # Lyapunov decrease
+    V = result.V
+    tol = 1e-6 * abs(V[0]) if decrease_tol is None else decrease_tol
+    dec = V[1:] - V[:-1] + result.predicted_cost[:-1]
+    ok = np.isfinite(dec)
+    worst_j = int(np.nanargmax(dec)) if ok.any() else None
+    lyap = {
+        "checked_steps": int(ok.sum()),
+        "violations": int(np.sum(dec[ok] > tol)),
+        "tolerance": float(tol),
+        "worst": float(dec[worst_j]) if worst_j is not None else 0.0,
+        "worst_time": float(result.t[worst_j]) if worst_j is not None else None,
+    }
+    # Theorem 2: the measured passivity integral
+    gamma = 0.0 if ocp.passivity is None else ocp.passivity.gamma
+    beta = None if ocp.passivity is None else ocp.passivity.beta
+    z0 = float(result.z[0])
+    integral = z0 + np.concatenate([[0.0], np.cumsum(steps["supply"] + gamma * steps["input_sq"])])
+    top = float(integral.max())
+    ctrl = {
+        "beta": beta,
+        "gamma": gamma,
+        "max_integral": top,
+        "max_integral_time": float(np.append(result.t, result.t[-1] + result.settings["sampling_period"])[int(np.argmax(integral))]),
+        "margin": None if beta is None else float(beta - top),
+        "holds": None if beta is None else bool(top <= beta * (1 + 1e-9)),
+        "max_controller_z": float(max(result.z.max(), result.z_final)),
+    }
+    # The plant's dissipation inequality
+    dis = None
+    if plant is not None and plant.has_storage:
+        X = np.vstack([result.x, result.x_final])
+        S = np.array([plant.storage(x) for x in X])
+        absorbed = np.concatenate([[0.0], np.cumsum(steps["supply"] - rho * steps["output_sq"])])
+        slack = absorbed - (S - S[0])
+        i = int(np.argmin(slack))
+        scale = max(1.0, float(np.max(np.abs(S))))
+        dis = {
+            "rho": rho,
+            "min_slack": float(slack[i]),
+            "min_slack_time": float(np.append(result.t, result.t[-1] + result.settings["sampling_period"])[i]),
+            "tolerance": dissipation_tol * scale,
+            "holds": bool(slack[i] >= -dissipation_tol * scale),
+            "storage_start": float(S[0]),
+            "storage_end": float(S[-1]),
+        }
+    return Certificate(feas, lyap, ctrl, dis)
