@@ -72,8 +72,9 @@ def test_plan_runs_out_then_u_bar_is_applied_and_reported():
 
 
 def test_first_problem_infeasible_raises_with_named_residuals():
-    ocp = msd_problem(beta=1e-6, gamma=0.5)  # no energy budget: the mass cannot be moved
-    mpc = pm.PassiveMPC(ocp, sampling_period=0.2)
+    # |u| <= 5 cannot move the mass by 1.5 within a 0.4 s horizon.
+    ocp = msd_problem(target=1.5, horizon=0.4, intervals=4)
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.1)
     with pytest.raises(pm.InfeasibleProblemError) as info:
         pm.simulate(mpc, ocp.model, [0.0, 0.0], 1.0)
     assert "first problem" in str(info.value)
@@ -88,8 +89,12 @@ def test_z_carried_over_by_the_chosen_mode(mode):
     mpc = pm.PassiveMPC(ocp, sampling_period=0.2, z_update=mode)
     res = pm.simulate(mpc, real, [0.0, 0.0], 2.0)
     d, dt, gamma = mpc.steps_per_sample, ocp.interval, ocp.passivity.gamma
-    # Independent recomputation of the measured increment from the applied inputs and plant outputs.
-    measured_dz = (res.supply_fine + gamma * dt * np.sum(res.u_fine**2, axis=1)).reshape(-1, d).sum(axis=1)
+    # Independent recomputation of the measured increment of z' = (u - u_bar)(w - y_bar) + gamma (u - u_bar)^2
+    # from the applied inputs and the plant's log: y_bar = 0 and w = v1, so int u_bar w = u_bar * (change of p1).
+    ubar = ocp.equilibrium.input[0]
+    du = res.u_fine[:, 0] - ubar
+    per_interval = res.supply_fine - ubar * np.diff(res.x_fine[:, 0]) + gamma * dt * du**2
+    measured_dz = per_interval.reshape(-1, d).sum(axis=1)
     z_next = np.append(res.z[1:], res.z_final)
     if mode == "measured":
         assert np.allclose(z_next, res.z + measured_dz, atol=1e-10)

@@ -15,7 +15,7 @@ from ._errors import (
 from ._codegen import CompileOptions, CompileReport
 from .controller import ControlStep, PassiveMPC, Solution
 from .model import Model
-from .ocp import Box, Equilibrium, PassiveOCP, Passivity, QuadraticCost, TerminalEquality
+from .ocp import Box, Equilibrium, PassiveOCP, Passivity, PointwisePassivity, QuadraticCost, TerminalEquality
 from .simulate import ClosedLoopResult, Plant, simulate
 from .solvers import Ipopt, SolverResult, SolveStatus
 from .transcription import MultipleShooting, Residuals, Trajectory
@@ -25,6 +25,6 @@ __version__ = "0.1.0"
 __all__ = [
     "Box", "ClosedLoopResult", "CompileOptions", "CompileReport", "ControlStep", "DimensionError", "Equilibrium", "InfeasibleProblemError",
     "InvalidArgumentError", "Ipopt", "Model", "MultipleShooting", "PassiveMPC", "PassiveMPCError", "PassiveOCP",
-    "Passivity", "Plant", "QuadraticCost", "Residuals", "SolveStatus", "Solution", "SolverResult",
+    "Passivity", "Plant", "PointwisePassivity", "QuadraticCost", "Residuals", "SolveStatus", "Solution", "SolverResult",
     "TerminalEquality", "Trajectory", "UnknownOptionError", "simulate",
 ]

@@ -7,7 +7,8 @@
   integral is the plan's stage cost over the applied intervals). Expected to hold on the nominal
   plant; informative on a mismatched one.
 - Theorem 2: the controller's passivity inequality int_0^t (-v'w + gamma v'v) <= beta with v = -u
-  and w the plant's measured output, i.e. z0 + int (u'w + gamma u'u) <= beta.
+  and w the plant's measured output, i.e. z0 + int (u'w + gamma u'u) <= beta (in deviations from
+  the target, with the supply's phi, psi terms where given: the z rate evaluated at w).
 - The plant's dissipation inequality int (u'y - rho y'y) >= S(x(t)) - S(x(0)) on the measured
   data, where the plant model has a storage function.
 
@@ -29,7 +30,7 @@ __all__ = ["Certificate", "certify", "per_step"]
 
 
 def per_step(result: ClosedLoopResult) -> dict[str, np.ndarray]:
-    """Integrals over each sampling period: supply int u'w, int w'w and int u'u."""
+    """Integrals over each sampling period: int u'w, int w'w, int u'u, and the measured z increment."""
     K = result.steps
     d = len(result.u_fine) // K
     dt = float(result.t_fine[1] - result.t_fine[0])
@@ -37,6 +38,7 @@ def per_step(result: ClosedLoopResult) -> dict[str, np.ndarray]:
         "supply": result.supply_fine.reshape(K, d).sum(axis=1),
         "output_sq": result.output_sq_fine.reshape(K, d).sum(axis=1),
         "input_sq": (np.sum(result.u_fine**2, axis=1) * dt).reshape(K, d).sum(axis=1),
+        "z_increment": result.z_rate_fine.reshape(K, d).sum(axis=1),
     }
 
 
@@ -112,10 +114,10 @@ def certify(
         "worst_time": float(result.t[worst_j]) if worst_j is not None else None,
     }
     # Theorem 2: the measured passivity integral
-    gamma = 0.0 if ocp.passivity is None else ocp.passivity.gamma
-    beta = None if ocp.passivity is None else ocp.passivity.beta
+    gamma = float(getattr(ocp.passivity, "gamma", 0.0))
+    beta = getattr(ocp.passivity, "beta", None)
     z0 = float(result.z[0])
-    integral = z0 + np.concatenate([[0.0], np.cumsum(steps["supply"] + gamma * steps["input_sq"])])
+    integral = z0 + np.concatenate([[0.0], np.cumsum(steps["z_increment"])])
     top = float(integral.max())
     ctrl = {
         "beta": beta,

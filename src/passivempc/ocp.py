@@ -66,24 +66,68 @@ class Box:
         return bool(np.all(self.violation(values) <= tol))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Passivity:
-    """The passivity constraint of eqs. (4)-(5): z' = u'y + gamma u'u, z <= beta.
+    """The passivity constraint of eqs. (4)-(5): z' = u'y + gamma u'u, z <= beta along the horizon.
 
     ``beta > 0`` bounds the energy the controller may deliver; ``gamma >= 0`` weights u'u
-    (gamma > 0 makes the controller strictly passive).
+    (gamma > 0 makes the controller strictly passive). The supply is written in deviations from
+    the target pair (Remark 2): with du = u - u_bar, dy = y - y_bar, y_bar = h(x_bar) and the
+    controller's output v = -du,
+
+        z' = du'dy + v'psi(v) + dy'phi(dy)
+
+    where psi(v) = gamma v by default and phi = 0 (eq. 3's strict input and output passivity
+    terms; user functions of CasADi symbols with v'psi(v) > 0, y'phi(y) > 0, checked by sampling
+    when the problem is built). For the paper's arm u_bar = 0, y_bar = 0, so this is eq. (5).
     """
 
     beta: float = 1000.0
     gamma: float = 0.01
+    phi: Callable | None = None
+    psi: Callable | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "beta", positive("beta", self.beta, fix="beta bounds the supplied energy; pick it > 0"))
         object.__setattr__(self, "gamma", positive("gamma", self.gamma, strict=False, fix="use gamma >= 0"))
+        for name in ("phi", "psi"):
+            f = getattr(self, name)
+            if f is not None and not callable(f):
+                raise InvalidArgumentError(f"{name}={f!r} must be a function of a CasADi vector (or None)")
 
-    def rate(self, u, y):
-        """The integrand z' = u'y + gamma u'u (CasADi or numpy)."""
-        return ca.dot(u, y) + self.gamma * ca.dot(u, u)
+    def rate(self, u, y, u_bar=0.0, y_bar=0.0):
+        """z' at input u and output y (CasADi expressions)."""
+        du = u - u_bar
+        dy = y - y_bar
+        v = -du
+        r = ca.dot(du, dy)
+        r = r + (self.gamma * ca.dot(v, v) if self.psi is None else ca.dot(v, self.psi(v)))
+        if self.phi is not None:
+            r = r + ca.dot(dy, self.phi(dy))
+        return r
+
+
+@dataclass(frozen=True)
+class PointwisePassivity:
+    """The pointwise constraint du'dy <= -rho dy'dy at every node (MATLAB nlmpc; Raff et al. 2007).
+
+    Offered for comparison with the integral constraint of the paper; z is still logged
+    (z' = du'dy) but not bounded. Imposed at the nodes (y_k at the start of interval k), so energy
+    can still flow within an interval whose start has y_k = 0 (e.g. from rest).
+    """
+
+    rho: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "rho", positive("rho", self.rho, strict=False, fix="use rho >= 0"))
+
+    def rate(self, u, y, u_bar=0.0, y_bar=0.0):
+        return ca.dot(u - u_bar, y - y_bar)
+
+    def node_constraint(self, u, y, u_bar, y_bar):
+        """<= 0 at every node."""
+        dy = y - y_bar
+        return ca.dot(u - u_bar, dy) + self.rho * ca.dot(dy, dy)
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,7 +183,12 @@ class TerminalEquality:
 
 @dataclass(frozen=True, eq=False)
 class PassiveOCP:
-    """P(x, z) of eq. (6). ``passivity=None`` gives the standard MPC (no z <= beta bound)."""
+    """P(x, z) of eq. (6).
+
+    ``passivity`` is the paper's integral constraint (:class:`Passivity`), the pointwise form
+    (:class:`PointwisePassivity`) or None for the standard MPC (z is then still logged, with
+    z' = du'dy, but not bounded).
+    """
 
     model: Model
     stage_cost: Callable
@@ -148,7 +197,7 @@ class PassiveOCP:
     state_bounds: Box
     input_bounds: Box
     equilibrium: Equilibrium
-    passivity: Passivity | None = field(default_factory=Passivity)
+    passivity: Passivity | PointwisePassivity | None = field(default_factory=Passivity)
     terminal: TerminalEquality = field(default_factory=TerminalEquality)
     equilibrium_tol: float = 1e-8
 
@@ -180,9 +229,26 @@ class PassiveOCP:
             raise InvalidArgumentError(f"stage_cost(x, u) failed on CasADi symbols: {exc}") from exc
         if not hasattr(cost, "numel") or cost.numel() != 1:
             raise DimensionError("stage_cost(x, u) must return a scalar CasADi expression")
+        if self.passivity is not None and not isinstance(self.passivity, (Passivity, PointwisePassivity)):
+            raise InvalidArgumentError(f"passivity={self.passivity!r}; pass Passivity(...), PointwisePassivity(...) or None")
+        if isinstance(self.passivity, Passivity):
+            _check_sign_conditions(self)
         l_bar = float(ca.Function("l", [], [self.stage_cost(ca.DM(eq.state), ca.DM(eq.input))])()["o0"])
         if abs(l_bar) > 1e-9:
             raise InvalidArgumentError(f"stage_cost(x_bar, u_bar) = {l_bar:.3g}; the stage cost must vanish at the target")
+
+    @property
+    def output_target(self) -> np.ndarray:
+        """y_bar = h(x_bar)."""
+        return self.model.output(self.equilibrium.state)
+
+    def supply_rate(self) -> ca.Function:
+        """z' as a CasADi function of (u, y), in deviations from (u_bar, y_bar)."""
+        m = self.model.n_inputs
+        u, y = ca.SX.sym("u", m), ca.SX.sym("y", m)
+        rule = self.passivity if self.passivity is not None else PointwisePassivity(0.0)
+        rate = rule.rate(u, y, ca.DM(self.equilibrium.input), ca.DM(self.output_target))
+        return ca.Function("supply_rate", [u, y], [rate], ["u", "y"], ["zdot"])
 
     @property
     def interval(self) -> float:
@@ -213,3 +279,35 @@ class PassiveOCP:
                 f"{self.state_bounds.upper[i]}]; start inside the state bounds"
             )
         return x0
+
+
+def _check_sign_conditions(ocp: PassiveOCP, samples: int = 500) -> None:
+    """v'psi(v) > 0 and y'phi(y) > 0 at sampled nonzero v (from U - u_bar) and y (from h(X) - y_bar)."""
+    pas = ocp.passivity
+    rng = np.random.default_rng(0)
+    m = ocp.model.n_inputs
+    checks = []
+    if pas.psi is not None:
+        lo = np.where(np.isfinite(ocp.input_bounds.lower), ocp.input_bounds.lower, -10.0) - ocp.equilibrium.input
+        hi = np.where(np.isfinite(ocp.input_bounds.upper), ocp.input_bounds.upper, 10.0) - ocp.equilibrium.input
+        checks.append(("psi", "v", pas.psi, rng.uniform(-np.maximum(np.abs(lo), np.abs(hi)), np.maximum(np.abs(lo), np.abs(hi)), (samples, m))))
+    if pas.phi is not None:
+        X = ocp.state_bounds
+        xs = rng.uniform(np.where(np.isfinite(X.lower), X.lower, -10.0), np.where(np.isfinite(X.upper), X.upper, 10.0), (samples, X.size))
+        ys = np.array([ocp.model.output(x) for x in xs]) - ocp.output_target
+        checks.append(("phi", "y", pas.phi, ys))
+    for name, var, fun, pts in checks:
+        a = ca.SX.sym(var, m)
+        try:
+            f = ca.Function(name, [a], [ca.dot(a, fun(a))])
+        except Exception as exc:
+            raise InvalidArgumentError(f"Passivity.{name} failed on a CasADi vector: {exc}") from exc
+        vals = np.asarray(f.map(len(pts))(pts.T), dtype=float).reshape(-1)
+        nonzero = np.linalg.norm(pts, axis=1) > 1e-12
+        bad = np.flatnonzero(nonzero & ~(vals > 0))
+        if bad.size:
+            i = int(bad[0])
+            raise InvalidArgumentError(
+                f"Passivity.{name} violates {var}'{name}({var}) > 0 at {var}={np.array2string(pts[i], precision=4)} "
+                f"(value {vals[i]:.3g}); it must be positive for every nonzero {var}"
+            )

@@ -60,7 +60,7 @@ def summarize(
     """
     target = ocp.equilibrium.state
     final_error = float(np.max(np.abs(result.x_final - target)))
-    beta = None if ocp.passivity is None else ocp.passivity.beta
+    beta = getattr(ocp.passivity, "beta", None)
     z_all = np.append(result.z, result.z_final)
     solver_info = {}
     if solver is not None:
@@ -121,7 +121,8 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
     Besides the state, the first applied input, z, V and the solver's report, each row holds what
     the certificate needs over the period that starts there: the plan's cost of the applied
     intervals (``stage_cost_applied``), the measured integrals ``supply`` = int u'w,
-    ``output_sq`` = int w'w and ``input_sq`` = int u'u, and the residual of the shifted candidate
+    ``output_sq`` = int w'w, ``input_sq`` = int u'u and ``z_increment`` (the z rate integrated
+    with the measured output w), and the residual of the shifted candidate
     for the next problem (``candidate_mismatch``, ``candidate_residual``).
     """
     from .certificates import per_step
@@ -130,7 +131,7 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
     steps = per_step(result)
     cols = [
         "t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "iterations", "status", "fallback",
-        "stage_cost_applied", "supply", "output_sq", "input_sq", "candidate_mismatch", "candidate_residual",
+        "stage_cost_applied", "supply", "output_sq", "input_sq", "z_increment", "candidate_mismatch", "candidate_residual",
     ]
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -141,7 +142,7 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
                  repr(float(result.z[k])), repr(float(result.V[k])), f"{result.solve_time[k]:.6f}",
                  int(result.iterations[k]), result.status[k], int(result.fallback[k]),
                  repr(float(result.predicted_cost[k])), repr(float(steps["supply"][k])), repr(float(steps["output_sq"][k])),
-                 repr(float(steps["input_sq"][k])), repr(float(result.candidate_mismatch[k])),
+                 repr(float(steps["input_sq"][k])), repr(float(steps["z_increment"][k])), repr(float(result.candidate_mismatch[k])),
                  repr(float(result.candidate_residual[k]))]
             )
     return path

@@ -28,20 +28,21 @@ __all__ = ["Plant", "ClosedLoopResult", "simulate"]
 class Plant:
     """A model integrated over one shooting interval with a constant input (CVODES)."""
 
-    def __init__(self, model: Model, interval: float, *, rtol: float = 1e-10, atol: float = 1e-10):
+    def __init__(self, model: Model, interval: float, *, supply_rate: ca.Function | None = None, rtol: float = 1e-10, atol: float = 1e-10):
         self.model = model
         self.interval = positive("interval", interval)
         x = ca.SX.sym("x", model.n_states)
         u = ca.SX.sym("u", model.n_inputs)
         w = model.output_map(x)
-        dae = {"x": x, "p": u, "ode": model.dynamics(x, u), "quad": ca.vertcat(ca.dot(u, w), ca.dot(w, w))}
+        rate = ca.dot(u, w) if supply_rate is None else supply_rate(u, w)
+        dae = {"x": x, "p": u, "ode": model.dynamics(x, u), "quad": ca.vertcat(ca.dot(u, w), ca.dot(w, w), rate)}
         self._F = ca.integrator("plant", "cvodes", dae, 0.0, self.interval, {"reltol": rtol, "abstol": atol})
 
-    def advance(self, x, u) -> tuple[np.ndarray, float, float]:
-        """State after one interval, and the integrals of u'w and w'w over it."""
+    def advance(self, x, u) -> tuple[np.ndarray, float, float, float]:
+        """State after one interval, and the integrals of u'w, w'w and the controller's z rate over it."""
         r = self._F(x0=x, p=u)
         q = np.asarray(r["qf"], dtype=float).reshape(-1)
-        return np.asarray(r["xf"], dtype=float).reshape(-1), float(q[0]), float(q[1])
+        return np.asarray(r["xf"], dtype=float).reshape(-1), float(q[0]), float(q[1]), float(q[2])
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,9 @@ class ClosedLoopResult:
     the applied intervals ``predicted_cost`` and Theorem 1's check of the shifted candidate for the next
     problem: ``candidate_mismatch`` (relative distance of its initial state from the measured one)
     and ``candidate_residual`` (worst other constraint, named in ``candidate_worst``). ``x_final``, ``z_final`` close the run. The interval
-    grid (``t_fine``, ``x_fine``, ``u_fine``, ``supply_fine``) holds every applied input.
+    grid (``t_fine``, ``x_fine``, ``u_fine``) holds every applied input, with the measured
+    integrals over each interval of u'w (``supply_fine``), w'w (``output_sq_fine``) and the
+    controller's z rate with w in place of y (``z_rate_fine``).
     """
 
     t: np.ndarray
@@ -80,6 +83,7 @@ class ClosedLoopResult:
     u_fine: np.ndarray
     supply_fine: np.ndarray
     output_sq_fine: np.ndarray
+    z_rate_fine: np.ndarray
     applied_cost: float
     events: list[str]
     state_names: tuple[str, ...]
@@ -135,7 +139,7 @@ def simulate(
     d = controller.steps_per_sample
     dt = ocp.interval
     gamma = controller.layout.gamma
-    sim = Plant(plant, dt, rtol=rtol, atol=atol)
+    sim = Plant(plant, dt, supply_rate=controller.layout.supply_rate, rtol=rtol, atol=atol)
     n, m = plant.n_states, plant.n_inputs
 
     T = np.arange(K) * delta
@@ -158,6 +162,7 @@ def simulate(
     Uf = np.empty((K * d, m))
     supply = np.empty(K * d)
     wsq = np.empty(K * d)
+    zrate = np.empty(K * d)
     events: list[str] = []
     applied_cost = 0.0
     xs, us = ca.SX.sym("x", n), ca.SX.sym("u", m)
@@ -183,10 +188,10 @@ def simulate(
             i = k * d + j
             # the applied cost, integrated on the plant trajectory by the trapezoidal rule
             c0 = float(stage_cost(x, u))
-            x, supply[i], wsq[i] = sim.advance(x, u)
+            x, supply[i], wsq[i], zrate[i] = sim.advance(x, u)
             applied_cost += 0.5 * dt * (c0 + float(stage_cost(x, u)))
             Uf[i], Xf[i + 1] = u, x
-            dz += supply[i] + gamma * float(u @ u) * dt
+            dz += zrate[i]
         z = z + dz if controller.z_update == "measured" else step.z_predicted
         if check_candidates and controller.warm_start is not None:
             cand_mismatch[k], cand_res[k], cand_worst[k] = controller.layout.candidate_check(controller.warm_start, x, z)
@@ -195,14 +200,14 @@ def simulate(
     settings = {
         "duration": duration, "sampling_period": delta, "horizon": ocp.horizon, "intervals": ocp.intervals,
         "z_update": controller.z_update, "plant": plant.name, "plant_params": dict(plant.params),
-        "model_params": dict(ocp.model.params), "beta": None if ocp.passivity is None else ocp.passivity.beta,
+        "model_params": dict(ocp.model.params), "beta": getattr(ocp.passivity, "beta", None),
         "gamma": gamma, "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
     }
     return ClosedLoopResult(
         t=T, x=X, y=Y, z=Z, u=U, V=V, status=status, iterations=iters, solve_time=stime, fallback=fb,
         plan_exhausted=exhausted, z_predicted=zpred, predicted_cost=pcost,
         candidate_mismatch=cand_mismatch, candidate_residual=cand_res, candidate_worst=cand_worst, x_final=x, z_final=z,
-        t_fine=np.arange(K * d + 1) * dt, x_fine=Xf, u_fine=Uf, supply_fine=supply, output_sq_fine=wsq,
+        t_fine=np.arange(K * d + 1) * dt, x_fine=Xf, u_fine=Uf, supply_fine=supply, output_sq_fine=wsq, z_rate_fine=zrate,
         applied_cost=applied_cost, events=events, state_names=plant.states, input_names=plant.inputs,
         settings=settings,
     )

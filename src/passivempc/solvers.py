@@ -60,6 +60,8 @@ class SolverResult:
     message: str
     lam_g: np.ndarray | None = None
     lam_w: np.ndarray | None = None
+    preparation_time: float | None = None
+    feedback_time: float | None = None
 
 
 class SolverInstance(Protocol):

@@ -2,7 +2,7 @@
 
 Each of the N intervals of length dt = T/N carries a piecewise-constant input u_k and is
 integrated by RK4 with ``substeps`` sub-steps on the augmented state s = [x; z] with
-z' = u'h(x) + gamma u'u. The stage cost integral over an interval is integrated by the same
+z' the supply rate of :meth:`PassiveOCP.supply_rate` (u'h(x) + gamma u'u for the paper's arm). The stage cost integral over an interval is integrated by the same
 RK4 steps (as a quadrature state), so the discrete cost is sum_k L_k(x_k, u_k) with
 L_k ~= int_{t_k}^{t_k+dt} l(x(t), u_k) dt to RK4 accuracy. Because L_k depends only on
 (x_k, u_k), the cost of a shifted plan is exactly the old cost minus the first intervals'
@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from ._validation import positive_int
-from .ocp import PassiveOCP
+from .ocp import PassiveOCP, Passivity, PointwisePassivity
 
 __all__ = ["MultipleShooting", "NLP", "Layout", "Trajectory", "Residuals"]
 
@@ -103,22 +103,21 @@ class Layout:
         self.stage = self.nx + self.m
         self.size = self.stage * self.N + self.nx
         self.dt = ocp.interval
-        gamma = 0.0 if ocp.passivity is None else ocp.passivity.gamma
-        self.gamma = gamma
-        self.step = self._rk4_step(ocp, method.substeps, gamma)
+        self.gamma = float(getattr(ocp.passivity, "gamma", 0.0))
+        self.supply_rate = ocp.supply_rate()
+        self.step = self._rk4_step(ocp, method.substeps)
         self._build()
 
     # ---------------------------------------------------------------- construction
-    def _rk4_step(self, ocp: PassiveOCP, substeps: int, gamma: float) -> ca.Function:
+    def _rk4_step(self, ocp: PassiveOCP, substeps: int) -> ca.Function:
         model = ocp.model
         s = ca.SX.sym("s", self.nx)
         u = ca.SX.sym("u", self.m)
-        f, h = model.dynamics, model.output_map
+        f, h, rate = model.dynamics, model.output_map, self.supply_rate
 
         def aug(sv):
             xv = sv[: self.n]
-            y = h(xv)
-            return ca.vertcat(f(xv, u), ca.dot(u, y) + gamma * ca.dot(u, u)), ocp.stage_cost(xv, u)
+            return ca.vertcat(f(xv, u), rate(u, h(xv))), ocp.stage_cost(xv, u)
 
         h_sub = self.dt / substeps
         sk, q = s, 0
@@ -141,13 +140,20 @@ class Layout:
         S_next, L = self.step.map(N)(S, U)
         gaps = S_next - S_all[:, 1:]
         terminal = S_all[:n, N] - ca.DM(ocp.equilibrium.state)
-        g = ca.vertcat(S_all[:, 0] - p, ca.vec(gaps), terminal)
+        blocks = [S_all[:, 0] - p, ca.vec(gaps), terminal]
+        pointwise = isinstance(ocp.passivity, PointwisePassivity)
+        if pointwise:
+            uu, yy = ca.SX.sym("u", m), ca.SX.sym("y", m)
+            c = ca.Function("pw", [uu, yy], [ocp.passivity.node_constraint(uu, yy, ca.DM(ocp.equilibrium.input), ca.DM(ocp.output_target))])
+            Y = ocp.model.output_map.map(N)(S[:n, :])
+            blocks.append(ca.vec(c.map(N)(U, Y)))
+        g = ca.vertcat(*blocks)
         f = ca.sum2(L)
 
         lbw = np.full(self.size, -np.inf)
         ubw = np.full(self.size, np.inf)
         Xb, Ub = ocp.state_bounds, ocp.input_bounds
-        beta = np.inf if ocp.passivity is None else ocp.passivity.beta
+        beta = ocp.passivity.beta if isinstance(ocp.passivity, Passivity) else np.inf
         for k in range(N + 1):
             o = k * self.stage
             if k >= 1:
@@ -155,8 +161,11 @@ class Layout:
                 ubw[o + n] = beta
             if k < N:
                 lbw[o + nx : o + nx + m], ubw[o + nx : o + nx + m] = Ub.lower, Ub.upper
-        ng = nx + nx * N + n
-        self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=np.zeros(ng), ubg=np.zeros(ng))
+        ng = nx + nx * N + n + (N if pointwise else 0)
+        lbg = np.zeros(ng)
+        if pointwise:
+            lbg[ng - N :] = -np.inf
+        self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=lbg, ubg=np.zeros(ng))
         self.ng = ng
         self._fg = ca.Function("fg", [w, p], [f, g], ["w", "p"], ["f", "g"])
         self._stage_costs = ca.Function("L", [w], [L])
@@ -263,4 +272,7 @@ class Layout:
         if i < self.nx * self.N:
             k, j = divmod(i, self.nx)
             return f"dynamics gap {self._s_name(j)}[k={k}->{k + 1}]"
-        return f"terminal equality {self.ocp.model.states[i - self.nx * self.N]}"
+        i -= self.nx * self.N
+        if i < self.n:
+            return f"terminal equality {self.ocp.model.states[i]}"
+        return f"pointwise passivity [k={i - self.n}]"

@@ -155,6 +155,6 @@ def paper_figures(result, ocp: PassiveOCP) -> dict:
         "fig6_dtheta.png": plot_signals(result, ["dtheta1", "dtheta2"], ocp=ocp, title="Fig. 6: dtheta", ylabel="rad/s"),
         "fig8_u.png": plot_signals(result, ["u1", "u2"], ocp=ocp, title="Fig. 8: u (u1 dashed, u2 solid)", ylabel="N m"),
     }
-    if ocp.passivity is not None:
+    if hasattr(ocp.passivity, "beta"):
         figs["fig7_z_over_beta.png"] = plot_z_over_beta(result, ocp.passivity.beta, title="Fig. 7: z(t)/beta")
     return dict(sorted(figs.items()))
