@@ -50,6 +50,11 @@ def _add_run_options(p: argparse.ArgumentParser, *, duration: float, intervals: 
     p.add_argument("--beta", type=float, default=1000.0, help="passivity bound beta (default %(default)s)")
     p.add_argument("--gamma", type=float, default=0.01, help="passivity weight gamma (default %(default)s)")
     p.add_argument("--no-passivity", action="store_true", help="drop the passivity constraint (standard MPC)")
+    p.add_argument("--pointwise-passivity", type=float, default=None, metavar="RHO",
+                   help="instead of the integral constraint, du'dy <= -RHO dy'dy at every node (for comparison)")
+    p.add_argument("--tune-passivity", action="store_true",
+                   help="choose beta by P0 (eq. 8): the smallest beta within --cost-tolerance of the best cost, for --gamma")
+    p.add_argument("--cost-tolerance", type=float, default=0.01, help="relative cost allowed by --tune-passivity (default %(default)s)")
     p.add_argument("--tolerance", type=float, default=1e-2, help="max abs state error counted as converged (default %(default)s)")
     p.add_argument("--out", type=Path, default=Path("results/robot"), metavar="DIR", help="output folder (default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress output")
@@ -70,6 +75,31 @@ def make_solver(name: str):
     return {"ipopt": Ipopt}[name]()
 
 
+def passivity_from_args(args):
+    from .ocp import Passivity, PointwisePassivity
+
+    if args.no_passivity:
+        return None
+    if args.pointwise_passivity is not None:
+        return PointwisePassivity(rho=args.pointwise_passivity)
+    return Passivity(beta=args.beta, gamma=args.gamma)
+
+
+def tuned(ocp, x0, args, solver):
+    """P0: the problem with beta chosen by :func:`passivempc.tuning.tune_passivity`, and a report."""
+    import dataclasses
+
+    from .tuning import tune_passivity
+
+    t = tune_passivity(ocp, x0, cost_tolerance=args.cost_tolerance, gamma=args.gamma,
+                       sampling_period=args.sampling_period, solver=solver)
+    report = {"beta": t.beta, "gamma": t.gamma, "cost": t.cost, "best_cost": t.best_cost,
+              "relative_cost": t.relative_cost, "cost_tolerance": t.cost_tolerance,
+              "unconstrained_max_z": t.unconstrained_max_z, "trials": t.trials}
+    print(f"P0: beta = {t.beta:.6g} (gamma = {t.gamma}) costs {100 * t.relative_cost:.3f} % above the best {t.best_cost:.6g}", file=sys.stderr)
+    return dataclasses.replace(ocp, passivity=t.passivity), report
+
+
 def run_robot(args):
     """Run the arm scenario of ``args``; write the files; return (summary, certificate)."""
     import numpy as np
@@ -78,16 +108,17 @@ def run_robot(args):
     from .controller import PassiveMPC
     from .models import NOMINAL_PARAMS, REAL_PARAMS, flexible_joint_robot
     from .models.robot import paper_figures, paper_problem
-    from .ocp import Passivity
     from .plots import save_figures
     from .report import summarize, write_csv, write_summary
     from .simulate import simulate
 
     threads = limit_threads()
-    passivity = None if args.no_passivity else Passivity(beta=args.beta, gamma=args.gamma)
-    ocp = paper_problem(horizon=args.horizon, intervals=args.intervals, passivity=passivity)
+    ocp = paper_problem(horizon=args.horizon, intervals=args.intervals, passivity=passivity_from_args(args))
     plant = flexible_joint_robot(REAL_PARAMS if args.plant == "real" else NOMINAL_PARAMS)
     solver = make_solver(args.solver)
+    extra = {}
+    if args.tune_passivity:
+        ocp, extra["passivity_tuning"] = tuned(ocp, np.zeros(8), args, solver)
     t0 = time.perf_counter()
     mpc = PassiveMPC(ocp, sampling_period=args.sampling_period, solver=solver, z_update=args.z_update)
     build = time.perf_counter() - t0
@@ -96,7 +127,7 @@ def run_robot(args):
     certificate = certify(result, ocp, plant)
     summary = summarize(
         result, ocp, solver=solver, tolerance=args.tolerance, certificate=certificate,
-        extra={"build_time_s": build, "threads": threads, "plant_kind": args.plant, "command": " ".join(sys.argv)},
+        extra={**extra, "build_time_s": build, "threads": threads, "plant_kind": args.plant, "command": " ".join(sys.argv)},
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
