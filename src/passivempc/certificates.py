@@ -60,9 +60,14 @@ class Certificate:
             f"worst relative initial mismatch {f['worst_initial_mismatch']:.3g}",
             f"Lyapunov    V(next) - V + int l <= {ly['tolerance']:.3g} in {ly['checked_steps'] - ly['violations']}/{ly['checked_steps']} steps; "
             f"worst {ly['worst']:.3g} at t={ly['worst_time']}",
-            f"Theorem 2   z0 + int(u'w + gamma u'u) <= beta: max {cp['max_integral']:.6g} of beta {cp['beta']}, "
-            f"margin {cp['margin']:.6g} ({'holds' if cp['holds'] else 'VIOLATED'})",
         ]
+        if cp["beta"] is None:
+            out.append(f"Theorem 2   no integral passivity constraint: z0 + int(du'dw) reached {cp['max_integral']:.6g} (not bounded)")
+        else:
+            out.append(
+                f"Theorem 2   z0 + int(u'w + gamma u'u) <= beta: max {cp['max_integral']:.6g} of beta {cp['beta']}, "
+                f"margin {cp['margin']:.6g} ({'holds' if cp['holds'] else 'VIOLATED'})"
+            )
         if pd is None:
             out.append("plant       no storage function: dissipation not checked")
         else:

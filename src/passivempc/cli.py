@@ -40,15 +40,18 @@ class Progress:
         self._last_pct = pct
 
 
-def _add_run_options(p: argparse.ArgumentParser, *, duration: float, intervals: int):
+def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=None, horizon=None, sampling_period=None,
+                     beta=None, gamma=None, out=None):
+    """Options shared by ``robot`` and ``run``; a None default means "the example's own"."""
     p.add_argument("--duration", type=float, default=duration, metavar="SECONDS", help="simulated time (default %(default)s)")
     p.add_argument("--intervals", type=int, default=intervals, metavar="N", help="shooting intervals N over the horizon (default %(default)s)")
-    p.add_argument("--horizon", type=float, default=3.5, metavar="SECONDS", help="prediction horizon T (default %(default)s)")
-    p.add_argument("--sampling-period", type=float, default=0.01, metavar="SECONDS", help="delta, a whole number of intervals (default %(default)s)")
+    p.add_argument("--horizon", type=float, default=horizon, metavar="SECONDS", help="prediction horizon T (default %(default)s)")
+    p.add_argument("--sampling-period", type=float, default=sampling_period, metavar="SECONDS", help="delta, a whole number of intervals (default %(default)s)")
+    p.add_argument("--plant", choices=["real", "nominal"], default="real", help="the simulated plant: mismatched or the model itself (default %(default)s)")
     p.add_argument("--solver", choices=["ipopt"], default="ipopt", help="NLP solver (default %(default)s)")
     p.add_argument("--z-update", choices=["measured", "predicted"], default="measured", help="how z is carried between solves (default %(default)s)")
-    p.add_argument("--beta", type=float, default=1000.0, help="passivity bound beta (default %(default)s)")
-    p.add_argument("--gamma", type=float, default=0.01, help="passivity weight gamma (default %(default)s)")
+    p.add_argument("--beta", type=float, default=beta, help="passivity bound beta (default %(default)s)")
+    p.add_argument("--gamma", type=float, default=gamma, help="passivity weight gamma (default %(default)s)")
     p.add_argument("--no-passivity", action="store_true", help="drop the passivity constraint (standard MPC)")
     p.add_argument("--pointwise-passivity", type=float, default=None, metavar="RHO",
                    help="instead of the integral constraint, du'dy <= -RHO dy'dy at every node (for comparison)")
@@ -56,7 +59,7 @@ def _add_run_options(p: argparse.ArgumentParser, *, duration: float, intervals: 
                    help="choose beta by P0 (eq. 8): the smallest beta within --cost-tolerance of the best cost, for --gamma")
     p.add_argument("--cost-tolerance", type=float, default=0.01, help="relative cost allowed by --tune-passivity (default %(default)s)")
     p.add_argument("--tolerance", type=float, default=1e-2, help="max abs state error counted as converged (default %(default)s)")
-    p.add_argument("--out", type=Path, default=Path("results/robot"), metavar="DIR", help="output folder (default %(default)s)")
+    p.add_argument("--out", type=Path, default=out, metavar="DIR", help="output folder (default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress output")
 
 
@@ -64,8 +67,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="passivempc", description="Passive nonlinear MPC (\"Model predictive control: a passive scheme\").")
     sub = parser.add_subparsers(dest="command", required=True)
     robot = sub.add_parser("robot", help="the paper's flexible-joint arm (section 5)")
-    _add_run_options(robot, duration=DEFAULT_DURATION, intervals=1750)
-    robot.add_argument("--plant", choices=["real", "nominal"], default="real", help="the simulated arm (default %(default)s)")
+    _add_run_options(robot, duration=DEFAULT_DURATION, intervals=1750, horizon=3.5, sampling_period=0.01,
+                     beta=1000.0, gamma=0.01, out=Path("results/robot"))
+    from .examples import EXAMPLES
+
+    run = sub.add_parser("run", help="an example of the gallery against its mismatched plant",
+                         description="; ".join(f"{k}: {v.description}" for k, v in EXAMPLES.items()))
+    run.add_argument("example", choices=sorted(EXAMPLES))
+    _add_run_options(run)
     return parser
 
 
@@ -75,14 +84,18 @@ def make_solver(name: str):
     return {"ipopt": Ipopt}[name]()
 
 
-def passivity_from_args(args):
+def passivity_from_args(args, default):
+    """The passivity constraint the options ask for; ``default`` supplies beta/gamma not given."""
     from .ocp import Passivity, PointwisePassivity
 
     if args.no_passivity:
         return None
     if args.pointwise_passivity is not None:
         return PointwisePassivity(rho=args.pointwise_passivity)
-    return Passivity(beta=args.beta, gamma=args.gamma)
+    return Passivity(
+        beta=default.beta if args.beta is None else args.beta,
+        gamma=default.gamma if args.gamma is None else args.gamma,
+    )
 
 
 def tuned(ocp, x0, args, solver):
@@ -91,7 +104,7 @@ def tuned(ocp, x0, args, solver):
 
     from .tuning import tune_passivity
 
-    t = tune_passivity(ocp, x0, cost_tolerance=args.cost_tolerance, gamma=args.gamma,
+    t = tune_passivity(ocp, x0, cost_tolerance=args.cost_tolerance, gamma=getattr(ocp.passivity, "gamma", args.gamma),
                        sampling_period=args.sampling_period, solver=solver)
     report = {"beta": t.beta, "gamma": t.gamma, "cost": t.cost, "best_cost": t.best_cost,
               "relative_cost": t.relative_cost, "cost_tolerance": t.cost_tolerance,
@@ -100,40 +113,60 @@ def tuned(ocp, x0, args, solver):
     return dataclasses.replace(ocp, passivity=t.passivity), report
 
 
-def run_robot(args):
-    """Run the arm scenario of ``args``; write the files; return (summary, certificate)."""
+def run_example(args):
+    """Run ``args.example`` (or the arm for ``robot``) as ``args`` say; write the files; return (summary, certificate)."""
     import numpy as np
 
     from .certificates import certify
     from .controller import PassiveMPC
-    from .models import NOMINAL_PARAMS, REAL_PARAMS, flexible_joint_robot
-    from .models.robot import paper_figures, paper_problem
-    from .plots import save_figures
+    from .examples import EXAMPLES
+    from .plots import save_figures, standard_figures
     from .report import summarize, write_csv, write_summary
     from .simulate import simulate
 
     threads = limit_threads()
-    ocp = paper_problem(horizon=args.horizon, intervals=args.intervals, passivity=passivity_from_args(args))
-    plant = flexible_joint_robot(REAL_PARAMS if args.plant == "real" else NOMINAL_PARAMS)
+    name = getattr(args, "example", "robot")
+    ex = EXAMPLES[name]
+    sizes = {"intervals": ex.intervals if args.intervals is None else args.intervals}
+    if args.horizon is not None:
+        sizes["horizon"] = args.horizon
+    default = ex.problem(**sizes).passivity
+    if not hasattr(default, "beta"):
+        from .ocp import Passivity
+
+        default = Passivity()
+    ocp = ex.problem(**sizes, passivity=passivity_from_args(args, default))
+    plant = ex.plant() if args.plant == "real" else ocp.model
+    delta = ex.sampling_period if args.sampling_period is None else args.sampling_period
+    duration = ex.duration if args.duration is None else args.duration
+    out = Path(f"results/{name}") if args.out is None else Path(args.out)
+    args.sampling_period = delta
+    x0 = np.array(ex.x0, dtype=float)
     solver = make_solver(args.solver)
-    extra = {}
+    extra = {"example": name}
     if args.tune_passivity:
-        ocp, extra["passivity_tuning"] = tuned(ocp, np.zeros(8), args, solver)
+        ocp, extra["passivity_tuning"] = tuned(ocp, x0, args, solver)
     t0 = time.perf_counter()
-    mpc = PassiveMPC(ocp, sampling_period=args.sampling_period, solver=solver, z_update=args.z_update)
+    mpc = PassiveMPC(ocp, sampling_period=delta, solver=solver, z_update=args.z_update)
     build = time.perf_counter() - t0
     progress = None if args.no_progress else Progress()
-    result = simulate(mpc, plant, np.zeros(8), args.duration, progress=progress)
+    result = simulate(mpc, plant, x0, duration, progress=progress)
     certificate = certify(result, ocp, plant)
     summary = summarize(
         result, ocp, solver=solver, tolerance=args.tolerance, certificate=certificate,
         extra={**extra, "build_time_s": build, "threads": threads, "plant_kind": args.plant, "command": " ".join(sys.argv)},
     )
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_csv(result, out / "results.csv")
     write_summary(summary, out / "summary.json")
-    save_figures(paper_figures(result, ocp), out)
+    if name == "robot":
+        from .models.robot import paper_figures
+
+        figures = paper_figures(result, ocp)
+    else:
+        figures = standard_figures(result, ocp)
+    save_figures(figures, out)
+    summary["_out"] = str(out)
     return summary, certificate
 
 
@@ -151,7 +184,7 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
         f"first solve          {summary['first_solve_time_s']:.3f} s, {summary['first_solve_iterations']} iterations",
         f"solve time           median {st['median'] * 1e3:.1f} ms, p95 {st['p95'] * 1e3:.1f} ms, max {st['max'] * 1e3:.1f} ms",
         f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['fallbacks']} fallbacks)",
-        f"written to           {out}/ (results.csv, summary.json, fig3..fig8 PNG)",
+        f"written to           {out}/ (results.csv, summary.json, figures as PNG)",
     ]
     if certificate is not None:
         lines += ["", "certificate", *("  " + line for line in certificate.lines())]
@@ -164,12 +197,12 @@ def main(argv: list[str] | None = None) -> int:
     from ._errors import PassiveMPCError
 
     try:
-        if args.command == "robot":
-            summary, certificate = run_robot(args)
+        if args.command in ("robot", "run"):
+            summary, certificate = run_example(args)
     except PassiveMPCError as exc:
         print(f"passivempc: error: {exc}", file=sys.stderr)
         return 2
-    print_summary(summary, args.out, certificate)
+    print_summary(summary, Path(summary.pop("_out")), certificate)
     return 0
 
 

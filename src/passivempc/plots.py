@@ -14,7 +14,7 @@ import numpy as np
 from .ocp import PassiveOCP
 from .simulate import ClosedLoopResult
 
-__all__ = ["plot_signals", "plot_z_over_beta", "save_figures"]
+__all__ = ["plot_signals", "plot_z_over_beta", "save_figures", "standard_figures"]
 
 _STYLES = ("--", "-", ":", "-.")
 
@@ -86,3 +86,14 @@ def save_figures(figures: dict, out_dir: str | Path, *, dpi: int = 120) -> list[
         fig.savefig(path, dpi=dpi)
         paths.append(path)
     return paths
+
+
+def standard_figures(result: ClosedLoopResult, ocp: PassiveOCP) -> dict:
+    """One figure per state, the inputs, and z/beta where the integral constraint applies."""
+    figs = {
+        f"state_{name}.png": plot_signals(result, [name], ocp=ocp, title=name) for name in result.state_names
+    }
+    figs["inputs.png"] = plot_signals(result, list(result.input_names), ocp=ocp, title="inputs")
+    if hasattr(ocp.passivity, "beta"):
+        figs["z_over_beta.png"] = plot_z_over_beta(result, ocp.passivity.beta)
+    return figs
