@@ -18,6 +18,7 @@ from .model import Model
 from .ocp import Box, Equilibrium, PassiveOCP, Passivity, PointwisePassivity, QuadraticCost, TerminalEquality
 from .simulate import ClosedLoopResult, Plant, simulate
 from .solvers import Ipopt, SolverResult, SolveStatus
+from .terminal import TerminalSet, TerminalSetReport, terminal_set
 from .transcription import MultipleShooting, Residuals, Trajectory
 
 __version__ = "0.1.0"
@@ -26,5 +27,5 @@ __all__ = [
     "Box", "ClosedLoopResult", "CompileOptions", "CompileReport", "ControlStep", "DimensionError", "Equilibrium", "InfeasibleProblemError",
     "InvalidArgumentError", "Ipopt", "Model", "MultipleShooting", "PassiveMPC", "PassiveMPCError", "PassiveOCP",
     "Passivity", "Plant", "PointwisePassivity", "QuadraticCost", "Residuals", "SolveStatus", "Solution", "SolverResult",
-    "TerminalEquality", "Trajectory", "UnknownOptionError", "simulate",
+    "TerminalEquality", "TerminalSet", "TerminalSetReport", "Trajectory", "UnknownOptionError", "simulate", "terminal_set",
 ]

@@ -54,12 +54,13 @@ class ControlStep:
     """What the controller applies over one sampling period."""
 
     inputs: np.ndarray  # (d, m): one input per interval inside delta
-    solution: Solution  # this instant's solve (also when it failed)
+    solution: Solution | None  # this instant's solve (also when it failed); None under the local feedback
     fallback: bool  # True if the inputs come from an earlier plan, not this solve
     plan_exhausted: bool  # True if the earlier plan ran out and u_bar was applied
     z_predicted: float  # z0(delta) of the plan the inputs come from
     x_predicted: np.ndarray  # x0(delta) of that plan
     predicted_cost: float  # sum of the applied intervals' stage costs in that plan
+    local: bool = False  # True if the local feedback of the terminal set was applied (no solve)
 
 
 class PassiveMPC:
@@ -68,7 +69,9 @@ class PassiveMPC:
     ``solver`` is a strategy object (default :class:`~passivempc.solvers.Ipopt`);
     ``z_update`` chooses how z is carried from one solve to the next: ``"measured"``
     (eq. 12, Theorem 2: z grows by the integral of u'w + gamma u'u with w the plant's measured
-    output) or ``"predicted"`` (z0(delta) of the plan, as in section 3's text).
+    output) or ``"predicted"`` (z0(delta) of the plan, as in section 3's text). With a terminal
+    set and ``local_feedback=True`` the controller switches for good to the set's local feedback
+    once the measured state is in X_f (dual mode); otherwise it keeps the MPC.
     """
 
     def __init__(
@@ -79,6 +82,7 @@ class PassiveMPC:
         solver=None,
         transcription: MultipleShooting | None = None,
         z_update: ZUpdate = "measured",
+        local_feedback: bool = False,
     ):
         if not isinstance(ocp, PassiveOCP):
             raise InvalidArgumentError(f"ocp must be a PassiveOCP, got {type(ocp).__name__}")
@@ -88,6 +92,9 @@ class PassiveMPC:
         self.sampling_period = float(sampling_period)
         self.steps_per_sample = ocp.steps_per_sample(sampling_period)
         self.z_update: ZUpdate = z_update
+        if local_feedback and ocp.terminal_set is None:
+            raise InvalidArgumentError("local_feedback=True needs a terminal set (ocp.terminal = TerminalSet); the problem has x(T) = x_bar")
+        self.local_feedback = bool(local_feedback)
         self.solver = Ipopt() if solver is None else solver
         self.transcription = MultipleShooting() if transcription is None else transcription
         nlp, layout = self.transcription.transcribe(ocp)
@@ -103,6 +110,7 @@ class PassiveMPC:
         self._offset = 0
         self._guess: np.ndarray | None = None
         self._lam: tuple | None = None
+        self._local = False
 
     @property
     def warm_start(self) -> np.ndarray | None:
@@ -149,6 +157,10 @@ class PassiveMPC:
         """Solve P(x, z) warm-started from the shifted plan and return the inputs to apply."""
         x, z = self._check_point(x, z)
         d = self.steps_per_sample
+        ts = self.ocp.terminal_set
+        if self.local_feedback and (self._local or (self._plan is not None and ts.contains(x))):
+            self._local = True
+            return self._local_step(x, z)
         first = self._plan is None
         if first:
             x = self.ocp.check_initial_state(x)
@@ -171,11 +183,27 @@ class PassiveMPC:
         self._guess = self.layout.shift(self._guess, d)
         return self._from_plan(sol, fallback=True)
 
+    def _local_step(self, x, z) -> ControlStep:
+        """The terminal set's feedback over one period, evaluated along the model's prediction."""
+        layout, d = self.layout, self.steps_per_sample
+        s = np.append(x, z)
+        inputs, cost = [], 0.0
+        for _ in range(d):
+            u = self.ocp.tail_input(s[: layout.n])
+            s_next, c = layout.step(s, u)
+            inputs.append(u)
+            cost += float(c)
+            s = np.asarray(s_next, dtype=float).reshape(-1)
+        return ControlStep(
+            inputs=np.array(inputs), solution=None, fallback=False, plan_exhausted=False,
+            z_predicted=float(s[-1]), x_predicted=s[: layout.n].copy(), predicted_cost=cost, local=True,
+        )
+
     def _from_plan(self, sol: Solution, *, fallback: bool) -> ControlStep:
         plan, d, N = self._plan.trajectory, self.steps_per_sample, self.ocp.intervals
         start = self._offset
         stop = start + d
-        ubar = self.ocp.equilibrium.input
+        ubar = self.ocp.tail_input(plan.x[N])
         inputs = np.vstack([plan.u[start:min(stop, N)], np.tile(ubar, (max(0, stop - max(start, N)), 1))])
         end = min(stop, N)
         return ControlStep(

@@ -185,7 +185,8 @@ class TerminalEquality:
 class PassiveOCP:
     """P(x, z) of eq. (6).
 
-    ``passivity`` is the paper's integral constraint (:class:`Passivity`), the pointwise form
+    ``terminal`` is :class:`TerminalEquality` (x(T) = x_bar) or a
+    :class:`~passivempc.terminal.TerminalSet` (Remark 1). ``passivity`` is the paper's integral constraint (:class:`Passivity`), the pointwise form
     (:class:`PointwisePassivity`) or None for the standard MPC (z is then still logged, with
     z' = du'dy, but not bounded).
     """
@@ -198,7 +199,7 @@ class PassiveOCP:
     input_bounds: Box
     equilibrium: Equilibrium
     passivity: Passivity | PointwisePassivity | None = field(default_factory=Passivity)
-    terminal: TerminalEquality = field(default_factory=TerminalEquality)
+    terminal: object = field(default_factory=TerminalEquality)
     equilibrium_tol: float = 1e-8
 
     def __post_init__(self):
@@ -229,6 +230,8 @@ class PassiveOCP:
             raise InvalidArgumentError(f"stage_cost(x, u) failed on CasADi symbols: {exc}") from exc
         if not hasattr(cost, "numel") or cost.numel() != 1:
             raise DimensionError("stage_cost(x, u) must return a scalar CasADi expression")
+        if not isinstance(self.terminal, TerminalEquality) and not hasattr(self.terminal, "lyapunov"):
+            raise InvalidArgumentError(f"terminal={self.terminal!r}; pass TerminalEquality() or a TerminalSet")
         if self.passivity is not None and not isinstance(self.passivity, (Passivity, PointwisePassivity)):
             raise InvalidArgumentError(f"passivity={self.passivity!r}; pass Passivity(...), PointwisePassivity(...) or None")
         if isinstance(self.passivity, Passivity):
@@ -249,6 +252,16 @@ class PassiveOCP:
         rule = self.passivity if self.passivity is not None else PointwisePassivity(0.0)
         rate = rule.rate(u, y, ca.DM(self.equilibrium.input), ca.DM(self.output_target))
         return ca.Function("supply_rate", [u, y], [rate], ["u", "y"], ["zdot"])
+
+    @property
+    def terminal_set(self):
+        """The TerminalSet, or None for the terminal equality."""
+        return None if isinstance(self.terminal, TerminalEquality) else self.terminal
+
+    def tail_input(self, x) -> np.ndarray:
+        """The input appended by the shift (eqs. 9-10): u_bar, or the local feedback with a terminal set."""
+        ts = self.terminal_set
+        return self.equilibrium.input if ts is None else np.asarray(ts.feedback(x), dtype=float).reshape(-1)
 
     @property
     def interval(self) -> float:

@@ -173,9 +173,15 @@ def simulate(
         step = controller.step(x, z)
         sol = step.solution
         X[k], Z[k], Y[k] = x, z, plant.output(x)
-        V[k] = sol.value if sol.ok else np.nan
-        status.append(sol.status.value)
-        iters[k], stime[k] = sol.iterations, sol.solve_time
+        if sol is None:  # the terminal set's local feedback
+            V[k] = np.nan
+            status.append("local")
+            if k == 0 or status[k - 1] != "local":
+                events.append(f"t={T[k]:.4f}: state in the terminal set; switched to its local feedback")
+        else:
+            V[k] = sol.value if sol.ok else np.nan
+            status.append(sol.status.value)
+            iters[k], stime[k] = sol.iterations, sol.solve_time
         fb[k], exhausted[k] = step.fallback, step.plan_exhausted
         zpred[k], pcost[k] = step.z_predicted, step.predicted_cost
         U[k] = step.inputs[0]
@@ -193,7 +199,7 @@ def simulate(
             Uf[i], Xf[i + 1] = u, x
             dz += zrate[i]
         z = z + dz if controller.z_update == "measured" else step.z_predicted
-        if check_candidates and controller.warm_start is not None:
+        if check_candidates and controller.warm_start is not None and not step.local:
             cand_mismatch[k], cand_res[k], cand_worst[k] = controller.layout.candidate_check(controller.warm_start, x, z)
         if progress is not None:
             progress(k, K, (k + 1) * delta, step)

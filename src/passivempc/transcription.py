@@ -139,7 +139,9 @@ class Layout:
         S_all = ca.horzcat(S, w[self.stage * N :])
         S_next, L = self.step.map(N)(S, U)
         gaps = S_next - S_all[:, 1:]
-        terminal = S_all[:n, N] - ca.DM(ocp.equilibrium.state)
+        tset = ocp.terminal_set
+        terminal = S_all[:n, N] - ca.DM(ocp.equilibrium.state) if tset is None else tset.constraint(S_all[:n, N])
+        self.n_terminal = int(terminal.numel())
         blocks = [S_all[:, 0] - p, ca.vec(gaps), terminal]
         pointwise = isinstance(ocp.passivity, PointwisePassivity)
         if pointwise:
@@ -161,8 +163,10 @@ class Layout:
                 ubw[o + n] = beta
             if k < N:
                 lbw[o + nx : o + nx + m], ubw[o + nx : o + nx + m] = Ub.lower, Ub.upper
-        ng = nx + nx * N + n + (N if pointwise else 0)
+        ng = nx + nx * N + self.n_terminal + (N if pointwise else 0)
         lbg = np.zeros(ng)
+        if tset is not None:
+            lbg[nx + nx * N] = -np.inf  # W(x_N) - level <= 0
         if pointwise:
             lbg[ng - N :] = -np.inf
         self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=lbg, ubg=np.zeros(ng))
@@ -209,17 +213,17 @@ class Layout:
         """The shifted plan of eqs. (9)-(10): drop d intervals, append u = u_bar from x_bar.
 
         The tail is rolled out through the same RK4 step, so its states stay at x_bar (an
-        equilibrium) and z follows u_bar'h(x_bar) + gamma u_bar'u_bar exactly as the NLP does.
+        equilibrium) and z stays constant (the supply vanishes there), exactly as the NLP has it.
+        With a terminal set the tail applies the local feedback instead (Remark 1).
         """
         S, U = self.split(w)
-        ubar = self.ocp.equilibrium.input
         S_new = np.empty_like(S)
         U_new = np.empty_like(U)
         keep = self.N - d
         S_new[: keep + 1], U_new[:keep] = S[d:], U[d:]
         for k in range(keep, self.N):
-            U_new[k] = ubar
-            S_new[k + 1] = np.asarray(self.step(S_new[k], ubar)[0], dtype=float).reshape(-1)
+            U_new[k] = self.ocp.tail_input(S_new[k, : self.n])
+            S_new[k + 1] = np.asarray(self.step(S_new[k], U_new[k])[0], dtype=float).reshape(-1)
         return self.join(S_new, U_new)
 
     # ---------------------------------------------------------------- checks
@@ -273,6 +277,8 @@ class Layout:
             k, j = divmod(i, self.nx)
             return f"dynamics gap {self._s_name(j)}[k={k}->{k + 1}]"
         i -= self.nx * self.N
-        if i < self.n:
+        if i < self.n_terminal:
+            if self.ocp.terminal_set is not None:
+                return "terminal set W(x_N) <= level"
             return f"terminal equality {self.ocp.model.states[i]}"
-        return f"pointwise passivity [k={i - self.n}]"
+        return f"pointwise passivity [k={i - self.n_terminal}]"

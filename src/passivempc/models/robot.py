@@ -22,7 +22,7 @@ from ..ocp import Box, Equilibrium, PassiveOCP, Passivity, QuadraticCost
 
 __all__ = [
     "NOMINAL_PARAMS", "REAL_PARAMS", "PAPER_SETTINGS", "TARGET_ANGLES", "flexible_joint_robot", "paper_problem",
-    "paper_figures", "robot_matrices", "robot_target",
+    "paper_figures", "robot_matrices", "robot_target", "robot_terminal_set",
 ]
 
 #: The paper's nominal parameters (de = delta_e, b1, b2 the friction coefficients beta1, beta2).
@@ -158,3 +158,36 @@ def paper_figures(result, ocp: PassiveOCP) -> dict:
     if hasattr(ocp.passivity, "beta"):
         figs["fig7_z_over_beta.png"] = plot_z_over_beta(result, ocp.passivity.beta, title="Fig. 7: z(t)/beta")
     return dict(sorted(figs.items()))
+
+
+def robot_terminal_set(model: Model | None = None, *, kp: float = 50.0, kd: float = 20.0, **options):
+    """X_f for the arm (Remark 1): the motor-side PD law u = -kp (theta - theta_bar) - kd theta'.
+
+    W = H(x) + kp |theta - theta_bar|^2 / 2 with H the arm's energy written about the target; along
+    the closed loop dW/dt = -kd |theta'|^2 - q'F(q') <= 0 (no gravity: the arm moves in the
+    horizontal plane). The level is computed and checked by :func:`passivempc.terminal.terminal_set`.
+    """
+    from ..terminal import terminal_set
+
+    model = flexible_joint_robot() if model is None else model
+    p = dict(model.params)
+    xbar = robot_target()
+    tbar = ca.DM(xbar[:2])
+
+    def W(x):
+        theta, dtheta, q, dq = x[0:2], x[2:4], x[4:6], x[6:8]
+        M, _, _ = robot_matrices(q, dq, p)
+        d = theta - q
+        e = theta - tbar
+        return (0.5 * ca.dot(dq, M @ dq) + 0.5 * (p["J1"] * dtheta[0] ** 2 + p["J2"] * dtheta[1] ** 2)
+                + 0.5 * (p["k1"] * d[0] ** 2 + p["k2"] * d[1] ** 2) + 0.5 * kp * ca.dot(e, e))
+
+    def feedback(x):
+        return -kp * (x[0:2] - tbar) - kd * x[2:4]
+
+    s = PAPER_SETTINGS
+    angle, rate = s["angle_bound"], s["rate_bound"]
+    return terminal_set(
+        model, feedback=feedback, lyapunov=W, state_bounds=Box.symmetric([angle, angle, rate, rate, angle, angle, rate, rate]),
+        input_bounds=Box.symmetric([s["torque_bound"]] * 2), target=xbar, **options,
+    )

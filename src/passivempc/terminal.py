@@ -1,0 +1,150 @@
+"""Terminal sets (Remark 1): X_f = {x : W(x) <= c}, positively invariant under a local feedback.
+
+Instead of x(T) = x_bar, P(x, z) may end in a set X_f in which a passivity-based feedback
+u = u_bar - g(y) (for the arm a motor-side PD law) keeps the state, with its input in U. X_f is a
+sublevel set of a Lyapunov (storage-like) function W with W(x_bar) = 0. :func:`terminal_set`
+computes the level c and checks, numerically, what the remark needs:
+
+- the level: the largest c such that every sampled x with W(x) <= c lies in X and has its
+  feedback input in U (so c is set by the nearest sampled violation, times ``1 - margin``);
+- invariance: dW/dt <= 0 under the feedback at sampled points of X_f, and short CVODES
+  simulations from sampled boundary points {W = c} stay in X_f (W <= c + tolerance).
+
+Sampling can find counter-examples but does not prove; the report says what was checked.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ._errors import InvalidArgumentError
+from ._validation import positive, positive_int, vector
+from .model import Model
+from .ocp import Box
+
+__all__ = ["TerminalSet", "TerminalSetReport", "terminal_set"]
+
+
+@dataclass(frozen=True)
+class TerminalSetReport:
+    level: float
+    samples: int
+    limiting: str
+    max_lyapunov_rate: float
+    boundary_simulations: int
+    simulation_time: float
+    max_level_reached: float
+    invariant: bool
+    inputs_within_bounds: bool
+    message: str
+
+
+@dataclass(frozen=True, eq=False)
+class TerminalSet:
+    """X_f = {x : lyapunov(x) <= level} with the local law ``feedback(x)``; both CasADi functions of x."""
+
+    lyapunov: ca.Function
+    feedback: ca.Function
+    level: float
+    report: TerminalSetReport | None = field(default=None)
+
+    def __post_init__(self):
+        positive("level", self.level, fix="the sublevel of W that defines X_f")
+
+    def contains(self, x) -> bool:
+        return float(self.lyapunov(np.asarray(x, dtype=float))) <= self.level
+
+    def constraint(self, x):
+        """<= 0 on X_f (CasADi)."""
+        return self.lyapunov(x) - self.level
+
+
+def terminal_set(
+    model: Model,
+    *,
+    feedback: Callable,
+    lyapunov: Callable,
+    state_bounds: Box,
+    input_bounds: Box,
+    target,
+    samples: int = 20000,
+    spread: float = 1.0,
+    margin: float = 0.05,
+    boundary_simulations: int = 20,
+    simulation_time: float = 2.0,
+    tolerance: float = 1e-6,
+    seed: int = 0,
+    require_invariance: bool = True,
+) -> TerminalSet:
+    """Compute and check X_f for ``feedback(x)`` and ``lyapunov(x)`` (functions of CasADi symbols).
+
+    Points are sampled uniformly in the box target +- ``spread`` (clipped to X's finite bounds);
+    raise if invariance fails and ``require_invariance``.
+    """
+    n = model.n_states
+    xbar = vector("target", target, n, names=model.states)
+    samples = positive_int("samples", samples)
+    x = ca.SX.sym("x", n)
+    W = ca.Function("W", [x], [lyapunov(x)])
+    k = ca.Function("kappa", [x], [ca.vertcat(feedback(x))])
+    if abs(float(W(xbar))) > 1e-9:
+        raise InvalidArgumentError(f"lyapunov(target) = {float(W(xbar)):.3g}; W must vanish at the target")
+    if np.abs(model.rhs(xbar, np.asarray(k(xbar)).reshape(-1))).max() > 1e-8:
+        raise InvalidArgumentError("feedback(target) does not hold the model at the target: f(x_bar, kappa(x_bar)) != 0")
+    closed = model.dynamics(x, k(x))
+    Wdot = ca.Function("Wdot", [x], [ca.jtimes(W(x), x, closed)])
+    rng = np.random.default_rng(seed)
+    lo = np.maximum(xbar - spread, np.where(np.isfinite(state_bounds.lower), state_bounds.lower - 1e-9, -np.inf))
+    hi = np.minimum(xbar + spread, np.where(np.isfinite(state_bounds.upper), state_bounds.upper + 1e-9, np.inf))
+    X = rng.uniform(lo - 0.1 * spread, hi + 0.1 * spread, size=(samples, n))
+    Wv = np.asarray(W.map(samples)(X.T), dtype=float).reshape(-1)
+    Uv = np.asarray(k.map(samples)(X.T), dtype=float).T
+    x_bad = state_bounds.violation(X) > 0
+    u_bad = input_bounds.violation(Uv) > 0
+    bad = x_bad | u_bad
+    if bad.any():
+        i = int(np.flatnonzero(bad)[np.argmin(Wv[bad])])
+        level = (1 - margin) * float(Wv[i])
+        limiting = ("state bound" if x_bad[i] else "input bound") + f" at W = {Wv[i]:.4g}"
+    else:
+        level = (1 - margin) * float(Wv.max())
+        limiting = "the sampled region (no bound reached): widen spread for a larger set"
+    if not level > 0:
+        raise InvalidArgumentError("no positive level keeps X_f inside X with the feedback in U; change the gains or W")
+    inside = Wv <= level
+    rates = np.asarray(Wdot.map(int(inside.sum()))(X[inside].T), dtype=float).reshape(-1)
+    max_rate = float(rates.max()) if rates.size else 0.0
+    inputs_ok = bool(not u_bad[inside].any())
+    # Simulations from boundary points: scale sampled directions onto {W = level} by bisection.
+    sim = ca.integrator("local", "cvodes", {"x": x, "ode": closed}, 0.0, simulation_time / 20, {"reltol": 1e-9, "abstol": 1e-9})
+    worst_level = 0.0
+    dirs = rng.normal(size=(boundary_simulations, n))
+    for d in dirs:
+        a, b = 0.0, 1.0
+        while float(W(xbar + b * d)) < level and b < 1e6:
+            b *= 2
+        for _ in range(50):
+            mid = 0.5 * (a + b)
+            a, b = (mid, b) if float(W(xbar + mid * d)) < level else (a, mid)
+        xs = xbar + a * d
+        for _ in range(20):
+            xs = np.asarray(sim(x0=xs)["xf"], dtype=float).reshape(-1)
+            worst_level = max(worst_level, float(W(xs)))
+    invariant = max_rate <= tolerance and worst_level <= level * (1 + 1e-6) + tolerance
+    msg = (
+        f"X_f = {{W <= {level:.6g}}} limited by {limiting}; {int(inside.sum())} of {samples} samples inside; "
+        f"max dW/dt inside {max_rate:.3g}; {boundary_simulations} simulations of {simulation_time} s from the boundary "
+        f"reached W = {worst_level:.6g}; feedback inputs {'within' if inputs_ok else 'OUTSIDE'} U"
+    )
+    report = TerminalSetReport(
+        level=level, samples=samples, limiting=limiting, max_lyapunov_rate=max_rate,
+        boundary_simulations=boundary_simulations, simulation_time=simulation_time, max_level_reached=worst_level,
+        invariant=bool(invariant), inputs_within_bounds=inputs_ok, message=msg,
+    )
+    if require_invariance and not invariant:
+        raise InvalidArgumentError(f"the candidate terminal set is not invariant under the feedback: {msg}")
+    return TerminalSet(lyapunov=W, feedback=k, level=level, report=report)
