@@ -54,3 +54,13 @@ def test_robot_command_reports_bad_settings_cleanly(tmp_path, capsys):
 def test_robot_command_rejects_unknown_options(tmp_path):
     with pytest.raises(SystemExit):
         cli.main(["robot", "--horizont", "3"])
+
+
+def test_robot_command_with_terminal_set_and_tuning(tmp_path):
+    code, out = _run(tmp_path, "--terminal-set", "--tune-passivity", "--plant", "nominal")
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    ts, tune = summary["terminal_set"], summary["passivity_tuning"]
+    assert ts["invariant"] and ts["inputs_within_bounds"] and ts["level"] > 0
+    assert tune["relative_cost"] <= tune["cost_tolerance"] * (1 + 1e-9)
+    assert summary["settings"]["beta"] == pytest.approx(tune["beta"])

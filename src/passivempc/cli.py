@@ -69,6 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
     robot = sub.add_parser("robot", help="the paper's flexible-joint arm (section 5)")
     _add_run_options(robot, duration=DEFAULT_DURATION, intervals=1750, horizon=3.5, sampling_period=0.01,
                      beta=1000.0, gamma=0.01, out=Path("results/robot"))
+    robot.add_argument("--terminal-set", action="store_true",
+                       help="end in the PD terminal set of Remark 1 instead of x(T) = x_bar (its level and checks are reported)")
+    robot.add_argument("--local-feedback", action="store_true",
+                       help="with --terminal-set: switch to the PD law once the arm is in the set (else keep the MPC)")
     from .examples import EXAMPLES
 
     run = sub.add_parser("run", help="an example of the gallery against its mismatched plant",
@@ -136,6 +140,16 @@ def run_example(args):
 
         default = Passivity()
     ocp = ex.problem(**sizes, passivity=passivity_from_args(args, default))
+    extra = {"example": name}
+    if getattr(args, "terminal_set", False):
+        import dataclasses
+
+        from .models.robot import robot_terminal_set
+
+        tset = robot_terminal_set(ocp.model)
+        ocp = dataclasses.replace(ocp, terminal=tset)
+        extra["terminal_set"] = dataclasses.asdict(tset.report)
+        print(f"terminal set: {tset.report.message}", file=sys.stderr)
     plant = ex.plant() if args.plant == "real" else ocp.model
     delta = ex.sampling_period if args.sampling_period is None else args.sampling_period
     duration = ex.duration if args.duration is None else args.duration
@@ -143,11 +157,11 @@ def run_example(args):
     args.sampling_period = delta
     x0 = np.array(ex.x0, dtype=float)
     solver = make_solver(args.solver)
-    extra = {"example": name}
     if args.tune_passivity:
         ocp, extra["passivity_tuning"] = tuned(ocp, x0, args, solver)
     t0 = time.perf_counter()
-    mpc = PassiveMPC(ocp, sampling_period=delta, solver=solver, z_update=args.z_update)
+    mpc = PassiveMPC(ocp, sampling_period=delta, solver=solver, z_update=args.z_update,
+                     local_feedback=getattr(args, "local_feedback", False))
     build = time.perf_counter() - t0
     progress = None if args.no_progress else Progress()
     result = simulate(mpc, plant, x0, duration, progress=progress)
