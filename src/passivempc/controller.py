@@ -129,7 +129,7 @@ class PassiveMPC:
         z = vector("z", z, 1)[0]
         return x, float(z)
 
-    def _solve(self, x, z, guess, lam=None) -> Solution:
+    def _solve(self, x, z, guess, lam=None) -> tuple[Solution, tuple | None]:
         p = self.layout.parameters(x, z)
         kw = {} if lam is None else {"lam_g0": lam[0], "lam_w0": lam[1]}
         raw: SolverResult = self._instance.solve(p, guess, **kw)
@@ -139,9 +139,7 @@ class PassiveMPC:
             x0=x, z0=z, value=raw.cost, trajectory=traj, status=raw.status, iterations=raw.iterations,
             solve_time=raw.solve_time, message=raw.message, residuals=residuals, w=raw.w,
         )
-        if raw.lam_g is not None:
-            self._last_lam = (raw.lam_g, raw.lam_w)
-        return sol
+        return sol, (None if raw.lam_g is None else (raw.lam_g, raw.lam_w))
 
     def solve(self, x, z: float = 0.0, *, initial_guess: np.ndarray | None = None) -> Solution:
         """Solve P(x, z) once, without touching the controller's plan.
@@ -151,7 +149,7 @@ class PassiveMPC:
         """
         x, z = self._check_point(x, z)
         guess = self.layout.initial_guess(x, z) if initial_guess is None else np.asarray(initial_guess, dtype=float)
-        return self._solve(x, z, guess)
+        return self._solve(x, z, guess)[0]
 
     def step(self, x, z: float) -> ControlStep:
         """Solve P(x, z) warm-started from the shifted plan and return the inputs to apply."""
@@ -164,7 +162,7 @@ class PassiveMPC:
         first = self._plan is None
         if first:
             x = self.ocp.check_initial_state(x)
-            sol = self._solve(x, z, self.layout.initial_guess(x, z))
+            sol, lam = self._solve(x, z, self.layout.initial_guess(x, z))
             if not sol.ok:
                 raise InfeasibleProblemError(
                     f"the first problem P(x0, z0={z}) could not be solved ({sol.message}: {sol.status.hint}); "
@@ -173,11 +171,11 @@ class PassiveMPC:
                 )
         else:
             lam = self._lam if getattr(self.solver, "warm_start_multipliers", False) else None
-            sol = self._solve(x, z, self._guess, lam)
+            sol, lam = self._solve(x, z, self._guess, lam)
         if sol.ok:
             self._plan, self._offset = sol, 0
             self._guess = self.layout.shift(sol.w, d)
-            self._lam = getattr(self, "_last_lam", None)
+            self._lam = lam
             return self._from_plan(sol, fallback=False)
         self._offset += d
         self._guess = self.layout.shift(self._guess, d)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -21,6 +22,9 @@ import numpy as np
 from ._errors import DimensionError, InvalidArgumentError
 from ._validation import positive, positive_int, vector
 from .model import Model
+
+if TYPE_CHECKING:
+    from .terminal import TerminalSet
 
 __all__ = ["Box", "Passivity", "QuadraticCost", "Equilibrium", "TerminalEquality", "PassiveOCP"]
 
@@ -199,7 +203,7 @@ class PassiveOCP:
     input_bounds: Box
     equilibrium: Equilibrium
     passivity: Passivity | PointwisePassivity | None = field(default_factory=Passivity)
-    terminal: object = field(default_factory=TerminalEquality)
+    terminal: TerminalEquality | TerminalSet = field(default_factory=TerminalEquality)
     equilibrium_tol: float = 1e-8
 
     def __post_init__(self):
