@@ -36,3 +36,17 @@ def test_nominal_closed_loop_decreases_value_each_step():
     # The plant (CVODES) and the RK4 model differ by the RK4 error only.
     assert decrease.max() <= 1e-4 * res.V[0]
     assert res.V[-1] < 0.05 * res.V[0]
+
+
+def test_nominal_arm_loop_certifies_decrease_and_feasibility(arm_ocp):
+    """The arm on its nominal model (CVODES): the Lyapunov decrease holds at every step."""
+    from passivempc.certificates import certify
+
+    mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02)
+    res = pm.simulate(mpc, arm_ocp.model, np.zeros(8), 1.0)
+    cert = certify(res, arm_ocp, arm_ocp.model)
+    assert cert.lyapunov["violations"] == 0 and cert.lyapunov["checked_steps"] == res.steps - 1
+    assert cert.recursive_feasibility["worst_residual"] <= 1e-7
+    assert cert.recursive_feasibility["worst_initial_mismatch"] <= 1e-5  # RK4 at dt = 0.02 s vs CVODES
+    assert cert.plant_dissipation["holds"]
+    assert res.V[-1] < res.V[0]
