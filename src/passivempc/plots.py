@@ -39,7 +39,7 @@ def plot_signals(
     fig, ax = _figure()
     labels = list(names) if labels is None else list(labels)
     for i, name in enumerate(names):
-        style = _STYLES[i % len(_STYLES)]
+        style = "-" if len(names) == 1 else _STYLES[i % len(_STYLES)]
         if name in result.state_names:
             j = result.state_names.index(name)
             ax.plot(result.t_fine, result.x_fine[:, j], style, color="k", label=labels[i])
