@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ._threads import limit_threads
 
-DEFAULT_DURATION = 20.0  # seconds; long enough for the real arm to settle (see README)
+DEFAULT_DURATION = 25.0  # seconds: the real arm settles (error < 1e-2) at about 19.9 s (see README)
 
 
 class Progress:
@@ -48,7 +48,7 @@ def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=Non
     p.add_argument("--horizon", type=float, default=horizon, metavar="SECONDS", help="prediction horizon T (default %(default)s)")
     p.add_argument("--sampling-period", type=float, default=sampling_period, metavar="SECONDS", help="delta, a whole number of intervals (default %(default)s)")
     p.add_argument("--plant", choices=["real", "nominal"], default="real", help="the simulated plant: mismatched or the model itself (default %(default)s)")
-    p.add_argument("--solver", choices=["ipopt"], default="ipopt", help="NLP solver (default %(default)s)")
+    p.add_argument("--solver", choices=["ipopt", "sqp-rti", "sqp-rti2", "sqp"], default="ipopt", help="NLP solver (default %(default)s)")
     p.add_argument("--z-update", choices=["measured", "predicted"], default="measured", help="how z is carried between solves (default %(default)s)")
     p.add_argument("--beta", type=float, default=beta, help="passivity bound beta (default %(default)s)")
     p.add_argument("--gamma", type=float, default=gamma, help="passivity weight gamma (default %(default)s)")
@@ -79,13 +79,27 @@ def build_parser() -> argparse.ArgumentParser:
                          description="; ".join(f"{k}: {v.description}" for k, v in EXAMPLES.items()))
     run.add_argument("example", choices=sorted(EXAMPLES))
     _add_run_options(run)
+    bench = sub.add_parser("bench", help="the paper's closed loop for each solver side by side (timings, cost, constraints)")
+    bench.add_argument("--solvers", default="ipopt,sqp-rti,sqp-rti2", help="comma-separated: ipopt, sqp-rti, sqp-rti2, sqp (default %(default)s)")
+    bench.add_argument("--steps", type=int, default=300, help="sampling instants per fast solver (default %(default)s)")
+    bench.add_argument("--ipopt-steps", type=int, default=30, help="sampling instants for IPOPT (default %(default)s)")
+    bench.add_argument("--intervals", type=int, default=1750, metavar="N", help="shooting intervals (default %(default)s)")
+    bench.add_argument("--sampling-period", type=float, default=0.01, metavar="SECONDS", help="delta (default %(default)s)")
+    bench.add_argument("--plant", choices=["real", "nominal"], default="real", help="the simulated arm (default %(default)s)")
+    bench.add_argument("--scaling", action="store_true", help="per-step time for N in 175, 350, 875, 1750, 3500 at T = 3.5 s (delta 0.02 s)")
+    bench.add_argument("--out", type=Path, default=Path("bench.json"), metavar="FILE", help="JSON output (default %(default)s)")
+    bench.add_argument("--no-progress", action="store_true", help="no progress output")
     return parser
 
 
 def make_solver(name: str):
     from .solvers import Ipopt
+    from .sqp import SQP
 
-    return {"ipopt": Ipopt}[name]()
+    return {
+        "ipopt": Ipopt, "sqp-rti": lambda: SQP(mode="rti"), "sqp-rti2": lambda: SQP(mode="rti", rti_iterations=2),
+        "sqp": lambda: SQP(mode="converged"),
+    }[name]()
 
 
 def passivity_from_args(args, default):
@@ -211,6 +225,10 @@ def main(argv: list[str] | None = None) -> int:
     from ._errors import PassiveMPCError
 
     try:
+        if args.command == "bench":
+            from .bench import main as bench_main
+
+            return bench_main(args)
         if args.command in ("robot", "run"):
             summary, certificate = run_example(args)
     except PassiveMPCError as exc:

@@ -34,31 +34,44 @@ def plot_signals(
     title: str = "",
     ylabel: str = "",
     labels: Sequence[str] | None = None,
+    zoom: float | None = None,
 ):
-    """States or inputs named ``names`` against time; the state/input bounds of ``ocp`` as grey lines."""
+    """States or inputs named ``names`` against time; the state/input bounds of ``ocp`` as grey lines.
+
+    ``zoom`` adds an inset with the first ``zoom`` seconds (for fast transients such as the inputs).
+    """
     fig, ax = _figure()
+    axes = [ax]
+    if zoom is not None and zoom < result.t_fine[-1]:
+        inset = ax.inset_axes([0.45, 0.45, 0.5, 0.45])
+        inset.set_xlim(0.0, zoom)
+        inset.tick_params(labelsize=7)
+        inset.set_title(f"first {zoom:g} s", fontsize=7)
+        axes.append(inset)
     labels = list(names) if labels is None else list(labels)
     for i, name in enumerate(names):
         style = "-" if len(names) == 1 else _STYLES[i % len(_STYLES)]
-        if name in result.state_names:
-            j = result.state_names.index(name)
-            ax.plot(result.t_fine, result.x_fine[:, j], style, color="k", label=labels[i])
-            box, target = (ocp.state_bounds, ocp.equilibrium.state) if ocp else (None, None)
-        else:
-            j = result.input_names.index(name)
-            u = np.append(result.u_fine[:, j], result.u_fine[-1, j])
-            ax.step(result.t_fine, u, style, where="post", color="k", label=labels[i])
-            box, target = (ocp.input_bounds, ocp.equilibrium.input) if ocp else (None, None)
-        if box is not None:
-            for b in (box.lower[j], box.upper[j]):
-                if np.isfinite(b):
-                    ax.axhline(b, color="0.6", lw=0.8, ls="-")
-            ax.axhline(target[j], color="tab:blue", lw=0.6, ls=":")
+        for a in axes:
+            label = labels[i] if a is ax else None
+            if name in result.state_names:
+                j = result.state_names.index(name)
+                a.plot(result.t_fine, result.x_fine[:, j], style, color="k", label=label)
+                box, target = (ocp.state_bounds, ocp.equilibrium.state) if ocp else (None, None)
+            else:
+                j = result.input_names.index(name)
+                u = np.append(result.u_fine[:, j], result.u_fine[-1, j])
+                a.step(result.t_fine, u, style, where="post", color="k", label=label)
+                box, target = (ocp.input_bounds, ocp.equilibrium.input) if ocp else (None, None)
+            if box is not None:
+                for b in (box.lower[j], box.upper[j]):
+                    if np.isfinite(b):
+                        a.axhline(b, color="0.6", lw=0.8, ls="-")
+                a.axhline(target[j], color="tab:blue", lw=0.6, ls=":")
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.set_xlim(result.t_fine[0], result.t_fine[-1])
-    ax.legend(loc="best")
+    ax.legend(loc="lower left" if zoom is not None else "best")
     ax.grid(alpha=0.3)
     return fig
 
