@@ -1,0 +1,286 @@
+"""``passivempc bench``: the paper's closed loop, solver against solver, in one process.
+
+Every solver runs the same scenario (the nominal controller on the mismatched arm from rest,
+N intervals over T = 3.5 s, one solve per sampling period); IPOPT runs fewer steps, and the
+closed-loop cost of every solver is also compared with IPOPT's over IPOPT's steps. Per solver
+the table and ``bench.json`` give the per-step solve time (median, p95, p99, max, and the
+preparation/feedback split where the solver reports one), iterations, the accumulated
+closed-loop cost and its ratio to IPOPT's, the worst bound violation on the plant and in the
+plans, max z/beta with the measured output, failed solves and fallbacks. ``--scaling`` gives
+the per-step time of each solver for N in {175, 350, 875, 1750, 3500} (delta = 0.02 s, a whole
+number of intervals for every N).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ._errors import InvalidArgumentError
+from ._threads import THREAD_VARIABLES, limit_threads
+
+__all__ = ["SOLVERS", "make_bench_solver", "machine", "run_closed_loop", "compare", "scaling", "main", "format_table"]
+
+#: Solver names the benchmark knows, and the strategy each stands for.
+SOLVERS: dict[str, Callable[[], object]] = {}
+
+
+def _register():
+    from .solvers import Ipopt
+    from .sqp import SQP
+
+    SOLVERS.update({
+        "ipopt": Ipopt,
+        "sqp-rti": lambda: SQP(mode="rti"),
+        "sqp-rti2": lambda: SQP(mode="rti", rti_iterations=2),
+        "sqp": lambda: SQP(mode="converged"),
+    })
+
+
+def make_bench_solver(name: str):
+    if not SOLVERS:
+        _register()
+    if name not in SOLVERS:
+        raise InvalidArgumentError(f"solver {name!r} is not known to the benchmark; use one of {sorted(SOLVERS)}")
+    return SOLVERS[name]()
+
+
+def machine() -> dict:
+    """nproc, CPU model, thread settings and versions: what a timing depends on."""
+    from .report import versions
+
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "nproc": os.cpu_count(), "cpu": cpu, "machine": platform.machine(),
+        "threads": {v: os.environ.get(v) for v in (*THREAD_VARIABLES, "OPENBLAS_CORETYPE")},
+        "versions": versions(),
+    }
+
+
+class _Recorder:
+    """A solver strategy that records every SolverResult of the strategy it wraps."""
+
+    def __init__(self, solver):
+        self.solver = solver
+        self.name = getattr(solver, "name", type(solver).__name__)
+        self.warm_start_multipliers = getattr(solver, "warm_start_multipliers", False)
+        self.results: list = []
+        self.instance = None
+
+    def build(self, nlp, layout):
+        inner = self.solver.build(nlp, layout)
+        self.instance = inner
+        rec = self
+
+        class _Instance:
+            def solve(self, p, w0, **kw):
+                r = inner.solve(p, w0, **kw)
+                rec.results.append(r)
+                return r
+
+        return _Instance()
+
+
+def _stats(v) -> dict:
+    v = np.asarray(v, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"median": None, "p95": None, "p99": None, "max": None}
+    return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "p99": float(np.percentile(v, 99)), "max": float(np.max(v))}
+
+
+def _interval_costs(result, ocp) -> np.ndarray:
+    """The applied cost of every interval (the trapezoidal rule of simulate), to compare prefixes."""
+    n, m = ocp.model.n_states, ocp.model.n_inputs
+    xs, us = ca.SX.sym("x", n), ca.SX.sym("u", m)
+    ell = ca.Function("l", [xs, us], [ocp.stage_cost(xs, us)])
+    X, U = result.x_fine, result.u_fine
+    K = U.shape[0]
+    l0 = np.asarray(ell.map(K)(X[:-1].T, U.T)).reshape(-1)
+    l1 = np.asarray(ell.map(K)(X[1:].T, U.T)).reshape(-1)
+    return 0.5 * ocp.interval * (l0 + l1)
+
+
+@dataclass
+class LoopRun:
+    """One solver's closed loop, with the numbers the table reports."""
+
+    name: str
+    steps: int
+    summary: dict
+    interval_costs: np.ndarray = field(repr=False)
+    steps_per_sample: int = 1
+
+
+def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: float, plant: str = "real",
+                    horizon: float = 3.5, progress: bool = False) -> LoopRun:
+    """The paper's closed loop for ``steps`` sampling periods with solver ``name``."""
+    from .controller import PassiveMPC
+    from .models import NOMINAL_PARAMS, REAL_PARAMS, flexible_joint_robot
+    from .models.robot import paper_problem
+    from .simulate import simulate
+
+    ocp = paper_problem(horizon=horizon, intervals=intervals)
+    model = flexible_joint_robot(REAL_PARAMS if plant == "real" else NOMINAL_PARAMS)
+    rec = _Recorder(make_bench_solver(name))
+    t0 = time.perf_counter()
+    mpc = PassiveMPC(ocp, sampling_period=sampling_period, solver=rec)
+    build = time.perf_counter() - t0
+    plan_residual = []
+
+    def _progress(k, K, t, step):
+        plan_residual.append(step.solution.residuals.max_bound if step.solution.ok else np.nan)
+        if progress:
+            print(f"\r{name}: step {k + 1}/{K} {step.solution.solve_time * 1e3:8.1f} ms", end="" if k + 1 < K else "\n",
+                  file=sys.stderr, flush=True)
+
+    t0 = time.perf_counter()
+    res = simulate(mpc, model, np.zeros(ocp.model.n_states), steps * sampling_period, progress=_progress)
+    wall = time.perf_counter() - t0
+    results = rec.results
+    warm = results[1:]
+    solve = [r.solve_time for r in warm]
+    prep = [r.preparation_time for r in warm if r.preparation_time is not None]
+    feedback = [r.feedback_time for r in warm if r.feedback_time is not None]
+    beta = ocp.passivity.beta
+    z_all = np.append(res.z, res.z_final)
+    costs = _interval_costs(res, ocp)
+    info = {}
+    report = getattr(rec.instance, "compile_report", None)
+    if report is not None:
+        info["compile"] = report.message
+    summary = {
+        "solver": name, "intervals": intervals, "sampling_period": sampling_period, "steps": int(res.steps),
+        "build_time_s": build, "wall_time_s": wall,
+        "first_solve_s": float(results[0].solve_time), "first_iterations": int(results[0].iterations),
+        "solve_time_s": _stats(solve),
+        "preparation_time_s": _stats(prep) if prep else None,
+        "feedback_time_s": _stats(feedback) if feedback else None,
+        "iterations": {"median": float(np.median([r.iterations for r in warm])) if warm else None,
+                       "max": int(max((r.iterations for r in warm), default=0))},
+        "applied_cost": float(res.applied_cost),
+        "max_state_violation": float(np.max(ocp.state_bounds.violation(res.x_fine))),
+        "max_input_violation": float(np.max(ocp.input_bounds.violation(res.u_fine))),
+        "max_plan_bound_violation": float(np.nanmax(plan_residual)) if np.any(np.isfinite(plan_residual)) else None,
+        "max_z_over_beta": float(np.max(z_all) / beta),
+        "final_error": float(np.max(np.abs(res.x_final - ocp.equilibrium.state))),
+        "failed_solves": int(sum(not r.status.ok for r in results)),
+        "fallbacks": int(res.fallbacks),
+        **info,
+    }
+    return LoopRun(name, int(res.steps), summary, costs, mpc.steps_per_sample)
+
+
+def compare(runs: list[LoopRun]) -> None:
+    """Add to every run its cost ratio to IPOPT's, over the steps both ran."""
+    ref = next((r for r in runs if r.name == "ipopt"), None)
+    for r in runs:
+        if ref is None:
+            r.summary["cost_ratio_to_ipopt"] = None
+            continue
+        k = min(ref.steps, r.steps) * r.steps_per_sample
+        mine, theirs = float(np.sum(r.interval_costs[:k])), float(np.sum(ref.interval_costs[:k]))
+        r.summary["compared_steps"] = k // r.steps_per_sample
+        r.summary["cost_over_compared_steps"] = mine
+        r.summary["cost_ratio_to_ipopt"] = mine / theirs if theirs > 0 else None
+
+
+def _ms(v):
+    return "-" if v is None else f"{v * 1e3:.1f}"
+
+
+def format_table(runs: list[dict]) -> str:
+    head = (f"{'solver':<10} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} {'max':>8} {'prep':>7} {'fdbk':>7} "
+            f"{'iters':>5} {'cost':>11} {'/ipopt':>8} {'viol':>8} {'z/beta':>8} {'fail':>4} {'fb':>4}")
+    lines = [head, "-" * len(head)]
+    for s in runs:
+        st = s["solve_time_s"]
+        prep = (s.get("preparation_time_s") or {}).get("median")
+        fb = (s.get("feedback_time_s") or {}).get("median")
+        ratio = s.get("cost_ratio_to_ipopt")
+        viol = max(s["max_state_violation"], s["max_input_violation"])
+        lines.append(
+            f"{s['solver']:<10} {s['steps']:>5} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['p99']):>8} {_ms(st['max']):>8} "
+            f"{_ms(prep):>7} {_ms(fb):>7} {s['iterations']['median'] or 0:>5.0f} {s['applied_cost']:>11.6g} "
+            f"{'-' if ratio is None else f'{ratio:.5f}':>8} {viol:>8.2g} {s['max_z_over_beta']:>8.5f} {s['failed_solves']:>4} {s['fallbacks']:>4}"
+        )
+    lines.append("times in ms per sampling instant (first, cold solve excluded); /ipopt: cost ratio over IPOPT's steps")
+    return "\n".join(lines)
+
+
+def scaling(solvers: list[str], *, sizes=(175, 350, 875, 1750, 3500), steps: int = 20, sampling_period: float = 0.02,
+            progress: bool = False) -> list[dict]:
+    """Per-step solve time against N at T = 3.5 s."""
+    rows = []
+    for N in sizes:
+        for name in solvers:
+            run = run_closed_loop(name, intervals=N, steps=steps, sampling_period=sampling_period, progress=progress)
+            s = run.summary
+            rows.append({"intervals": N, "solver": name, "steps": s["steps"], "build_time_s": s["build_time_s"],
+                         "first_solve_s": s["first_solve_s"], "solve_time_s": s["solve_time_s"],
+                         "preparation_time_s": s["preparation_time_s"], "feedback_time_s": s["feedback_time_s"],
+                         "iterations": s["iterations"], "fallbacks": s["fallbacks"]})
+            if progress:
+                print(f"N={N} {name}: median {_ms(s['solve_time_s']['median'])} ms", file=sys.stderr)
+    return rows
+
+
+def format_scaling(rows: list[dict]) -> str:
+    head = f"{'N':>6} {'solver':<10} {'median':>8} {'p95':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'build s':>8} {'first s':>8}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        st = r["solve_time_s"]
+        prep = (r.get("preparation_time_s") or {}).get("median")
+        fb = (r.get("feedback_time_s") or {}).get("median")
+        lines.append(f"{r['intervals']:>6} {r['solver']:<10} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['max']):>8} "
+                     f"{_ms(prep):>7} {_ms(fb):>7} {r['build_time_s']:>8.1f} {r['first_solve_s']:>8.2f}")
+    return "\n".join(lines)
+
+
+def main(args) -> int:
+    """Entry point of ``passivempc bench`` (arguments parsed by the CLI)."""
+    limit_threads()
+    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+    for s in solvers:
+        make_bench_solver(s)  # unknown names fail before anything runs
+    if args.steps < 1 or args.ipopt_steps < 1:
+        raise InvalidArgumentError(f"--steps={args.steps} / --ipopt-steps={args.ipopt_steps} must be >= 1")
+    out = {"command": " ".join(sys.argv), "machine": machine()}
+    if args.scaling:
+        rows = scaling(solvers, steps=args.steps, progress=not args.no_progress)
+        out["scaling"] = rows
+        print(format_scaling(rows))
+    else:
+        runs = []
+        for name in solvers:
+            steps = args.ipopt_steps if name == "ipopt" else args.steps
+            runs.append(run_closed_loop(name, intervals=args.intervals, steps=steps, sampling_period=args.sampling_period,
+                                        plant=args.plant, progress=not args.no_progress))
+        compare(runs)
+        out["closed_loop"] = [r.summary for r in runs]
+        out["settings"] = {"intervals": args.intervals, "sampling_period": args.sampling_period, "plant": args.plant,
+                           "steps": args.steps, "ipopt_steps": args.ipopt_steps}
+        print(format_table(out["closed_loop"]))
+    from .report import _jsonable
+
+    path = Path(args.out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_jsonable(out), indent=2) + "\n")
+    print(f"written to {path}")
+    return 0

@@ -1,0 +1,170 @@
+"""The structure-exploiting SQP (HPIPM) against IPOPT: same optimum, same active set, constraints met."""
+
+import json
+
+import numpy as np
+import pytest
+
+import passivempc as pm
+from passivempc import cli
+from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
+from passivempc.sqp import SQP
+
+from conftest import msd_problem
+
+
+def _active(z, beta, tol):
+    return set(np.flatnonzero(z >= beta - tol).tolist())
+
+
+def _cold(ocp, solver):
+    nlp, layout = pm.MultipleShooting().transcribe(ocp)
+    x0 = np.zeros(ocp.model.n_states)
+    p = layout.parameters(x0, 0.0)
+    result = solver.build(nlp, layout).solve(p, layout.initial_guess(x0, 0.0))
+    return result, layout, p
+
+
+@pytest.fixture(scope="module")
+def arm175_ipopt(arm_ocp):
+    return _cold(arm_ocp, pm.Ipopt())
+
+
+@pytest.mark.parametrize("intervals", [100, 175])
+def test_converged_sqp_matches_ipopt_on_the_arm(intervals, arm_ocp, arm175_ipopt):
+    ocp = arm_ocp if intervals == 175 else paper_problem(intervals=intervals)
+    ref, layout, p = arm175_ipopt if intervals == 175 else _cold(ocp, pm.Ipopt())
+    res, _, _ = _cold(ocp, SQP(mode="converged"))
+    assert ref.status.ok and res.status is pm.SolveStatus.SUCCESS, res.message
+    assert res.cost == pytest.approx(ref.cost, rel=1e-6)
+    # all constraints of the NLP met at the SQP's point (gaps, initial state, terminal equality, bounds)
+    assert layout.residuals(res.w, p).max_violation <= 1e-6
+    beta = ocp.passivity.beta
+    z_sqp, z_ip = layout.split(res.w)[0][:, -1], layout.split(ref.w)[0][:, -1]
+    active = _active(z_ip, beta, 1e-6 * beta)
+    assert active, "the passivity constraint should be active on the arm's first problem"
+    assert _active(z_sqp, beta, 1e-6 * beta) == active
+    # same trajectories, not only the same value
+    assert np.max(np.abs(res.w - ref.w)) <= 1e-3 * np.max(np.abs(ref.w))
+
+
+@pytest.mark.parametrize("beta", [0.5, 50.0])
+def test_converged_sqp_matches_ipopt_on_the_mass_spring_damper(beta):
+    # beta = 0.5: z <= beta active; beta = 50: inactive (the standard MPC's optimum)
+    ocp = msd_problem(beta=beta, intervals=60)
+    ref, layout, p = _cold(ocp, pm.Ipopt())
+    res, _, _ = _cold(ocp, SQP(mode="converged"))
+    assert res.status is pm.SolveStatus.SUCCESS, res.message
+    assert res.cost == pytest.approx(ref.cost, rel=1e-6)
+    assert layout.residuals(res.w, p).max_violation <= 1e-7
+    z_sqp, z_ip = layout.split(res.w)[0][:, -1], layout.split(ref.w)[0][:, -1]
+    active = _active(z_ip, beta, 1e-6)
+    assert bool(active) == (beta < 1.0)
+    assert _active(z_sqp, beta, 1e-6) == active
+
+
+def test_one_linearisation_can_break_z_le_beta_and_is_then_reported(arm_ocp):
+    """The bilinear z-dynamics: one QP from a poor point overshoots beta on the nonlinear z; never passed as ok."""
+    nlp, layout = pm.MultipleShooting().transcribe(arm_ocp)
+    x0 = np.zeros(8)
+    p, guess = layout.parameters(x0, 0.0), layout.initial_guess(x0, 0.0)
+    beta = arm_ocp.passivity.beta
+    outcomes = {}
+    for corrections in (0, 8):
+        inst = SQP(max_corrections=corrections).build(nlp, layout)
+        inst._last_w = guess.copy()  # pretend the guess were the previous plan: a real-time step from it
+        inst._last_lz = np.zeros(layout.N)
+        outcomes[corrections] = inst.solve(p, guess)
+    single = outcomes[0]
+    z_single = layout.split(single.w)[0][:, -1]
+    assert not single.status.ok and "z <= beta" in single.message
+    assert z_single.max() > 1.05 * beta  # the plan's own (nonlinear) z says so
+    fixed = outcomes[8]
+    assert fixed.status.ok, fixed.message
+    z_fixed = layout.split(fixed.w)[0][:, -1]
+    assert z_fixed.max() <= beta * (1 + 1e-6)
+
+
+def test_sqp_rejects_bad_options(arm_ocp):
+    with pytest.raises(pm.InvalidArgumentError, match="mode='fast'"):
+        SQP(mode="fast")
+    with pytest.raises(pm.InvalidArgumentError, match="qp_tol"):
+        SQP(qp_tol=0.0)
+    with pytest.raises(pm.UnknownOptionError, match="iter_max"):
+        SQP(hpipm_options={"iter_max": 3})
+    assert SQP().name == "sqp-rti" and SQP(rti_iterations=2).name == "sqp-rti2" and SQP(mode="converged").name == "sqp"
+
+
+def test_compile_cache_is_reused_for_the_same_problem_only(tmp_path):
+    opts = pm.CompileOptions(cache_dir=tmp_path)
+    reports = []
+    for intervals in (30, 30, 31):
+        nlp, layout = pm.MultipleShooting().transcribe(paper_problem(intervals=intervals))
+        reports.append(SQP(compile=opts).build(nlp, layout).compile_report)
+    assert reports[0].compiled and not reports[0].cache_hit
+    assert reports[1].cache_hit and reports[1].library == reports[0].library
+    assert not reports[2].cache_hit and reports[2].library != reports[0].library
+
+
+@pytest.fixture(scope="module")
+def rti_loops(arm_ocp):
+    plant = flexible_joint_robot(REAL_PARAMS)
+    runs = {}
+    for name, solver in (("ipopt", pm.Ipopt()), ("rti", SQP()), ("rti2", SQP(rti_iterations=2))):
+        mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=solver)
+        plans = []
+        res = pm.simulate(mpc, plant, np.zeros(8), 1.0, progress=lambda k, K, t, step: plans.append(step.solution))
+        runs[name] = (res, plans, mpc.layout)
+    return runs
+
+
+# Accumulated closed-loop cost over the first second of the paper's scenario (N = 175, delta =
+# 0.02 s, the transient with z <= beta active) relative to IPOPT's: measured 1.025 with one QP
+# per step and 1.009 with two. BENCHMARKS.md has the full-length loops.
+COST_BAND = {"rti": 0.04, "rti2": 0.015}
+
+
+@pytest.mark.parametrize("name", ["rti", "rti2"])
+def test_real_time_iteration_closed_loop(name, arm_ocp, rti_loops):
+    res, plans, layout = rti_loops[name]
+    ref = rti_loops["ipopt"][0]
+    beta = arm_ocp.passivity.beta
+    assert res.fallbacks == 0
+    assert abs(res.applied_cost / ref.applied_cost - 1) <= COST_BAND[name]
+    # inputs never leave U on the plant; the plant's z (measured output) stays at beta up to mismatch
+    assert np.max(arm_ocp.input_bounds.violation(res.u_fine)) == 0.0
+    assert max(res.z.max(), res.z_final) <= beta * (1 + 1e-3)
+    assert max(ref.z.max(), ref.z_final) >= 0.99 * beta  # the constraint matters in this window
+    for sol in plans:
+        S, U = layout.split(sol.w)
+        # every plan: bounds at every node, and z <= beta with the plan's own nonlinear z (z-gaps zero)
+        assert np.max(arm_ocp.state_bounds.violation(S[1:, :-1])) <= 1e-9
+        assert np.max(arm_ocp.input_bounds.violation(U)) == 0.0
+        assert S[1:, -1].max() <= beta * (1 + 1e-6)
+        F = np.asarray(layout.step.map(layout.N)(S[:-1].T, U.T)[0]).T
+        assert np.max(np.abs(F[:, -1] - S[1:, -1])) <= 1e-6 * beta
+
+
+def test_bench_command_writes_the_comparison(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    code = cli.main(["bench", "--intervals", "175", "--sampling-period", "0.02", "--steps", "4", "--ipopt-steps", "3",
+                     "--solvers", "ipopt,sqp-rti", "--out", str(out), "--no-progress"])
+    assert code == 0
+    data = json.loads(out.read_text())
+    rows = {r["solver"]: r for r in data["closed_loop"]}
+    assert set(rows) == {"ipopt", "sqp-rti"}
+    assert rows["ipopt"]["steps"] == 3 and rows["sqp-rti"]["steps"] == 4
+    assert rows["ipopt"]["cost_ratio_to_ipopt"] == pytest.approx(1.0)
+    rti = rows["sqp-rti"]
+    for key in ("median", "p95", "p99", "max"):
+        assert rti["solve_time_s"][key] > 0
+    assert rti["preparation_time_s"]["median"] > 0 and rti["feedback_time_s"]["median"] > 0
+    assert rti["compared_steps"] == 3 and rti["fallbacks"] == 0 and rti["max_z_over_beta"] > 0
+    assert data["machine"]["nproc"] >= 1 and data["machine"]["versions"]["casadi"].startswith("3.")
+    assert "sqp-rti" in capsys.readouterr().out
+
+
+def test_bench_rejects_unknown_solver(tmp_path, capsys):
+    code = cli.main(["bench", "--solvers", "ipopt,acados", "--out", str(tmp_path / "b.json")])
+    assert code == 2
+    assert "acados" in capsys.readouterr().err
