@@ -15,11 +15,12 @@ Bounds: x_k in X and z_k <= beta for k >= 1, u_k in U. Nobody outside this modul
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
+from ._codegen import CompileOptions, compile_functions
 from ._validation import positive_int
 from .ocp import PassiveOCP, Passivity, PointwisePassivity
 
@@ -28,9 +29,14 @@ __all__ = ["MultipleShooting", "NLP", "Layout", "Trajectory", "Residuals"]
 
 @dataclass(frozen=True)
 class MultipleShooting:
-    """Direct multiple shooting with RK4; ``substeps`` RK4 steps per interval."""
+    """Direct multiple shooting with RK4; ``substeps`` RK4 steps per interval.
+
+    ``compile`` compiles the functions the layout evaluates after every solve (constraint
+    residuals, stage costs, outputs); None keeps them in CasADi's virtual machine.
+    """
 
     substeps: int = 1
+    compile: CompileOptions | None = field(default_factory=CompileOptions)
 
     def __post_init__(self):
         positive_int("substeps", self.substeps)
@@ -171,9 +177,14 @@ class Layout:
             lbg[ng - N :] = -np.inf
         self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=lbg, ubg=np.zeros(ng))
         self.ng = ng
-        self._fg = ca.Function("fg", [w, p], [f, g], ["w", "p"], ["f", "g"])
-        self._stage_costs = ca.Function("L", [w], [L])
-        self._outputs = self.ocp.model.output_map.map(N + 1)
+        fg = ca.Function("layout_fg", [w, p], [f, g], ["w", "p"], ["f", "g"])
+        costs = ca.Function("layout_L", [w], [L])
+        Xs = ca.MX.sym("X", n, N + 1)
+        outputs = ca.Function("layout_y", [Xs], [self.ocp.model.output_map.map(N + 1)(Xs)])
+        # Evaluated after every solve (residuals, decoding): compiled once, cached (see _codegen).
+        (self._fg, self._stage_costs, self._outputs), self.compile_report = compile_functions(
+            [fg, costs, outputs], self.method.compile, prefix="layout"
+        ) if self.method.compile is not None else ((fg, costs, outputs), None)
 
     # ---------------------------------------------------------------- encode / decode
     def split(self, w) -> tuple[np.ndarray, np.ndarray]:
@@ -237,8 +248,8 @@ class Layout:
         _, g = self.evaluate(w, p)
         gv = np.maximum(np.maximum(self.nlp.lbg - g, g - self.nlp.ubg), 0.0)
         bv = np.maximum(np.maximum(self.nlp.lbw - w, w - self.nlp.ubw), 0.0)
-        order_g = np.argsort(gv)[::-1][:k]
-        order_b = np.argsort(bv)[::-1][:k]
+        order_g = _top(gv, k)
+        order_b = _top(bv, k)
         worst = [(self.g_label(int(i)), float(gv[i])) for i in order_g if gv[i] > 0]
         worst += [(self.w_label(int(i)) + " bound", float(bv[i])) for i in order_b if bv[i] > 0]
         worst.sort(key=lambda item: -item[1])
@@ -282,3 +293,10 @@ class Layout:
                 return "terminal set W(x_N) <= level"
             return f"terminal equality {self.ocp.model.states[i]}"
         return f"pointwise passivity [k={i - self.n_terminal}]"
+
+
+def _top(values: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the k largest values, largest first."""
+    k = min(k, values.size)
+    idx = np.argpartition(values, values.size - k)[values.size - k :]
+    return idx[np.argsort(values[idx])[::-1]]
