@@ -1,5 +1,6 @@
 """The structure-exploiting SQP (HPIPM) against IPOPT: same optimum, same active set, constraints met."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -85,6 +86,12 @@ def test_one_linearisation_can_break_z_le_beta_and_is_then_reported(arm_ocp):
     assert z_fixed.max() <= beta * (1 + 1e-6)
 
 
+def test_sqp_refuses_problems_it_does_not_handle():
+    ocp = dataclasses.replace(msd_problem(), passivity=pm.PointwisePassivity(rho=0.0))
+    with pytest.raises(pm.InvalidArgumentError, match="PointwisePassivity.*Ipopt"):
+        pm.PassiveMPC(ocp, sampling_period=0.1, solver=SQP())
+
+
 def test_sqp_rejects_bad_options(arm_ocp):
     with pytest.raises(pm.InvalidArgumentError, match="mode='fast'"):
         SQP(mode="fast")
@@ -168,3 +175,31 @@ def test_bench_rejects_unknown_solver(tmp_path, capsys):
     code = cli.main(["bench", "--solvers", "ipopt,acados", "--out", str(tmp_path / "b.json")])
     assert code == 2
     assert "acados" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_two_iterations_per_step_hold_the_cost_band_to_the_end(arm_ocp):
+    """The whole 24 s scenario (N = 175): sqp-rti2 within 1 % of IPOPT's cost, settling as well as IPOPT."""
+    plant = flexible_joint_robot(REAL_PARAMS)
+    runs = {}
+    for name, solver in (("ipopt", pm.Ipopt()), ("rti2", SQP(rti_iterations=2))):
+        mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=solver)
+        runs[name] = pm.simulate(mpc, plant, np.zeros(8), 24.0)
+    ref, res = runs["ipopt"], runs["rti2"]
+    target = arm_ocp.equilibrium.state
+    assert res.fallbacks == 0
+    assert abs(res.applied_cost / ref.applied_cost - 1) <= 0.01  # measured +0.38 %
+    err, err_ref = np.abs(res.x_final - target).max(), np.abs(ref.x_final - target).max()
+    assert err <= 1.05 * err_ref  # measured 8.15e-3 against IPOPT's 8.13e-3
+    assert np.max(arm_ocp.input_bounds.violation(res.u_fine)) == 0.0
+    assert np.max(arm_ocp.state_bounds.violation(res.x_fine)) <= 2 * max(np.max(arm_ocp.state_bounds.violation(ref.x_fine)), 1e-6)
+
+
+def test_without_a_compiler_the_solver_says_so_and_still_agrees(tmp_path):
+    ocp = msd_problem(beta=0.5, intervals=30)
+    ref, layout, p = _cold(ocp, SQP(mode="converged", compile=pm.CompileOptions(cache_dir=tmp_path)))
+    nlp, _ = pm.MultipleShooting().transcribe(ocp)
+    inst = SQP(mode="converged", compile=pm.CompileOptions(compiler="no-such-cc", cache_dir=tmp_path)).build(nlp, layout)
+    assert not inst.compile_report.compiled and "no C compiler 'no-such-cc'" in inst.compile_report.message
+    res = inst.solve(p, layout.initial_guess(np.zeros(2), 0.0))
+    assert res.status.ok and res.cost == pytest.approx(ref.cost, rel=1e-9)

@@ -9,7 +9,8 @@ stage-structured QP in the step dw
 
 with HPIPM (Riccati-based interior point; the OCP structure N, nx, nu is declared). H is a
 Gauss-Newton Hessian of the RK4 cost quadrature: sum_i c_i J_i' (d^2 l) J_i over the RK4
-evaluation points, exact for a quadratic stage cost up to the dynamics' curvature (the
+evaluation points (a convex stage cost is assumed, as QuadraticCost checks), exact for a
+quadratic stage cost up to the dynamics' curvature (the
 constraint curvature is dropped, so the fixed point is IPOPT's KKT point and only the rate of
 convergence is affected). The bilinear passivity dynamics z' = u'y + gamma u'u (eq. 6) have an
 indefinite Hessian [[0, dy/dx'], [dy/dx, 2 gamma I]] that would make the QP non-convex; only its
@@ -66,7 +67,9 @@ class SQP:
 
     ``tol``: converged mode stops when the step and the constraint residual are below it (the
     step relative to 1 + |w|). ``qp_tol``: HPIPM's tolerances (its default 1e-8 makes real-time
-    QPs run to the iteration limit). ``max_corrections``: extra SQP iterations in rti mode when the
+    QPs run to the iteration limit, and at N = 1750 even the robust preset does not reach it);
+    it also caps the accuracy of a converged solve (measured: 1e-7 relative in value on the
+    mass-spring-damper, 2e-13 on the arm at N = 1750). ``max_corrections``: extra SQP iterations in rti mode when the
     plan violates z <= beta (or the bounds) with the nonlinear dynamics. ``z_tol``: how far above
     beta (relative to beta) the nonlinear z of the plan may go and still count as held.
     ``regularization``: added to H's diagonal (z and unweighted states have no curvature).
