@@ -9,7 +9,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export MPLBACKEND ?= Agg
 
-.PHONY: demo test test-slow install clean
+.PHONY: demo demo-ipopt test test-slow install clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,8 +19,13 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The paper's scenario (N = 1750, delta = 0.01 s, 25 s on the real arm) with two SQP iterations per step
+# (about 5 minutes; within 0.4 % of IPOPT's closed-loop cost). demo-ipopt: the paper's solver (about 25 minutes).
 demo: $(STAMP)
-	$(BIN)/passivempc robot --out results/robot
+	$(BIN)/passivempc robot --solver sqp-rti2 --out results/robot
+
+demo-ipopt: $(STAMP)
+	$(BIN)/passivempc robot --solver ipopt --out results/robot-ipopt
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
