@@ -116,14 +116,15 @@ def passivity_from_args(args, default):
     )
 
 
-def tuned(ocp, x0, args, solver):
-    """P0: the problem with beta chosen by :func:`passivempc.tuning.tune_passivity`, and a report."""
+def tuned(ocp, x0, args):
+    """P0 (an offline step, solved with IPOPT): the problem with beta chosen by
+    :func:`passivempc.tuning.tune_passivity`, and a report."""
     import dataclasses
 
     from .tuning import tune_passivity
 
     t = tune_passivity(ocp, x0, cost_tolerance=args.cost_tolerance, gamma=getattr(ocp.passivity, "gamma", args.gamma),
-                       sampling_period=args.sampling_period, solver=solver)
+                       sampling_period=args.sampling_period)
     report = {"beta": t.beta, "gamma": t.gamma, "cost": t.cost, "best_cost": t.best_cost,
               "relative_cost": t.relative_cost, "cost_tolerance": t.cost_tolerance,
               "unconstrained_max_z": t.unconstrained_max_z, "trials": t.trials}
@@ -172,7 +173,7 @@ def run_example(args):
     x0 = np.array(ex.x0, dtype=float)
     solver = make_solver(args.solver)
     if args.tune_passivity:
-        ocp, extra["passivity_tuning"] = tuned(ocp, x0, args, solver)
+        ocp, extra["passivity_tuning"] = tuned(ocp, x0, args)
     t0 = time.perf_counter()
     mpc = PassiveMPC(ocp, sampling_period=delta, solver=solver, z_update=args.z_update,
                      local_feedback=getattr(args, "local_feedback", False))

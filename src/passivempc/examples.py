@@ -81,7 +81,7 @@ def dc_motor_plant() -> Model:
 EXAMPLES: dict[str, Example] = {
     "robot": Example(
         "robot", "the paper's flexible-joint arm against its 'real' parameters (section 5)",
-        lambda **kw: paper_problem(**kw), lambda: flexible_joint_robot(REAL_PARAMS), (0.0,) * 8, 0.01, 20.0, 1750,
+        lambda **kw: paper_problem(**kw), lambda: flexible_joint_robot(REAL_PARAMS), (0.0,) * 8, 0.01, 25.0, 1750,
     ),
     "msd-chain": Example(
         "msd-chain", "a linear chain of three masses, springs and dampers, moved by 0.5",
