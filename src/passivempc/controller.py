@@ -13,7 +13,8 @@ plan to fall back on: its failure raises :class:`InfeasibleProblemError`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -31,7 +32,11 @@ ZUpdate = Literal["measured", "predicted"]
 
 @dataclass(frozen=True)
 class Solution:
-    """One solve of P(x, z): the value V(x, z), the trajectories and the solver's report."""
+    """One solve of P(x, z): the value V(x, z), the trajectories and the solver's report.
+
+    ``residuals`` (constraint residuals by name) is computed when first asked for, so that the
+    receding-horizon step does not pay for it.
+    """
 
     x0: np.ndarray
     z0: float
@@ -41,12 +46,16 @@ class Solution:
     iterations: int
     solve_time: float
     message: str
-    residuals: Residuals
     w: np.ndarray
+    layout: Layout = field(repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
         return self.status.ok
+
+    @cached_property
+    def residuals(self) -> Residuals:
+        return self.layout.residuals(self.w, self.layout.parameters(self.x0, self.z0))
 
 
 @dataclass(frozen=True)
@@ -133,11 +142,10 @@ class PassiveMPC:
         p = self.layout.parameters(x, z)
         kw = {} if lam is None else {"lam_g0": lam[0], "lam_w0": lam[1]}
         raw: SolverResult = self._instance.solve(p, guess, **kw)
-        residuals = self.layout.residuals(raw.w, p)
         traj = self.layout.decode(raw.w)
         sol = Solution(
             x0=x, z0=z, value=raw.cost, trajectory=traj, status=raw.status, iterations=raw.iterations,
-            solve_time=raw.solve_time, message=raw.message, residuals=residuals, w=raw.w,
+            solve_time=raw.solve_time, message=raw.message, w=raw.w, layout=self.layout,
         )
         return sol, (None if raw.lam_g is None else (raw.lam_g, raw.lam_w))
 
