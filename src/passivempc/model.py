@@ -79,7 +79,7 @@ class Model:
         for label, (fun, ins, out) in expect.items():
             got_in = [tuple(fun.size_in(i)) for i in range(fun.n_in())]
             got_out = tuple(fun.size_out(0)) if fun.n_out() == 1 else None
-            if [g for g in got_in] != ins or got_out != out:
+            if got_in != ins or got_out != out:
                 raise DimensionError(
                     f"model {self.name!r}: {label} maps inputs {got_in} to {got_out}, expected {ins} -> {out}"
                 )
