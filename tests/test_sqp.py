@@ -99,6 +99,13 @@ def test_sqp_rejects_bad_options(arm_ocp):
         SQP(qp_tol=0.0)
     with pytest.raises(pm.UnknownOptionError, match="iter_max"):
         SQP(hpipm_options={"iter_max": 3})
+    with pytest.raises(pm.UnknownOptionError, match="qp_mu0"):
+        SQP(hpipm_options={"mu0": 100.0})
+    with pytest.raises(pm.InvalidArgumentError, match="qp_mu0"):
+        SQP(qp_mu0=0.0)
+    with pytest.raises(pm.UnknownOptionError, match="split_step"):
+        nlp, layout = pm.MultipleShooting().transcribe(msd_problem(intervals=10))
+        SQP(hpipm_options={"split_step": 1}).build(nlp, layout)
     assert SQP().name == "sqp-rti" and SQP(rti_iterations=2).name == "sqp-rti2" and SQP(mode="converged").name == "sqp"
 
 
@@ -117,7 +124,8 @@ def test_compile_cache_is_reused_for_the_same_problem_only(tmp_path):
 def rti_loops(arm_ocp):
     plant = flexible_joint_robot(REAL_PARAMS)
     runs = {}
-    for name, solver in (("ipopt", pm.Ipopt()), ("rti", SQP()), ("rti2", SQP(rti_iterations=2))):
+    solvers = (("ipopt", pm.Ipopt()), ("rti", SQP()), ("rti2", SQP(rti_iterations=2)), ("rti_mu0", SQP(qp_mu0=100.0)))
+    for name, solver in solvers:
         mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=solver)
         plans = []
         res = pm.simulate(mpc, plant, np.zeros(8), 1.0, progress=lambda k, K, t, step: plans.append(step.solution))
@@ -127,11 +135,22 @@ def rti_loops(arm_ocp):
 
 # Accumulated closed-loop cost over the first second of the paper's scenario (N = 175, delta =
 # 0.02 s, the transient with z <= beta active) relative to IPOPT's: measured 1.025 with one QP
-# per step and 1.009 with two. BENCHMARKS.md has the full-length loops.
-COST_BAND = {"rti": 0.04, "rti2": 0.015}
+# per step and 1.009 with two. BENCHMARKS.md has the full-length loops. "rti_mu0": one QP per
+# step with HPIPM's initial barrier parameter mu0 = 100 instead of the preset's 10 (fewer
+# interior-point iterations at this N, not at N = 1750; BENCHMARKS.md).
+COST_BAND = {"rti": 0.04, "rti2": 0.015, "rti_mu0": 0.04}
 
 
-@pytest.mark.parametrize("name", ["rti", "rti2"])
+def test_qp_mu0_changes_the_real_time_qps_only(arm_ocp, rti_loops):
+    """qp_mu0 is a different interior-point start of the same QPs: the closed loop stays within 0.1 % of the default's."""
+    res, _, _ = rti_loops["rti_mu0"]
+    ref, _, _ = rti_loops["rti"]
+    assert res.fallbacks == ref.fallbacks == 0
+    assert abs(res.applied_cost / ref.applied_cost - 1) <= 1e-3
+    assert np.max(np.abs(res.x_final - ref.x_final)) <= 1e-2
+
+
+@pytest.mark.parametrize("name", ["rti", "rti2", "rti_mu0"])
 def test_real_time_iteration_closed_loop(name, arm_ocp, rti_loops):
     res, plans, layout = rti_loops[name]
     ref = rti_loops["ipopt"][0]

@@ -55,7 +55,7 @@ __all__ = ["SQP", "SQPInstance"]
 SQPMode = Literal["rti", "converged"]
 
 # HPIPM options set from typed fields.
-_OWN_HPIPM = {"iter_max", "res_g_max", "res_b_max", "res_d_max", "res_m_max", "mode"}
+_OWN_HPIPM = {"iter_max", "res_g_max", "res_b_max", "res_d_max", "res_m_max", "mode", "mu0"}
 
 
 @dataclass(frozen=True)
@@ -79,6 +79,14 @@ class SQP:
     always use "robust" (measured on the arm at N = 1750: "speed_abs" 12 iterations and about
     50 ms per real-time QP, "balance" 16 and 100 ms; but "speed_abs" fails on the cold problem,
     and its less accurate QP solutions let a converged SQP stop 4e-5 (relative) off the optimum).
+    ``qp_mu0``: HPIPM's initial barrier parameter mu0 for the real-time QPs (None: the preset's,
+    10 for "speed_abs"); the robust retry and the converged/cold solves keep the robust
+    preset's. Measured on the arm (BENCHMARKS.md, "Warm-starting HPIPM"): 100 cuts the HPIPM
+    iterations per step by a quarter at N = 175 (same closed-loop cost within 0.004 %), but
+    adds iterations and robust retries at N = 1750, where 10 was the best value tried.
+    HPIPM's ``warm_start`` is not offered: CasADi 3.8.2's interface hands HPIPM only the primal
+    guess ``x0`` (``lam_a0``/``lam_x0`` are ignored), and with it ``warm_start=1`` saved no
+    iterations on the arm while ``warm_start=2`` (duals not passed) fails every QP.
     ``hpipm_options``: further raw HPIPM options by name.
     """
 
@@ -88,6 +96,7 @@ class SQP:
     qp_tol: float = 1e-6
     qp_max_iter: int = 100
     hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"] = "speed_abs"
+    qp_mu0: float | None = None
     rti_iterations: int = 1
     max_corrections: int = 2
     z_tol: float = 1e-6
@@ -109,10 +118,12 @@ class SQP:
         positive("qp_tol", self.qp_tol)
         positive("z_tol", self.z_tol, strict=False)
         positive("regularization", self.regularization, strict=False)
+        if self.qp_mu0 is not None:
+            positive("qp_mu0", self.qp_mu0)
         clash = sorted(set(self.hpipm_options) & _OWN_HPIPM)
         if clash:
             raise UnknownOptionError(
-                f"hpipm_options={dict(self.hpipm_options)!r} sets {clash}; pass these as SQP(qp_tol=..., qp_max_iter=..., hpipm_mode=...)"
+                f"hpipm_options={dict(self.hpipm_options)!r} sets {clash}; pass these as SQP(qp_tol=..., qp_max_iter=..., hpipm_mode=..., qp_mu0=...)"
             )
         object.__setattr__(self, "hpipm_options", MappingProxyType(dict(self.hpipm_options)))
 
@@ -301,27 +312,31 @@ class SQPInstance:
         return prep, post
 
     def _build_qp(self):
-        self._qp = self._make_qp(self.options.hpipm_mode)
-        self._qp_robust = self._qp if self.options.hpipm_mode == "robust" else self._make_qp("robust")
+        opts = self.options
+        self._qp = self._make_qp(opts.hpipm_mode, real_time=True)
+        same = opts.hpipm_mode == "robust" and opts.qp_mu0 is None
+        self._qp_robust = self._qp if same else self._make_qp("robust", real_time=False)
 
-    def _make_qp(self, mode: str) -> ca.Function:
+    def _make_qp(self, mode: str, *, real_time: bool) -> ca.Function:
         N, nx, m, opts = self.N, self.nx, self.m, self.options
         hp = {
             "iter_max": opts.qp_max_iter, "mode": mode, "res_g_max": opts.qp_tol, "res_b_max": opts.qp_tol,
             "res_d_max": opts.qp_tol, "res_m_max": opts.qp_tol, **dict(opts.hpipm_options),
         }
+        if opts.qp_mu0 is not None and real_time:
+            hp["mu0"] = float(opts.qp_mu0)
         qp_opts = {
             "N": N, "nx": [nx] * (N + 1), "nu": [m] * N + [0], "ng": [0] * (N + 1), "hpipm": hp,
             "error_on_fail": False, "print_problem": False,
         }
         try:
-            return ca.conic(f"sqp_qp_{mode}", "hpipm", {"h": self._Hsp, "a": self._Asp}, qp_opts)
+            return ca.conic(f"sqp_qp_{mode}{'' if real_time else '_fallback'}", "hpipm", {"h": self._Hsp, "a": self._Asp}, qp_opts)
         except RuntimeError as exc:
             reason = str(exc).strip().splitlines()[-1]
             raise UnknownOptionError(
                 f"SQP(hpipm_options={dict(opts.hpipm_options)!r}) was refused by CasADi's HPIPM interface ({reason}); "
-                "known names: mu0, alpha_min, stat_max, pred_corr, cond_pred_corr, itref_pred_max, itref_corr_max, "
-                "reg_prim, lq_fact, lam_min, t_min, warm_start, abs_form, comp_dual_sol, comp_res_exit"
+                "known names: alpha_min, stat_max, pred_corr, cond_pred_corr, itref_pred_max, itref_corr_max, "
+                "reg_prim, lq_fact, lam_min, t_min, warm_start, abs_form, comp_dual_sol_eq, comp_res_exit (not split_step, ric_alg)"
             ) from None
 
     # ---------------------------------------------------------------- pieces
