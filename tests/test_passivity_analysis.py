@@ -1,6 +1,5 @@
 """check_passivity: verdicts on both sides of the threshold, counter-examples, the LTI cross-check."""
 
-import numpy as np
 import pytest
 
 import passivempc as pm

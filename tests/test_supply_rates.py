@@ -1,6 +1,5 @@
 """General supply rates (eq. 3), deviations from the target (Remark 2), pointwise and no passivity."""
 
-import casadi as ca
 import numpy as np
 import pytest
 

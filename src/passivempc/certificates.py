@@ -89,7 +89,6 @@ def certify(
     dissipation_tol: float = 1e-6,
 ) -> Certificate:
     """The certificate of a run; ``decrease_tol`` defaults to 1e-6 |V(x0, z0)| (solver accuracy)."""
-    K = result.steps
     steps = per_step(result)
     # Theorem 1
     res, mis = result.candidate_residual, result.candidate_mismatch

@@ -20,8 +20,6 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-import numpy as np
-
 from ._errors import InfeasibleProblemError
 from ._validation import positive, vector
 from .controller import PassiveMPC, Solution

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import casadi as ca
-
 from .._validation import positive_int
 from ..model import Model
 
