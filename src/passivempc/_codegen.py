@@ -9,6 +9,7 @@ the report says why.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import shutil
@@ -20,10 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 from ._errors import InvalidArgumentError
 
-__all__ = ["CompileOptions", "CompileReport", "compile_functions", "default_cache_dir"]
+__all__ = ["CompileOptions", "CompileReport", "NativeFunction", "compile_functions", "compile_library", "default_cache_dir"]
 
 
 def default_cache_dir() -> Path:
@@ -59,22 +61,17 @@ class CompileReport:
     functions: tuple[str, ...] = field(default=())
 
 
-def compile_functions(functions: Sequence[ca.Function], options: CompileOptions, *, prefix: str = "pmpc") -> tuple[list[ca.Function], CompileReport]:
-    """Compile ``functions`` into one shared library (cached) and return them loaded from it."""
+def compile_library(source: str, options: CompileOptions, *, prefix: str, extra_flags: Sequence[str] = (), names: tuple[str, ...] = ()) -> CompileReport:
+    """Compile C ``source`` into a shared library in the cache (keyed by source, compiler, flags)."""
     t0 = time.perf_counter()
-    names = tuple(f.name() for f in functions)
     compiler = shutil.which(options.compiler)
     if compiler is None:
-        return list(functions), CompileReport(
+        return CompileReport(
             False, False, None, 0.0,
-            f"no C compiler {options.compiler!r} on PATH: using CasADi's virtual machine (slower); install gcc or pass CompileOptions(compiler=...)",
-            names,
+            f"no C compiler {options.compiler!r} on PATH; install gcc or pass CompileOptions(compiler=...)", names,
         )
-    gen = ca.CodeGenerator(f"{prefix}.c", {"with_header": False})
-    for f in functions:
-        gen.add(f)
-    source = gen.dump()
-    key = hashlib.sha256("\0".join([source, options.compiler, *options.flags, ca.__version__]).encode()).hexdigest()[:20]
+    flags = [*options.flags, *extra_flags]
+    key = hashlib.sha256("\0".join([source, options.compiler, *flags, ca.__version__]).encode()).hexdigest()[:20]
     cache = Path(options.cache_dir) if options.cache_dir is not None else default_cache_dir()
     library = cache / f"{prefix}_{key}.so"
     hit = library.exists()
@@ -85,23 +82,77 @@ def compile_functions(functions: Sequence[ca.Function], options: CompileOptions,
                 src = Path(tmp) / f"{prefix}.c"
                 src.write_text(source)
                 out = Path(tmp) / library.name
-                proc = subprocess.run(
-                    [compiler, *options.flags, "-fPIC", "-shared", str(src), "-o", str(out), "-lm"],
-                    capture_output=True, text=True,
-                )
+                proc = subprocess.run([compiler, *flags, "-fPIC", "-shared", str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
                 if proc.returncode != 0:
-                    return list(functions), CompileReport(
-                        False, False, None, time.perf_counter() - t0,
-                        f"compilation failed ({proc.stderr.strip()[-300:]}): using CasADi's virtual machine (slower)", names,
-                    )
+                    return CompileReport(False, False, None, time.perf_counter() - t0, f"compilation failed ({proc.stderr.strip()[-300:]})", names)
                 os.replace(out, library)  # atomic: a concurrent process sees all or nothing
         except OSError as exc:
-            return list(functions), CompileReport(
-                False, False, None, time.perf_counter() - t0,
-                f"cannot write the compile cache {cache} ({exc}): using CasADi's virtual machine (slower); set PASSIVEMPC_CACHE",
-                names,
+            return CompileReport(
+                False, False, None, time.perf_counter() - t0, f"cannot write the compile cache {cache} ({exc}); set PASSIVEMPC_CACHE", names,
             )
-    loaded = [ca.external(name, str(library)) for name in names]
     seconds = time.perf_counter() - t0
-    msg = f"{'loaded cached' if hit else 'compiled'} {library.name} in {seconds:.2f} s"
-    return loaded, CompileReport(True, hit, library, seconds, msg, names)
+    return CompileReport(True, hit, library, seconds, f"{'loaded cached' if hit else 'compiled'} {library.name} in {seconds:.2f} s", names)
+
+
+def compile_functions(functions: Sequence[ca.Function], options: CompileOptions, *, prefix: str = "pmpc") -> tuple[list[ca.Function], CompileReport]:
+    """Compile ``functions`` into one shared library (cached) and return them loaded from it.
+
+    Where compilation is impossible the functions come back as they are (CasADi's virtual
+    machine, slower) and the report says why.
+    """
+    names = tuple(f.name() for f in functions)
+    gen = ca.CodeGenerator(f"{prefix}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    report = compile_library(gen.dump(), options, prefix=prefix, names=names)
+    if not report.compiled:
+        msg = f"{report.message}: using CasADi's virtual machine (slower)"
+        return list(functions), CompileReport(False, False, None, report.seconds, msg, names)
+    return [ca.external(name, str(report.library)) for name in names], report
+
+
+class NativeFunction:
+    """Call one function of a CasADi-generated library directly (ctypes), on numpy buffers.
+
+    Dense inputs and outputs only; the output arrays are allocated once and overwritten by each
+    call (copy them to keep a result). This skips CasADi's per-call conversions, which cost
+    milliseconds for the megabytes of QP data of a long horizon.
+    """
+
+    def __init__(self, function: ca.Function, library: Path):
+        self.name = function.name()
+        for i in range(function.n_in()):
+            if not function.sparsity_in(i).is_dense():
+                raise InvalidArgumentError(f"NativeFunction({self.name!r}): input {i} is sparse; densify it")
+        for i in range(function.n_out()):
+            if not function.sparsity_out(i).is_dense():
+                raise InvalidArgumentError(f"NativeFunction({self.name!r}): output {i} is sparse; densify it")
+        self._lib = ctypes.CDLL(str(library))
+        fn = getattr(self._lib, self.name)
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        self._fn = fn
+        sz = [ctypes.c_longlong() for _ in range(4)]
+        getattr(self._lib, f"{self.name}_work")(*[ctypes.byref(s) for s in sz])
+        n_arg, n_res, n_iw, n_w = (max(int(s.value), 1) for s in sz)
+        self._in_sizes = [function.numel_in(i) for i in range(function.n_in())]
+        self.outputs = [np.zeros(function.size_out(i), order="F") for i in range(function.n_out())]
+        self._arg = (ctypes.c_void_p * n_arg)()
+        self._res = (ctypes.c_void_p * n_res)()
+        for i, out in enumerate(self.outputs):
+            self._res[i] = out.ctypes.data
+        self._iw = np.zeros(n_iw, dtype=np.int64)
+        self._w = np.zeros(n_w)
+        self._keep: list[np.ndarray] = []
+
+    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+        keep = []
+        for i, (x, size) in enumerate(zip(inputs, self._in_sizes)):
+            a = np.ascontiguousarray(x, dtype=float)
+            if a.size != size:
+                raise InvalidArgumentError(f"{self.name}: input {i} has {a.size} entries; expected {size}")
+            keep.append(a)
+            self._arg[i] = a.ctypes.data
+        if self._fn(self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data, 0) != 0:
+            raise RuntimeError(f"{self.name}: the compiled function reported an error")
+        return self.outputs

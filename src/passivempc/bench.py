@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ._errors import InvalidArgumentError
+from ._names import SOLVER_NAMES
 from ._threads import THREAD_VARIABLES, limit_threads
 
 __all__ = ["SOLVERS", "make_bench_solver", "machine", "run_closed_loop", "compare", "scaling", "main", "format_table"]
@@ -37,16 +38,21 @@ SOLVERS: dict[str, Callable[[], object]] = {}
 def _register():
     from .solvers import Ipopt
     from .sqp import SQP
+    from .stage_ipm import StageIPM
 
     SOLVERS.update({
         "ipopt": Ipopt,
         "sqp-rti": lambda: SQP(mode="rti"),
         "sqp-rti2": lambda: SQP(mode="rti", rti_iterations=2),
         "sqp": lambda: SQP(mode="converged"),
+        "sqp-ipm-rti": lambda: SQP(mode="rti", qp=StageIPM()),
+        "sqp-ipm-rti2": lambda: SQP(mode="rti", rti_iterations=2, qp=StageIPM()),
+        "sqp-ipm": lambda: SQP(mode="converged", qp=StageIPM()),
     })
 
 
 def make_bench_solver(name: str):
+    """The strategy a solver name stands for (``SOLVER_NAMES``)."""
     if not SOLVERS:
         _register()
     if name not in SOLVERS:

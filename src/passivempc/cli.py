@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from ._names import SOLVER_NAMES
 from ._threads import limit_threads
 
 DEFAULT_DURATION = 25.0  # seconds: the real arm settles (error < 1e-2) at about 19.9 s (see README)
@@ -48,7 +49,7 @@ def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=Non
     p.add_argument("--horizon", type=float, default=horizon, metavar="SECONDS", help="prediction horizon T (default %(default)s)")
     p.add_argument("--sampling-period", type=float, default=sampling_period, metavar="SECONDS", help="delta, a whole number of intervals (default %(default)s)")
     p.add_argument("--plant", choices=["real", "nominal"], default="real", help="the simulated plant: mismatched or the model itself (default %(default)s)")
-    p.add_argument("--solver", choices=["ipopt", "sqp-rti", "sqp-rti2", "sqp"], default="ipopt", help="NLP solver (default %(default)s)")
+    p.add_argument("--solver", choices=list(SOLVER_NAMES), default="ipopt", help="NLP solver (default %(default)s)")
     p.add_argument("--z-update", choices=["measured", "predicted"], default="measured", help="how z is carried between solves (default %(default)s)")
     p.add_argument("--beta", type=float, default=beta, help="passivity bound beta (default %(default)s)")
     p.add_argument("--gamma", type=float, default=gamma, help="passivity weight gamma (default %(default)s)")
@@ -80,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("example", choices=sorted(EXAMPLES))
     _add_run_options(run)
     bench = sub.add_parser("bench", help="the paper's closed loop for each solver side by side (timings, cost, constraints)")
-    bench.add_argument("--solvers", default="ipopt,sqp-rti,sqp-rti2", help="comma-separated: ipopt, sqp-rti, sqp-rti2, sqp (default %(default)s)")
+    bench.add_argument("--solvers", default="ipopt,sqp-rti,sqp-rti2", help=f"comma-separated: {', '.join(SOLVER_NAMES)} (default %(default)s)")
     bench.add_argument("--steps", type=int, default=300, help="sampling instants per fast solver (default %(default)s)")
     bench.add_argument("--ipopt-steps", type=int, default=30, help="sampling instants for IPOPT (default %(default)s)")
     bench.add_argument("--intervals", type=int, default=1750, metavar="N", help="shooting intervals (default %(default)s)")
@@ -93,13 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def make_solver(name: str):
-    from .solvers import Ipopt
-    from .sqp import SQP
+    from .bench import make_bench_solver
 
-    return {
-        "ipopt": Ipopt, "sqp-rti": lambda: SQP(mode="rti"), "sqp-rti2": lambda: SQP(mode="rti", rti_iterations=2),
-        "sqp": lambda: SQP(mode="converged"),
-    }[name]()
+    return make_bench_solver(name)
 
 
 def passivity_from_args(args, default):

@@ -43,11 +43,12 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from ._codegen import CompileOptions, CompileReport, compile_functions
+from ._codegen import CompileOptions, CompileReport, NativeFunction, compile_functions
 from ._errors import InvalidArgumentError, UnknownOptionError
 from ._validation import positive, positive_int
 from .ocp import Passivity
 from .solvers import SolverResult, SolveStatus
+from .stage_ipm import StageIPM, StageIPMSolver
 from .transcription import NLP, Layout
 
 __all__ = ["SQP", "SQPInstance"]
@@ -104,8 +105,11 @@ class SQP:
     regularization: float = 1e-9
     compile: CompileOptions | None = field(default_factory=CompileOptions)
     hpipm_options: Mapping[str, object] = field(default_factory=dict)
+    qp: StageIPM | None = None
 
     def __post_init__(self):
+        if self.qp is not None and not isinstance(self.qp, StageIPM):
+            raise InvalidArgumentError(f"SQP(qp={self.qp!r}); use None (HPIPM through CasADi) or StageIPM(...)")
         if self.mode not in ("rti", "converged"):
             raise InvalidArgumentError(f"SQP(mode={self.mode!r}); use 'rti' (one QP per call) or 'converged'")
         if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):
@@ -129,9 +133,10 @@ class SQP:
 
     @property
     def name(self) -> str:
+        base = "sqp" if self.qp is None else "sqp-ipm"
         if self.mode == "converged":
-            return "sqp"
-        return "sqp-rti" if self.rti_iterations == 1 else f"sqp-rti{self.rti_iterations}"
+            return base
+        return f"{base}-rti" if self.rti_iterations == 1 else f"{base}-rti{self.rti_iterations}"
 
     def build(self, nlp: NLP, layout: Layout) -> SQPInstance:
         ocp = layout.ocp
@@ -230,12 +235,30 @@ class SQPInstance:
         self._build_sparsity()
         prep, post = self._build_functions()
         self.compile_report: CompileReport | None = None
-        if options.compile is not None:
-            (prep, post), self.compile_report = compile_functions([prep, post], options.compile, prefix="pmpc_sqp")
-        self._prep, self._post = prep, post
-        self._build_qp()
+        self._ipm: StageIPMSolver | None = None
+        if options.qp is not None:
+            # own QP solver: the dense stage blocks go straight from compiled code into it
+            dense = self._build_dense_prep()
+            compiled, self.compile_report = compile_functions([dense, post], options.compile or CompileOptions(), prefix="pmpc_sqp")
+            if self.compile_report.compiled:
+                self._dense = NativeFunction(dense, self.compile_report.library)
+                self._post_native = NativeFunction(post, self.compile_report.library)
+            else:
+                def _dense(*a, _f=compiled[0]):
+                    self._last_dense = [np.asarray(o) for o in _f(*a)]
+                    return self._last_dense
+                self._dense = _dense
+                self._post_native = lambda *a, _f=compiled[1]: [np.asarray(o) for o in _f(*a)]
+            self._post = compiled[1]
+            self._ipm = StageIPMSolver(N, nx, m, np.arange(n), options.qp, options.compile)
+        else:
+            if options.compile is not None:
+                (prep, post), self.compile_report = compile_functions([prep, post], options.compile, prefix="pmpc_sqp")
+            self._prep, self._post = prep, post
+            self._build_qp()
         self._last_w: np.ndarray | None = None
         self._last_lz: np.ndarray | None = None
+        self._last_lam: np.ndarray | None = None
 
     # ---------------------------------------------------------------- structure
     def _build_sparsity(self):
@@ -311,6 +334,73 @@ class SQPInstance:
         post = ca.Function("sqp_post", [w, dw, lam, p], [w2, lz_new, stats], ["w", "dw", "lam", "p"], ["w_next", "lz", "stats"])
         return prep, post
 
+    def _build_dense_prep(self) -> ca.Function:
+        """The QP data for StageIPM: dense column-major stage blocks, stacked (see _stage_ipm.c)."""
+        lay, opts = self.layout, self.options
+        N, nx, m = self.N, self.nx, self.m
+        ns = nx + m
+        lin, _ = _stage_functions(lay)
+        w = ca.MX.sym("w", lay.size)
+        lz = ca.MX.sym("lz", 1, N)
+        V = ca.reshape(w[: ns * N], ns, N)
+        S, U = V[:nx, :], V[nx:, :]
+        S_next = ca.horzcat(S[:, 1:], w[ns * N :])
+        F, L, A, B, Hs, G = lin.map(N, "serial")(S, U, lz)
+        reg = opts.regularization
+        H = ca.vertcat(ca.vec(Hs) + reg * np.tile(np.eye(ns).ravel(), N), reg * np.eye(nx).ravel())
+        g = ca.vertcat(ca.vec(G), ca.DM.zeros(nx))
+        c = ca.vec(F - S_next)
+        lb, ub = ca.DM(self._lbw) - w, ca.DM(self._ubw) - w
+        return ca.Function(
+            "sqp_prep_dense", [w, lz], [ca.densify(o) for o in (H, g, ca.vec(A), ca.vec(B), c, lb, ub, ca.sum2(L))],
+            ["w", "lz"], ["h", "g", "a", "b", "c", "lb", "ub", "f"],
+        )
+
+    def _shift_of(self, w0) -> int | None:
+        """How many intervals the warm start w0 is shifted from the last plan (None: no last plan)."""
+        if self._last_w is None:
+            return None
+        lay = self.layout
+        Sl = self._last_w[: lay.stage * self.N].reshape(self.N, lay.stage)[:, : self.nx]
+        return int(np.argmin(np.max(np.abs(Sl - w0[: self.nx]), axis=1)))
+
+    def _ipm_multipliers(self, w0) -> np.ndarray | None:
+        """The last QP's bound multipliers, shifted like the plan (the tail starts at zero)."""
+        d = self._shift_of(w0)
+        if d is None or self._last_lam is None or not self.options.qp.warm_start:
+            return None
+        ns, N = self.nx + self.m, self.N
+        out = np.zeros_like(self._last_lam)
+        for half in (0, 1):
+            old = self._last_lam[half * self.layout.size : (half + 1) * self.layout.size]
+            new = out[half * self.layout.size : (half + 1) * self.layout.size]
+            new[: (N - d) * ns] = old[d * ns : N * ns]
+            new[N * ns :] = old[N * ns :]
+        return out
+
+    def _ipm_step(self, w, p, lz, lam0, *, converge: bool):
+        """One QP with StageIPM: (data time, step, costates, bound multipliers, ok, message, iterations)."""
+        opts = self.options
+        t0 = time.perf_counter()
+        H, g, A, B, c, lb, ub, _ = self._dense(w, lz)
+        t1 = time.perf_counter()
+        tol = opts.qp.tol if opts.qp.tol is not None else opts.qp_tol
+        max_iter = opts.qp.max_iter if opts.qp.max_iter is not None else (max(opts.qp_max_iter, 100) if converge else opts.qp_max_iter)
+        res = self._ipm.solve(
+            H, g, A, B, c, lb, ub, p - w[: self.nx], self.xbar - w[self._fix_terminal],
+            multipliers0=lam0, tol=tol, max_iter=max_iter,
+        )
+        return t1 - t0, res
+
+    def _initial_multiplier(self, res) -> np.ndarray:
+        """The multiplier of s_0 = p from the stationarity of the last QP in s_0 (StageIPM eliminates s_0)."""
+        H, g, A = self._dense.outputs[:3] if isinstance(self._dense, NativeFunction) else self._last_dense[:3]
+        nx, ns = self.nx, self.nx + self.m
+        H0 = np.asarray(H).reshape(-1)[: ns * ns].reshape(ns, ns, order="F")
+        A0 = np.asarray(A).reshape(-1)[: nx * nx].reshape(nx, nx, order="F")
+        r = np.asarray(g).reshape(-1)[:nx] + H0[:nx] @ res.step[:ns] + A0.T @ res.costates[0]
+        return -r
+
     def _build_qp(self):
         opts = self.options
         self._qp = self._make_qp(opts.hpipm_mode, real_time=True)
@@ -385,6 +475,8 @@ class SQPInstance:
         w = np.clip(np.asarray(w0, dtype=float).reshape(-1), self._lbw, self._ubw)
         t_start = time.perf_counter()
         lz = self._lz(w)
+        lam_b = self._ipm_multipliers(w) if self._ipm is not None else None
+        qp_res = None
         prep = feedback = 0.0
         qp_iters = 0
         first_prep = None
@@ -397,21 +489,32 @@ class SQPInstance:
         k = 0
         for k in range(1, max_sqp + 1):
             t0 = time.perf_counter()
-            data = self._prep(w=w, lz=lz)
-            t1 = time.perf_counter()
-            sol, ok, qp_msg, it = self._qp_solve(w, p, data, robust=converge)
+            if self._ipm is not None:
+                t_data, qp_res = self._ipm_step(w, p, lz, lam_b, converge=converge)
+                t1 = t0 + t_data
+                ok, qp_msg, it = qp_res.ok, qp_res.message, qp_res.iterations
+                lam_b = qp_res.multipliers
+            else:
+                data = self._prep(w=w, lz=lz)
+                t1 = time.perf_counter()
+                sol, ok, qp_msg, it = self._qp_solve(w, p, data, robust=converge)
             qp_iters += it
             if not ok:
                 feedback += time.perf_counter() - t1
                 prep += t1 - t0
                 first_prep = t1 - t0 if first_prep is None else first_prep
-                status, message = SolveStatus.FAILED, f"QP failed in SQP iteration {k} (HPIPM status {qp_msg})"
-                sol = None
+                solver_name = "StageIPM" if self._ipm is not None else "HPIPM"
+                status, message = SolveStatus.FAILED, f"QP failed in SQP iteration {k} ({solver_name} status {qp_msg})"
+                sol = qp_res = None
                 break
-            out = self._post(w=w, dw=sol["x"], lam=sol["lam_a"], p=p)
-            w = np.asarray(out["w_next"].full()).reshape(-1)
-            lz = np.asarray(out["lz"].full())
-            stats = np.asarray(out["stats"].full()).reshape(-1)
+            if self._ipm is not None:
+                w_next, lz, stats = self._post_native(w, qp_res.step, qp_res.costates.reshape(-1), p)
+                w, lz, stats = w_next.reshape(-1).copy(), lz.copy(), stats.reshape(-1).copy()
+            else:
+                out = self._post(w=w, dw=sol["x"], lam=sol["lam_a"], p=p)
+                w = np.asarray(out["w_next"].full()).reshape(-1)
+                lz = np.asarray(out["lz"].full())
+                stats = np.asarray(out["stats"].full()).reshape(-1)
             t2 = time.perf_counter()
             prep += t1 - t0
             feedback += t2 - t1
@@ -431,14 +534,23 @@ class SQPInstance:
                 break
         if stats is None:  # no QP step was taken: report on the (projected) warm start
             w, stats = self.measure(w, p)
+            w = w.copy()
         gap, bound, z_excess, cost, _ = stats
         elapsed = time.perf_counter() - t_start
         if status.ok:
             self._last_w = w.copy()
             self._last_lz = np.asarray(lz).reshape(-1).copy()
-        message += f"; {qp_iters} HPIPM iterations, max gap {gap:.2g}, max (z~ - beta)/beta {z_excess:.3g}"
+            self._last_lam = None if qp_res is None else qp_res.multipliers.copy()
+        solver_name = "StageIPM" if self._ipm is not None else "HPIPM"
+        message += f"; {qp_iters} {solver_name} iterations, max gap {gap:.2g}, max (z~ - beta)/beta {z_excess:.3g}"
         lam_g = lam_w = None
-        if sol is not None:
+        if qp_res is not None:
+            nv = self.layout.size
+            lam_w = qp_res.multipliers[nv:] - qp_res.multipliers[:nv]
+            lam_w[: self.nx] = 0.0
+            lam_w[self._fix_terminal] = 0.0
+            lam_g = np.concatenate([self._initial_multiplier(qp_res), qp_res.costates.reshape(-1), qp_res.terminal])
+        elif sol is not None:
             # NLP multipliers in the order of nlp.g: initial condition, gaps, terminal (the QP's
             # bound multipliers of s_0 and x_N stand in for the first and last).
             lam_x = np.asarray(sol["lam_x"].full()).reshape(-1)

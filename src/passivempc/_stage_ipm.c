@@ -1,0 +1,536 @@
+/* A primal-dual interior-point method for the stage-structured QP of one SQP iteration.
+ *
+ * Variables (the layout of passivempc's multiple-shooting vector w):
+ *   v = [s_0, u_0, s_1, u_1, ..., s_{N-1}, u_{N-1}, s_N],  s_k in R^NX, u_k in R^NU.
+ * Problem:
+ *   min  sum_k 1/2 [s_k; u_k]' H_k [s_k; u_k] + g_k'[s_k; u_k] + 1/2 s_N' H_N s_N + g_N' s_N
+ *   s.t. s_{k+1} = A_k s_k + B_k u_k + c_k          (k = 0..N-1)
+ *        s_0 = d0                                   (fixed; its bounds are not used)
+ *        s_N[eidx[j]] = e[j]                        (j = 0..NE-1; their bounds are not used)
+ *        lb <= v <= ub                              (entries with |bound| >= 1e20 are absent)
+ *
+ * Every interior-point iteration solves one Newton system with a Riccati recursion over the
+ * stages; the terminal equality is handled by its multiplier nu: the solution is affine in nu
+ * and the NE x NE Schur complement S = E dx_N/dnu = -sum_k G_k' Fuu_k^{-1} G_k (G_k = B_k' Pi_{k+1},
+ * Pi_k = (A_k + B_k K_k)' Pi_{k+1}, Pi_N = E') is accumulated in the same backward sweep.
+ * Mehrotra's predictor-corrector reuses the factorisation for both right-hand sides.
+ *
+ * NX, NU and NE are compile-time constants (-D flags) so that the small dense loops unroll.
+ * Matrices are column-major (as CasADi stores them). The caller owns all memory: the work
+ * array has pmpc_ipm_work_size(N) doubles.
+ */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#ifndef NX
+#error "compile with -DNX=<states incl. z> -DNU=<inputs> -DNE=<fixed terminal states>"
+#endif
+#define NS (NX + NU)
+#define BIG 1e20
+
+/* column-major element (i, j) of a matrix with ld rows */
+#define EL(M, i, j, ld) ((M)[(i) + (j) * (ld)])
+
+long pmpc_ipm_dims(void) { return (long)NX * 10000 + (long)NU * 100 + (long)NE; }
+
+static long nv_of(long N) { return N * NS + NX; }
+
+/* per-stage storage of the factorisation */
+#define SZ_P (NX * NX)
+#define SZ_K (NU * NX)
+#define SZ_L (NU * NU)
+#define SZ_G (NU * NE)
+#define SZ_PI (NX * NE)
+
+long pmpc_ipm_work_size(long N)
+{
+    long nv = nv_of(N);
+    /* P, Pi for k = 1..N; K, L, G for k = 0..N-1; vectors */
+    return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G)
+           + 20 * nv + 4 * (N + 1) * NX + (N + 1) * NU + NE * NE + 8 * NE + 64;
+}
+
+/* in-place lower Cholesky of an n x n column-major matrix; 0 on success */
+static int chol(double *M, int n)
+{
+    for (int j = 0; j < n; ++j) {
+        double d = EL(M, j, j, n);
+        for (int k = 0; k < j; ++k) d -= EL(M, j, k, n) * EL(M, j, k, n);
+        if (!(d > 0.0)) return 1;
+        d = sqrt(d);
+        EL(M, j, j, n) = d;
+        for (int i = j + 1; i < n; ++i) {
+            double s = EL(M, i, j, n);
+            for (int k = 0; k < j; ++k) s -= EL(M, i, k, n) * EL(M, j, k, n);
+            EL(M, i, j, n) = s / d;
+        }
+        for (int i = 0; i < j; ++i) EL(M, i, j, n) = 0.0;
+    }
+    return 0;
+}
+
+/* solve (L L') X = X in place for ncol right-hand sides (columns of length n) */
+static void chol_solve(const double *L, int n, double *X, int ncol)
+{
+    for (int c = 0; c < ncol; ++c) {
+        double *x = X + c * n;
+        for (int i = 0; i < n; ++i) {
+            double s = x[i];
+            for (int k = 0; k < i; ++k) s -= EL(L, i, k, n) * x[k];
+            x[i] = s / EL(L, i, i, n);
+        }
+        for (int i = n - 1; i >= 0; --i) {
+            double s = x[i];
+            for (int k = i + 1; k < n; ++k) s -= EL(L, k, i, n) * x[k];
+            x[i] = s / EL(L, i, i, n);
+        }
+    }
+}
+
+typedef struct {
+    long N, nv;
+    double *P, *Pi, *K, *L, *G;  /* factorisation */
+    double *S;                   /* NE x NE, Cholesky of -S */
+} fact_t;
+
+/* Backward Riccati factorisation with the diagonal sig added to H. 0 on success. */
+static int factorize(fact_t *f, const double *H, const double *A, const double *B, const double *sig, const int *eidx)
+{
+    const long N = f->N;
+    double Fxx[NX * NX], Fux[NU * NX], Fuu[NU * NU], PA[NX * NX], PB[NX * NU], Acl[NX * NX];
+    /* terminal: P_N = H_N + diag(sig_N), Pi_N = E' */
+    double *PN = f->P + N * SZ_P;
+    const double *HN = H + N * NS * NS;
+    const double *sN = sig + N * NS;
+    for (int j = 0; j < NX; ++j)
+        for (int i = 0; i < NX; ++i) EL(PN, i, j, NX) = EL(HN, i, j, NX) + (i == j ? sN[i] : 0.0);
+    for (int j = 0; j < NE * NE; ++j) f->S[j] = 0.0;
+    double *PiN = f->Pi + N * SZ_PI;
+    for (int j = 0; j < SZ_PI; ++j) PiN[j] = 0.0;
+    for (int j = 0; j < NE; ++j) EL(PiN, eidx[j], j, NX) = 1.0;
+    for (long k = N - 1; k >= 0; --k) {
+        const double *Hk = H + k * NS * NS, *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *sk = sig + k * NS;
+        const double *P1 = f->P + (k + 1) * SZ_P, *Pi1 = f->Pi + (k + 1) * SZ_PI;
+        double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
+        /* PA = P A, PB = P B */
+        for (int j = 0; j < NX; ++j)
+            for (int i = 0; i < NX; ++i) {
+                double s = 0.0;
+                for (int l = 0; l < NX; ++l) s += EL(P1, i, l, NX) * EL(Ak, l, j, NX);
+                EL(PA, i, j, NX) = s;
+            }
+        for (int j = 0; j < NU; ++j)
+            for (int i = 0; i < NX; ++i) {
+                double s = 0.0;
+                for (int l = 0; l < NX; ++l) s += EL(P1, i, l, NX) * EL(Bk, l, j, NX);
+                EL(PB, i, j, NX) = s;
+            }
+        /* Fxx = Hxx + A'PA (lower half computed, mirrored), Fux = Hux + B'PA, Fuu = Huu + B'PB */
+        for (int j = 0; j < NX; ++j)
+            for (int i = j; i < NX; ++i) {
+                double s = EL(Hk, i, j, NS);
+                for (int l = 0; l < NX; ++l) s += EL(Ak, l, i, NX) * EL(PA, l, j, NX);
+                EL(Fxx, i, j, NX) = s;
+                EL(Fxx, j, i, NX) = s;
+            }
+        for (int j = 0; j < NX; ++j)
+            for (int i = 0; i < NU; ++i) {
+                double s = EL(Hk, NX + i, j, NS);
+                for (int l = 0; l < NX; ++l) s += EL(Bk, l, i, NX) * EL(PA, l, j, NX);
+                EL(Fux, i, j, NU) = s;
+            }
+        for (int j = 0; j < NU; ++j)
+            for (int i = 0; i < NU; ++i) {
+                double s = EL(Hk, NX + i, NX + j, NS) + (i == j ? sk[NX + i] : 0.0);
+                for (int l = 0; l < NX; ++l) s += EL(Bk, l, i, NX) * EL(PB, l, j, NX);
+                EL(Fuu, i, j, NU) = s;
+            }
+        for (int j = 0; j < NU; ++j)
+            for (int i = 0; i < j; ++i) {
+                double s = 0.5 * (EL(Fuu, i, j, NU) + EL(Fuu, j, i, NU));
+                EL(Fuu, i, j, NU) = s;
+                EL(Fuu, j, i, NU) = s;
+            }
+        memcpy(Lk, Fuu, sizeof(Fuu));
+        if (chol(Lk, NU)) return 2;
+        /* K = -Fuu^{-1} Fux */
+        for (int j = 0; j < NU * NX; ++j) Kk[j] = -Fux[j];
+        chol_solve(Lk, NU, Kk, NX);
+        /* G = B' Pi_{k+1}; S -= G' Fuu^{-1} G */
+        for (int j = 0; j < NE; ++j)
+            for (int i = 0; i < NU; ++i) {
+                double s = 0.0;
+                for (int l = 0; l < NX; ++l) s += EL(Bk, l, i, NX) * EL(Pi1, l, j, NX);
+                EL(Gk, i, j, NU) = s;
+            }
+        {
+            double FG[NU * (NE > 0 ? NE : 1)];
+            memcpy(FG, Gk, sizeof(double) * NU * NE);
+            chol_solve(Lk, NU, FG, NE);
+            for (int j = 0; j < NE; ++j)
+                for (int i = 0; i < NE; ++i) {
+                    double s = 0.0;
+                    for (int l = 0; l < NU; ++l) s += EL(Gk, l, i, NU) * EL(FG, l, j, NU);
+                    EL(f->S, i, j, NE) -= s;
+                }
+        }
+        if (k == 0) break; /* s_0 is fixed: P_0 and Pi_0 are not needed */
+        /* P_k = Fxx + Fux' K, symmetrised */
+        double *Pk = f->P + k * SZ_P;
+        for (int j = 0; j < NX; ++j)
+            for (int i = j; i < NX; ++i) {
+                double s = EL(Fxx, i, j, NX) + (i == j ? sk[i] : 0.0);
+                double t = 0.0, t2 = 0.0;
+                for (int l = 0; l < NU; ++l) {
+                    t += EL(Fux, l, i, NU) * EL(Kk, l, j, NU);
+                    t2 += EL(Fux, l, j, NU) * EL(Kk, l, i, NU);
+                }
+                s += 0.5 * (t + t2);
+                EL(Pk, i, j, NX) = s;
+                EL(Pk, j, i, NX) = s;
+            }
+        /* Pi_k = (A + B K)' Pi_{k+1} */
+        for (int j = 0; j < NX; ++j)
+            for (int i = 0; i < NX; ++i) {
+                double s = EL(Ak, i, j, NX);
+                for (int l = 0; l < NU; ++l) s += EL(Bk, i, l, NX) * EL(Kk, l, j, NU);
+                EL(Acl, i, j, NX) = s;
+            }
+        double *Pik = f->Pi + k * SZ_PI;
+        for (int j = 0; j < NE; ++j)
+            for (int i = 0; i < NX; ++i) {
+                double s = 0.0;
+                for (int l = 0; l < NX; ++l) s += EL(Acl, l, i, NX) * EL(Pi1, l, j, NX);
+                EL(Pik, i, j, NX) = s;
+            }
+    }
+    /* -S is positive definite when the terminal constraint is controllable */
+    for (int j = 0; j < NE * NE; ++j) f->S[j] = -f->S[j];
+    if (NE > 0 && chol(f->S, NE)) return 3;
+    return 0;
+}
+
+/* Solve the LQ problem with gradient q, dynamics residual ct, s_0 = ds0, terminal e:
+ * returns the step dv and the costates pi (pi_{k+1} for the dynamics of interval k) and nu. */
+static void lq_solve(const fact_t *f, const double *A, const double *B, const double *q, const double *ct,
+                     const double *ds0, const double *et, const int *eidx, double *pvec, double *dv, double *pi,
+                     double *nu)
+{
+    const long N = f->N;
+    /* backward: p_N = q_N; k0 stored in the u-slots of dv temporarily? keep separate */
+    double *pN = pvec + N * NX;
+    for (int i = 0; i < NX; ++i) pN[i] = q[N * NS + i];
+    double k0s[NU];
+    for (long k = N - 1; k >= 0; --k) {
+        const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *qk = q + k * NS;
+        const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *ck = ct + k * NX;
+        const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L;
+        double h[NX], fu[NU];
+        for (int i = 0; i < NX; ++i) {
+            double s = p1[i];
+            for (int l = 0; l < NX; ++l) s += EL(P1, i, l, NX) * ck[l];
+            h[i] = s;
+        }
+        for (int i = 0; i < NU; ++i) {
+            double s = qk[NX + i];
+            for (int l = 0; l < NX; ++l) s += EL(Bk, l, i, NX) * h[l];
+            fu[i] = s;
+        }
+        /* k0 = -Fuu^{-1} fu, kept in dv's u-slot */
+        for (int i = 0; i < NU; ++i) k0s[i] = -fu[i];
+        chol_solve(Lk, NU, k0s, 1);
+        for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = k0s[i];
+        if (k == 0) break;
+        double *pk = pvec + k * NX;
+        for (int i = 0; i < NX; ++i) {
+            double s = qk[i];
+            for (int l = 0; l < NX; ++l) s += EL(Ak, l, i, NX) * h[l];
+            for (int l = 0; l < NU; ++l) s += EL(Kk, l, i, NU) * fu[l];
+            pk[i] = s;
+        }
+    }
+    /* forward with nu = 0, to find E s_N */
+    double s[NX], sn[NX];
+    for (int pass = 0; pass < 2; ++pass) {
+        for (int i = 0; i < NX; ++i) s[i] = ds0[i];
+        for (long k = 0; k < N; ++k) {
+            const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
+            const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
+            double u[NU];
+            for (int i = 0; i < NU; ++i) {
+                double t = dv[k * NS + NX + i];
+                for (int l = 0; l < NX; ++l) t += EL(Kk, i, l, NU) * s[l];
+                u[i] = t;
+            }
+            if (pass == 1 && NE > 0) {
+                double gn[NU];
+                for (int i = 0; i < NU; ++i) {
+                    double t = 0.0;
+                    for (int j = 0; j < NE; ++j) t += EL(Gk, i, j, NU) * nu[j];
+                    gn[i] = t;
+                }
+                chol_solve(Lk, NU, gn, 1);
+                for (int i = 0; i < NU; ++i) u[i] -= gn[i];
+            }
+            if (pass == 1 || NE == 0) {
+                for (int i = 0; i < NX; ++i) dv[k * NS + i] = s[i];
+                for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = u[i];
+            }
+            for (int i = 0; i < NX; ++i) {
+                double t = ck[i];
+                for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * s[l];
+                for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * u[l];
+                sn[i] = t;
+            }
+            if (pass == 1 || NE == 0) {
+                /* costate of interval k: pi_{k+1} = P s + p + Pi nu */
+                const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *Pi1 = f->Pi + (k + 1) * SZ_PI;
+                for (int i = 0; i < NX; ++i) {
+                    double t = p1[i];
+                    for (int l = 0; l < NX; ++l) t += EL(P1, i, l, NX) * sn[l];
+                    for (int j = 0; j < NE; ++j) t += EL(Pi1, i, j, NX) * nu[j];
+                    pi[k * NX + i] = t;
+                }
+            }
+            memcpy(s, sn, sizeof(s));
+        }
+        if (NE == 0) {
+            for (int i = 0; i < NX; ++i) dv[N * NS + i] = s[i];
+            break;
+        }
+        if (pass == 0) {
+            /* E X_N nu = et - E s_N^0 with E X_N = S (stored as chol(-S)) */
+            for (int j = 0; j < NE; ++j) nu[j] = -(et[j] - s[eidx[j]]);
+            chol_solve(f->S, NE, nu, 1);
+        } else {
+            for (int i = 0; i < NX; ++i) dv[N * NS + i] = s[i];
+        }
+    }
+}
+
+/* Solve the QP. In: H, g, A, B, c, lb, ub, d0, eidx/e, the warm start v (primal) and lam (2 nv:
+ * lower then upper bound multipliers, >= 0), opt = {tol, max_iter, t_min, lam_min, mu_min_init}.
+ * Out: v, lam, pi (N NX costates), nu (NE), stats = {iterations, mu, res_stat, res_eq, status}.
+ * Returns 0 converged, 1 iteration limit, 2 Fuu not positive definite, 3 terminal Schur
+ * complement not positive definite, 4 not finite. */
+int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
+                   const double *lb, const double *ub, const double *d0, const int *eidx, const double *e,
+                   double *v, double *lam, double *pi, double *nu, const double *opt, double *stats, double *work)
+{
+    const long nv = nv_of(N);
+    const double tol = opt[0];
+    const int max_iter = (int)opt[1];
+    const double t_min = opt[2], lam_min = opt[3];
+    fact_t f;
+    double *w = work;
+    f.N = N; f.nv = nv;
+    f.P = w; w += (N + 1) * SZ_P;
+    f.Pi = w; w += (N + 1) * SZ_PI;
+    f.K = w; w += N * SZ_K;
+    f.L = w; w += N * SZ_L;
+    f.G = w; w += N * SZ_G;
+    f.S = w; w += NE * NE + 8;
+    double *tl = w; w += nv;
+    double *tu = w; w += nv;
+    double *ll = lam, *lu = lam + nv;
+    double *ml = w; w += nv; /* 1 where the lower bound exists */
+    double *mu_ = w; w += nv;
+    double *sig = w; w += nv;
+    double *q = w; w += nv;
+    double *rl = w; w += nv;
+    double *ru = w; w += nv;
+    double *dv = w; w += nv;
+    double *dva = w; w += nv;
+    double *dtl = w; w += nv;
+    double *dtu = w; w += nv;
+    double *dll = w; w += nv;
+    double *dlu = w; w += nv;
+    double *ct = w; w += (N + 1) * NX;
+    double *pvec = w; w += (N + 1) * NX;
+    double *pin = w; w += (N + 1) * NX;
+    double *stat = w; w += nv;
+    double nun[NE > 0 ? NE : 1], et[NE > 0 ? NE : 1], zero[NX];
+    memset(zero, 0, sizeof(zero));
+
+    /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
+    long ncon = 0;
+    for (long i = 0; i < nv; ++i) {
+        ml[i] = (lb[i] > -BIG && i >= NX) ? 1.0 : 0.0;
+        mu_[i] = (ub[i] < BIG && i >= NX) ? 1.0 : 0.0;
+    }
+    for (int j = 0; j < NE; ++j) ml[N * NS + eidx[j]] = mu_[N * NS + eidx[j]] = 0.0;
+    for (int i = 0; i < NX; ++i) v[i] = d0[i];
+    double gscale = 1.0;
+    for (long i = NX; i < nv; ++i) gscale = fmax(gscale, fabs(g[i]));
+    for (long i = 0; i < nv; ++i) {
+        /* slack floors relative to the width of the box (or 1 for a one-sided bound) */
+        double width = (ml[i] != 0.0 && mu_[i] != 0.0) ? fmax(fmin(ub[i] - lb[i], 1e3), 1e-6) : 1.0;
+        double tfloor = t_min * width;
+        if (ml[i] != 0.0) {
+            ++ncon;
+            tl[i] = fmax(v[i] - lb[i], tfloor);
+            ll[i] = fmax(ll[i], lam_min);
+        } else { tl[i] = 1.0; ll[i] = 0.0; }
+        if (mu_[i] != 0.0) {
+            ++ncon;
+            tu[i] = fmax(ub[i] - v[i], tfloor);
+            lu[i] = fmax(lu[i], lam_min);
+        } else { tu[i] = 1.0; lu[i] = 0.0; }
+    }
+    int status = 1, it = 0;
+    double mu = 0.0, res_stat = 0.0, res_eq = 0.0;
+    for (it = 0; it <= max_iter; ++it) {
+        /* residuals */
+        mu = 0.0;
+        double rb = 0.0;
+        for (long i = 0; i < nv; ++i) {
+            rl[i] = ml[i] * (v[i] - lb[i] - tl[i]);
+            ru[i] = mu_[i] * (ub[i] - v[i] - tu[i]);
+            mu += ml[i] * tl[i] * ll[i] + mu_[i] * tu[i] * lu[i];
+            rb = fmax(rb, fmax(fabs(rl[i]), fabs(ru[i])));
+        }
+        mu = ncon > 0 ? mu / ncon : 0.0;
+        /* dynamics residual ct_k = A s_k + B u_k + c_k - s_{k+1}; stationarity (needs pi) */
+        res_eq = rb;
+        for (long k = 0; k < N; ++k) {
+            const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *vk = v + k * NS;
+            for (int i = 0; i < NX; ++i) {
+                double t = c[k * NX + i] - vk[NS + i];
+                for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * vk[l];
+                for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * vk[NX + l];
+                ct[k * NX + i] = t;
+                res_eq = fmax(res_eq, fabs(t));
+            }
+        }
+        for (int j = 0; j < NE; ++j) {
+            et[j] = e[j] - v[N * NS + eidx[j]];
+            res_eq = fmax(res_eq, fabs(et[j]));
+        }
+        /* stationarity: H v + g - ll + lu + C' pi */
+        res_stat = 0.0;
+        if (it > 0) {
+            for (long k = 0; k <= N; ++k) {
+                const int ns = k < N ? NS : NX;
+                const double *Hk = H + k * NS * NS, *vk = v + k * NS;
+                for (int i = 0; i < ns; ++i) {
+                    double t = g[k * NS + i] - ll[k * NS + i] + lu[k * NS + i];
+                    for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
+                    stat[k * NS + i] = t;
+                }
+                if (k < N) {
+                    const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *p1 = pi + k * NX;
+                    for (int i = 0; i < NX; ++i) {
+                        double t = 0.0;
+                        for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * p1[l];
+                        stat[k * NS + i] += t;
+                    }
+                    for (int i = 0; i < NU; ++i) {
+                        double t = 0.0;
+                        for (int l = 0; l < NX; ++l) t += EL(Bk, l, i, NX) * p1[l];
+                        stat[k * NS + NX + i] += t;
+                    }
+                }
+                if (k > 0)
+                    for (int i = 0; i < NX; ++i) stat[k * NS + i] -= pi[(k - 1) * NX + i];
+            }
+            for (int j = 0; j < NE; ++j) stat[N * NS + eidx[j]] += nu[j];
+            for (long i = NX; i < nv; ++i) res_stat = fmax(res_stat, fabs(stat[i]));
+        }
+        if (opt[4] > 0) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
+        if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = 4; break; }
+        if (it > 0 && mu <= tol && res_eq <= tol && res_stat <= tol * gscale) { status = 0; break; }
+        if (it == max_iter) { status = 1; break; }
+
+        for (long i = 0; i < nv; ++i) sig[i] = ml[i] * ll[i] / tl[i] + mu_[i] * lu[i] / tu[i];
+        int fs = factorize(&f, H, A, B, sig, eidx);
+        if (fs) { status = fs; break; }
+        /* predictor (affine) right-hand side */
+        for (long k = 0; k <= N; ++k) {
+            const int ns = k < N ? NS : NX;
+            const double *Hk = H + k * NS * NS, *vk = v + k * NS;
+            for (int i = 0; i < ns; ++i) {
+                long ii = k * NS + i;
+                double t = g[ii];
+                for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
+                if (ml[ii] != 0.0) t += ll[ii] / tl[ii] * rl[ii];
+                if (mu_[ii] != 0.0) t -= lu[ii] / tu[ii] * ru[ii];
+                q[ii] = t;
+            }
+        }
+        lq_solve(&f, A, B, q, ct, zero, et, eidx, pvec, dva, pin, nun);
+        /* affine step length and the centring parameter */
+        double alpha = 1.0;
+        for (long i = 0; i < nv; ++i) {
+            if (ml[i] != 0.0) {
+                dtl[i] = dva[i] + rl[i];
+                dll[i] = -ll[i] - ll[i] / tl[i] * dtl[i];
+                if (dtl[i] < 0) alpha = fmin(alpha, -tl[i] / dtl[i]);
+                if (dll[i] < 0) alpha = fmin(alpha, -ll[i] / dll[i]);
+            }
+            if (mu_[i] != 0.0) {
+                dtu[i] = -dva[i] + ru[i];
+                dlu[i] = -lu[i] - lu[i] / tu[i] * dtu[i];
+                if (dtu[i] < 0) alpha = fmin(alpha, -tu[i] / dtu[i]);
+                if (dlu[i] < 0) alpha = fmin(alpha, -lu[i] / dlu[i]);
+            }
+        }
+        double mu_aff = 0.0;
+        for (long i = 0; i < nv; ++i) {
+            if (ml[i] != 0.0) mu_aff += (tl[i] + alpha * dtl[i]) * (ll[i] + alpha * dll[i]);
+            if (mu_[i] != 0.0) mu_aff += (tu[i] + alpha * dtu[i]) * (lu[i] + alpha * dlu[i]);
+        }
+        mu_aff = ncon > 0 ? mu_aff / ncon : 0.0;
+        double sigma = mu > 0 ? pow(mu_aff / mu, 3) : 0.0;
+        if (sigma > 1.0) sigma = 1.0;
+        /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
+        double smu = fmax(sigma * mu, fmin(mu, 0.1 * tol));
+        /* corrector: complementarity target smu - dt_aff dlam_aff */
+        for (long k = 0; k <= N; ++k) {
+            const int ns = k < N ? NS : NX;
+            for (int i = 0; i < ns; ++i) {
+                long ii = k * NS + i;
+                if (ml[ii] != 0.0) q[ii] -= (smu - dtl[ii] * dll[ii]) / tl[ii];
+                if (mu_[ii] != 0.0) q[ii] += (smu - dtu[ii] * dlu[ii]) / tu[ii];
+            }
+        }
+        for (long i = 0; i < nv; ++i) {
+            if (ml[i] != 0.0) dll[i] = (smu - dtl[i] * dll[i]) / tl[i];  /* kappa/t, reused below */
+            if (mu_[i] != 0.0) dlu[i] = (smu - dtu[i] * dlu[i]) / tu[i];
+        }
+        lq_solve(&f, A, B, q, ct, zero, et, eidx, pvec, dv, pin, nun);
+        alpha = 1.0;
+        for (long i = 0; i < nv; ++i) {
+            if (ml[i] != 0.0) {
+                dtl[i] = dv[i] + rl[i];
+                dll[i] = dll[i] - ll[i] / tl[i] * dtl[i] - ll[i];
+                if (dtl[i] < 0) alpha = fmin(alpha, -tl[i] / dtl[i]);
+                if (dll[i] < 0) alpha = fmin(alpha, -ll[i] / dll[i]);
+            }
+            if (mu_[i] != 0.0) {
+                dtu[i] = -dv[i] + ru[i];
+                dlu[i] = dlu[i] - lu[i] / tu[i] * dtu[i] - lu[i];
+                if (dtu[i] < 0) alpha = fmin(alpha, -tu[i] / dtu[i]);
+                if (dlu[i] < 0) alpha = fmin(alpha, -lu[i] / dlu[i]);
+            }
+        }
+        double tau = fmax(0.99, 1.0 - mu);
+        alpha = fmin(1.0, tau * alpha);
+        for (long i = 0; i < nv; ++i) {
+            v[i] += alpha * dv[i];
+            if (ml[i] != 0.0) { tl[i] += alpha * dtl[i]; ll[i] += alpha * dll[i]; }
+            if (mu_[i] != 0.0) { tu[i] += alpha * dtu[i]; lu[i] += alpha * dlu[i]; }
+        }
+        for (long i = 0; i < N * NX; ++i) pi[i] = (it == 0 ? pin[i] : pi[i] + alpha * (pin[i] - pi[i]));
+        for (int j = 0; j < NE; ++j) nu[j] = (it == 0 ? nun[j] : nu[j] + alpha * (nun[j] - nu[j]));
+        if (it == 0 && alpha < 1.0) {
+            /* pi/nu of the first iteration are the full-step values: fine as a start */
+        }
+    }
+    stats[0] = it;
+    stats[1] = mu;
+    stats[2] = res_stat;
+    stats[3] = res_eq;
+    stats[4] = status;
+    return status;
+}
