@@ -211,102 +211,96 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
     return 0;
 }
 
-/* Solve the LQ problem with gradient q, dynamics residual ct, s_0 = ds0, terminal e:
- * returns the step dv and the costates pi (pi_{k+1} for the dynamics of interval k) and nu. */
+/* Solve the LQ problem with gradient q, dynamics residual ct, s_0 = 0 and terminal E s_N = et:
+ * the step dv and, if want_costates, the costates pi (pi_{k+1} of interval k's dynamics) and nu.
+ * E s_N of the nu = 0 solution is accumulated in the backward sweep (E Phi(N, k+1) = Pi_{k+1}'),
+ * so one forward sweep suffices. */
 static void lq_solve(const fact_t *f, const double *A, const double *B, const double *q, const double *ct,
-                     const double *ds0, const double *et, const int *eidx, double *pvec, double *dv, double *pi,
-                     double *nu)
+                     const double *et, double *pvec, double *dv, double *pi, double *nu, int want_costates)
 {
     const long N = f->N;
-    /* backward: p_N = q_N; k0 stored in the u-slots of dv temporarily? keep separate */
     double *pN = pvec + N * NX;
     for (int i = 0; i < NX; ++i) pN[i] = q[N * NS + i];
-    double k0s[NU];
+    double esn[NE > 0 ? NE : 1];
+    for (int j = 0; j < NE; ++j) esn[j] = 0.0;
     for (long k = N - 1; k >= 0; --k) {
         const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *qk = q + k * NS;
         const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *ck = ct + k * NX;
-        const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L;
-        double h[NX], fu[NU];
+        const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Pi1 = f->Pi + (k + 1) * SZ_PI;
+        double h[NX], fu[NU], k0[NU], bk[NX];
         for (int i = 0; i < NX; ++i) {
-            double s = p1[i];
-            for (int l = 0; l < NX; ++l) s += EL(P1, i, l, NX) * ck[l];
-            h[i] = s;
+            double t = p1[i];
+            for (int l = 0; l < NX; ++l) t += EL(P1, i, l, NX) * ck[l];
+            h[i] = t;
         }
         for (int i = 0; i < NU; ++i) {
-            double s = qk[NX + i];
-            for (int l = 0; l < NX; ++l) s += EL(Bk, l, i, NX) * h[l];
-            fu[i] = s;
+            double t = qk[NX + i];
+            for (int l = 0; l < NX; ++l) t += EL(Bk, l, i, NX) * h[l];
+            fu[i] = t;
+            k0[i] = -t;
         }
-        /* k0 = -Fuu^{-1} fu, kept in dv's u-slot */
-        for (int i = 0; i < NU; ++i) k0s[i] = -fu[i];
-        chol_solve(Lk, NU, k0s, 1);
-        for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = k0s[i];
+        chol_solve(Lk, NU, k0, 1);
+        for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = k0[i];
+        /* E s_N^0 += Pi_{k+1}' (B k0 + c) */
+        for (int i = 0; i < NX; ++i) {
+            double t = ck[i];
+            for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * k0[l];
+            bk[i] = t;
+        }
+        for (int j = 0; j < NE; ++j) {
+            double t = 0.0;
+            for (int l = 0; l < NX; ++l) t += EL(Pi1, l, j, NX) * bk[l];
+            esn[j] += t;
+        }
         if (k == 0) break;
         double *pk = pvec + k * NX;
         for (int i = 0; i < NX; ++i) {
-            double s = qk[i];
-            for (int l = 0; l < NX; ++l) s += EL(Ak, l, i, NX) * h[l];
-            for (int l = 0; l < NU; ++l) s += EL(Kk, l, i, NU) * fu[l];
-            pk[i] = s;
+            double t = qk[i];
+            for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * h[l];
+            for (int l = 0; l < NU; ++l) t += EL(Kk, l, i, NU) * fu[l];
+            pk[i] = t;
         }
     }
-    /* forward with nu = 0, to find E s_N */
+    /* S nu = et - E s_N^0, S = -(chol)(chol)' */
+    for (int j = 0; j < NE; ++j) nu[j] = esn[j] - et[j];
+    if (NE > 0) chol_solve(f->S, NE, nu, 1);
     double s[NX], sn[NX];
-    for (int pass = 0; pass < 2; ++pass) {
-        for (int i = 0; i < NX; ++i) s[i] = ds0[i];
-        for (long k = 0; k < N; ++k) {
-            const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
-            const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
-            double u[NU];
-            for (int i = 0; i < NU; ++i) {
-                double t = dv[k * NS + NX + i];
-                for (int l = 0; l < NX; ++l) t += EL(Kk, i, l, NU) * s[l];
-                u[i] = t;
-            }
-            if (pass == 1 && NE > 0) {
-                double gn[NU];
-                for (int i = 0; i < NU; ++i) {
-                    double t = 0.0;
-                    for (int j = 0; j < NE; ++j) t += EL(Gk, i, j, NU) * nu[j];
-                    gn[i] = t;
-                }
-                chol_solve(Lk, NU, gn, 1);
-                for (int i = 0; i < NU; ++i) u[i] -= gn[i];
-            }
-            if (pass == 1 || NE == 0) {
-                for (int i = 0; i < NX; ++i) dv[k * NS + i] = s[i];
-                for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = u[i];
-            }
+    for (int i = 0; i < NX; ++i) s[i] = 0.0;
+    for (long k = 0; k < N; ++k) {
+        const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
+        const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
+        double u[NU], gn[NU];
+        for (int i = 0; i < NU; ++i) {
+            double t = 0.0;
+            for (int j = 0; j < NE; ++j) t += EL(Gk, i, j, NU) * nu[j];
+            gn[i] = t;
+        }
+        if (NE > 0) chol_solve(Lk, NU, gn, 1);
+        for (int i = 0; i < NU; ++i) {
+            double t = dv[k * NS + NX + i] - (NE > 0 ? gn[i] : 0.0);
+            for (int l = 0; l < NX; ++l) t += EL(Kk, i, l, NU) * s[l];
+            u[i] = t;
+        }
+        for (int i = 0; i < NX; ++i) dv[k * NS + i] = s[i];
+        for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = u[i];
+        for (int i = 0; i < NX; ++i) {
+            double t = ck[i];
+            for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * s[l];
+            for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * u[l];
+            sn[i] = t;
+        }
+        if (want_costates) {
+            const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *Pi1 = f->Pi + (k + 1) * SZ_PI;
             for (int i = 0; i < NX; ++i) {
-                double t = ck[i];
-                for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * s[l];
-                for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * u[l];
-                sn[i] = t;
+                double t = p1[i];
+                for (int l = 0; l < NX; ++l) t += EL(P1, i, l, NX) * sn[l];
+                for (int j = 0; j < NE; ++j) t += EL(Pi1, i, j, NX) * nu[j];
+                pi[k * NX + i] = t;
             }
-            if (pass == 1 || NE == 0) {
-                /* costate of interval k: pi_{k+1} = P s + p + Pi nu */
-                const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *Pi1 = f->Pi + (k + 1) * SZ_PI;
-                for (int i = 0; i < NX; ++i) {
-                    double t = p1[i];
-                    for (int l = 0; l < NX; ++l) t += EL(P1, i, l, NX) * sn[l];
-                    for (int j = 0; j < NE; ++j) t += EL(Pi1, i, j, NX) * nu[j];
-                    pi[k * NX + i] = t;
-                }
-            }
-            memcpy(s, sn, sizeof(s));
         }
-        if (NE == 0) {
-            for (int i = 0; i < NX; ++i) dv[N * NS + i] = s[i];
-            break;
-        }
-        if (pass == 0) {
-            /* E X_N nu = et - E s_N^0 with E X_N = S (stored as chol(-S)) */
-            for (int j = 0; j < NE; ++j) nu[j] = -(et[j] - s[eidx[j]]);
-            chol_solve(f->S, NE, nu, 1);
-        } else {
-            for (int i = 0; i < NX; ++i) dv[N * NS + i] = s[i];
-        }
+        memcpy(s, sn, sizeof(s));
     }
+    for (int i = 0; i < NX; ++i) dv[N * NS + i] = s[i];
 }
 
 /* Solve the QP. In: H, g, A, B, c, lb, ub, d0, eidx/e, the warm start v (primal) and lam (2 nv:
@@ -321,7 +315,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     const long nv = nv_of(N);
     const double tol = opt[0];
     const int max_iter = (int)opt[1];
-    const double t_min = opt[2], lam_min = opt[3];
+    const double t_min = opt[2], lam_min = opt[3], mu_warm = opt[5];
     fact_t f;
     double *w = work;
     f.N = N; f.nv = nv;
@@ -350,8 +344,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     double *pvec = w; w += (N + 1) * NX;
     double *pin = w; w += (N + 1) * NX;
     double *stat = w; w += nv;
-    double nun[NE > 0 ? NE : 1], et[NE > 0 ? NE : 1], zero[NX];
-    memset(zero, 0, sizeof(zero));
+    double nun[NE > 0 ? NE : 1], et[NE > 0 ? NE : 1];
 
     /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
     long ncon = 0;
@@ -369,13 +362,30 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         double tfloor = t_min * width;
         if (ml[i] != 0.0) {
             ++ncon;
-            tl[i] = fmax(v[i] - lb[i], tfloor);
-            ll[i] = fmax(ll[i], lam_min);
+            if (mu_warm > 0) {
+                /* warm start: keep the pair, raise the smaller of t, lambda until t lambda >= mu_warm */
+                tl[i] = fmax(v[i] - lb[i], 1e-12);
+                ll[i] = fmax(ll[i], 1e-12);
+                if (tl[i] * ll[i] < mu_warm) {
+                    if (tl[i] < ll[i]) tl[i] = mu_warm / ll[i]; else ll[i] = mu_warm / tl[i];
+                }
+            } else {
+                tl[i] = fmax(v[i] - lb[i], tfloor);
+                ll[i] = fmax(ll[i], lam_min);
+            }
         } else { tl[i] = 1.0; ll[i] = 0.0; }
         if (mu_[i] != 0.0) {
             ++ncon;
-            tu[i] = fmax(ub[i] - v[i], tfloor);
-            lu[i] = fmax(lu[i], lam_min);
+            if (mu_warm > 0) {
+                tu[i] = fmax(ub[i] - v[i], 1e-12);
+                lu[i] = fmax(lu[i], 1e-12);
+                if (tu[i] * lu[i] < mu_warm) {
+                    if (tu[i] < lu[i]) tu[i] = mu_warm / lu[i]; else lu[i] = mu_warm / tu[i];
+                }
+            } else {
+                tu[i] = fmax(ub[i] - v[i], tfloor);
+                lu[i] = fmax(lu[i], lam_min);
+            }
         } else { tu[i] = 1.0; lu[i] = 0.0; }
     }
     int status = 1, it = 0;
@@ -458,7 +468,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
                 q[ii] = t;
             }
         }
-        lq_solve(&f, A, B, q, ct, zero, et, eidx, pvec, dva, pin, nun);
+        lq_solve(&f, A, B, q, ct, et, pvec, dva, pin, nun, 0);
         /* affine step length and the centring parameter */
         double alpha = 1.0;
         for (long i = 0; i < nv; ++i) {
@@ -498,7 +508,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
             if (ml[i] != 0.0) dll[i] = (smu - dtl[i] * dll[i]) / tl[i];  /* kappa/t, reused below */
             if (mu_[i] != 0.0) dlu[i] = (smu - dtu[i] * dlu[i]) / tu[i];
         }
-        lq_solve(&f, A, B, q, ct, zero, et, eidx, pvec, dv, pin, nun);
+        lq_solve(&f, A, B, q, ct, et, pvec, dv, pin, nun, 1);
         alpha = 1.0;
         for (long i = 0; i < nv; ++i) {
             if (ml[i] != 0.0) {

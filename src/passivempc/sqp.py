@@ -388,7 +388,7 @@ class SQPInstance:
         max_iter = opts.qp.max_iter if opts.qp.max_iter is not None else (max(opts.qp_max_iter, 100) if converge else opts.qp_max_iter)
         res = self._ipm.solve(
             H, g, A, B, c, lb, ub, p - w[: self.nx], self.xbar - w[self._fix_terminal],
-            multipliers0=lam0, tol=tol, max_iter=max_iter,
+            multipliers0=lam0, tol=tol, max_iter=max_iter, warm_mu=opts.qp.warm_mu,
         )
         return t1 - t0, res
 

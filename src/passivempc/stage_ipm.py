@@ -71,6 +71,7 @@ class StageIPM:
     multiplier_min: float = 1e-2
     flags: tuple[str, ...] = ("-O3", "-march=native")
     verbose: bool = False
+    warm_mu: float = 0.0
 
     def __post_init__(self):
         if self.tol is not None:
@@ -131,7 +132,7 @@ class StageIPMSolver:
         self._nu = np.zeros(max(self.ne, 1))
         self._stats = np.zeros(8)
 
-    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, step0=None, multipliers0=None, tol: float, max_iter: int) -> StageQPResult:
+    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, step0=None, multipliers0=None, tol: float, max_iter: int, warm_mu: float = 0.0) -> StageQPResult:
         """Solve the QP (data as described in _stage_ipm.c, column-major blocks stacked)."""
         nv = self.nv
         arrays = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (H, g, A, B, c, lb, ub, d0, e)]
@@ -144,7 +145,7 @@ class StageIPMSolver:
                 raise InvalidArgumentError(f"StageIPMSolver.solve({name}=...) has {a.size} entries; expected {size}")
         v = np.zeros(nv) if step0 is None else np.array(step0, dtype=float).reshape(-1)
         lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)
-        opt = np.array([tol, max_iter, self.options.slack_min, self.options.multiplier_min, float(self.options.verbose)])
+        opt = np.array([tol, max_iter, self.options.slack_min, self.options.multiplier_min, float(self.options.verbose), warm_mu if multipliers0 is not None else 0.0])
         status = self._lib.pmpc_ipm_solve(
             self.N, *(a.ctypes.data for a in arrays[:8]), self.eidx.ctypes.data, arrays[8].ctypes.data,
             v.ctypes.data, lam.ctypes.data, self._pi.ctypes.data, self._nu.ctypes.data, opt.ctypes.data,
