@@ -10,6 +10,7 @@ import passivempc as pm
 from passivempc import cli
 from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
 from passivempc.sqp import SQP
+from passivempc.stage_ipm import StageIPM
 
 from conftest import msd_problem
 
@@ -31,11 +32,15 @@ def arm175_ipopt(arm_ocp):
     return _cold(arm_ocp, pm.Ipopt())
 
 
+QP_SOLVERS = {"hpipm": None, "stage-ipm": StageIPM()}
+
+
+@pytest.mark.parametrize("qp", sorted(QP_SOLVERS))
 @pytest.mark.parametrize("intervals", [100, 175])
-def test_converged_sqp_matches_ipopt_on_the_arm(intervals, arm_ocp, arm175_ipopt):
+def test_converged_sqp_matches_ipopt_on_the_arm(intervals, qp, arm_ocp, arm175_ipopt):
     ocp = arm_ocp if intervals == 175 else paper_problem(intervals=intervals)
     ref, layout, p = arm175_ipopt if intervals == 175 else _cold(ocp, pm.Ipopt())
-    res, _, _ = _cold(ocp, SQP(mode="converged"))
+    res, _, _ = _cold(ocp, SQP(mode="converged", qp=QP_SOLVERS[qp]))
     assert ref.status.ok and res.status is pm.SolveStatus.SUCCESS, res.message
     assert res.cost == pytest.approx(ref.cost, rel=1e-6)
     # all constraints of the NLP met at the SQP's point (gaps, initial state, terminal equality, bounds)
@@ -49,12 +54,13 @@ def test_converged_sqp_matches_ipopt_on_the_arm(intervals, arm_ocp, arm175_ipopt
     assert np.max(np.abs(res.w - ref.w)) <= 1e-3 * np.max(np.abs(ref.w))
 
 
+@pytest.mark.parametrize("qp", sorted(QP_SOLVERS))
 @pytest.mark.parametrize("beta", [0.5, 50.0])
-def test_converged_sqp_matches_ipopt_on_the_mass_spring_damper(beta):
+def test_converged_sqp_matches_ipopt_on_the_mass_spring_damper(beta, qp):
     # beta = 0.5: z <= beta active; beta = 50: inactive (the standard MPC's optimum)
     ocp = msd_problem(beta=beta, intervals=60)
     ref, layout, p = _cold(ocp, pm.Ipopt())
-    res, _, _ = _cold(ocp, SQP(mode="converged"))
+    res, _, _ = _cold(ocp, SQP(mode="converged", qp=QP_SOLVERS[qp]))
     assert res.status is pm.SolveStatus.SUCCESS, res.message
     assert res.cost == pytest.approx(ref.cost, rel=1e-6)
     assert layout.residuals(res.w, p).max_violation <= 1e-7
@@ -107,6 +113,9 @@ def test_sqp_rejects_bad_options(arm_ocp):
         nlp, layout = pm.MultipleShooting().transcribe(msd_problem(intervals=10))
         SQP(hpipm_options={"split_step": 1}).build(nlp, layout)
     assert SQP().name == "sqp-rti" and SQP(rti_iterations=2).name == "sqp-rti2" and SQP(mode="converged").name == "sqp"
+    assert SQP(qp=StageIPM()).name == "sqp-ipm-rti" and SQP(mode="converged", qp=StageIPM()).name == "sqp-ipm"
+    with pytest.raises(pm.InvalidArgumentError, match="qp='ipm'"):
+        SQP(qp="ipm")
 
 
 def test_compile_cache_is_reused_for_the_same_problem_only(tmp_path):
@@ -124,7 +133,10 @@ def test_compile_cache_is_reused_for_the_same_problem_only(tmp_path):
 def rti_loops(arm_ocp):
     plant = flexible_joint_robot(REAL_PARAMS)
     runs = {}
-    solvers = (("ipopt", pm.Ipopt()), ("rti", SQP()), ("rti2", SQP(rti_iterations=2)), ("rti_mu0", SQP(qp_mu0=100.0)))
+    solvers = (
+        ("ipopt", pm.Ipopt()), ("rti", SQP()), ("rti2", SQP(rti_iterations=2)), ("rti_mu0", SQP(qp_mu0=100.0)),
+        ("ipm_rti", SQP(qp=StageIPM())), ("ipm_rti2", SQP(rti_iterations=2, qp=StageIPM())),
+    )
     for name, solver in solvers:
         mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=solver)
         plans = []
@@ -138,7 +150,7 @@ def rti_loops(arm_ocp):
 # per step and 1.009 with two. BENCHMARKS.md has the full-length loops. "rti_mu0": one QP per
 # step with HPIPM's initial barrier parameter mu0 = 100 instead of the preset's 10 (fewer
 # interior-point iterations at this N, not at N = 1750; BENCHMARKS.md).
-COST_BAND = {"rti": 0.04, "rti2": 0.015, "rti_mu0": 0.04}
+COST_BAND = {"rti": 0.04, "rti2": 0.015, "rti_mu0": 0.04, "ipm_rti": 0.04, "ipm_rti2": 0.015}
 
 
 def test_qp_mu0_changes_the_real_time_qps_only(arm_ocp, rti_loops):
@@ -150,7 +162,15 @@ def test_qp_mu0_changes_the_real_time_qps_only(arm_ocp, rti_loops):
     assert np.max(np.abs(res.x_final - ref.x_final)) <= 1e-2
 
 
-@pytest.mark.parametrize("name", ["rti", "rti2", "rti_mu0"])
+def test_both_qp_solvers_give_the_same_real_time_loop(rti_loops):
+    """StageIPM and HPIPM solve the same QPs: the closed loops agree (to the QP tolerance's effect)."""
+    for a, b in (("rti", "ipm_rti"), ("rti2", "ipm_rti2")):
+        ra, rb = rti_loops[a][0], rti_loops[b][0]
+        assert abs(rb.applied_cost / ra.applied_cost - 1) <= 1e-3
+        assert np.max(np.abs(rb.x_final - ra.x_final)) <= 1e-2
+
+
+@pytest.mark.parametrize("name", ["rti", "rti2", "rti_mu0", "ipm_rti", "ipm_rti2"])
 def test_real_time_iteration_closed_loop(name, arm_ocp, rti_loops):
     res, plans, layout = rti_loops[name]
     ref = rti_loops["ipopt"][0]

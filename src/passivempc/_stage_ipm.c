@@ -307,7 +307,7 @@ static void lq_solve(const fact_t *f, const double *A, const double *B, const do
  * lower then upper bound multipliers, >= 0), opt = {tol, max_iter, t_min, lam_min, mu_min_init}.
  * Out: v, lam, pi (N NX costates), nu (NE), stats = {iterations, mu, res_stat, res_eq, status}.
  * Returns 0 converged, 1 iteration limit, 2 Fuu not positive definite, 3 terminal Schur
- * complement not positive definite, 4 not finite. */
+ * complement not positive definite, 4 not finite, 5 infeasible (multipliers diverge). */
 int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
                    const double *lb, const double *ub, const double *d0, const int *eidx, const double *e,
                    double *v, double *lam, double *pi, double *nu, const double *opt, double *stats, double *work)
@@ -389,7 +389,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         } else { tu[i] = 1.0; lu[i] = 0.0; }
     }
     int status = 1, it = 0;
-    double mu = 0.0, res_stat = 0.0, res_eq = 0.0;
+    double mu = 0.0, res_stat = 0.0, res_eq = 0.0, mu_start = 1.0;
     for (it = 0; it <= max_iter; ++it) {
         /* residuals */
         mu = 0.0;
@@ -450,6 +450,9 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         if (opt[4] > 0) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
         if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = 4; break; }
         if (it > 0 && mu <= tol && res_eq <= tol && res_stat <= tol * gscale) { status = 0; break; }
+        if (it == 0) mu_start = fmax(mu, 1.0);
+        /* multipliers growing without bound while the residuals stay: no feasible point */
+        if (mu > 1e12 * mu_start && res_eq > tol) { status = 5; break; }
         if (it == max_iter) { status = 1; break; }
 
         for (long i = 0; i < nv; ++i) sig[i] = ml[i] * ll[i] / tl[i] + mu_[i] * lu[i] / tu[i];

@@ -89,6 +89,11 @@ class SQP:
     guess ``x0`` (``lam_a0``/``lam_x0`` are ignored), and with it ``warm_start=1`` saved no
     iterations on the arm while ``warm_start=2`` (duals not passed) fails every QP.
     ``hpipm_options``: further raw HPIPM options by name.
+    ``qp``: the QP solver; None is HPIPM through CasADi (configured by the fields above),
+    ``StageIPM()`` the project's own compiled Riccati interior point (src/passivempc/stage_ipm.py;
+    ``qp_tol``/``qp_max_iter`` apply unless it sets its own): the same QPs, with no set-up cost
+    (0.4 s instead of 15 s at N = 1750) and about 3x less time per real-time step
+    (BENCHMARKS.md). It needs a C compiler.
     """
 
     mode: SQPMode = "rti"
@@ -239,8 +244,10 @@ class SQPInstance:
         if options.qp is not None:
             # own QP solver: the dense stage blocks go straight from compiled code into it
             dense = self._build_dense_prep()
-            compiled, self.compile_report = compile_functions([dense, post], options.compile or CompileOptions(), prefix="pmpc_sqp")
-            if self.compile_report.compiled:
+            compiled = [dense, post]
+            if options.compile is not None:
+                compiled, self.compile_report = compile_functions(compiled, options.compile, prefix="pmpc_sqp")
+            if self.compile_report is not None and self.compile_report.compiled:
                 self._dense = NativeFunction(dense, self.compile_report.library)
                 self._post_native = NativeFunction(post, self.compile_report.library)
             else:

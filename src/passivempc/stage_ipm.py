@@ -35,6 +35,7 @@ _STATUS = {
     2: "Riccati factorisation failed (input Hessian not positive definite)",
     3: "terminal equality not reachable (Schur complement not positive definite)",
     4: "not finite",
+    5: "the QP looks infeasible (bound multipliers diverge while the residuals stay)",
 }
 
 

@@ -1,0 +1,117 @@
+"""The stage-structured interior-point QP solver against an independent QP solver, and its failure modes."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import passivempc as pm
+from passivempc.stage_ipm import StageIPM, StageIPMSolver
+
+
+def _random_qp(rng, N, nx, nu, ne, *, box):
+    """A random convex stage QP in the layout of _stage_ipm.c, and the same QP as dense matrices."""
+    ns = nx + nu
+    nv = N * ns + nx
+    Hb, A, B = [], [], []
+    for _ in range(N):
+        M = rng.standard_normal((ns, ns))
+        Hb.append(M @ M.T / ns + 0.1 * np.eye(ns))
+        A.append(np.eye(nx) + 0.1 * rng.standard_normal((nx, nx)))
+        B.append(rng.standard_normal((nx, nu)))
+    M = rng.standard_normal((nx, nx))
+    HN = M @ M.T / nx + 0.1 * np.eye(nx)
+    g = rng.standard_normal(nv)
+    c = 0.1 * rng.standard_normal(N * nx)
+    lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+    lb[nx:], ub[nx:] = -box, box
+    e = 0.1 * rng.standard_normal(ne)
+    data = dict(
+        H=np.concatenate([h.ravel(order="F") for h in Hb] + [HN.ravel(order="F")]), g=g,
+        A=np.concatenate([a.ravel(order="F") for a in A]), B=np.concatenate([b.ravel(order="F") for b in B]),
+        c=c, lb=lb, ub=ub, d0=np.zeros(nx), e=e,
+    )
+    # dense form: min 1/2 v'Hv + g'v, Aeq v = beq, lb <= v <= ub (s_0 = 0 and the terminal entries as equalities)
+    H = np.zeros((nv, nv))
+    for k in range(N):
+        H[k * ns:(k + 1) * ns, k * ns:(k + 1) * ns] = Hb[k]
+    H[N * ns:, N * ns:] = HN
+    rows, rhs = [], []
+    for k in range(N):
+        R = np.zeros((nx, nv))
+        R[:, k * ns:k * ns + nx] = A[k]
+        R[:, k * ns + nx:(k + 1) * ns] = B[k]
+        R[:, (k + 1) * ns:(k + 1) * ns + nx] = -np.eye(nx)
+        rows.append(R)
+        rhs.append(-c[k * nx:(k + 1) * nx])
+    R = np.zeros((nx, nv)); R[:, :nx] = np.eye(nx); rows.append(R); rhs.append(np.zeros(nx))
+    R = np.zeros((ne, nv)); R[np.arange(ne), N * ns + np.arange(ne)] = 1.0; rows.append(R); rhs.append(e)
+    lb_d, ub_d = lb.copy(), ub.copy()
+    lb_d[:nx], ub_d[:nx] = -np.inf, np.inf
+    lb_d[N * ns:N * ns + ne], ub_d[N * ns:N * ns + ne] = -np.inf, np.inf
+    dense = dict(H=H, g=g, Aeq=np.vstack(rows), beq=np.concatenate(rhs), lb=lb_d, ub=ub_d)
+    return data, dense
+
+
+def _reference(dense):
+    """The same QP by qpOASES (dense active set, independent of the Riccati recursion)."""
+    nv = len(dense["g"])
+    qp = ca.conic("ref", "qpoases", {"h": ca.DM(dense["H"]).sparsity(), "a": ca.DM(dense["Aeq"]).sparsity()},
+                  {"printLevel": "none", "error_on_fail": True})
+    sol = qp(h=dense["H"], g=dense["g"], a=dense["Aeq"], lba=dense["beq"], uba=dense["beq"], lbx=dense["lb"], ubx=dense["ub"])
+    return np.asarray(sol["x"]).reshape(nv), float(sol["cost"])
+
+
+@pytest.mark.parametrize("seed,box", [(0, np.inf), (1, 0.3), (2, 0.2)])
+def test_stage_ipm_agrees_with_an_active_set_solver(seed, box, tmp_path):
+    rng = np.random.default_rng(seed)
+    N, nx, nu, ne = 12, 3, 2, 2
+    data, dense = _random_qp(rng, N, nx, nu, ne, box=box)
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
+    res = solver.solve(**data, tol=1e-8, max_iter=100)
+    assert res.ok, res.message
+    ref, ref_cost = _reference(dense)
+    v = res.step
+    cost = 0.5 * v @ dense["H"] @ v + dense["g"] @ v
+    assert cost == pytest.approx(ref_cost, rel=1e-7)
+    # the point to sqrt(complementarity): a weakly active bound (t, lambda both ~0) may be off by ~1e-4
+    assert np.max(np.abs(v - ref)) <= 1e-3 * max(1.0, np.max(np.abs(ref)))
+    # equalities at every node, bounds everywhere
+    assert np.max(np.abs(dense["Aeq"] @ v - dense["beq"])) <= 1e-9
+    assert np.all(v >= dense["lb"] - 1e-9) and np.all(v <= dense["ub"] + 1e-9)
+    active = np.abs(np.abs(ref[nx:]) - box) < 1e-8
+    assert active.any() == np.isfinite(box)  # the boxes of the bounded cases bind
+    # the multipliers: nonnegative, and positive exactly where the reference's bounds are active
+    nv = len(v)
+    lam = res.multipliers[nv:] + res.multipliers[:nv]
+    assert np.all(res.multipliers >= 0)
+    assert np.all(lam[nx:][np.abs(np.abs(ref[nx:]) - box) > 1e-3] <= 1e-5)
+
+
+def test_stage_ipm_reports_an_unreachable_terminal_state(tmp_path):
+    rng = np.random.default_rng(3)
+    N, nx, nu, ne = 6, 3, 1, 3
+    data, _ = _random_qp(rng, N, nx, nu, ne, box=np.inf)
+    data["B"] = np.zeros_like(data["B"])  # the inputs cannot move the state: x_N is fixed by x_0
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
+    res = solver.solve(**data, tol=1e-8, max_iter=30)
+    assert not res.ok and res.status == 3 and "terminal equality not reachable" in res.message
+
+
+def test_stage_ipm_reports_an_infeasible_qp(tmp_path):
+    rng = np.random.default_rng(4)
+    N, nx, nu, ne = 8, 3, 1, 2
+    data, _ = _random_qp(rng, N, nx, nu, ne, box=1e-3)
+    data["c"] = np.full_like(data["c"], 0.5)  # every interval pushes the state 0.5 out of a box of 1e-3
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
+    res = solver.solve(**data, tol=1e-8, max_iter=200)
+    assert not res.ok and res.status == 5 and "infeasible" in res.message
+
+
+def test_stage_ipm_checks_its_data_and_needs_a_compiler(tmp_path):
+    solver = StageIPMSolver(4, 2, 1, [0], StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
+    with pytest.raises(pm.InvalidArgumentError, match=r"H=.*expected"):
+        solver.solve(np.zeros(3), *[np.zeros(1)] * 8, tol=1e-8, max_iter=5)
+    with pytest.raises(pm.PassiveMPCError, match="needs a C compiler.*no-such-cc"):
+        StageIPMSolver(4, 2, 1, [0], StageIPM(), pm.CompileOptions(compiler="no-such-cc", cache_dir=tmp_path))
+    with pytest.raises(pm.InvalidArgumentError, match="slack_min"):
+        StageIPM(slack_min=0.0)
