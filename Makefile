@@ -19,10 +19,11 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The paper's scenario (N = 1750, delta = 0.01 s, 25 s on the real arm) with two SQP iterations per step
-# (about 5 minutes; within 0.4 % of IPOPT's closed-loop cost). demo-ipopt: the paper's solver (about 25 minutes).
+# The paper's scenario (N = 1750, delta = 0.01 s, 25 s on the real arm) with two SQP iterations per step and
+# the project's compiled Riccati interior-point QP solver (about 80 s; within 0.5 % of IPOPT's closed-loop
+# cost). demo-ipopt: the paper's solver (about 25 minutes).
 demo: $(STAMP)
-	$(BIN)/passivempc robot --solver sqp-rti2 --out results/robot
+	$(BIN)/passivempc robot --solver sqp-ipm-rti2 --out results/robot
 
 demo-ipopt: $(STAMP)
 	$(BIN)/passivempc robot --solver ipopt --out results/robot-ipopt

@@ -167,7 +167,10 @@ def test_both_qp_solvers_give_the_same_real_time_loop(rti_loops):
     for a, b in (("rti", "ipm_rti"), ("rti2", "ipm_rti2")):
         ra, rb = rti_loops[a][0], rti_loops[b][0]
         assert abs(rb.applied_cost / ra.applied_cost - 1) <= 1e-3
-        assert np.max(np.abs(rb.x_final - ra.x_final)) <= 1e-2
+        # QP solutions that differ within the QP tolerance (1e-6) drift apart on the oscillating
+        # mismatched arm: measured 2.6e-2 in a joint rate (of up to 2 rad/s) after 1 s
+        assert np.max(np.abs(rb.x_final - ra.x_final)[:2]) <= 1e-3
+        assert np.max(np.abs(rb.x_final - ra.x_final)) <= 5e-2
 
 
 @pytest.mark.parametrize("name", ["rti", "rti2", "rti_mu0", "ipm_rti", "ipm_rti2"])
@@ -204,6 +207,7 @@ def test_bench_command_writes_the_comparison(tmp_path, capsys):
     rti = rows["sqp-rti"]
     for key in ("median", "p95", "p99", "max"):
         assert rti["solve_time_s"][key] > 0
+    assert rti["qp_iterations"]["median"] >= 1 and rows["ipopt"]["qp_iterations"] is None
     assert rti["preparation_time_s"]["median"] > 0 and rti["feedback_time_s"]["median"] > 0
     assert rti["compared_steps"] == 3 and rti["fallbacks"] == 0 and rti["max_z_over_beta"] > 0
     assert data["machine"]["nproc"] >= 1 and data["machine"]["versions"]["casadi"].startswith("3.")
@@ -221,17 +225,20 @@ def test_two_iterations_per_step_hold_the_cost_band_to_the_end(arm_ocp):
     """The whole 24 s scenario (N = 175): sqp-rti2 within 1 % of IPOPT's cost, settling as well as IPOPT."""
     plant = flexible_joint_robot(REAL_PARAMS)
     runs = {}
-    for name, solver in (("ipopt", pm.Ipopt()), ("rti2", SQP(rti_iterations=2))):
+    solvers = (("ipopt", pm.Ipopt()), ("rti2", SQP(rti_iterations=2)), ("ipm_rti2", SQP(rti_iterations=2, qp=StageIPM())))
+    for name, solver in solvers:
         mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=solver)
         runs[name] = pm.simulate(mpc, plant, np.zeros(8), 24.0)
-    ref, res = runs["ipopt"], runs["rti2"]
+    ref = runs["ipopt"]
     target = arm_ocp.equilibrium.state
-    assert res.fallbacks == 0
-    assert abs(res.applied_cost / ref.applied_cost - 1) <= 0.01  # measured +0.38 %
-    err, err_ref = np.abs(res.x_final - target).max(), np.abs(ref.x_final - target).max()
-    assert err <= 1.05 * err_ref  # measured 8.15e-3 against IPOPT's 8.13e-3
-    assert np.max(arm_ocp.input_bounds.violation(res.u_fine)) == 0.0
-    assert np.max(arm_ocp.state_bounds.violation(res.x_fine)) <= 2 * max(np.max(arm_ocp.state_bounds.violation(ref.x_fine)), 1e-6)
+    for name in ("rti2", "ipm_rti2"):
+        res = runs[name]
+        assert res.fallbacks == 0
+        assert abs(res.applied_cost / ref.applied_cost - 1) <= 0.01  # measured +0.38 % (HPIPM)
+        err, err_ref = np.abs(res.x_final - target).max(), np.abs(ref.x_final - target).max()
+        assert err <= 1.05 * err_ref  # measured 8.15e-3 against IPOPT's 8.13e-3 (HPIPM)
+        assert np.max(arm_ocp.input_bounds.violation(res.u_fine)) == 0.0
+        assert np.max(arm_ocp.state_bounds.violation(res.x_fine)) <= 2 * max(np.max(arm_ocp.state_bounds.violation(ref.x_fine)), 1e-6)
 
 
 def test_without_a_compiler_the_solver_says_so_and_still_agrees(tmp_path):

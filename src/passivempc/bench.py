@@ -180,6 +180,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         "feedback_time_s": _stats(feedback) if feedback else None,
         "iterations": {"median": float(np.median([r.iterations for r in warm])) if warm else None,
                        "max": int(max((r.iterations for r in warm), default=0))},
+        "qp_iterations": _qp_iterations(warm),
         "applied_cost": float(res.applied_cost),
         "max_state_violation": float(np.max(ocp.state_bounds.violation(res.x_fine))),
         "max_input_violation": float(np.max(ocp.input_bounds.violation(res.u_fine))),
@@ -191,6 +192,16 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         **info,
     }
     return LoopRun(name, int(res.steps), summary, costs, mpc.steps_per_sample)
+
+
+def _qp_iterations(results) -> dict | None:
+    """Median/p95/max of the QP iterations per step (SQP solvers only), and time per QP iteration."""
+    its = np.array([r.qp_iterations for r in results if r.qp_iterations is not None], dtype=float)
+    if its.size == 0:
+        return None
+    t = np.array([r.solve_time for r in results if r.qp_iterations is not None])
+    return {"median": float(np.median(its)), "p95": float(np.percentile(its, 95)), "max": int(its.max()),
+            "median_time_per_iteration_s": float(np.median(t / np.maximum(its, 1)))}
 
 
 def compare(runs: list[LoopRun]) -> None:

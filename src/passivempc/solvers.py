@@ -62,6 +62,7 @@ class SolverResult:
     lam_w: np.ndarray | None = None
     preparation_time: float | None = None
     feedback_time: float | None = None
+    qp_iterations: int | None = None  # inner (QP) iterations of an SQP solve, summed
 
 
 class SolverInstance(Protocol):

@@ -569,4 +569,5 @@ class SQPInstance:
             w=w, cost=float(cost), status=status, iterations=k, solve_time=elapsed, message=message,
             lam_g=lam_g, lam_w=lam_w, preparation_time=first_prep if not converge else prep,
             feedback_time=(elapsed - first_prep) if not converge and first_prep is not None else feedback,
+            qp_iterations=qp_iters,
         )
