@@ -29,6 +29,10 @@
 #define NS (NX + NU)
 #define BIG 1e20
 
+/* max/min without libm calls (fmax/fmin are not inlined without -ffast-math); NaN propagates from b */
+static inline double dmax(double a, double b) { return a > b ? a : b; }
+static inline double dmin(double a, double b) { return a < b ? a : b; }
+
 /* column-major element (i, j) of a matrix with ld rows */
 #define EL(M, i, j, ld) ((M)[(i) + (j) * (ld)])
 
@@ -48,7 +52,7 @@ long pmpc_ipm_work_size(long N)
     long nv = nv_of(N);
     /* P, Pi for k = 1..N; K, L, G for k = 0..N-1; vectors */
     return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G)
-           + 20 * nv + 4 * (N + 1) * NX + (N + 1) * NU + NE * NE + 8 * NE + 64;
+           + 22 * nv + 4 * (N + 1) * NX + (N + 1) * NU + NE * NE + 8 * NE + 64;
 }
 
 /* in-place lower Cholesky of an n x n column-major matrix; 0 on success */
@@ -315,7 +319,8 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     const long nv = nv_of(N);
     const double tol = opt[0];
     const int max_iter = (int)opt[1];
-    const double t_min = opt[2], lam_min = opt[3], mu_warm = opt[5];
+    const double t_min = opt[2], lam_min = opt[3];
+    const int split = opt[5] > 0;
     fact_t f;
     double *w = work;
     f.N = N; f.nv = nv;
@@ -344,6 +349,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     double *pvec = w; w += (N + 1) * NX;
     double *pin = w; w += (N + 1) * NX;
     double *stat = w; w += nv;
+    double *hv = w; w += nv;
     double nun[NE > 0 ? NE : 1], et[NE > 0 ? NE : 1];
 
     /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
@@ -355,37 +361,20 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     for (int j = 0; j < NE; ++j) ml[N * NS + eidx[j]] = mu_[N * NS + eidx[j]] = 0.0;
     for (int i = 0; i < NX; ++i) v[i] = d0[i];
     double gscale = 1.0;
-    for (long i = NX; i < nv; ++i) gscale = fmax(gscale, fabs(g[i]));
+    for (long i = NX; i < nv; ++i) gscale = dmax(gscale, fabs(g[i]));
     for (long i = 0; i < nv; ++i) {
         /* slack floors relative to the width of the box (or 1 for a one-sided bound) */
-        double width = (ml[i] != 0.0 && mu_[i] != 0.0) ? fmax(fmin(ub[i] - lb[i], 1e3), 1e-6) : 1.0;
+        double width = (ml[i] != 0.0 && mu_[i] != 0.0) ? dmax(dmin(ub[i] - lb[i], 1e3), 1e-6) : 1.0;
         double tfloor = t_min * width;
         if (ml[i] != 0.0) {
             ++ncon;
-            if (mu_warm > 0) {
-                /* warm start: keep the pair, raise the smaller of t, lambda until t lambda >= mu_warm */
-                tl[i] = fmax(v[i] - lb[i], 1e-12);
-                ll[i] = fmax(ll[i], 1e-12);
-                if (tl[i] * ll[i] < mu_warm) {
-                    if (tl[i] < ll[i]) tl[i] = mu_warm / ll[i]; else ll[i] = mu_warm / tl[i];
-                }
-            } else {
-                tl[i] = fmax(v[i] - lb[i], tfloor);
-                ll[i] = fmax(ll[i], lam_min);
-            }
+            tl[i] = dmax(v[i] - lb[i], tfloor);
+            ll[i] = dmax(ll[i], lam_min);
         } else { tl[i] = 1.0; ll[i] = 0.0; }
         if (mu_[i] != 0.0) {
             ++ncon;
-            if (mu_warm > 0) {
-                tu[i] = fmax(ub[i] - v[i], 1e-12);
-                lu[i] = fmax(lu[i], 1e-12);
-                if (tu[i] * lu[i] < mu_warm) {
-                    if (tu[i] < lu[i]) tu[i] = mu_warm / lu[i]; else lu[i] = mu_warm / tu[i];
-                }
-            } else {
-                tu[i] = fmax(ub[i] - v[i], tfloor);
-                lu[i] = fmax(lu[i], lam_min);
-            }
+            tu[i] = dmax(ub[i] - v[i], tfloor);
+            lu[i] = dmax(lu[i], lam_min);
         } else { tu[i] = 1.0; lu[i] = 0.0; }
     }
     int status = 1, it = 0;
@@ -398,7 +387,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
             rl[i] = ml[i] * (v[i] - lb[i] - tl[i]);
             ru[i] = mu_[i] * (ub[i] - v[i] - tu[i]);
             mu += ml[i] * tl[i] * ll[i] + mu_[i] * tu[i] * lu[i];
-            rb = fmax(rb, fmax(fabs(rl[i]), fabs(ru[i])));
+            rb = dmax(rb, dmax(fabs(rl[i]), fabs(ru[i])));
         }
         mu = ncon > 0 ? mu / ncon : 0.0;
         /* dynamics residual ct_k = A s_k + B u_k + c_k - s_{k+1}; stationarity (needs pi) */
@@ -410,24 +399,29 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
                 for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * vk[l];
                 for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * vk[NX + l];
                 ct[k * NX + i] = t;
-                res_eq = fmax(res_eq, fabs(t));
+                res_eq = dmax(res_eq, fabs(t));
             }
         }
         for (int j = 0; j < NE; ++j) {
             et[j] = e[j] - v[N * NS + eidx[j]];
-            res_eq = fmax(res_eq, fabs(et[j]));
+            res_eq = dmax(res_eq, fabs(et[j]));
         }
-        /* stationarity: H v + g - ll + lu + C' pi */
+        /* H v + g, for the stationarity and the right-hand sides */
+        for (long k = 0; k <= N; ++k) {
+            const int ns = k < N ? NS : NX;
+            const double *Hk = H + k * NS * NS, *vk = v + k * NS;
+            for (int i = 0; i < ns; ++i) {
+                double t = g[k * NS + i];
+                for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
+                hv[k * NS + i] = t;
+            }
+        }
+        /* stationarity H v + g - ll + lu + C' pi: only needed once the other tests pass */
         res_stat = 0.0;
-        if (it > 0) {
+        if (it > 0 && ((mu <= tol && res_eq <= tol) || it == max_iter)) {
             for (long k = 0; k <= N; ++k) {
                 const int ns = k < N ? NS : NX;
-                const double *Hk = H + k * NS * NS, *vk = v + k * NS;
-                for (int i = 0; i < ns; ++i) {
-                    double t = g[k * NS + i] - ll[k * NS + i] + lu[k * NS + i];
-                    for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
-                    stat[k * NS + i] = t;
-                }
+                for (int i = 0; i < ns; ++i) stat[k * NS + i] = hv[k * NS + i] - ll[k * NS + i] + lu[k * NS + i];
                 if (k < N) {
                     const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *p1 = pi + k * NX;
                     for (int i = 0; i < NX; ++i) {
@@ -445,15 +439,15 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
                     for (int i = 0; i < NX; ++i) stat[k * NS + i] -= pi[(k - 1) * NX + i];
             }
             for (int j = 0; j < NE; ++j) stat[N * NS + eidx[j]] += nu[j];
-            for (long i = NX; i < nv; ++i) res_stat = fmax(res_stat, fabs(stat[i]));
+            for (long i = NX; i < nv; ++i) res_stat = dmax(res_stat, fabs(stat[i]));
         }
         if (opt[4] > 0) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
         if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = 4; break; }
         if (it > 0 && mu <= tol && res_eq <= tol && res_stat <= tol * gscale) { status = 0; break; }
-        if (it == 0) mu_start = fmax(mu, 1.0);
+        if (it == max_iter) { status = 1; break; }
+        if (it == 0) mu_start = dmax(mu, 1.0);
         /* multipliers growing without bound while the residuals stay: no feasible point */
         if (mu > 1e12 * mu_start && res_eq > tol) { status = 5; break; }
-        if (it == max_iter) { status = 1; break; }
 
         for (long i = 0; i < nv; ++i) sig[i] = ml[i] * ll[i] / tl[i] + mu_[i] * lu[i] / tu[i];
         int fs = factorize(&f, H, A, B, sig, eidx);
@@ -461,11 +455,9 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         /* predictor (affine) right-hand side */
         for (long k = 0; k <= N; ++k) {
             const int ns = k < N ? NS : NX;
-            const double *Hk = H + k * NS * NS, *vk = v + k * NS;
             for (int i = 0; i < ns; ++i) {
                 long ii = k * NS + i;
-                double t = g[ii];
-                for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
+                double t = hv[ii];
                 if (ml[ii] != 0.0) t += ll[ii] / tl[ii] * rl[ii];
                 if (mu_[ii] != 0.0) t -= lu[ii] / tu[ii] * ru[ii];
                 q[ii] = t;
@@ -478,14 +470,14 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
             if (ml[i] != 0.0) {
                 dtl[i] = dva[i] + rl[i];
                 dll[i] = -ll[i] - ll[i] / tl[i] * dtl[i];
-                if (dtl[i] < 0) alpha = fmin(alpha, -tl[i] / dtl[i]);
-                if (dll[i] < 0) alpha = fmin(alpha, -ll[i] / dll[i]);
+                if (dtl[i] < 0) alpha = dmin(alpha, -tl[i] / dtl[i]);
+                if (dll[i] < 0) alpha = dmin(alpha, -ll[i] / dll[i]);
             }
             if (mu_[i] != 0.0) {
                 dtu[i] = -dva[i] + ru[i];
                 dlu[i] = -lu[i] - lu[i] / tu[i] * dtu[i];
-                if (dtu[i] < 0) alpha = fmin(alpha, -tu[i] / dtu[i]);
-                if (dlu[i] < 0) alpha = fmin(alpha, -lu[i] / dlu[i]);
+                if (dtu[i] < 0) alpha = dmin(alpha, -tu[i] / dtu[i]);
+                if (dlu[i] < 0) alpha = dmin(alpha, -lu[i] / dlu[i]);
             }
         }
         double mu_aff = 0.0;
@@ -497,7 +489,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         double sigma = mu > 0 ? pow(mu_aff / mu, 3) : 0.0;
         if (sigma > 1.0) sigma = 1.0;
         /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
-        double smu = fmax(sigma * mu, fmin(mu, 0.1 * tol));
+        double smu = dmax(sigma * mu, dmin(mu, 0.1 * tol));
         /* corrector: complementarity target smu - dt_aff dlam_aff */
         for (long k = 0; k <= N; ++k) {
             const int ns = k < N ? NS : NX;
@@ -512,33 +504,35 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
             if (mu_[i] != 0.0) dlu[i] = (smu - dtu[i] * dlu[i]) / tu[i];
         }
         lq_solve(&f, A, B, q, ct, et, pvec, dv, pin, nun, 1);
-        alpha = 1.0;
+        /* separate primal (v, t) and dual (lambda, pi, nu) step lengths */
+        double ap = 1.0, ad = 1.0;
         for (long i = 0; i < nv; ++i) {
             if (ml[i] != 0.0) {
                 dtl[i] = dv[i] + rl[i];
                 dll[i] = dll[i] - ll[i] / tl[i] * dtl[i] - ll[i];
-                if (dtl[i] < 0) alpha = fmin(alpha, -tl[i] / dtl[i]);
-                if (dll[i] < 0) alpha = fmin(alpha, -ll[i] / dll[i]);
+                if (dtl[i] < 0) ap = dmin(ap, -tl[i] / dtl[i]);
+                if (dll[i] < 0) ad = dmin(ad, -ll[i] / dll[i]);
             }
             if (mu_[i] != 0.0) {
                 dtu[i] = -dv[i] + ru[i];
                 dlu[i] = dlu[i] - lu[i] / tu[i] * dtu[i] - lu[i];
-                if (dtu[i] < 0) alpha = fmin(alpha, -tu[i] / dtu[i]);
-                if (dlu[i] < 0) alpha = fmin(alpha, -lu[i] / dlu[i]);
+                if (dtu[i] < 0) ap = dmin(ap, -tu[i] / dtu[i]);
+                if (dlu[i] < 0) ad = dmin(ad, -lu[i] / dlu[i]);
             }
         }
-        double tau = fmax(0.99, 1.0 - mu);
-        alpha = fmin(1.0, tau * alpha);
+        double tau = dmax(0.99, 1.0 - mu);
+        ap = dmin(1.0, tau * ap);
+        ad = dmin(1.0, tau * ad);
+        if (!split) { ap = ad = dmin(ap, ad); }
+        if (opt[4] > 0) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);
         for (long i = 0; i < nv; ++i) {
-            v[i] += alpha * dv[i];
-            if (ml[i] != 0.0) { tl[i] += alpha * dtl[i]; ll[i] += alpha * dll[i]; }
-            if (mu_[i] != 0.0) { tu[i] += alpha * dtu[i]; lu[i] += alpha * dlu[i]; }
+            v[i] += ap * dv[i];
+            if (ml[i] != 0.0) { tl[i] += ap * dtl[i]; ll[i] += ad * dll[i]; }
+            if (mu_[i] != 0.0) { tu[i] += ap * dtu[i]; lu[i] += ad * dlu[i]; }
         }
-        for (long i = 0; i < N * NX; ++i) pi[i] = (it == 0 ? pin[i] : pi[i] + alpha * (pin[i] - pi[i]));
-        for (int j = 0; j < NE; ++j) nu[j] = (it == 0 ? nun[j] : nu[j] + alpha * (nun[j] - nu[j]));
-        if (it == 0 && alpha < 1.0) {
-            /* pi/nu of the first iteration are the full-step values: fine as a start */
-        }
+        /* pi/nu of the first iteration: the full-step values (there is no previous estimate) */
+        for (long i = 0; i < N * NX; ++i) pi[i] = (it == 0 ? pin[i] : pi[i] + ad * (pin[i] - pi[i]));
+        for (int j = 0; j < NE; ++j) nu[j] = (it == 0 ? nun[j] : nu[j] + ad * (nun[j] - nu[j]));
     }
     stats[0] = it;
     stats[1] = mu;

@@ -392,10 +392,12 @@ class SQPInstance:
         H, g, A, B, c, lb, ub, _ = self._dense(w, lz)
         t1 = time.perf_counter()
         tol = opts.qp.tol if opts.qp.tol is not None else opts.qp_tol
+        if not converge and opts.qp.rti_tol is not None:
+            tol = opts.qp.rti_tol
         max_iter = opts.qp.max_iter if opts.qp.max_iter is not None else (max(opts.qp_max_iter, 100) if converge else opts.qp_max_iter)
         res = self._ipm.solve(
             H, g, A, B, c, lb, ub, p - w[: self.nx], self.xbar - w[self._fix_terminal],
-            multipliers0=lam0, tol=tol, max_iter=max_iter, warm_mu=opts.qp.warm_mu,
+            multipliers0=lam0, tol=tol, max_iter=max_iter, real_time=not converge,
         )
         return t1 - t0, res
 

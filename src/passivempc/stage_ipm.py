@@ -55,32 +55,44 @@ class StageIPM:
     """Options of the stage-structured interior-point QP solver (``SQP(qp=StageIPM())``).
 
     ``tol``: stopping tolerance on complementarity (mean t*lambda), the equality and bound
-    residuals and stationarity, all absolute (None: the SQP's ``qp_tol``). ``max_iter``:
+    residuals (absolute) and stationarity (relative to the largest gradient entry) of QPs in a
+    converging SQP (None: the SQP's ``qp_tol``). ``rti_tol``: the same for the real-time steps
+    (None: ``tol``); 1e-4 by default, measured on the arm at N = 1750 over 3 s of closed loop:
+    2 interior-point iterations per step instead of 3, closed-loop cost changed by -3e-5
+    (relative), same fallbacks. ``split_steps``: separate primal and dual step lengths
+    (measured: the transient's hard QPs take 8 instead of 12 iterations, median). ``max_iter``:
     interior-point iterations per QP (None: the SQP's ``qp_max_iter``). ``warm_start``: start
     the bound multipliers from the previous QP's, shifted like the plan (the primal start is
     always the zero step at the shifted plan). ``slack_min``/``multiplier_min``: floors for the
-    starting slacks and multipliers (an interior point must start inside; too small a floor
-    stalls it at the boundary, measured on the arm: 1e-8 failed, 1e-2 converged in 9 iterations
-    cold). ``flags``: compiler flags for the solver's C code (it is compiled for this CPU).
+    starting slacks (relative to the width of the box) and multipliers of a cold QP or one inside
+    a converging SQP (an interior point must start inside; too small a floor stalls it at the
+    boundary: on the arm's first problem 1e-5 and below fail, 1e-2 converges).
+    ``rti_slack_min``/``rti_multiplier_min``: the same for a real-time step warm-started from the
+    previous step's multipliers (measured at N = 1750 once the transient is over: 4 iterations per
+    QP with 1e-2, 3 with 1e-4). ``flags``: compiler flags for the solver's C code (it is compiled for this CPU).
     ``verbose``: print one line per iteration (complementarity, residuals) to stderr.
     """
 
     tol: float | None = None
+    rti_tol: float | None = 1e-4
     max_iter: int | None = None
     warm_start: bool = True
     slack_min: float = 1e-2
     multiplier_min: float = 1e-2
     flags: tuple[str, ...] = ("-O3", "-march=native")
+    rti_slack_min: float = 1e-4
+    rti_multiplier_min: float = 1e-4
     verbose: bool = False
-    warm_mu: float = 0.0
+    split_steps: bool = True
 
     def __post_init__(self):
-        if self.tol is not None:
-            positive("tol", self.tol)
+        for name in ("tol", "rti_tol"):
+            if getattr(self, name) is not None:
+                positive(name, getattr(self, name))
         if self.max_iter is not None:
             positive_int("max_iter", self.max_iter)
-        positive("slack_min", self.slack_min)
-        positive("multiplier_min", self.multiplier_min)
+        for name in ("slack_min", "multiplier_min", "rti_slack_min", "rti_multiplier_min"):
+            positive(name, getattr(self, name))
         if not isinstance(self.flags, tuple):
             object.__setattr__(self, "flags", tuple(self.flags))
 
@@ -133,7 +145,8 @@ class StageIPMSolver:
         self._nu = np.zeros(max(self.ne, 1))
         self._stats = np.zeros(8)
 
-    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, step0=None, multipliers0=None, tol: float, max_iter: int, warm_mu: float = 0.0) -> StageQPResult:
+    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, step0=None, multipliers0=None, tol: float, max_iter: int,
+              real_time: bool = False) -> StageQPResult:
         """Solve the QP (data as described in _stage_ipm.c, column-major blocks stacked)."""
         nv = self.nv
         arrays = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (H, g, A, B, c, lb, ub, d0, e)]
@@ -146,7 +159,9 @@ class StageIPMSolver:
                 raise InvalidArgumentError(f"StageIPMSolver.solve({name}=...) has {a.size} entries; expected {size}")
         v = np.zeros(nv) if step0 is None else np.array(step0, dtype=float).reshape(-1)
         lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)
-        opt = np.array([tol, max_iter, self.options.slack_min, self.options.multiplier_min, float(self.options.verbose), warm_mu if multipliers0 is not None else 0.0])
+        o = self.options
+        floors = (o.rti_slack_min, o.rti_multiplier_min) if real_time and multipliers0 is not None else (o.slack_min, o.multiplier_min)
+        opt = np.array([tol, max_iter, *floors, float(o.verbose), float(o.split_steps)])
         status = self._lib.pmpc_ipm_solve(
             self.N, *(a.ctypes.data for a in arrays[:8]), self.eidx.ctypes.data, arrays[8].ctypes.data,
             v.ctypes.data, lam.ctypes.data, self._pi.ctypes.data, self._nu.ctypes.data, opt.ctypes.data,
