@@ -219,7 +219,7 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
  * the step dv and, if want_costates, the costates pi (pi_{k+1} of interval k's dynamics) and nu.
  * E s_N of the nu = 0 solution is accumulated in the backward sweep (E Phi(N, k+1) = Pi_{k+1}'),
  * so one forward sweep suffices. */
-static void lq_solve(const fact_t *f, const double *A, const double *B, const double *q, const double *ct,
+static void lq_solve(const fact_t *f, const double *A, const double *B, const double *q, const double *ct, double cs,
                      const double *et, double *pvec, double *dv, double *pi, double *nu, int want_costates)
 {
     const long N = f->N;
@@ -232,10 +232,14 @@ static void lq_solve(const fact_t *f, const double *A, const double *B, const do
         const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *ck = ct + k * NX;
         const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Pi1 = f->Pi + (k + 1) * SZ_PI;
         double h[NX], fu[NU], k0[NU], bk[NX];
-        for (int i = 0; i < NX; ++i) {
-            double t = p1[i];
-            for (int l = 0; l < NX; ++l) t += EL(P1, i, l, NX) * ck[l];
-            h[i] = t;
+        if (cs != 0.0) {
+            for (int i = 0; i < NX; ++i) {
+                double t = 0.0;
+                for (int l = 0; l < NX; ++l) t += EL(P1, i, l, NX) * ck[l];
+                h[i] = p1[i] + cs * t;
+            }
+        } else {
+            for (int i = 0; i < NX; ++i) h[i] = p1[i];
         }
         for (int i = 0; i < NU; ++i) {
             double t = qk[NX + i];
@@ -247,7 +251,7 @@ static void lq_solve(const fact_t *f, const double *A, const double *B, const do
         for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = k0[i];
         /* E s_N^0 += Pi_{k+1}' (B k0 + c) */
         for (int i = 0; i < NX; ++i) {
-            double t = ck[i];
+            double t = cs * ck[i];
             for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * k0[l];
             bk[i] = t;
         }
@@ -288,7 +292,7 @@ static void lq_solve(const fact_t *f, const double *A, const double *B, const do
         for (int i = 0; i < NX; ++i) dv[k * NS + i] = s[i];
         for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = u[i];
         for (int i = 0; i < NX; ++i) {
-            double t = ck[i];
+            double t = cs * ck[i];
             for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * s[l];
             for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * u[l];
             sn[i] = t;
@@ -312,6 +316,69 @@ static void lq_solve(const fact_t *f, const double *A, const double *B, const do
  * Out: v, lam, pi (N NX costates), nu (NE), stats = {iterations, mu, res_stat, res_eq, status}.
  * Returns 0 converged, 1 iteration limit, 2 Fuu not positive definite, 3 terminal Schur
  * complement not positive definite, 4 not finite, 5 infeasible (multipliers diverge). */
+/* exact residuals of the primal iterate: bounds (rl, ru), dynamics (ct), terminal (et); their max */
+static double residuals(long N, const double *A, const double *B, const double *c, const double *lb, const double *ub,
+                        const double *e, const int *eidx, const double *ml, const double *mu_, const double *v,
+                        const double *tl, const double *tu, double *rl, double *ru, double *ct, double *et)
+{
+    const long nv = nv_of(N);
+    double r = 0.0;
+    for (long i = 0; i < nv; ++i) {
+        rl[i] = ml[i] != 0.0 ? v[i] - lb[i] - tl[i] : 0.0;
+        ru[i] = mu_[i] != 0.0 ? ub[i] - v[i] - tu[i] : 0.0;
+        r = dmax(r, dmax(fabs(rl[i]), fabs(ru[i])));
+    }
+    for (long k = 0; k < N; ++k) {
+        const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *vk = v + k * NS;
+        for (int i = 0; i < NX; ++i) {
+            double t = c[k * NX + i] - vk[NS + i];
+            for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * vk[l];
+            for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * vk[NX + l];
+            ct[k * NX + i] = t;
+            r = dmax(r, fabs(t));
+        }
+    }
+    for (int j = 0; j < NE; ++j) {
+        et[j] = e[j] - v[N * NS + eidx[j]];
+        r = dmax(r, fabs(et[j]));
+    }
+    return r;
+}
+
+/* max |H v + g - ll + lu + C' pi| over the free variables (s_0 excluded) */
+static double stationarity(long N, const double *H, const double *g, const double *A, const double *B, const int *eidx,
+                           const double *v, const double *ll, const double *lu, const double *pi, const double *nu)
+{
+    double r = 0.0;
+    for (long k = 0; k <= N; ++k) {
+        const int ns = k < N ? NS : NX;
+        const double *Hk = H + k * NS * NS, *vk = v + k * NS, *p1 = pi + k * NX;
+        const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU;
+        for (int i = 0; i < ns; ++i) {
+            long ii = k * NS + i;
+            double t = g[ii] - ll[ii] + lu[ii];
+            for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
+            if (k < N) {
+                if (i < NX) for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * p1[l];
+                else for (int l = 0; l < NX; ++l) t += EL(Bk, l, i - NX, NX) * p1[l];
+            }
+            if (k > 0 && i < NX) t -= pi[(k - 1) * NX + i];
+            if (k == N) for (int j = 0; j < NE; ++j) if (eidx[j] == i) t += nu[j];
+            if (k > 0 || i >= NX) r = dmax(r, fabs(t));
+        }
+    }
+    return r;
+}
+
+/* Solve the QP. In: H, g, A, B, c, lb, ub, d0, eidx/e, the warm start v (primal) and lam (2 nv:
+ * lower then upper bound multipliers, >= 0), opt = {tol, max_iter, t_min, lam_min, verbose, split}.
+ * Out: v, lam, pi (N NX costates), nu (NE), stats = {iterations, mu, res_stat, res_eq, status}.
+ * Returns 0 converged, 1 iteration limit, 2 Fuu not positive definite, 3 terminal Schur
+ * complement not positive definite, 4 not finite, 5 infeasible (multipliers diverge).
+ *
+ * The linear residuals (bounds, dynamics, terminal) of the primal iterate shrink by exactly
+ * (1 - alpha_primal) per step, so they are tracked by one scale factor and recomputed from
+ * scratch only before convergence is declared. */
 int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
                    const double *lb, const double *ub, const double *d0, const int *eidx, const double *e,
                    double *v, double *lam, double *pi, double *nu, const double *opt, double *stats, double *work)
@@ -320,7 +387,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     const double tol = opt[0];
     const int max_iter = (int)opt[1];
     const double t_min = opt[2], lam_min = opt[3];
-    const int split = opt[5] > 0;
+    const int verbose = opt[4] > 0, split = opt[5] > 0;
     fact_t f;
     double *w = work;
     f.N = N; f.nv = nv;
@@ -340,7 +407,6 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     double *rl = w; w += nv;
     double *ru = w; w += nv;
     double *dv = w; w += nv;
-    double *dva = w; w += nv;
     double *dtl = w; w += nv;
     double *dtu = w; w += nv;
     double *dll = w; w += nv;
@@ -348,8 +414,6 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     double *ct = w; w += (N + 1) * NX;
     double *pvec = w; w += (N + 1) * NX;
     double *pin = w; w += (N + 1) * NX;
-    double *stat = w; w += nv;
-    double *hv = w; w += nv;
     double nun[NE > 0 ? NE : 1], et[NE > 0 ? NE : 1];
 
     /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
@@ -377,162 +441,136 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
             lu[i] = dmax(lu[i], lam_min);
         } else { tu[i] = 1.0; lu[i] = 0.0; }
     }
-    int status = 1, it = 0;
-    double mu = 0.0, res_stat = 0.0, res_eq = 0.0, mu_start = 1.0;
+    for (long i = 0; i < N * NX; ++i) pi[i] = 0.0;
+    for (int j = 0; j < NE; ++j) nu[j] = 0.0;
+    int status = 1, it = 0, exact = 1;
+    double rs = 1.0; /* the true linear residuals are rs * (rl, ru, ct, et) */
+    double res_eq = residuals(N, A, B, c, lb, ub, e, eidx, ml, mu_, v, tl, tu, rl, ru, ct, et);
+    double mu = 0.0, res_stat = -1.0, mu_start = 1.0;
     for (it = 0; it <= max_iter; ++it) {
-        /* residuals */
+        /* one pass: complementarity, barrier diagonal and the predictor's right-hand side */
         mu = 0.0;
-        double rb = 0.0;
-        for (long i = 0; i < nv; ++i) {
-            rl[i] = ml[i] * (v[i] - lb[i] - tl[i]);
-            ru[i] = mu_[i] * (ub[i] - v[i] - tu[i]);
-            mu += ml[i] * tl[i] * ll[i] + mu_[i] * tu[i] * lu[i];
-            rb = dmax(rb, dmax(fabs(rl[i]), fabs(ru[i])));
-        }
-        mu = ncon > 0 ? mu / ncon : 0.0;
-        /* dynamics residual ct_k = A s_k + B u_k + c_k - s_{k+1}; stationarity (needs pi) */
-        res_eq = rb;
-        for (long k = 0; k < N; ++k) {
-            const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *vk = v + k * NS;
-            for (int i = 0; i < NX; ++i) {
-                double t = c[k * NX + i] - vk[NS + i];
-                for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * vk[l];
-                for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * vk[NX + l];
-                ct[k * NX + i] = t;
-                res_eq = dmax(res_eq, fabs(t));
-            }
-        }
-        for (int j = 0; j < NE; ++j) {
-            et[j] = e[j] - v[N * NS + eidx[j]];
-            res_eq = dmax(res_eq, fabs(et[j]));
-        }
-        /* H v + g, for the stationarity and the right-hand sides */
         for (long k = 0; k <= N; ++k) {
             const int ns = k < N ? NS : NX;
             const double *Hk = H + k * NS * NS, *vk = v + k * NS;
             for (int i = 0; i < ns; ++i) {
-                double t = g[k * NS + i];
+                const long ii = k * NS + i;
+                double t = g[ii], sg = 0.0;
                 for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
-                hv[k * NS + i] = t;
-            }
-        }
-        /* stationarity H v + g - ll + lu + C' pi: only needed once the other tests pass */
-        res_stat = 0.0;
-        if (it > 0 && ((mu <= tol && res_eq <= tol) || it == max_iter)) {
-            for (long k = 0; k <= N; ++k) {
-                const int ns = k < N ? NS : NX;
-                for (int i = 0; i < ns; ++i) stat[k * NS + i] = hv[k * NS + i] - ll[k * NS + i] + lu[k * NS + i];
-                if (k < N) {
-                    const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *p1 = pi + k * NX;
-                    for (int i = 0; i < NX; ++i) {
-                        double t = 0.0;
-                        for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * p1[l];
-                        stat[k * NS + i] += t;
-                    }
-                    for (int i = 0; i < NU; ++i) {
-                        double t = 0.0;
-                        for (int l = 0; l < NX; ++l) t += EL(Bk, l, i, NX) * p1[l];
-                        stat[k * NS + NX + i] += t;
-                    }
+                if (ml[ii] != 0.0) {
+                    const double r = ll[ii] / tl[ii];
+                    sg += r;
+                    t += r * rs * rl[ii];
+                    mu += tl[ii] * ll[ii];
                 }
-                if (k > 0)
-                    for (int i = 0; i < NX; ++i) stat[k * NS + i] -= pi[(k - 1) * NX + i];
-            }
-            for (int j = 0; j < NE; ++j) stat[N * NS + eidx[j]] += nu[j];
-            for (long i = NX; i < nv; ++i) res_stat = dmax(res_stat, fabs(stat[i]));
-        }
-        if (opt[4] > 0) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
-        if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = 4; break; }
-        if (it > 0 && mu <= tol && res_eq <= tol && res_stat <= tol * gscale) { status = 0; break; }
-        if (it == max_iter) { status = 1; break; }
-        if (it == 0) mu_start = dmax(mu, 1.0);
-        /* multipliers growing without bound while the residuals stay: no feasible point */
-        if (mu > 1e12 * mu_start && res_eq > tol) { status = 5; break; }
-
-        for (long i = 0; i < nv; ++i) sig[i] = ml[i] * ll[i] / tl[i] + mu_[i] * lu[i] / tu[i];
-        int fs = factorize(&f, H, A, B, sig, eidx);
-        if (fs) { status = fs; break; }
-        /* predictor (affine) right-hand side */
-        for (long k = 0; k <= N; ++k) {
-            const int ns = k < N ? NS : NX;
-            for (int i = 0; i < ns; ++i) {
-                long ii = k * NS + i;
-                double t = hv[ii];
-                if (ml[ii] != 0.0) t += ll[ii] / tl[ii] * rl[ii];
-                if (mu_[ii] != 0.0) t -= lu[ii] / tu[ii] * ru[ii];
+                if (mu_[ii] != 0.0) {
+                    const double r = lu[ii] / tu[ii];
+                    sg += r;
+                    t -= r * rs * ru[ii];
+                    mu += tu[ii] * lu[ii];
+                }
+                sig[ii] = sg;
                 q[ii] = t;
             }
         }
-        lq_solve(&f, A, B, q, ct, et, pvec, dva, pin, nun, 0);
-        /* affine step length and the centring parameter */
-        double alpha = 1.0;
+        mu = ncon > 0 ? mu / ncon : 0.0;
+        if (it == 0) mu_start = dmax(mu, 1.0);
+        res_stat = -1.0;
+        if (it > 0 && mu <= tol && res_eq <= tol) {
+            if (!exact) {
+                /* confirm with the residuals computed from scratch */
+                res_eq = residuals(N, A, B, c, lb, ub, e, eidx, ml, mu_, v, tl, tu, rl, ru, ct, et);
+                rs = 1.0;
+                exact = 1;
+                --it;
+                continue;
+            }
+            res_stat = stationarity(N, H, g, A, B, eidx, v, ll, lu, pi, nu);
+        } else if (it == max_iter) {
+            res_stat = stationarity(N, H, g, A, B, eidx, v, ll, lu, pi, nu);
+        }
+        if (verbose) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
+        if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = 4; break; }
+        if (res_stat >= 0.0 && res_stat <= tol * gscale && mu <= tol && res_eq <= tol) { status = 0; break; }
+        if (it == max_iter) { status = 1; break; }
+        /* multipliers growing without bound while the residuals stay: no feasible point */
+        if (mu > 1e12 * mu_start && res_eq > tol) { status = 5; break; }
+
+        int fs = factorize(&f, H, A, B, sig, eidx);
+        if (fs) { status = fs; break; }
+        double ets[NE > 0 ? NE : 1];
+        for (int j = 0; j < NE; ++j) ets[j] = rs * et[j];
+        lq_solve(&f, A, B, q, ct, rs, ets, pvec, dv, pin, nun, 0);
+        /* affine step: lengths, and the complementarity it would reach (for the centring) */
+        double ap = 1.0, ad = 1.0, s_tdl = 0.0, s_ldt = 0.0, s_dd = 0.0, s_tl = 0.0;
         for (long i = 0; i < nv; ++i) {
             if (ml[i] != 0.0) {
-                dtl[i] = dva[i] + rl[i];
-                dll[i] = -ll[i] - ll[i] / tl[i] * dtl[i];
-                if (dtl[i] < 0) alpha = dmin(alpha, -tl[i] / dtl[i]);
-                if (dll[i] < 0) alpha = dmin(alpha, -ll[i] / dll[i]);
+                const double dt = dv[i] + rs * rl[i], dl = -ll[i] - ll[i] / tl[i] * dt;
+                dtl[i] = dt; dll[i] = dl;
+                if (dt < 0) ap = dmin(ap, -tl[i] / dt);
+                if (dl < 0) ad = dmin(ad, -ll[i] / dl);
+                s_tl += tl[i] * ll[i]; s_tdl += tl[i] * dl; s_ldt += ll[i] * dt; s_dd += dt * dl;
             }
             if (mu_[i] != 0.0) {
-                dtu[i] = -dva[i] + ru[i];
-                dlu[i] = -lu[i] - lu[i] / tu[i] * dtu[i];
-                if (dtu[i] < 0) alpha = dmin(alpha, -tu[i] / dtu[i]);
-                if (dlu[i] < 0) alpha = dmin(alpha, -lu[i] / dlu[i]);
+                const double dt = -dv[i] + rs * ru[i], dl = -lu[i] - lu[i] / tu[i] * dt;
+                dtu[i] = dt; dlu[i] = dl;
+                if (dt < 0) ap = dmin(ap, -tu[i] / dt);
+                if (dl < 0) ad = dmin(ad, -lu[i] / dl);
+                s_tl += tu[i] * lu[i]; s_tdl += tu[i] * dl; s_ldt += lu[i] * dt; s_dd += dt * dl;
             }
         }
-        double mu_aff = 0.0;
-        for (long i = 0; i < nv; ++i) {
-            if (ml[i] != 0.0) mu_aff += (tl[i] + alpha * dtl[i]) * (ll[i] + alpha * dll[i]);
-            if (mu_[i] != 0.0) mu_aff += (tu[i] + alpha * dtu[i]) * (lu[i] + alpha * dlu[i]);
-        }
-        mu_aff = ncon > 0 ? mu_aff / ncon : 0.0;
-        double sigma = mu > 0 ? pow(mu_aff / mu, 3) : 0.0;
+        if (!split) ap = ad = dmin(ap, ad);
+        double mu_aff = ncon > 0 ? (s_tl + ad * s_tdl + ap * s_ldt + ap * ad * s_dd) / ncon : 0.0;
+        double sigma = mu > 0 ? pow(dmax(mu_aff, 0.0) / mu, 3) : 0.0;
         if (sigma > 1.0) sigma = 1.0;
         /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
-        double smu = dmax(sigma * mu, dmin(mu, 0.1 * tol));
-        /* corrector: complementarity target smu - dt_aff dlam_aff */
-        for (long k = 0; k <= N; ++k) {
-            const int ns = k < N ? NS : NX;
-            for (int i = 0; i < ns; ++i) {
-                long ii = k * NS + i;
-                if (ml[ii] != 0.0) q[ii] -= (smu - dtl[ii] * dll[ii]) / tl[ii];
-                if (mu_[ii] != 0.0) q[ii] += (smu - dtu[ii] * dlu[ii]) / tu[ii];
-            }
-        }
-        for (long i = 0; i < nv; ++i) {
-            if (ml[i] != 0.0) dll[i] = (smu - dtl[i] * dll[i]) / tl[i];  /* kappa/t, reused below */
-            if (mu_[i] != 0.0) dlu[i] = (smu - dtu[i] * dlu[i]) / tu[i];
-        }
-        lq_solve(&f, A, B, q, ct, et, pvec, dv, pin, nun, 1);
-        /* separate primal (v, t) and dual (lambda, pi, nu) step lengths */
-        double ap = 1.0, ad = 1.0;
+        const double smu = dmax(sigma * mu, dmin(mu, 0.1 * tol));
+        /* corrector: complementarity target smu - dt_aff dlam_aff; kappa/t kept in dll/dlu */
         for (long i = 0; i < nv; ++i) {
             if (ml[i] != 0.0) {
-                dtl[i] = dv[i] + rl[i];
+                const double kt = (smu - dtl[i] * dll[i]) / tl[i];
+                q[i] -= kt;
+                dll[i] = kt;
+            }
+            if (mu_[i] != 0.0) {
+                const double kt = (smu - dtu[i] * dlu[i]) / tu[i];
+                q[i] += kt;
+                dlu[i] = kt;
+            }
+        }
+        lq_solve(&f, A, B, q, ct, rs, ets, pvec, dv, pin, nun, 1);
+        ap = 1.0; ad = 1.0;
+        for (long i = 0; i < nv; ++i) {
+            if (ml[i] != 0.0) {
+                dtl[i] = dv[i] + rs * rl[i];
                 dll[i] = dll[i] - ll[i] / tl[i] * dtl[i] - ll[i];
                 if (dtl[i] < 0) ap = dmin(ap, -tl[i] / dtl[i]);
                 if (dll[i] < 0) ad = dmin(ad, -ll[i] / dll[i]);
             }
             if (mu_[i] != 0.0) {
-                dtu[i] = -dv[i] + ru[i];
+                dtu[i] = -dv[i] + rs * ru[i];
                 dlu[i] = dlu[i] - lu[i] / tu[i] * dtu[i] - lu[i];
                 if (dtu[i] < 0) ap = dmin(ap, -tu[i] / dtu[i]);
                 if (dlu[i] < 0) ad = dmin(ad, -lu[i] / dlu[i]);
             }
         }
-        double tau = dmax(0.99, 1.0 - mu);
+        const double tau = dmax(0.99, 1.0 - mu);
         ap = dmin(1.0, tau * ap);
         ad = dmin(1.0, tau * ad);
-        if (!split) { ap = ad = dmin(ap, ad); }
-        if (opt[4] > 0) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);
+        if (!split) ap = ad = dmin(ap, ad);
+        if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);
         for (long i = 0; i < nv; ++i) {
             v[i] += ap * dv[i];
             if (ml[i] != 0.0) { tl[i] += ap * dtl[i]; ll[i] += ad * dll[i]; }
             if (mu_[i] != 0.0) { tu[i] += ap * dtu[i]; lu[i] += ad * dlu[i]; }
         }
-        /* pi/nu of the first iteration: the full-step values (there is no previous estimate) */
-        for (long i = 0; i < N * NX; ++i) pi[i] = (it == 0 ? pin[i] : pi[i] + ad * (pin[i] - pi[i]));
-        for (int j = 0; j < NE; ++j) nu[j] = (it == 0 ? nun[j] : nu[j] + ad * (nun[j] - nu[j]));
+        /* the first iteration's pi, nu: the full-step values (there is no previous estimate) */
+        const double api = it == 0 ? 1.0 : ad;
+        for (long i = 0; i < N * NX; ++i) pi[i] += api * (pin[i] - pi[i]);
+        for (int j = 0; j < NE; ++j) nu[j] += api * (nun[j] - nu[j]);
+        rs *= 1.0 - ap;
+        res_eq *= 1.0 - ap;
+        exact = 0;
     }
     stats[0] = it;
     stats[1] = mu;
