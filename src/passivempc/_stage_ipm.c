@@ -98,11 +98,15 @@ typedef struct {
     double *S;                   /* NE x NE, Cholesky of -S */
 } fact_t;
 
-/* Backward Riccati factorisation with the diagonal sig added to H. 0 on success. */
+/* Backward Riccati factorisation with the diagonal sig added to H. 0 on success.
+ * The small products are written column by column (out(:, j) += M(:, l) x(l, j)), so that the
+ * inner loops run over contiguous columns with independent accumulators: dot-product loops are
+ * one chain of dependent multiply-adds each and ran at a third of the speed. */
 static int factorize(fact_t *f, const double *H, const double *A, const double *B, const double *sig, const int *eidx)
 {
     const long N = f->N;
-    double Fxx[NX * NX], Fux[NU * NX], Fuu[NU * NU], PA[NX * NX], PB[NX * NU], Acl[NX * NX];
+    double Fxx[NX * NX], FuxT[NX * NU], Fuu[NU * NU], PA[NX * NX], PB[NX * NU], At[NX * NX], Bt[NU * NX];
+    double AclT[NX * NX], KT[NX * NU];
     /* terminal: P_N = H_N + diag(sig_N), Pi_N = E' */
     double *PN = f->P + N * SZ_P;
     const double *HN = H + N * NS * NS;
@@ -117,97 +121,118 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
         const double *Hk = H + k * NS * NS, *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *sk = sig + k * NS;
         const double *P1 = f->P + (k + 1) * SZ_P, *Pi1 = f->Pi + (k + 1) * SZ_PI;
         double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
+        for (int j = 0; j < NX; ++j)
+            for (int i = 0; i < NX; ++i) EL(At, j, i, NX) = EL(Ak, i, j, NX);
+        for (int j = 0; j < NU; ++j)
+            for (int i = 0; i < NX; ++i) EL(Bt, j, i, NU) = EL(Bk, i, j, NX);
         /* PA = P A, PB = P B */
-        for (int j = 0; j < NX; ++j)
-            for (int i = 0; i < NX; ++i) {
-                double s = 0.0;
-                for (int l = 0; l < NX; ++l) s += EL(P1, i, l, NX) * EL(Ak, l, j, NX);
-                EL(PA, i, j, NX) = s;
+        for (int j = 0; j < NX; ++j) {
+            double *o = PA + j * NX;
+            for (int i = 0; i < NX; ++i) o[i] = 0.0;
+            for (int l = 0; l < NX; ++l) {
+                const double a = EL(Ak, l, j, NX), *pc = P1 + l * NX;
+                for (int i = 0; i < NX; ++i) o[i] += pc[i] * a;
             }
+        }
+        for (int j = 0; j < NU; ++j) {
+            double *o = PB + j * NX;
+            for (int i = 0; i < NX; ++i) o[i] = 0.0;
+            for (int l = 0; l < NX; ++l) {
+                const double a = EL(Bk, l, j, NX), *pc = P1 + l * NX;
+                for (int i = 0; i < NX; ++i) o[i] += pc[i] * a;
+            }
+        }
+        /* Fxx = Hxx + A' PA, FuxT = Hxu + A' PB (= Fux'), Fuu = Huu + B' PB */
+        for (int j = 0; j < NX; ++j) {
+            double *o = Fxx + j * NX;
+            for (int i = 0; i < NX; ++i) o[i] = EL(Hk, i, j, NS);
+            for (int l = 0; l < NX; ++l) {
+                const double a = EL(PA, l, j, NX), *ac = At + l * NX;
+                for (int i = 0; i < NX; ++i) o[i] += ac[i] * a;
+            }
+        }
+        for (int j = 0; j < NU; ++j) {
+            double *o = FuxT + j * NX;
+            for (int i = 0; i < NX; ++i) o[i] = EL(Hk, i, NX + j, NS);
+            for (int l = 0; l < NX; ++l) {
+                const double a = EL(PB, l, j, NX), *ac = At + l * NX;
+                for (int i = 0; i < NX; ++i) o[i] += ac[i] * a;
+            }
+        }
         for (int j = 0; j < NU; ++j)
-            for (int i = 0; i < NX; ++i) {
-                double s = 0.0;
-                for (int l = 0; l < NX; ++l) s += EL(P1, i, l, NX) * EL(Bk, l, j, NX);
-                EL(PB, i, j, NX) = s;
-            }
-        /* Fxx = Hxx + A'PA (lower half computed, mirrored), Fux = Hux + B'PA, Fuu = Huu + B'PB */
-        for (int j = 0; j < NX; ++j)
-            for (int i = j; i < NX; ++i) {
-                double s = EL(Hk, i, j, NS);
-                for (int l = 0; l < NX; ++l) s += EL(Ak, l, i, NX) * EL(PA, l, j, NX);
-                EL(Fxx, i, j, NX) = s;
-                EL(Fxx, j, i, NX) = s;
-            }
-        for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NU; ++i) {
-                double s = EL(Hk, NX + i, j, NS);
-                for (int l = 0; l < NX; ++l) s += EL(Bk, l, i, NX) * EL(PA, l, j, NX);
-                EL(Fux, i, j, NU) = s;
-            }
-        for (int j = 0; j < NU; ++j)
-            for (int i = 0; i < NU; ++i) {
-                double s = EL(Hk, NX + i, NX + j, NS) + (i == j ? sk[NX + i] : 0.0);
-                for (int l = 0; l < NX; ++l) s += EL(Bk, l, i, NX) * EL(PB, l, j, NX);
-                EL(Fuu, i, j, NU) = s;
-            }
-        for (int j = 0; j < NU; ++j)
-            for (int i = 0; i < j; ++i) {
-                double s = 0.5 * (EL(Fuu, i, j, NU) + EL(Fuu, j, i, NU));
-                EL(Fuu, i, j, NU) = s;
-                EL(Fuu, j, i, NU) = s;
+                double t = 0.5 * (EL(Hk, NX + i, NX + j, NS) + EL(Hk, NX + j, NX + i, NS)) + (i == j ? sk[NX + i] : 0.0);
+                double t1 = 0.0, t2 = 0.0;
+                for (int l = 0; l < NX; ++l) {
+                    t1 += EL(Bk, l, i, NX) * EL(PB, l, j, NX);
+                    t2 += EL(Bk, l, j, NX) * EL(PB, l, i, NX);
+                }
+                EL(Fuu, i, j, NU) = t + 0.5 * (t1 + t2);
             }
         memcpy(Lk, Fuu, sizeof(Fuu));
         if (chol(Lk, NU)) return 2;
-        /* K = -Fuu^{-1} Fux */
-        for (int j = 0; j < NU * NX; ++j) Kk[j] = -Fux[j];
+        /* K = -Fuu^{-1} Fux (NU x NX), and its transpose */
+        for (int j = 0; j < NX; ++j)
+            for (int i = 0; i < NU; ++i) EL(Kk, i, j, NU) = -EL(FuxT, j, i, NX);
         chol_solve(Lk, NU, Kk, NX);
+        for (int j = 0; j < NX; ++j)
+            for (int i = 0; i < NU; ++i) EL(KT, j, i, NX) = EL(Kk, i, j, NU);
         /* G = B' Pi_{k+1}; S -= G' Fuu^{-1} G */
-        for (int j = 0; j < NE; ++j)
-            for (int i = 0; i < NU; ++i) {
-                double s = 0.0;
-                for (int l = 0; l < NX; ++l) s += EL(Bk, l, i, NX) * EL(Pi1, l, j, NX);
-                EL(Gk, i, j, NU) = s;
+        for (int j = 0; j < NE; ++j) {
+            double *o = Gk + j * NU;
+            for (int i = 0; i < NU; ++i) o[i] = 0.0;
+            for (int l = 0; l < NX; ++l) {
+                const double a = EL(Pi1, l, j, NX);
+                for (int i = 0; i < NU; ++i) o[i] += EL(Bt, i, l, NU) * a;
             }
+        }
         {
             double FG[NU * (NE > 0 ? NE : 1)];
             memcpy(FG, Gk, sizeof(double) * NU * NE);
             chol_solve(Lk, NU, FG, NE);
             for (int j = 0; j < NE; ++j)
                 for (int i = 0; i < NE; ++i) {
-                    double s = 0.0;
-                    for (int l = 0; l < NU; ++l) s += EL(Gk, l, i, NU) * EL(FG, l, j, NU);
-                    EL(f->S, i, j, NE) -= s;
+                    double t = 0.0;
+                    for (int l = 0; l < NU; ++l) t += EL(Gk, l, i, NU) * EL(FG, l, j, NU);
+                    EL(f->S, i, j, NE) -= t;
                 }
         }
         if (k == 0) break; /* s_0 is fixed: P_0 and Pi_0 are not needed */
-        /* P_k = Fxx + Fux' K, symmetrised */
+        /* P_k = Fxx + diag(sig_x) + Fux' K, symmetrised */
         double *Pk = f->P + k * SZ_P;
-        for (int j = 0; j < NX; ++j)
-            for (int i = j; i < NX; ++i) {
-                double s = EL(Fxx, i, j, NX) + (i == j ? sk[i] : 0.0);
-                double t = 0.0, t2 = 0.0;
-                for (int l = 0; l < NU; ++l) {
-                    t += EL(Fux, l, i, NU) * EL(Kk, l, j, NU);
-                    t2 += EL(Fux, l, j, NU) * EL(Kk, l, i, NU);
-                }
-                s += 0.5 * (t + t2);
-                EL(Pk, i, j, NX) = s;
-                EL(Pk, j, i, NX) = s;
+        for (int j = 0; j < NX; ++j) {
+            double *o = Pk + j * NX;
+            for (int i = 0; i < NX; ++i) o[i] = EL(Fxx, i, j, NX);
+            o[j] += sk[j];
+            for (int l = 0; l < NU; ++l) {
+                const double a = EL(Kk, l, j, NU), *fc = FuxT + l * NX;
+                for (int i = 0; i < NX; ++i) o[i] += fc[i] * a;
             }
-        /* Pi_k = (A + B K)' Pi_{k+1} */
+        }
         for (int j = 0; j < NX; ++j)
-            for (int i = 0; i < NX; ++i) {
-                double s = EL(Ak, i, j, NX);
-                for (int l = 0; l < NU; ++l) s += EL(Bk, i, l, NX) * EL(Kk, l, j, NU);
-                EL(Acl, i, j, NX) = s;
+            for (int i = 0; i < j; ++i) {
+                double t = 0.5 * (EL(Pk, i, j, NX) + EL(Pk, j, i, NX));
+                EL(Pk, i, j, NX) = t;
+                EL(Pk, j, i, NX) = t;
             }
+        /* Pi_k = (A + B K)' Pi_{k+1}, with (A + B K)' = A' + K' B' */
+        for (int j = 0; j < NX; ++j) {
+            double *o = AclT + j * NX;
+            for (int i = 0; i < NX; ++i) o[i] = At[j * NX + i];
+            for (int l = 0; l < NU; ++l) {
+                const double a = EL(Bt, l, j, NU), *kc = KT + l * NX;
+                for (int i = 0; i < NX; ++i) o[i] += kc[i] * a;
+            }
+        }
         double *Pik = f->Pi + k * SZ_PI;
-        for (int j = 0; j < NE; ++j)
-            for (int i = 0; i < NX; ++i) {
-                double s = 0.0;
-                for (int l = 0; l < NX; ++l) s += EL(Acl, l, i, NX) * EL(Pi1, l, j, NX);
-                EL(Pik, i, j, NX) = s;
+        for (int j = 0; j < NE; ++j) {
+            double *o = Pik + j * NX;
+            for (int i = 0; i < NX; ++i) o[i] = 0.0;
+            for (int l = 0; l < NX; ++l) {
+                const double a = EL(Pi1, l, j, NX), *ac = AclT + l * NX;
+                for (int i = 0; i < NX; ++i) o[i] += ac[i] * a;
             }
+        }
     }
     /* -S is positive definite when the terminal constraint is controllable */
     for (int j = 0; j < NE * NE; ++j) f->S[j] = -f->S[j];
@@ -232,15 +257,12 @@ static void lq_solve(const fact_t *f, const double *A, const double *B, const do
         const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *ck = ct + k * NX;
         const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Pi1 = f->Pi + (k + 1) * SZ_PI;
         double h[NX], fu[NU], k0[NU], bk[NX];
-        if (cs != 0.0) {
-            for (int i = 0; i < NX; ++i) {
-                double t = 0.0;
-                for (int l = 0; l < NX; ++l) t += EL(P1, i, l, NX) * ck[l];
-                h[i] = p1[i] + cs * t;
+        for (int i = 0; i < NX; ++i) h[i] = p1[i];
+        if (cs != 0.0)
+            for (int l = 0; l < NX; ++l) {
+                const double a = cs * ck[l], *pc = P1 + l * NX;
+                for (int i = 0; i < NX; ++i) h[i] += pc[i] * a;
             }
-        } else {
-            for (int i = 0; i < NX; ++i) h[i] = p1[i];
-        }
         for (int i = 0; i < NU; ++i) {
             double t = qk[NX + i];
             for (int l = 0; l < NX; ++l) t += EL(Bk, l, i, NX) * h[l];
@@ -264,9 +286,12 @@ static void lq_solve(const fact_t *f, const double *A, const double *B, const do
         double *pk = pvec + k * NX;
         for (int i = 0; i < NX; ++i) {
             double t = qk[i];
-            for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * h[l];
             for (int l = 0; l < NU; ++l) t += EL(Kk, l, i, NU) * fu[l];
             pk[i] = t;
+        }
+        for (int l = 0; l < NX; ++l) {
+            const double a = h[l];
+            for (int i = 0; i < NX; ++i) pk[i] += EL(Ak, l, i, NX) * a;
         }
     }
     /* S nu = et - E s_N^0, S = -(chol)(chol)' */
@@ -291,19 +316,26 @@ static void lq_solve(const fact_t *f, const double *A, const double *B, const do
         }
         for (int i = 0; i < NX; ++i) dv[k * NS + i] = s[i];
         for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = u[i];
-        for (int i = 0; i < NX; ++i) {
-            double t = cs * ck[i];
-            for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * s[l];
-            for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * u[l];
-            sn[i] = t;
+        for (int i = 0; i < NX; ++i) sn[i] = cs * ck[i];
+        for (int l = 0; l < NX; ++l) {
+            const double a = s[l], *ac = Ak + l * NX;
+            for (int i = 0; i < NX; ++i) sn[i] += ac[i] * a;
+        }
+        for (int l = 0; l < NU; ++l) {
+            const double a = u[l], *bc = Bk + l * NX;
+            for (int i = 0; i < NX; ++i) sn[i] += bc[i] * a;
         }
         if (want_costates) {
             const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *Pi1 = f->Pi + (k + 1) * SZ_PI;
-            for (int i = 0; i < NX; ++i) {
-                double t = p1[i];
-                for (int l = 0; l < NX; ++l) t += EL(P1, i, l, NX) * sn[l];
-                for (int j = 0; j < NE; ++j) t += EL(Pi1, i, j, NX) * nu[j];
-                pi[k * NX + i] = t;
+            double *o = pi + k * NX;
+            for (int i = 0; i < NX; ++i) o[i] = p1[i];
+            for (int l = 0; l < NX; ++l) {
+                const double a = sn[l], *pc = P1 + l * NX;
+                for (int i = 0; i < NX; ++i) o[i] += pc[i] * a;
+            }
+            for (int j = 0; j < NE; ++j) {
+                const double a = nu[j], *pc = Pi1 + j * NX;
+                for (int i = 0; i < NX; ++i) o[i] += pc[i] * a;
             }
         }
         memcpy(s, sn, sizeof(s));

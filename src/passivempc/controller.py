@@ -120,6 +120,12 @@ class PassiveMPC:
         self._guess: np.ndarray | None = None
         self._lam: tuple | None = None
         self._local = False
+        self._forget_solver_memory()
+
+    def _forget_solver_memory(self) -> None:
+        forget = getattr(self._instance, "reset", None)  # solvers with a memory of their own (SQP)
+        if forget is not None:
+            forget()
 
     @property
     def warm_start(self) -> np.ndarray | None:
@@ -138,7 +144,9 @@ class PassiveMPC:
         z = vector("z", z, 1)[0]
         return x, float(z)
 
-    def _solve(self, x, z, guess, lam=None) -> tuple[Solution, tuple | None]:
+    def _solve(self, x, z, guess, lam=None, *, cold: bool = False) -> tuple[Solution, tuple | None]:
+        if cold:
+            self._forget_solver_memory()
         p = self.layout.parameters(x, z)
         kw = {} if lam is None else {"lam_g0": lam[0], "lam_w0": lam[1]}
         raw: SolverResult = self._instance.solve(p, guess, **kw)
@@ -157,7 +165,13 @@ class PassiveMPC:
         """
         x, z = self._check_point(x, z)
         guess = self.layout.initial_guess(x, z) if initial_guess is None else np.asarray(initial_guess, dtype=float)
-        return self._solve(x, z, guess)[0]
+        # a solver's own warm-start memory (SQP) is neither used nor changed by a standalone solve
+        saved = getattr(self._instance, "memory", None)
+        try:
+            return self._solve(x, z, guess, cold=True)[0]
+        finally:
+            if saved is not None:
+                self._instance.memory = saved
 
     def step(self, x, z: float) -> ControlStep:
         """Solve P(x, z) warm-started from the shifted plan and return the inputs to apply."""
@@ -170,7 +184,7 @@ class PassiveMPC:
         first = self._plan is None
         if first:
             x = self.ocp.check_initial_state(x)
-            sol, lam = self._solve(x, z, self.layout.initial_guess(x, z))
+            sol, lam = self._solve(x, z, self.layout.initial_guess(x, z), cold=True)
             if not sol.ok:
                 raise InfeasibleProblemError(
                     f"the first problem P(x0, z0={z}) could not be solved ({sol.message}: {sol.status.hint}); "

@@ -267,6 +267,19 @@ class SQPInstance:
         self._last_lz: np.ndarray | None = None
         self._last_lam: np.ndarray | None = None
 
+    def reset(self) -> None:
+        """Forget the previous plan and multipliers: the next solve is a first (converging) one."""
+        self._last_w = self._last_lz = self._last_lam = None
+
+    @property
+    def memory(self) -> tuple:
+        """The warm-start memory (previous plan, z-multipliers, bound multipliers), to save and restore."""
+        return (self._last_w, self._last_lz, self._last_lam)
+
+    @memory.setter
+    def memory(self, value: tuple) -> None:
+        self._last_w, self._last_lz, self._last_lam = value
+
     # ---------------------------------------------------------------- structure
     def _build_sparsity(self):
         N, nx, m = self.N, self.nx, self.m
