@@ -223,7 +223,7 @@ def _ms(v):
 
 
 def format_table(runs: list[dict]) -> str:
-    head = (f"{'solver':<10} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} {'max':>8} {'prep':>7} {'fdbk':>7} "
+    head = (f"{'solver':<13} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} {'max':>8} {'prep':>7} {'fdbk':>7} "
             f"{'iters':>5} {'cost':>11} {'/ipopt':>8} {'viol':>8} {'z/beta':>8} {'fail':>4} {'fb':>4}")
     lines = [head, "-" * len(head)]
     for s in runs:
@@ -233,7 +233,7 @@ def format_table(runs: list[dict]) -> str:
         ratio = s.get("cost_ratio_to_ipopt")
         viol = max(s["max_state_violation"], s["max_input_violation"])
         lines.append(
-            f"{s['solver']:<10} {s['steps']:>5} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['p99']):>8} {_ms(st['max']):>8} "
+            f"{s['solver']:<13} {s['steps']:>5} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['p99']):>8} {_ms(st['max']):>8} "
             f"{_ms(prep):>7} {_ms(fb):>7} {s['iterations']['median'] or 0:>5.0f} {s['applied_cost']:>11.6g} "
             f"{'-' if ratio is None else f'{ratio:.5f}':>8} {viol:>8.2g} {s['max_z_over_beta']:>8.5f} {s['failed_solves']:>4} {s['fallbacks']:>4}"
         )
@@ -252,20 +252,20 @@ def scaling(solvers: list[str], *, sizes=(175, 350, 875, 1750, 3500), steps: int
             rows.append({"intervals": N, "solver": name, "steps": s["steps"], "build_time_s": s["build_time_s"],
                          "first_solve_s": s["first_solve_s"], "solve_time_s": s["solve_time_s"],
                          "preparation_time_s": s["preparation_time_s"], "feedback_time_s": s["feedback_time_s"],
-                         "iterations": s["iterations"], "fallbacks": s["fallbacks"]})
+                         "iterations": s["iterations"], "qp_iterations": s["qp_iterations"], "fallbacks": s["fallbacks"]})
             if progress:
                 print(f"N={N} {name}: median {_ms(s['solve_time_s']['median'])} ms", file=sys.stderr)
     return rows
 
 
 def format_scaling(rows: list[dict]) -> str:
-    head = f"{'N':>6} {'solver':<10} {'median':>8} {'p95':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'build s':>8} {'first s':>8}"
+    head = f"{'N':>6} {'solver':<13} {'median':>8} {'p95':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'build s':>8} {'first s':>8}"
     lines = [head, "-" * len(head)]
     for r in rows:
         st = r["solve_time_s"]
         prep = (r.get("preparation_time_s") or {}).get("median")
         fb = (r.get("feedback_time_s") or {}).get("median")
-        lines.append(f"{r['intervals']:>6} {r['solver']:<10} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['max']):>8} "
+        lines.append(f"{r['intervals']:>6} {r['solver']:<13} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['max']):>8} "
                      f"{_ms(prep):>7} {_ms(fb):>7} {r['build_time_s']:>8.1f} {r['first_solve_s']:>8.2f}")
     return "\n".join(lines)
 
