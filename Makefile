@@ -9,7 +9,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export MKL_NUM_THREADS ?= 1
 export MPLBACKEND ?= Agg
 
-.PHONY: demo demo-ipopt test test-slow install clean
+.PHONY: demo demo-rti2 demo-ipopt test test-slow install clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,11 +19,15 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The paper's scenario (N = 1750, delta = 0.01 s, 25 s on the real arm) with two SQP iterations per step and
-# the project's compiled Riccati interior-point QP solver (about 80 s; within 0.5 % of IPOPT's closed-loop
-# cost). demo-ipopt: the paper's solver (about 25 minutes).
+# The paper's scenario (N = 1750, delta = 0.01 s, 25 s on the real arm) in real time: one SQP iteration per
+# step, each QP solved by the project's compiled Riccati interior point (about 40 s; closed-loop cost 0.6 %
+# above IPOPT's). demo-rti2: two iterations per step (about 1 minute; 0.2 %, no fallbacks).
+# demo-ipopt: the paper's solver (about 25 minutes).
 demo: $(STAMP)
-	$(BIN)/passivempc robot --solver sqp-ipm-rti2 --out results/robot
+	$(BIN)/passivempc robot --solver sqp-ipm-rti --out results/robot
+
+demo-rti2: $(STAMP)
+	$(BIN)/passivempc robot --solver sqp-ipm-rti2 --out results/robot-rti2
 
 demo-ipopt: $(STAMP)
 	$(BIN)/passivempc robot --solver ipopt --out results/robot-ipopt

@@ -249,3 +249,20 @@ def test_without_a_compiler_the_solver_says_so_and_still_agrees(tmp_path):
     assert not inst.compile_report.compiled and "no C compiler 'no-such-cc'" in inst.compile_report.message
     res = inst.solve(p, layout.initial_guess(np.zeros(2), 0.0))
     assert res.status.ok and res.cost == pytest.approx(ref.cost, rel=1e-9)
+
+
+def test_a_standalone_solve_leaves_the_real_time_loop_alone(arm_ocp):
+    """solve() neither uses nor changes the SQP's warm-start memory; a closed loop after it is the same loop."""
+    plant = flexible_joint_robot(REAL_PARAMS)
+    runs = []
+    for probe in (False, True):
+        mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=SQP(qp=StageIPM()))
+        if probe:
+            other = mpc.solve(np.full(8, 0.05), 0.0)  # some other problem first
+            assert other.ok
+        runs.append(pm.simulate(mpc, plant, np.zeros(8), 0.3))
+        if probe:
+            again = mpc.solve(np.full(8, 0.05), 0.0)  # and a standalone solve after a loop: cold, same answer
+            assert again.value == pytest.approx(other.value, rel=1e-9)
+    assert runs[1].fallbacks == runs[0].fallbacks == 0
+    assert runs[1].applied_cost == pytest.approx(runs[0].applied_cost, rel=1e-12)
