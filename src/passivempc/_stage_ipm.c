@@ -52,7 +52,7 @@ long pmpc_ipm_work_size(long N)
     long nv = nv_of(N);
     /* P, Pi for k = 1..N; K, L, G for k = 0..N-1; vectors */
     return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G)
-           + 22 * nv + 4 * (N + 1) * NX + (N + 1) * NU + NE * NE + 8 * NE + 64;
+           + 24 * nv + 4 * (N + 1) * NX + (N + 1) * NU + NE * NE + 8 * NE + 64;
 }
 
 /* in-place lower Cholesky of an n x n column-major matrix; 0 on success */
@@ -378,18 +378,18 @@ static double residuals(long N, const double *A, const double *B, const double *
 }
 
 /* max |H v + g - ll + lu + C' pi| over the free variables (s_0 excluded) */
-static double stationarity(long N, const double *H, const double *g, const double *A, const double *B, const int *eidx,
-                           const double *v, const double *ll, const double *lu, const double *pi, const double *nu)
+static double stationarity(long N, const double *hv, const double *A, const double *B, const int *eidx,
+                           const double *ll, const double *lu, const double *pi, const double *nu)
 {
+    /* hv = H v + g, from the iteration's first pass */
     double r = 0.0;
     for (long k = 0; k <= N; ++k) {
         const int ns = k < N ? NS : NX;
-        const double *Hk = H + k * NS * NS, *vk = v + k * NS, *p1 = pi + k * NX;
+        const double *p1 = pi + k * NX;
         const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU;
         for (int i = 0; i < ns; ++i) {
             long ii = k * NS + i;
-            double t = g[ii] - ll[ii] + lu[ii];
-            for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
+            double t = hv[ii] - ll[ii] + lu[ii];
             if (k < N) {
                 if (i < NX) for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * p1[l];
                 else for (int l = 0; l < NX; ++l) t += EL(Bk, l, i - NX, NX) * p1[l];
@@ -443,6 +443,9 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     double *dtu = w; w += nv;
     double *dll = w; w += nv;
     double *dlu = w; w += nv;
+    double *hv = w; w += nv;
+    double *itl = w; w += nv; /* 1 / slack, per iteration */
+    double *itu = w; w += nv;
     double *ct = w; w += (N + 1) * NX;
     double *pvec = w; w += (N + 1) * NX;
     double *pin = w; w += (N + 1) * NX;
@@ -489,14 +492,17 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
                 const long ii = k * NS + i;
                 double t = g[ii], sg = 0.0;
                 for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
+                hv[ii] = t;
                 if (ml[ii] != 0.0) {
-                    const double r = ll[ii] / tl[ii];
+                    itl[ii] = 1.0 / tl[ii];
+                    const double r = ll[ii] * itl[ii];
                     sg += r;
                     t += r * rs * rl[ii];
                     mu += tl[ii] * ll[ii];
                 }
                 if (mu_[ii] != 0.0) {
-                    const double r = lu[ii] / tu[ii];
+                    itu[ii] = 1.0 / tu[ii];
+                    const double r = lu[ii] * itu[ii];
                     sg += r;
                     t -= r * rs * ru[ii];
                     mu += tu[ii] * lu[ii];
@@ -509,17 +515,18 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         if (it == 0) mu_start = dmax(mu, 1.0);
         res_stat = -1.0;
         if (it > 0 && mu <= tol && res_eq <= tol) {
+            int recomputed = 0;
             if (!exact) {
-                /* confirm with the residuals computed from scratch */
+                /* confirm with the residuals computed from scratch (v is unchanged, so is hv) */
                 res_eq = residuals(N, A, B, c, lb, ub, e, eidx, ml, mu_, v, tl, tu, rl, ru, ct, et);
                 rs = 1.0;
-                exact = 1;
-                --it;
-                continue;
+                exact = recomputed = 1;
             }
-            res_stat = stationarity(N, H, g, A, B, eidx, v, ll, lu, pi, nu);
+            if (res_eq <= tol) res_stat = stationarity(N, hv, A, B, eidx, ll, lu, pi, nu);
+            /* not converged after all: the pass's right-hand side used the tracked residuals, redo it */
+            if (recomputed && !(res_eq <= tol && res_stat <= tol * gscale) && it < max_iter) { --it; continue; }
         } else if (it == max_iter) {
-            res_stat = stationarity(N, H, g, A, B, eidx, v, ll, lu, pi, nu);
+            res_stat = stationarity(N, hv, A, B, eidx, ll, lu, pi, nu);
         }
         if (verbose) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
         if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = 4; break; }
@@ -533,21 +540,23 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         double ets[NE > 0 ? NE : 1];
         for (int j = 0; j < NE; ++j) ets[j] = rs * et[j];
         lq_solve(&f, A, B, q, ct, rs, ets, pvec, dv, pin, nun, 0);
-        /* affine step: lengths, and the complementarity it would reach (for the centring) */
+        /* affine step: lengths, and the complementarity it would reach (for the centring). The ratio
+         * test divides only where the current length would cross the boundary: the result is the
+         * same minimum, without a division per entry. */
         double ap = 1.0, ad = 1.0, s_tdl = 0.0, s_ldt = 0.0, s_dd = 0.0, s_tl = 0.0;
         for (long i = 0; i < nv; ++i) {
             if (ml[i] != 0.0) {
-                const double dt = dv[i] + rs * rl[i], dl = -ll[i] - ll[i] / tl[i] * dt;
+                const double dt = dv[i] + rs * rl[i], dl = -ll[i] - ll[i] * itl[i] * dt;
                 dtl[i] = dt; dll[i] = dl;
-                if (dt < 0) ap = dmin(ap, -tl[i] / dt);
-                if (dl < 0) ad = dmin(ad, -ll[i] / dl);
+                if (tl[i] + ap * dt < 0) ap = -tl[i] / dt;
+                if (ll[i] + ad * dl < 0) ad = -ll[i] / dl;
                 s_tl += tl[i] * ll[i]; s_tdl += tl[i] * dl; s_ldt += ll[i] * dt; s_dd += dt * dl;
             }
             if (mu_[i] != 0.0) {
-                const double dt = -dv[i] + rs * ru[i], dl = -lu[i] - lu[i] / tu[i] * dt;
+                const double dt = -dv[i] + rs * ru[i], dl = -lu[i] - lu[i] * itu[i] * dt;
                 dtu[i] = dt; dlu[i] = dl;
-                if (dt < 0) ap = dmin(ap, -tu[i] / dt);
-                if (dl < 0) ad = dmin(ad, -lu[i] / dl);
+                if (tu[i] + ap * dt < 0) ap = -tu[i] / dt;
+                if (lu[i] + ad * dl < 0) ad = -lu[i] / dl;
                 s_tl += tu[i] * lu[i]; s_tdl += tu[i] * dl; s_ldt += lu[i] * dt; s_dd += dt * dl;
             }
         }
@@ -560,12 +569,12 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         /* corrector: complementarity target smu - dt_aff dlam_aff; kappa/t kept in dll/dlu */
         for (long i = 0; i < nv; ++i) {
             if (ml[i] != 0.0) {
-                const double kt = (smu - dtl[i] * dll[i]) / tl[i];
+                const double kt = (smu - dtl[i] * dll[i]) * itl[i];
                 q[i] -= kt;
                 dll[i] = kt;
             }
             if (mu_[i] != 0.0) {
-                const double kt = (smu - dtu[i] * dlu[i]) / tu[i];
+                const double kt = (smu - dtu[i] * dlu[i]) * itu[i];
                 q[i] += kt;
                 dlu[i] = kt;
             }
@@ -574,16 +583,16 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         ap = 1.0; ad = 1.0;
         for (long i = 0; i < nv; ++i) {
             if (ml[i] != 0.0) {
-                dtl[i] = dv[i] + rs * rl[i];
-                dll[i] = dll[i] - ll[i] / tl[i] * dtl[i] - ll[i];
-                if (dtl[i] < 0) ap = dmin(ap, -tl[i] / dtl[i]);
-                if (dll[i] < 0) ad = dmin(ad, -ll[i] / dll[i]);
+                const double dt = dv[i] + rs * rl[i], dl = dll[i] - ll[i] * itl[i] * dt - ll[i];
+                dtl[i] = dt; dll[i] = dl;
+                if (tl[i] + ap * dt < 0) ap = -tl[i] / dt;
+                if (ll[i] + ad * dl < 0) ad = -ll[i] / dl;
             }
             if (mu_[i] != 0.0) {
-                dtu[i] = -dv[i] + rs * ru[i];
-                dlu[i] = dlu[i] - lu[i] / tu[i] * dtu[i] - lu[i];
-                if (dtu[i] < 0) ap = dmin(ap, -tu[i] / dtu[i]);
-                if (dlu[i] < 0) ad = dmin(ad, -lu[i] / dlu[i]);
+                const double dt = -dv[i] + rs * ru[i], dl = dlu[i] - lu[i] * itu[i] * dt - lu[i];
+                dtu[i] = dt; dlu[i] = dl;
+                if (tu[i] + ap * dt < 0) ap = -tu[i] / dt;
+                if (lu[i] + ad * dl < 0) ad = -lu[i] / dl;
             }
         }
         const double tau = dmax(0.99, 1.0 - mu);
