@@ -26,7 +26,6 @@ import casadi as ca
 import numpy as np
 
 from ._errors import InvalidArgumentError
-from ._names import SOLVER_NAMES
 from ._threads import THREAD_VARIABLES, limit_threads
 
 __all__ = ["SOLVERS", "make_bench_solver", "machine", "run_closed_loop", "compare", "scaling", "main", "format_table"]
@@ -52,7 +51,7 @@ def _register():
 
 
 def make_bench_solver(name: str):
-    """The strategy a solver name stands for (``SOLVER_NAMES``)."""
+    """The strategy a solver name stands for (the names are ``passivempc._names.SOLVER_NAMES``)."""
     if not SOLVERS:
         _register()
     if name not in SOLVERS:

@@ -304,19 +304,27 @@ class SQPInstance:
         self._Asp = ca.Sparsity.triplet(N * nx, size, rows[order].tolist(), cols[order].tolist())
         self._A_src = src[order].tolist()
 
-    def _build_functions(self) -> tuple[ca.Function, ca.Function]:
-        lay, opts = self.layout, self.options
-        N, nx, m, n = self.N, self.nx, self.m, self.n
+    def _linearisation(self):
+        """Symbols w, lz and the linearisation of all intervals at w: F, L, A, B, the regularised
+        Hessian blocks (stacked column-major, terminal block last), G and the next states."""
+        N, nx, m = self.N, self.nx, self.m
         ns = nx + m
-        lin, ev = _stage_functions(lay)
-        w = ca.MX.sym("w", lay.size)
+        lin, ev = _stage_functions(self.layout)
+        w = ca.MX.sym("w", self.layout.size)
         lz = ca.MX.sym("lz", 1, N)
         V = ca.reshape(w[: ns * N], ns, N)
         S, U = V[:nx, :], V[nx:, :]
         S_next = ca.horzcat(S[:, 1:], w[ns * N :])
         F, L, A, B, Hs, G = lin.map(N, "serial")(S, U, lz)
-        reg = opts.regularization
+        reg = self.options.regularization
         Hnz = ca.vertcat(ca.vec(Hs) + reg * np.tile(np.eye(ns).ravel(), N), reg * np.eye(nx).ravel())
+        return w, lz, F, L, A, B, Hnz, G, S_next, ev
+
+    def _build_functions(self) -> tuple[ca.Function, ca.Function]:
+        lay = self.layout
+        N, nx, m, n = self.N, self.nx, self.m, self.n
+        ns = nx + m
+        w, lz, F, L, A, B, Hnz, G, S_next, ev = self._linearisation()
         H = ca.MX(self._Hsp, Hnz)
         Asrc = ca.vertcat(ca.vec(A), ca.vec(B), -1)
         Amat = ca.MX(self._Asp, Asrc[self._A_src])
@@ -356,18 +364,8 @@ class SQPInstance:
 
     def _build_dense_prep(self) -> ca.Function:
         """The QP data for StageIPM: dense column-major stage blocks, stacked (see _stage_ipm.c)."""
-        lay, opts = self.layout, self.options
-        N, nx, m = self.N, self.nx, self.m
-        ns = nx + m
-        lin, _ = _stage_functions(lay)
-        w = ca.MX.sym("w", lay.size)
-        lz = ca.MX.sym("lz", 1, N)
-        V = ca.reshape(w[: ns * N], ns, N)
-        S, U = V[:nx, :], V[nx:, :]
-        S_next = ca.horzcat(S[:, 1:], w[ns * N :])
-        F, L, A, B, Hs, G = lin.map(N, "serial")(S, U, lz)
-        reg = opts.regularization
-        H = ca.vertcat(ca.vec(Hs) + reg * np.tile(np.eye(ns).ravel(), N), reg * np.eye(nx).ravel())
+        nx = self.nx
+        w, lz, F, L, A, B, H, G, S_next, _ = self._linearisation()
         g = ca.vertcat(ca.vec(G), ca.DM.zeros(nx))
         c = ca.vec(F - S_next)
         lb, ub = ca.DM(self._lbw) - w, ca.DM(self._ubw) - w
