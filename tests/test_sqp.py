@@ -266,3 +266,12 @@ def test_a_standalone_solve_leaves_the_real_time_loop_alone(arm_ocp):
             assert again.value == pytest.approx(other.value, rel=1e-9)
     assert runs[1].fallbacks == runs[0].fallbacks == 0
     assert runs[1].applied_cost == pytest.approx(runs[0].applied_cost, rel=1e-12)
+
+
+def test_every_solver_name_of_the_command_line_is_a_strategy_of_that_name():
+    from passivempc._names import SOLVER_NAMES
+    from passivempc.bench import make_bench_solver
+
+    for name in SOLVER_NAMES:
+        solver = make_bench_solver(name)
+        assert getattr(solver, "name", "ipopt") == name
