@@ -104,7 +104,7 @@ def test_stage_ipm_reports_an_infeasible_qp(tmp_path):
     data["c"] = np.full_like(data["c"], 0.5)  # every interval pushes the state 0.5 out of a box of 1e-3
     solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
     res = solver.solve(**data, tol=1e-8, max_iter=200)
-    assert not res.ok and res.status == 5 and "infeasible" in res.message
+    assert not res.ok and res.status in (5, 6) and "infeasible" in res.message
 
 
 def test_stage_ipm_checks_its_data_and_needs_a_compiler(tmp_path):

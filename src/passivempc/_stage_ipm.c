@@ -406,7 +406,8 @@ static double stationarity(long N, const double *hv, const double *A, const doub
  * lower then upper bound multipliers, >= 0), opt = {tol, max_iter, t_min, lam_min, verbose, split}.
  * Out: v, lam, pi (N NX costates), nu (NE), stats = {iterations, mu, res_stat, res_eq, status}.
  * Returns 0 converged, 1 iteration limit, 2 Fuu not positive definite, 3 terminal Schur
- * complement not positive definite, 4 not finite, 5 infeasible (multipliers diverge).
+ * complement not positive definite, 4 not finite, 5 infeasible (multipliers diverge), 6 stalled
+ * (five primal steps below 1e-3 in a row with the residuals above tol: infeasible or nearly so).
  *
  * The linear residuals (bounds, dynamics, terminal) of the primal iterate shrink by exactly
  * (1 - alpha_primal) per step, so they are tracked by one scale factor and recomputed from
@@ -478,7 +479,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     }
     for (long i = 0; i < N * NX; ++i) pi[i] = 0.0;
     for (int j = 0; j < NE; ++j) nu[j] = 0.0;
-    int status = 1, it = 0, exact = 1;
+    int status = 1, it = 0, exact = 1, stalled = 0;
     double rs = 1.0; /* the true linear residuals are rs * (rl, ru, ct, et) */
     double res_eq = residuals(N, A, B, c, lb, ub, e, eidx, ml, mu_, v, tl, tu, rl, ru, ct, et);
     double mu = 0.0, res_stat = -1.0, mu_start = 1.0;
@@ -534,6 +535,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         if (it == max_iter) { status = 1; break; }
         /* multipliers growing without bound while the residuals stay: no feasible point */
         if (mu > 1e12 * mu_start && res_eq > tol) { status = 5; break; }
+        if (stalled >= 5) { status = 6; break; }
 
         int fs = factorize(&f, H, A, B, sig, eidx);
         if (fs) { status = fs; break; }
@@ -600,6 +602,9 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         ad = dmin(1.0, tau * ad);
         if (!split) ap = ad = dmin(ap, ad);
         if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);
+        /* a primal iterate that cannot move (steps below 1e-3 five times in a row) while the
+         * residuals stay: measured on the arm's infeasible QPs, which otherwise take 20-30 iterations */
+        stalled = (ap < 1e-3 && res_eq > tol) ? stalled + 1 : 0;
         for (long i = 0; i < nv; ++i) {
             v[i] += ap * dv[i];
             if (ml[i] != 0.0) { tl[i] += ap * dtl[i]; ll[i] += ad * dll[i]; }

@@ -36,6 +36,7 @@ _STATUS = {
     3: "terminal equality not reachable (Schur complement not positive definite)",
     4: "not finite",
     5: "the QP looks infeasible (bound multipliers diverge while the residuals stay)",
+    6: "stalled: five primal steps below 1e-3 in a row with the residuals above the tolerance (infeasible or nearly so)",
 }
 
 
