@@ -115,3 +115,12 @@ def test_stage_ipm_checks_its_data_and_needs_a_compiler(tmp_path):
         StageIPMSolver(4, 2, 1, [0], StageIPM(), pm.CompileOptions(compiler="no-such-cc", cache_dir=tmp_path))
     with pytest.raises(pm.InvalidArgumentError, match="slack_min"):
         StageIPM(slack_min=0.0)
+
+
+def test_stage_ipm_library_is_cached_per_problem_shape(tmp_path):
+    opts = pm.CompileOptions(cache_dir=tmp_path)
+    reports = [StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), opts).compile_report
+               for N, nx, nu, ne in ((5, 3, 1, 2), (9, 3, 1, 2), (5, 4, 1, 2))]
+    assert reports[0].compiled and not reports[0].cache_hit
+    assert reports[1].cache_hit and reports[1].library == reports[0].library  # N is a run-time size
+    assert not reports[2].cache_hit and reports[2].library != reports[0].library  # nx is compiled in

@@ -41,14 +41,19 @@ _STATUS = {
 
 
 def _cpu() -> str:
+    """The CPU's model and instruction-set flags: part of the cache key of code built with -march=native."""
+    found = {}
     try:
         with open("/proc/cpuinfo") as fh:
             for line in fh:
-                if line.startswith(("model name", "flags")):
-                    return line.strip()
+                key = line.split(":", 1)[0].strip()
+                if key in ("model name", "flags") and key not in found:
+                    found[key] = line.strip()
+                if len(found) == 2:
+                    break
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return " | ".join(found.values()) or platform.processor() or platform.machine()
 
 
 @dataclass(frozen=True)
