@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("example", choices=sorted(EXAMPLES))
     _add_run_options(run)
     bench = sub.add_parser("bench", help="the paper's closed loop for each solver side by side (timings, cost, constraints)")
-    bench.add_argument("--solvers", default="ipopt,sqp-rti,sqp-rti2", help=f"comma-separated: {', '.join(SOLVER_NAMES)} (default %(default)s)")
+    bench.add_argument("--solvers", default="ipopt,sqp-ipm-rti,sqp-ipm-rti2", help=f"comma-separated: {', '.join(SOLVER_NAMES)} (default %(default)s)")
     bench.add_argument("--steps", type=int, default=300, help="sampling instants per fast solver (default %(default)s)")
     bench.add_argument("--ipopt-steps", type=int, default=30, help="sampling instants for IPOPT (default %(default)s)")
     bench.add_argument("--intervals", type=int, default=1750, metavar="N", help="shooting intervals (default %(default)s)")
