@@ -28,6 +28,11 @@
 #endif
 #define NS (NX + NU)
 #define BIG 1e20
+#if defined(__GNUC__)
+#define PMPC_INLINE inline __attribute__((always_inline))
+#else
+#define PMPC_INLINE inline
+#endif
 
 /* max/min without libm calls (fmax/fmin are not inlined without -ffast-math); NaN propagates from b */
 static inline double dmax(double a, double b) { return a > b ? a : b; }
@@ -98,10 +103,22 @@ typedef struct {
     double *S;                   /* NE x NE, Cholesky of -S */
 } fact_t;
 
-/* Backward Riccati factorisation with the diagonal sig added to H. 0 on success.
- * The small products are written column by column (out(:, j) += M(:, l) x(l, j)), so that the
- * inner loops run over contiguous columns with independent accumulators: dot-product loops are
- * one chain of dependent multiply-adds each and ran at a third of the speed. */
+/* out(:, j) += M(:, l) X(l, j) for j < cols, l < inner: a small product written column by column,
+ * so that the inner loop runs over a contiguous column with independent accumulators (a dot-product
+ * loop is one chain of dependent multiply-adds). out has ld rows; the three must not overlap
+ * (restrict, and inlined so the sizes are constants: without both it ran 15 % slower). */
+static PMPC_INLINE void mac(double *restrict out, int rows, int cols, const double *restrict M, int ldm, int inner, const double *restrict X, int ldx)
+{
+    for (int j = 0; j < cols; ++j) {
+        double *o = out + j * rows;
+        for (int l = 0; l < inner; ++l) {
+            const double a = X[l + j * ldx], *mc = M + l * ldm;
+            for (int i = 0; i < rows; ++i) o[i] += mc[i] * a;
+        }
+    }
+}
+
+/* Backward Riccati factorisation with the diagonal sig added to H. 0 on success. */
 static int factorize(fact_t *f, const double *H, const double *A, const double *B, const double *sig, const int *eidx)
 {
     const long N = f->N;
@@ -126,39 +143,17 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
         for (int j = 0; j < NU; ++j)
             for (int i = 0; i < NX; ++i) EL(Bt, j, i, NU) = EL(Bk, i, j, NX);
         /* PA = P A, PB = P B */
-        for (int j = 0; j < NX; ++j) {
-            double *o = PA + j * NX;
-            for (int i = 0; i < NX; ++i) o[i] = 0.0;
-            for (int l = 0; l < NX; ++l) {
-                const double a = EL(Ak, l, j, NX), *pc = P1 + l * NX;
-                for (int i = 0; i < NX; ++i) o[i] += pc[i] * a;
-            }
-        }
-        for (int j = 0; j < NU; ++j) {
-            double *o = PB + j * NX;
-            for (int i = 0; i < NX; ++i) o[i] = 0.0;
-            for (int l = 0; l < NX; ++l) {
-                const double a = EL(Bk, l, j, NX), *pc = P1 + l * NX;
-                for (int i = 0; i < NX; ++i) o[i] += pc[i] * a;
-            }
-        }
+        memset(PA, 0, sizeof(PA));
+        memset(PB, 0, sizeof(PB));
+        mac(PA, NX, NX, P1, NX, NX, Ak, NX);
+        mac(PB, NX, NU, P1, NX, NX, Bk, NX);
         /* Fxx = Hxx + A' PA, FuxT = Hxu + A' PB (= Fux'), Fuu = Huu + B' PB */
-        for (int j = 0; j < NX; ++j) {
-            double *o = Fxx + j * NX;
-            for (int i = 0; i < NX; ++i) o[i] = EL(Hk, i, j, NS);
-            for (int l = 0; l < NX; ++l) {
-                const double a = EL(PA, l, j, NX), *ac = At + l * NX;
-                for (int i = 0; i < NX; ++i) o[i] += ac[i] * a;
-            }
-        }
-        for (int j = 0; j < NU; ++j) {
-            double *o = FuxT + j * NX;
-            for (int i = 0; i < NX; ++i) o[i] = EL(Hk, i, NX + j, NS);
-            for (int l = 0; l < NX; ++l) {
-                const double a = EL(PB, l, j, NX), *ac = At + l * NX;
-                for (int i = 0; i < NX; ++i) o[i] += ac[i] * a;
-            }
-        }
+        for (int j = 0; j < NX; ++j)
+            for (int i = 0; i < NX; ++i) EL(Fxx, i, j, NX) = EL(Hk, i, j, NS);
+        for (int j = 0; j < NU; ++j)
+            for (int i = 0; i < NX; ++i) EL(FuxT, i, j, NX) = EL(Hk, i, NX + j, NS);
+        mac(Fxx, NX, NX, At, NX, NX, PA, NX);
+        mac(FuxT, NX, NU, At, NX, NX, PB, NX);
         for (int j = 0; j < NU; ++j)
             for (int i = 0; i < NU; ++i) {
                 double t = 0.5 * (EL(Hk, NX + i, NX + j, NS) + EL(Hk, NX + j, NX + i, NS)) + (i == j ? sk[NX + i] : 0.0);
@@ -178,14 +173,8 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NU; ++i) EL(KT, j, i, NX) = EL(Kk, i, j, NU);
         /* G = B' Pi_{k+1}; S -= G' Fuu^{-1} G */
-        for (int j = 0; j < NE; ++j) {
-            double *o = Gk + j * NU;
-            for (int i = 0; i < NU; ++i) o[i] = 0.0;
-            for (int l = 0; l < NX; ++l) {
-                const double a = EL(Pi1, l, j, NX);
-                for (int i = 0; i < NU; ++i) o[i] += EL(Bt, i, l, NU) * a;
-            }
-        }
+        memset(Gk, 0, sizeof(double) * SZ_G);
+        mac(Gk, NU, NE, Bt, NU, NX, Pi1, NX);
         {
             double FG[NU * (NE > 0 ? NE : 1)];
             memcpy(FG, Gk, sizeof(double) * NU * NE);
@@ -200,15 +189,9 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
         if (k == 0) break; /* s_0 is fixed: P_0 and Pi_0 are not needed */
         /* P_k = Fxx + diag(sig_x) + Fux' K, symmetrised */
         double *Pk = f->P + k * SZ_P;
-        for (int j = 0; j < NX; ++j) {
-            double *o = Pk + j * NX;
-            for (int i = 0; i < NX; ++i) o[i] = EL(Fxx, i, j, NX);
-            o[j] += sk[j];
-            for (int l = 0; l < NU; ++l) {
-                const double a = EL(Kk, l, j, NU), *fc = FuxT + l * NX;
-                for (int i = 0; i < NX; ++i) o[i] += fc[i] * a;
-            }
-        }
+        memcpy(Pk, Fxx, sizeof(Fxx));
+        for (int j = 0; j < NX; ++j) EL(Pk, j, j, NX) += sk[j];
+        mac(Pk, NX, NX, FuxT, NX, NU, Kk, NU);
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < j; ++i) {
                 double t = 0.5 * (EL(Pk, i, j, NX) + EL(Pk, j, i, NX));
@@ -216,23 +199,11 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
                 EL(Pk, j, i, NX) = t;
             }
         /* Pi_k = (A + B K)' Pi_{k+1}, with (A + B K)' = A' + K' B' */
-        for (int j = 0; j < NX; ++j) {
-            double *o = AclT + j * NX;
-            for (int i = 0; i < NX; ++i) o[i] = At[j * NX + i];
-            for (int l = 0; l < NU; ++l) {
-                const double a = EL(Bt, l, j, NU), *kc = KT + l * NX;
-                for (int i = 0; i < NX; ++i) o[i] += kc[i] * a;
-            }
-        }
+        memcpy(AclT, At, sizeof(At));
+        mac(AclT, NX, NX, KT, NX, NU, Bt, NU);
         double *Pik = f->Pi + k * SZ_PI;
-        for (int j = 0; j < NE; ++j) {
-            double *o = Pik + j * NX;
-            for (int i = 0; i < NX; ++i) o[i] = 0.0;
-            for (int l = 0; l < NX; ++l) {
-                const double a = EL(Pi1, l, j, NX), *ac = AclT + l * NX;
-                for (int i = 0; i < NX; ++i) o[i] += ac[i] * a;
-            }
-        }
+        memset(Pik, 0, sizeof(double) * SZ_PI);
+        mac(Pik, NX, NE, AclT, NX, NX, Pi1, NX);
     }
     /* -S is positive definite when the terminal constraint is controllable */
     for (int j = 0; j < NE * NE; ++j) f->S[j] = -f->S[j];
@@ -317,26 +288,14 @@ static void lq_solve(const fact_t *f, const double *A, const double *B, const do
         for (int i = 0; i < NX; ++i) dv[k * NS + i] = s[i];
         for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = u[i];
         for (int i = 0; i < NX; ++i) sn[i] = cs * ck[i];
-        for (int l = 0; l < NX; ++l) {
-            const double a = s[l], *ac = Ak + l * NX;
-            for (int i = 0; i < NX; ++i) sn[i] += ac[i] * a;
-        }
-        for (int l = 0; l < NU; ++l) {
-            const double a = u[l], *bc = Bk + l * NX;
-            for (int i = 0; i < NX; ++i) sn[i] += bc[i] * a;
-        }
+        mac(sn, NX, 1, Ak, NX, NX, s, NX);
+        mac(sn, NX, 1, Bk, NX, NU, u, NU);
         if (want_costates) {
             const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *Pi1 = f->Pi + (k + 1) * SZ_PI;
             double *o = pi + k * NX;
             for (int i = 0; i < NX; ++i) o[i] = p1[i];
-            for (int l = 0; l < NX; ++l) {
-                const double a = sn[l], *pc = P1 + l * NX;
-                for (int i = 0; i < NX; ++i) o[i] += pc[i] * a;
-            }
-            for (int j = 0; j < NE; ++j) {
-                const double a = nu[j], *pc = Pi1 + j * NX;
-                for (int i = 0; i < NX; ++i) o[i] += pc[i] * a;
-            }
+            mac(o, NX, 1, P1, NX, NX, sn, NX);
+            mac(o, NX, 1, Pi1, NX, NE, nu, NE);
         }
         memcpy(s, sn, sizeof(s));
     }
