@@ -275,3 +275,14 @@ def test_every_solver_name_of_the_command_line_is_a_strategy_of_that_name():
     for name in SOLVER_NAMES:
         solver = make_bench_solver(name)
         assert getattr(solver, "name", "ipopt") == name
+
+
+def test_stage_ipm_with_the_linearisation_in_casadis_virtual_machine_agrees():
+    """SQP(compile=None): the QP data come from CasADi's virtual machine instead of compiled code; same optimum."""
+    ocp = msd_problem(beta=0.5, intervals=30)
+    values = []
+    for compile_options in (None, pm.CompileOptions()):
+        res, _, _ = _cold(ocp, SQP(mode="converged", qp=StageIPM(), compile=compile_options))
+        assert res.status.ok, res.message
+        values.append(res.cost)
+    assert values[0] == pytest.approx(values[1], rel=1e-12)

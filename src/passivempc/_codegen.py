@@ -143,10 +143,9 @@ class NativeFunction:
             self._res[i] = out.ctypes.data
         self._iw = np.zeros(n_iw, dtype=np.int64)
         self._w = np.zeros(n_w)
-        self._keep: list[np.ndarray] = []
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
-        keep = []
+        keep = []  # the contiguous copies must live until the call returns
         for i, (x, size) in enumerate(zip(inputs, self._in_sizes)):
             a = np.ascontiguousarray(x, dtype=float)
             if a.size != size:

@@ -41,8 +41,6 @@ static inline double dmin(double a, double b) { return a < b ? a : b; }
 /* column-major element (i, j) of a matrix with ld rows */
 #define EL(M, i, j, ld) ((M)[(i) + (j) * (ld)])
 
-long pmpc_ipm_dims(void) { return (long)NX * 10000 + (long)NU * 100 + (long)NE; }
-
 static long nv_of(long N) { return N * NS + NX; }
 
 /* per-stage storage of the factorisation */
@@ -98,7 +96,7 @@ static void chol_solve(const double *L, int n, double *X, int ncol)
 }
 
 typedef struct {
-    long N, nv;
+    long N;
     double *P, *Pi, *K, *L, *G;  /* factorisation */
     double *S;                   /* NE x NE, Cholesky of -S */
 } fact_t;
@@ -382,7 +380,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     const int verbose = opt[4] > 0, split = opt[5] > 0;
     fact_t f;
     double *w = work;
-    f.N = N; f.nv = nv;
+    f.N = N;
     f.P = w; w += (N + 1) * SZ_P;
     f.Pi = w; w += (N + 1) * SZ_PI;
     f.K = w; w += N * SZ_K;

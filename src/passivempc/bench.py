@@ -194,7 +194,8 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
 
 
 def _qp_iterations(results) -> dict | None:
-    """Median/p95/max of the QP iterations per step (SQP solvers only), and time per QP iteration."""
+    """Median/p95/max of the QP iterations per step (SQP solvers only), and the median of solve time
+    divided by QP iterations (the linearisation and checks included)."""
     its = np.array([r.qp_iterations for r in results if r.qp_iterations is not None], dtype=float)
     if its.size == 0:
         return None

@@ -184,7 +184,7 @@ class PassiveMPC:
         first = self._plan is None
         if first:
             x = self.ocp.check_initial_state(x)
-            sol, lam = self._solve(x, z, self.layout.initial_guess(x, z), cold=True)
+            sol, lam = self._solve(x, z, self.layout.initial_guess(x, z))  # reset() emptied the solver's memory
             if not sol.ok:
                 raise InfeasibleProblemError(
                     f"the first problem P(x0, z0={z}) could not be solved ({sol.message}: {sol.status.hint}); "

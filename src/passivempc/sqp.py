@@ -251,10 +251,7 @@ class SQPInstance:
                 self._dense = NativeFunction(dense, self.compile_report.library)
                 self._post_native = NativeFunction(post, self.compile_report.library)
             else:
-                def _dense(*a, _f=compiled[0]):
-                    self._last_dense = [np.asarray(o) for o in _f(*a)]
-                    return self._last_dense
-                self._dense = _dense
+                self._dense = lambda *a, _f=compiled[0]: [np.asarray(o) for o in _f(*a)]
                 self._post_native = lambda *a, _f=compiled[1]: [np.asarray(o) for o in _f(*a)]
             self._post = compiled[1]
             self._ipm = StageIPMSolver(N, nx, m, np.arange(n), options.qp, options.compile)
@@ -263,6 +260,7 @@ class SQPInstance:
                 (prep, post), self.compile_report = compile_functions([prep, post], options.compile, prefix="pmpc_sqp")
             self._prep, self._post = prep, post
             self._build_qp()
+        self._qp_name = "HPIPM" if self._ipm is None else "StageIPM"
         self._last_w: np.ndarray | None = None
         self._last_lz: np.ndarray | None = None
         self._last_lam: np.ndarray | None = None
@@ -401,6 +399,7 @@ class SQPInstance:
         opts = self.options
         t0 = time.perf_counter()
         H, g, A, B, c, lb, ub, _ = self._dense(w, lz)
+        self._qp_data = (H, g, A)  # for the initial-condition multiplier of the result
         t1 = time.perf_counter()
         tol = opts.qp.tol if opts.qp.tol is not None else opts.qp_tol
         if not converge and opts.qp.rti_tol is not None:
@@ -414,7 +413,7 @@ class SQPInstance:
 
     def _initial_multiplier(self, res) -> np.ndarray:
         """The multiplier of s_0 = p from the stationarity of the last QP in s_0 (StageIPM eliminates s_0)."""
-        H, g, A = self._dense.outputs[:3] if isinstance(self._dense, NativeFunction) else self._last_dense[:3]
+        H, g, A = self._qp_data
         nx, ns = self.nx, self.nx + self.m
         H0 = np.asarray(H).reshape(-1)[: ns * ns].reshape(ns, ns, order="F")
         A0 = np.asarray(A).reshape(-1)[: nx * nx].reshape(nx, nx, order="F")
@@ -523,8 +522,7 @@ class SQPInstance:
                 feedback += time.perf_counter() - t1
                 prep += t1 - t0
                 first_prep = t1 - t0 if first_prep is None else first_prep
-                solver_name = "StageIPM" if self._ipm is not None else "HPIPM"
-                status, message = SolveStatus.FAILED, f"QP failed in SQP iteration {k} ({solver_name} status {qp_msg})"
+                status, message = SolveStatus.FAILED, f"QP failed in SQP iteration {k} ({self._qp_name} status {qp_msg})"
                 sol = qp_res = None
                 break
             if self._ipm is not None:
@@ -561,8 +559,7 @@ class SQPInstance:
             self._last_w = w.copy()
             self._last_lz = np.asarray(lz).reshape(-1).copy()
             self._last_lam = None if qp_res is None else qp_res.multipliers.copy()
-        solver_name = "StageIPM" if self._ipm is not None else "HPIPM"
-        message += f"; {qp_iters} {solver_name} iterations, max gap {gap:.2g}, max (z~ - beta)/beta {z_excess:.3g}"
+        message += f"; {qp_iters} {self._qp_name} iterations, max gap {gap:.2g}, max (z~ - beta)/beta {z_excess:.3g}"
         lam_g = lam_w = None
         if qp_res is not None:
             nv = self.layout.size

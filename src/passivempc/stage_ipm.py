@@ -151,7 +151,7 @@ class StageIPMSolver:
         self._nu = np.zeros(max(self.ne, 1))
         self._stats = np.zeros(8)
 
-    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, step0=None, multipliers0=None, tol: float, max_iter: int,
+    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, tol: float, max_iter: int,
               real_time: bool = False) -> StageQPResult:
         """Solve the QP (data as described in _stage_ipm.c, column-major blocks stacked)."""
         nv = self.nv
@@ -163,7 +163,7 @@ class StageIPMSolver:
         for name, a, size in zip(("H", "g", "A", "B", "c", "lb", "ub", "d0", "e"), arrays, expected):
             if a.size != size:
                 raise InvalidArgumentError(f"StageIPMSolver.solve({name}=...) has {a.size} entries; expected {size}")
-        v = np.zeros(nv) if step0 is None else np.array(step0, dtype=float).reshape(-1)
+        v = np.zeros(nv)  # the primal start: the zero step
         lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)
         o = self.options
         floors = (o.rti_slack_min, o.rti_multiplier_min) if real_time and multipliers0 is not None else (o.slack_min, o.multiplier_min)
