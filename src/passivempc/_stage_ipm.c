@@ -53,9 +53,8 @@ static long nv_of(long N) { return N * NS + NX; }
 long pmpc_ipm_work_size(long N)
 {
     long nv = nv_of(N);
-    /* P, Pi for k = 1..N; K, L, G for k = 0..N-1; vectors */
-    return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G)
-           + 24 * nv + 4 * (N + 1) * NX + (N + 1) * NU + NE * NE + 8 * NE + 64;
+    /* P, Pi for k = 1..N; K, L, G for k = 0..N-1; ten per-variable arrays, three per-state, the bound mask */
+    return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G) + 10 * nv + 3 * (N + 1) * NX + nv / 8 + NE * NE + 64;
 }
 
 /* in-place lower Cholesky of an n x n column-major matrix; 0 on success */
@@ -95,11 +94,57 @@ static void chol_solve(const double *L, int n, double *X, int ncol)
     }
 }
 
+/* The inverse of the lower Cholesky factor of an SPD n x n matrix, in place; 0 on success. With it,
+ * the per-stage solves with Fuu are multiplications (a division per entry cost about an eighth of
+ * an interior-point iteration at NU = 2). */
+static int chol_inv(double *M, int n)
+{
+    if (chol(M, n)) return 1;
+    for (int j = 0; j < n; ++j) {
+        EL(M, j, j, n) = 1.0 / EL(M, j, j, n);
+        for (int i = j + 1; i < n; ++i) {
+            double t = 0.0;
+            for (int k = j; k < i; ++k) t += EL(M, i, k, n) * EL(M, k, j, n);
+            EL(M, i, j, n) = -t / EL(M, i, i, n);
+        }
+    }
+    return 0;
+}
+
+/* X = (Li' Li) X in place for ncol columns of length NU: Li is the inverse Cholesky factor of Fuu */
+static PMPC_INLINE void fuu_solve(const double *Li, double *X, int ncol)
+{
+    for (int c = 0; c < ncol; ++c) {
+        double *x = X + c * NU;
+        for (int i = NU - 1; i >= 0; --i) {
+            double t = 0.0;
+            for (int k = 0; k <= i; ++k) t += EL(Li, i, k, NU) * x[k];
+            x[i] = t;
+        }
+        for (int i = 0; i < NU; ++i) {
+            double t = 0.0;
+            for (int k = i; k < NU; ++k) t += EL(Li, k, i, NU) * x[k];
+            x[i] = t;
+        }
+    }
+}
+
 typedef struct {
     long N;
-    double *P, *Pi, *K, *L, *G;  /* factorisation */
+    double *P, *Pi, *K, *L, *G;  /* factorisation (L: the inverse Cholesky factor of Fuu) */
     double *S;                   /* NE x NE, Cholesky of -S */
 } fact_t;
+
+/* the interior-point iterate and its per-variable arrays */
+typedef struct {
+    const unsigned char *bm;        /* bit 0: the lower bound exists, bit 1: the upper one */
+    double *v, *tl, *tu, *ll, *lu;  /* primal, slacks, multipliers */
+    double *rl, *ru;                /* bound residuals (times the scale factor rs) */
+    double *itl, *itu;              /* 1 / slack, per iteration */
+    double *al, *au;                /* affine products dt dlambda, for the corrector */
+    double *q;                      /* right-hand side of the reduced Newton system */
+    double *dv;                     /* the step */
+} iter_t;
 
 /* out(:, j) += M(:, l) X(l, j) for j < cols, l < inner: a small product written column by column,
  * so that the inner loop runs over a contiguous column with independent accumulators (a dot-product
@@ -116,26 +161,124 @@ static PMPC_INLINE void mac(double *restrict out, int rows, int cols, const doub
     }
 }
 
-/* Backward Riccati factorisation with the diagonal sig added to H. 0 on success. */
-static int factorize(fact_t *f, const double *H, const double *A, const double *B, const double *sig, const int *eidx)
+/* The costates (multipliers of the dynamics) after the last step: pi_k moves by the dual step
+ * length api towards the costate of the last corrector's Newton system, p_{k+1} + P_{k+1} ds_{k+1}
+ * + Pi_{k+1} nu. The Newton step does not use them, so they are applied lazily: stage by stage in
+ * the next factorisation sweep just before that stage's P and Pi are overwritten (the memory is
+ * read there anyway), or in one pass when convergence is checked or the solve ends. */
+typedef struct { int pending; double api; double nu[NE > 0 ? NE : 1]; } costate_t;
+
+static PMPC_INLINE void costate_stage(const fact_t *f, const double *pvec, const double *dv, const costate_t *cs, long k, double *pi)
+{
+    double o[NX];
+    for (int i = 0; i < NX; ++i) o[i] = pvec[(k + 1) * NX + i];
+    mac(o, NX, 1, f->P + (k + 1) * SZ_P, NX, NX, dv + (k + 1) * NS, NX);
+    mac(o, NX, 1, f->Pi + (k + 1) * SZ_PI, NX, NE, cs->nu, NE);
+    for (int i = 0; i < NX; ++i) pi[k * NX + i] += cs->api * (o[i] - pi[k * NX + i]);
+}
+
+static void costates(const fact_t *f, const double *pvec, const double *dv, costate_t *cs, double *pi, double *nu)
+{
+    if (!cs->pending) return;
+    for (long k = 0; k < f->N; ++k) costate_stage(f, pvec, dv, cs, k, pi);
+    for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
+    cs->pending = 0;
+}
+
+/* The variables of one stage (i0 .. i0 + ns - 1): 1/slacks, the barrier diagonal sg and the
+ * predictor's right-hand side q = H v + g + barrier terms of the (scaled) bound residuals. */
+static PMPC_INLINE void prep_stage(iter_t *s, long i0, int ns, const double *Hk, const double *gk, double rs, double *sg)
+{
+    double hv[NS];
+    for (int i = 0; i < ns; ++i) hv[i] = gk[i];
+    mac(hv, ns, 1, Hk, ns, ns, s->v + i0, ns);
+    for (int i = 0; i < ns; ++i) {
+        const long ii = i0 + i;
+        const unsigned char b = s->bm[ii];
+        double t = hv[i], d = 0.0;
+        if (b & 1) {
+            const double it = 1.0 / s->tl[ii], r = s->ll[ii] * it;
+            s->itl[ii] = it;
+            d += r;
+            t += r * rs * s->rl[ii];
+        }
+        if (b & 2) {
+            const double it = 1.0 / s->tu[ii], r = s->lu[ii] * it;
+            s->itu[ii] = it;
+            d += r;
+            t -= r * rs * s->ru[ii];
+        }
+        sg[i] = d;
+        s->q[ii] = t;
+    }
+}
+
+/* One stage of the backward substitution, given h = p_{k+1} + rs P_{k+1} c_k: the input step's
+ * feedforward -Fuu^{-1} fu (into dvk), E s_N^0 += Pi_{k+1}' (B k0 + rs c_k) (the terminal value of
+ * the nu = 0 solution, so that one forward sweep suffices) and, for k > 0, p_k. */
+static PMPC_INLINE void back_stage(long k, const double *Ak, const double *Bk, const double *Kk, const double *Lk,
+                                   const double *Pi1, const double *qk, const double *h, const double *ck, double rs,
+                                   double *dvk, double *esn, double *pk)
+{
+    double fu[NU], k0[NU], bk[NX];
+    for (int i = 0; i < NU; ++i) {
+        double t = qk[NX + i];
+        for (int l = 0; l < NX; ++l) t += EL(Bk, l, i, NX) * h[l];
+        fu[i] = t;
+        k0[i] = -t;
+    }
+    fuu_solve(Lk, k0, 1);
+    for (int i = 0; i < NU; ++i) dvk[NX + i] = k0[i];
+    for (int i = 0; i < NX; ++i) bk[i] = rs * ck[i];
+    mac(bk, NX, 1, Bk, NX, NU, k0, NU);
+    for (int j = 0; j < NE; ++j) {
+        double t = 0.0;
+        for (int l = 0; l < NX; ++l) t += EL(Pi1, l, j, NX) * bk[l];
+        esn[j] += t;
+    }
+    if (k == 0) return;
+    for (int i = 0; i < NX; ++i) {
+        double t = qk[i];
+        for (int l = 0; l < NU; ++l) t += EL(Kk, l, i, NU) * fu[l];
+        for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * h[l];
+        pk[i] = t;
+    }
+}
+
+/* The predictor, fused into one backward sweep: per stage the barrier terms (prep_stage), the
+ * Riccati factorisation with that diagonal added to H, and the backward substitution of the
+ * predictor's right-hand side. P_{k+1} c_k is kept in pck for the corrector's sweep.
+ * 0 on success, 2 if some Fuu is not positive definite, 3 if -S is not. */
+static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
+                          const double *ct, double rs, const int *eidx, double *pvec, double *pck, double *esn,
+                          costate_t *cs, double *pi, double *nu)
 {
     const long N = f->N;
+    const int lazy = cs->pending;
+    if (lazy) {
+        for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
+        costate_stage(f, pvec, s->dv, cs, N - 1, pi);
+    }
     double Fxx[NX * NX], FuxT[NX * NU], Fuu[NU * NU], PA[NX * NX], PB[NX * NU], At[NX * NX], Bt[NU * NX];
-    double AclT[NX * NX], KT[NX * NU];
-    /* terminal: P_N = H_N + diag(sig_N), Pi_N = E' */
+    double AclT[NX * NX], KT[NX * NU], sg[NS], h[NX];
+    /* terminal: P_N = H_N + diag(sg_N), p_N = q_N, Pi_N = E' */
     double *PN = f->P + N * SZ_P;
     const double *HN = H + N * NS * NS;
-    const double *sN = sig + N * NS;
+    prep_stage(s, N * NS, NX, HN, g + N * NS, rs, sg);
     for (int j = 0; j < NX; ++j)
-        for (int i = 0; i < NX; ++i) EL(PN, i, j, NX) = EL(HN, i, j, NX) + (i == j ? sN[i] : 0.0);
+        for (int i = 0; i < NX; ++i) EL(PN, i, j, NX) = EL(HN, i, j, NX) + (i == j ? sg[i] : 0.0);
+    for (int i = 0; i < NX; ++i) pvec[N * NX + i] = s->q[N * NS + i];
     for (int j = 0; j < NE * NE; ++j) f->S[j] = 0.0;
+    for (int j = 0; j < NE; ++j) esn[j] = 0.0;
     double *PiN = f->Pi + N * SZ_PI;
     for (int j = 0; j < SZ_PI; ++j) PiN[j] = 0.0;
     for (int j = 0; j < NE; ++j) EL(PiN, eidx[j], j, NX) = 1.0;
     for (long k = N - 1; k >= 0; --k) {
-        const double *Hk = H + k * NS * NS, *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *sk = sig + k * NS;
-        const double *P1 = f->P + (k + 1) * SZ_P, *Pi1 = f->Pi + (k + 1) * SZ_PI;
+        const double *Hk = H + k * NS * NS, *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
+        const double *P1 = f->P + (k + 1) * SZ_P, *Pi1 = f->Pi + (k + 1) * SZ_PI, *p1 = pvec + (k + 1) * NX;
         double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
+        if (lazy && k > 0) costate_stage(f, pvec, s->dv, cs, k - 1, pi);
+        prep_stage(s, k * NS, NS, Hk, g + k * NS, rs, sg);
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NX; ++i) EL(At, j, i, NX) = EL(Ak, i, j, NX);
         for (int j = 0; j < NU; ++j)
@@ -154,7 +297,7 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
         mac(FuxT, NX, NU, At, NX, NX, PB, NX);
         for (int j = 0; j < NU; ++j)
             for (int i = 0; i < NU; ++i) {
-                double t = 0.5 * (EL(Hk, NX + i, NX + j, NS) + EL(Hk, NX + j, NX + i, NS)) + (i == j ? sk[NX + i] : 0.0);
+                double t = 0.5 * (EL(Hk, NX + i, NX + j, NS) + EL(Hk, NX + j, NX + i, NS)) + (i == j ? sg[NX + i] : 0.0);
                 double t1 = 0.0, t2 = 0.0;
                 for (int l = 0; l < NX; ++l) {
                     t1 += EL(Bk, l, i, NX) * EL(PB, l, j, NX);
@@ -163,32 +306,41 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
                 EL(Fuu, i, j, NU) = t + 0.5 * (t1 + t2);
             }
         memcpy(Lk, Fuu, sizeof(Fuu));
-        if (chol(Lk, NU)) return 2;
+        if (chol_inv(Lk, NU)) return 2;
         /* K = -Fuu^{-1} Fux (NU x NX), and its transpose */
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NU; ++i) EL(Kk, i, j, NU) = -EL(FuxT, j, i, NX);
-        chol_solve(Lk, NU, Kk, NX);
+        fuu_solve(Lk, Kk, NX);
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NU; ++i) EL(KT, j, i, NX) = EL(Kk, i, j, NU);
-        /* G = B' Pi_{k+1}; S -= G' Fuu^{-1} G */
+        /* G = B' Pi_{k+1}; S -= G' Fuu^{-1} G = W' W with W = Li G */
         memset(Gk, 0, sizeof(double) * SZ_G);
         mac(Gk, NU, NE, Bt, NU, NX, Pi1, NX);
         {
-            double FG[NU * (NE > 0 ? NE : 1)];
-            memcpy(FG, Gk, sizeof(double) * NU * NE);
-            chol_solve(Lk, NU, FG, NE);
+            double W[NU * (NE > 0 ? NE : 1)];
             for (int j = 0; j < NE; ++j)
-                for (int i = 0; i < NE; ++i) {
+                for (int i = 0; i < NU; ++i) {
                     double t = 0.0;
-                    for (int l = 0; l < NU; ++l) t += EL(Gk, l, i, NU) * EL(FG, l, j, NU);
-                    EL(f->S, i, j, NE) -= t;
+                    for (int l = 0; l <= i; ++l) t += EL(Lk, i, l, NU) * EL(Gk, l, j, NU);
+                    EL(W, i, j, NU) = t;
+                }
+            for (int j = 0; j < NE; ++j)
+                for (int l = 0; l < NU; ++l) {
+                    const double a = EL(W, l, j, NU);
+                    for (int i = 0; i < NE; ++i) EL(f->S, i, j, NE) -= EL(W, l, i, NU) * a;
                 }
         }
+        /* the predictor's backward substitution at this stage */
+        double *pc = pck + k * NX;
+        for (int i = 0; i < NX; ++i) pc[i] = 0.0;
+        mac(pc, NX, 1, P1, NX, NX, ck, NX);
+        for (int i = 0; i < NX; ++i) h[i] = p1[i] + rs * pc[i];
+        back_stage(k, Ak, Bk, Kk, Lk, Pi1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX);
         if (k == 0) break; /* s_0 is fixed: P_0 and Pi_0 are not needed */
-        /* P_k = Fxx + diag(sig_x) + Fux' K, symmetrised */
+        /* P_k = Fxx + diag(sg_x) + Fux' K, symmetrised */
         double *Pk = f->P + k * SZ_P;
         memcpy(Pk, Fxx, sizeof(Fxx));
-        for (int j = 0; j < NX; ++j) EL(Pk, j, j, NX) += sk[j];
+        for (int j = 0; j < NX; ++j) EL(Pk, j, j, NX) += sg[j];
         mac(Pk, NX, NX, FuxT, NX, NU, Kk, NU);
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < j; ++i) {
@@ -203,128 +355,168 @@ static int factorize(fact_t *f, const double *H, const double *A, const double *
         memset(Pik, 0, sizeof(double) * SZ_PI);
         mac(Pik, NX, NE, AclT, NX, NX, Pi1, NX);
     }
+    cs->pending = 0;
     /* -S is positive definite when the terminal constraint is controllable */
     for (int j = 0; j < NE * NE; ++j) f->S[j] = -f->S[j];
     if (NE > 0 && chol(f->S, NE)) return 3;
     return 0;
 }
 
-/* Solve the LQ problem with gradient q, dynamics residual ct, s_0 = 0 and terminal E s_N = et:
- * the step dv and, if want_costates, the costates pi (pi_{k+1} of interval k's dynamics) and nu.
- * E s_N of the nu = 0 solution is accumulated in the backward sweep (E Phi(N, k+1) = Pi_{k+1}'),
- * so one forward sweep suffices. */
-static void lq_solve(const fact_t *f, const double *A, const double *B, const double *q, const double *ct, double cs,
-                     const double *et, double *pvec, double *dv, double *pi, double *nu, int want_costates)
+/* Mehrotra's corrector: the complementarity target smu - dt_aff dlambda_aff enters the right-hand
+ * side (q, in place) and the backward substitution is redone with the same factorisation. */
+static PMPC_INLINE void correct_q(iter_t *s, long i0, int n, double smu)
+{
+    for (int i = 0; i < n; ++i) {
+        const long ii = i0 + i;
+        const unsigned char b = s->bm[ii];
+        if (b & 1) s->q[ii] -= (smu - s->al[ii]) * s->itl[ii];
+        if (b & 2) s->q[ii] += (smu - s->au[ii]) * s->itu[ii];
+    }
+}
+
+static void correct_backward(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct, double rs,
+                             double smu, double *pvec, const double *pck, double *esn)
 {
     const long N = f->N;
-    double *pN = pvec + N * NX;
-    for (int i = 0; i < NX; ++i) pN[i] = q[N * NS + i];
-    double esn[NE > 0 ? NE : 1];
+    double h[NX];
+    correct_q(s, N * NS, NX, smu);
+    for (int i = 0; i < NX; ++i) pvec[N * NX + i] = s->q[N * NS + i];
     for (int j = 0; j < NE; ++j) esn[j] = 0.0;
     for (long k = N - 1; k >= 0; --k) {
-        const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *qk = q + k * NS;
-        const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *ck = ct + k * NX;
-        const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Pi1 = f->Pi + (k + 1) * SZ_PI;
-        double h[NX], fu[NU], k0[NU], bk[NX];
-        for (int i = 0; i < NX; ++i) h[i] = p1[i];
-        if (cs != 0.0)
-            for (int l = 0; l < NX; ++l) {
-                const double a = cs * ck[l], *pc = P1 + l * NX;
-                for (int i = 0; i < NX; ++i) h[i] += pc[i] * a;
+        const double *p1 = pvec + (k + 1) * NX, *pc = pck + k * NX;
+        correct_q(s, k * NS, NS, smu);
+        for (int i = 0; i < NX; ++i) h[i] = p1[i] + rs * pc[i];
+        back_stage(k, A + k * NX * NX, B + k * NX * NU, f->K + k * SZ_K, f->L + k * SZ_L, f->Pi + (k + 1) * SZ_PI,
+                   s->q + k * NS, h, ct + k * NX, rs, s->dv + k * NS, esn, pvec + k * NX);
+    }
+}
+
+/* step lengths to the boundary (fraction 1) and, for the predictor, the sums that give the
+ * complementarity of the affine step */
+typedef struct { double ap, ad, s_tdl, s_ldt, s_dd; } ratio_t;
+
+/* The slack and multiplier steps of the variables i0 .. i0 + n - 1 from dv: the predictor's
+ * (affine: the products dt dlambda are kept for the corrector) or the corrector's. The ratio test
+ * divides only where the current length would cross the boundary: the same minimum, without a
+ * division per entry. */
+static PMPC_INLINE void ratio_stage(iter_t *s, long i0, int n, double rs, int corrector, double smu, ratio_t *r)
+{
+    for (int i = 0; i < n; ++i) {
+        const long ii = i0 + i;
+        const unsigned char b = s->bm[ii];
+        if (b & 1) {
+            const double t = s->tl[ii], l = s->ll[ii], it = s->itl[ii], dt = s->dv[ii] + rs * s->rl[ii];
+            double dl;
+            if (corrector) dl = (smu - s->al[ii]) * it - l * it * dt - l;
+            else {
+                dl = -l - l * it * dt;
+                s->al[ii] = dt * dl;
+                r->s_tdl += t * dl; r->s_ldt += l * dt; r->s_dd += dt * dl;
             }
-        for (int i = 0; i < NU; ++i) {
-            double t = qk[NX + i];
-            for (int l = 0; l < NX; ++l) t += EL(Bk, l, i, NX) * h[l];
-            fu[i] = t;
-            k0[i] = -t;
+            if (t + r->ap * dt < 0) r->ap = -t / dt;
+            if (l + r->ad * dl < 0) r->ad = -l / dl;
         }
-        chol_solve(Lk, NU, k0, 1);
-        for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = k0[i];
-        /* E s_N^0 += Pi_{k+1}' (B k0 + c) */
-        for (int i = 0; i < NX; ++i) {
-            double t = cs * ck[i];
-            for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * k0[l];
-            bk[i] = t;
-        }
-        for (int j = 0; j < NE; ++j) {
-            double t = 0.0;
-            for (int l = 0; l < NX; ++l) t += EL(Pi1, l, j, NX) * bk[l];
-            esn[j] += t;
-        }
-        if (k == 0) break;
-        double *pk = pvec + k * NX;
-        for (int i = 0; i < NX; ++i) {
-            double t = qk[i];
-            for (int l = 0; l < NU; ++l) t += EL(Kk, l, i, NU) * fu[l];
-            pk[i] = t;
-        }
-        for (int l = 0; l < NX; ++l) {
-            const double a = h[l];
-            for (int i = 0; i < NX; ++i) pk[i] += EL(Ak, l, i, NX) * a;
+        if (b & 2) {
+            const double t = s->tu[ii], l = s->lu[ii], it = s->itu[ii], dt = -s->dv[ii] + rs * s->ru[ii];
+            double dl;
+            if (corrector) dl = (smu - s->au[ii]) * it - l * it * dt - l;
+            else {
+                dl = -l - l * it * dt;
+                s->au[ii] = dt * dl;
+                r->s_tdl += t * dl; r->s_ldt += l * dt; r->s_dd += dt * dl;
+            }
+            if (t + r->ap * dt < 0) r->ap = -t / dt;
+            if (l + r->ad * dl < 0) r->ad = -l / dl;
         }
     }
-    /* S nu = et - E s_N^0, S = -(chol)(chol)' */
-    for (int j = 0; j < NE; ++j) nu[j] = esn[j] - et[j];
-    if (NE > 0) chol_solve(f->S, NE, nu, 1);
-    double s[NX], sn[NX];
-    for (int i = 0; i < NX; ++i) s[i] = 0.0;
+}
+
+/* The forward sweep with the terminal multiplier nu known: states and inputs of the step (s_0 = 0),
+ * and per stage the step lengths of its slacks and multipliers (ratio_stage). */
+static void forward(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct, double rs,
+                    const double *nu, int corrector, double smu, ratio_t *r)
+{
+    const long N = f->N;
+    double x[NX], xn[NX];
+    for (int i = 0; i < NX; ++i) x[i] = 0.0;
     for (long k = 0; k < N; ++k) {
         const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
         const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
+        double *dvk = s->dv + k * NS;
         double u[NU], gn[NU];
         for (int i = 0; i < NU; ++i) {
             double t = 0.0;
             for (int j = 0; j < NE; ++j) t += EL(Gk, i, j, NU) * nu[j];
             gn[i] = t;
         }
-        if (NE > 0) chol_solve(Lk, NU, gn, 1);
+        if (NE > 0) fuu_solve(Lk, gn, 1);
         for (int i = 0; i < NU; ++i) {
-            double t = dv[k * NS + NX + i] - (NE > 0 ? gn[i] : 0.0);
-            for (int l = 0; l < NX; ++l) t += EL(Kk, i, l, NU) * s[l];
+            double t = dvk[NX + i] - (NE > 0 ? gn[i] : 0.0);
+            for (int l = 0; l < NX; ++l) t += EL(Kk, i, l, NU) * x[l];
             u[i] = t;
         }
-        for (int i = 0; i < NX; ++i) dv[k * NS + i] = s[i];
-        for (int i = 0; i < NU; ++i) dv[k * NS + NX + i] = u[i];
-        for (int i = 0; i < NX; ++i) sn[i] = cs * ck[i];
-        mac(sn, NX, 1, Ak, NX, NX, s, NX);
-        mac(sn, NX, 1, Bk, NX, NU, u, NU);
-        if (want_costates) {
-            const double *P1 = f->P + (k + 1) * SZ_P, *p1 = pvec + (k + 1) * NX, *Pi1 = f->Pi + (k + 1) * SZ_PI;
-            double *o = pi + k * NX;
-            for (int i = 0; i < NX; ++i) o[i] = p1[i];
-            mac(o, NX, 1, P1, NX, NX, sn, NX);
-            mac(o, NX, 1, Pi1, NX, NE, nu, NE);
-        }
-        memcpy(s, sn, sizeof(s));
+        for (int i = 0; i < NX; ++i) dvk[i] = x[i];
+        for (int i = 0; i < NU; ++i) dvk[NX + i] = u[i];
+        ratio_stage(s, k * NS, NS, rs, corrector, smu, r);
+        for (int i = 0; i < NX; ++i) xn[i] = rs * ck[i];
+        mac(xn, NX, 1, Ak, NX, NX, x, NX);
+        mac(xn, NX, 1, Bk, NX, NU, u, NU);
+        memcpy(x, xn, sizeof(x));
     }
-    for (int i = 0; i < NX; ++i) dv[N * NS + i] = s[i];
+    for (int i = 0; i < NX; ++i) s->dv[N * NS + i] = x[i];
+    ratio_stage(s, N * NS, NX, rs, corrector, smu, r);
 }
 
-/* Solve the QP. In: H, g, A, B, c, lb, ub, d0, eidx/e, the warm start v (primal) and lam (2 nv:
- * lower then upper bound multipliers, >= 0), opt = {tol, max_iter, t_min, lam_min, mu_min_init}.
- * Out: v, lam, pi (N NX costates), nu (NE), stats = {iterations, mu, res_stat, res_eq, status}.
- * Returns 0 converged, 1 iteration limit, 2 Fuu not positive definite, 3 terminal Schur
- * complement not positive definite, 4 not finite, 5 infeasible (multipliers diverge). */
+/* The step: v += ap dv, slacks by ap, multipliers by ad (the corrector's steps, recomputed from dv);
+ * returns the new sum of t lambda. */
+static double update(iter_t *s, long nv, double ap, double ad, double rs, double smu)
+{
+    double m = 0.0;
+    for (long ii = 0; ii < nv; ++ii) {
+        const unsigned char b = s->bm[ii];
+        const double d = s->dv[ii];
+        s->v[ii] += ap * d;
+        if (b & 1) {
+            const double t = s->tl[ii], l = s->ll[ii], it = s->itl[ii], dt = d + rs * s->rl[ii];
+            const double dl = (smu - s->al[ii]) * it - l * it * dt - l;
+            s->tl[ii] = t + ap * dt;
+            s->ll[ii] = l + ad * dl;
+            m += s->tl[ii] * s->ll[ii];
+        }
+        if (b & 2) {
+            const double t = s->tu[ii], l = s->lu[ii], it = s->itu[ii], dt = -d + rs * s->ru[ii];
+            const double dl = (smu - s->au[ii]) * it - l * it * dt - l;
+            s->tu[ii] = t + ap * dt;
+            s->lu[ii] = l + ad * dl;
+            m += s->tu[ii] * s->lu[ii];
+        }
+    }
+    return m;
+}
+
+
 /* exact residuals of the primal iterate: bounds (rl, ru), dynamics (ct), terminal (et); their max */
 static double residuals(long N, const double *A, const double *B, const double *c, const double *lb, const double *ub,
-                        const double *e, const int *eidx, const double *ml, const double *mu_, const double *v,
-                        const double *tl, const double *tu, double *rl, double *ru, double *ct, double *et)
+                        const double *e, const int *eidx, const iter_t *s, double *ct, double *et)
 {
     const long nv = nv_of(N);
+    const double *v = s->v;
     double r = 0.0;
     for (long i = 0; i < nv; ++i) {
-        rl[i] = ml[i] != 0.0 ? v[i] - lb[i] - tl[i] : 0.0;
-        ru[i] = mu_[i] != 0.0 ? ub[i] - v[i] - tu[i] : 0.0;
-        r = dmax(r, dmax(fabs(rl[i]), fabs(ru[i])));
+        const unsigned char b = s->bm[i];
+        s->rl[i] = (b & 1) ? v[i] - lb[i] - s->tl[i] : 0.0;
+        s->ru[i] = (b & 2) ? ub[i] - v[i] - s->tu[i] : 0.0;
+        r = dmax(r, dmax(fabs(s->rl[i]), fabs(s->ru[i])));
     }
     for (long k = 0; k < N; ++k) {
         const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *vk = v + k * NS;
+        double t[NX];
+        for (int i = 0; i < NX; ++i) t[i] = c[k * NX + i] - vk[NS + i];
+        mac(t, NX, 1, Ak, NX, NX, vk, NX);
+        mac(t, NX, 1, Bk, NX, NU, vk + NX, NU);
         for (int i = 0; i < NX; ++i) {
-            double t = c[k * NX + i] - vk[NS + i];
-            for (int l = 0; l < NX; ++l) t += EL(Ak, i, l, NX) * vk[l];
-            for (int l = 0; l < NU; ++l) t += EL(Bk, i, l, NX) * vk[NX + l];
-            ct[k * NX + i] = t;
-            r = dmax(r, fabs(t));
+            ct[k * NX + i] = t[i];
+            r = dmax(r, fabs(t[i]));
         }
     }
     for (int j = 0; j < NE; ++j) {
@@ -335,18 +527,20 @@ static double residuals(long N, const double *A, const double *B, const double *
 }
 
 /* max |H v + g - ll + lu + C' pi| over the free variables (s_0 excluded) */
-static double stationarity(long N, const double *hv, const double *A, const double *B, const int *eidx,
-                           const double *ll, const double *lu, const double *pi, const double *nu)
+static double stationarity(long N, const double *H, const double *g, const double *v, const double *A, const double *B,
+                           const int *eidx, const double *ll, const double *lu, const double *pi, const double *nu)
 {
-    /* hv = H v + g, from the iteration's first pass */
     double r = 0.0;
     for (long k = 0; k <= N; ++k) {
         const int ns = k < N ? NS : NX;
         const double *p1 = pi + k * NX;
         const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU;
+        double hv[NS];
+        for (int i = 0; i < ns; ++i) hv[i] = g[k * NS + i];
+        mac(hv, ns, 1, H + k * NS * NS, ns, ns, v + k * NS, ns);
         for (int i = 0; i < ns; ++i) {
             long ii = k * NS + i;
-            double t = hv[ii] - ll[ii] + lu[ii];
+            double t = hv[i] - ll[ii] + lu[ii];
             if (k < N) {
                 if (i < NX) for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * p1[l];
                 else for (int l = 0; l < NX; ++l) t += EL(Bk, l, i - NX, NX) * p1[l];
@@ -366,9 +560,12 @@ static double stationarity(long N, const double *hv, const double *A, const doub
  * complement not positive definite, 4 not finite, 5 infeasible (multipliers diverge), 6 stalled
  * (five primal steps below 1e-3 in a row with the residuals above tol: infeasible or nearly so).
  *
- * The linear residuals (bounds, dynamics, terminal) of the primal iterate shrink by exactly
- * (1 - alpha_primal) per step, so they are tracked by one scale factor and recomputed from
- * scratch only before convergence is declared. */
+ * One iteration is four sweeps over the stages and one pass over the variables: the predictor's
+ * factorisation and backward substitution (one sweep), its forward substitution with the affine
+ * step lengths, the corrector's backward and forward substitutions (the latter with the step
+ * lengths), and the update. The linear residuals (bounds, dynamics, terminal) of the primal
+ * iterate shrink by exactly (1 - alpha_primal) per step, so they are tracked by one scale factor
+ * and recomputed from scratch only before convergence is declared. */
 int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
                    const double *lb, const double *ub, const double *d0, const int *eidx, const double *e,
                    double *v, double *lam, double *pi, double *nu, const double *opt, double *stats, double *work)
@@ -379,6 +576,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     const double t_min = opt[2], lam_min = opt[3];
     const int verbose = opt[4] > 0, split = opt[5] > 0;
     fact_t f;
+    iter_t s;
     double *w = work;
     f.N = N;
     f.P = w; w += (N + 1) * SZ_P;
@@ -387,194 +585,124 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     f.L = w; w += N * SZ_L;
     f.G = w; w += N * SZ_G;
     f.S = w; w += NE * NE + 8;
-    double *tl = w; w += nv;
-    double *tu = w; w += nv;
-    double *ll = lam, *lu = lam + nv;
-    double *ml = w; w += nv; /* 1 where the lower bound exists */
-    double *mu_ = w; w += nv;
-    double *sig = w; w += nv;
-    double *q = w; w += nv;
-    double *rl = w; w += nv;
-    double *ru = w; w += nv;
-    double *dv = w; w += nv;
-    double *dtl = w; w += nv;
-    double *dtu = w; w += nv;
-    double *dll = w; w += nv;
-    double *dlu = w; w += nv;
-    double *hv = w; w += nv;
-    double *itl = w; w += nv; /* 1 / slack, per iteration */
-    double *itu = w; w += nv;
+    s.v = v;
+    s.ll = lam;
+    s.lu = lam + nv;
+    s.tl = w; w += nv;
+    s.tu = w; w += nv;
+    s.rl = w; w += nv;
+    s.ru = w; w += nv;
+    s.itl = w; w += nv;
+    s.itu = w; w += nv;
+    s.al = w; w += nv;
+    s.au = w; w += nv;
+    s.q = w; w += nv;
+    s.dv = w; w += nv;
     double *ct = w; w += (N + 1) * NX;
     double *pvec = w; w += (N + 1) * NX;
-    double *pin = w; w += (N + 1) * NX;
-    double nun[NE > 0 ? NE : 1], et[NE > 0 ? NE : 1];
+    double *pck = w; w += (N + 1) * NX;
+    unsigned char *bm = (unsigned char *)w; w += nv / 8 + 1;
+    s.bm = bm;
+    double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1], ets[NE > 0 ? NE : 1], nua[NE > 0 ? NE : 1];
 
     /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
-    long ncon = 0;
-    for (long i = 0; i < nv; ++i) {
-        ml[i] = (lb[i] > -BIG && i >= NX) ? 1.0 : 0.0;
-        mu_[i] = (ub[i] < BIG && i >= NX) ? 1.0 : 0.0;
-    }
-    for (int j = 0; j < NE; ++j) ml[N * NS + eidx[j]] = mu_[N * NS + eidx[j]] = 0.0;
+    for (long i = 0; i < nv; ++i) bm[i] = (unsigned char)((lb[i] > -BIG && i >= NX) | ((ub[i] < BIG && i >= NX) << 1));
+    for (int j = 0; j < NE; ++j) bm[N * NS + eidx[j]] = 0;
     for (int i = 0; i < NX; ++i) v[i] = d0[i];
     double gscale = 1.0;
     for (long i = NX; i < nv; ++i) gscale = dmax(gscale, fabs(g[i]));
+    long ncon = 0;
+    double tlsum = 0.0;
     for (long i = 0; i < nv; ++i) {
         /* slack floors relative to the width of the box (or 1 for a one-sided bound) */
-        double width = (ml[i] != 0.0 && mu_[i] != 0.0) ? dmax(dmin(ub[i] - lb[i], 1e3), 1e-6) : 1.0;
+        const unsigned char b = bm[i];
+        double width = (b == 3) ? dmax(dmin(ub[i] - lb[i], 1e3), 1e-6) : 1.0;
         double tfloor = t_min * width;
-        if (ml[i] != 0.0) {
+        if (b & 1) {
             ++ncon;
-            tl[i] = dmax(v[i] - lb[i], tfloor);
-            ll[i] = dmax(ll[i], lam_min);
-        } else { tl[i] = 1.0; ll[i] = 0.0; }
-        if (mu_[i] != 0.0) {
+            s.tl[i] = dmax(v[i] - lb[i], tfloor);
+            s.ll[i] = dmax(s.ll[i], lam_min);
+            tlsum += s.tl[i] * s.ll[i];
+        } else { s.tl[i] = 1.0; s.ll[i] = 0.0; }
+        if (b & 2) {
             ++ncon;
-            tu[i] = dmax(ub[i] - v[i], tfloor);
-            lu[i] = dmax(lu[i], lam_min);
-        } else { tu[i] = 1.0; lu[i] = 0.0; }
+            s.tu[i] = dmax(ub[i] - v[i], tfloor);
+            s.lu[i] = dmax(s.lu[i], lam_min);
+            tlsum += s.tu[i] * s.lu[i];
+        } else { s.tu[i] = 1.0; s.lu[i] = 0.0; }
     }
     for (long i = 0; i < N * NX; ++i) pi[i] = 0.0;
     for (int j = 0; j < NE; ++j) nu[j] = 0.0;
     int status = 1, it = 0, exact = 1, stalled = 0;
+    costate_t cst = {0, 1.0, {0.0}};
     double rs = 1.0; /* the true linear residuals are rs * (rl, ru, ct, et) */
-    double res_eq = residuals(N, A, B, c, lb, ub, e, eidx, ml, mu_, v, tl, tu, rl, ru, ct, et);
-    double mu = 0.0, res_stat = -1.0, mu_start = 1.0;
-    for (it = 0; it <= max_iter; ++it) {
-        /* one pass: complementarity, barrier diagonal and the predictor's right-hand side */
-        mu = 0.0;
-        for (long k = 0; k <= N; ++k) {
-            const int ns = k < N ? NS : NX;
-            const double *Hk = H + k * NS * NS, *vk = v + k * NS;
-            for (int i = 0; i < ns; ++i) {
-                const long ii = k * NS + i;
-                double t = g[ii], sg = 0.0;
-                for (int l = 0; l < ns; ++l) t += EL(Hk, i, l, ns) * vk[l];
-                hv[ii] = t;
-                if (ml[ii] != 0.0) {
-                    itl[ii] = 1.0 / tl[ii];
-                    const double r = ll[ii] * itl[ii];
-                    sg += r;
-                    t += r * rs * rl[ii];
-                    mu += tl[ii] * ll[ii];
-                }
-                if (mu_[ii] != 0.0) {
-                    itu[ii] = 1.0 / tu[ii];
-                    const double r = lu[ii] * itu[ii];
-                    sg += r;
-                    t -= r * rs * ru[ii];
-                    mu += tu[ii] * lu[ii];
-                }
-                sig[ii] = sg;
-                q[ii] = t;
-            }
-        }
-        mu = ncon > 0 ? mu / ncon : 0.0;
-        if (it == 0) mu_start = dmax(mu, 1.0);
+    double res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et);
+    double mu = ncon > 0 ? tlsum / ncon : 0.0, res_stat = -1.0;
+    const double mu_start = dmax(mu, 1.0);
+    for (it = 0;; ++it) {
         res_stat = -1.0;
         if (it > 0 && mu <= tol && res_eq <= tol) {
-            int recomputed = 0;
             if (!exact) {
-                /* confirm with the residuals computed from scratch (v is unchanged, so is hv) */
-                res_eq = residuals(N, A, B, c, lb, ub, e, eidx, ml, mu_, v, tl, tu, rl, ru, ct, et);
+                /* confirm with the residuals computed from scratch */
+                res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et);
                 rs = 1.0;
-                exact = recomputed = 1;
+                exact = 1;
             }
-            if (res_eq <= tol) res_stat = stationarity(N, hv, A, B, eidx, ll, lu, pi, nu);
-            /* not converged after all: the pass's right-hand side used the tracked residuals, redo it */
-            if (recomputed && !(res_eq <= tol && res_stat <= tol * gscale) && it < max_iter) { --it; continue; }
-        } else if (it == max_iter) {
-            res_stat = stationarity(N, hv, A, B, eidx, ll, lu, pi, nu);
+            if (res_eq <= tol) {
+                costates(&f, pvec, s.dv, &cst, pi, nu);
+                res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu);
+            }
+        } else if (it >= max_iter) {
+            costates(&f, pvec, s.dv, &cst, pi, nu);
+            res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu);
         }
         if (verbose) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
         if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = 4; break; }
         if (res_stat >= 0.0 && res_stat <= tol * gscale && mu <= tol && res_eq <= tol) { status = 0; break; }
-        if (it == max_iter) { status = 1; break; }
+        if (it >= max_iter) { status = 1; break; }
         /* multipliers growing without bound while the residuals stay: no feasible point */
         if (mu > 1e12 * mu_start && res_eq > tol) { status = 5; break; }
         if (stalled >= 5) { status = 6; break; }
 
-        int fs = factorize(&f, H, A, B, sig, eidx);
+        int fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu);
         if (fs) { status = fs; break; }
-        double ets[NE > 0 ? NE : 1];
-        for (int j = 0; j < NE; ++j) ets[j] = rs * et[j];
-        lq_solve(&f, A, B, q, ct, rs, ets, pvec, dv, pin, nun, 0);
-        /* affine step: lengths, and the complementarity it would reach (for the centring). The ratio
-         * test divides only where the current length would cross the boundary: the result is the
-         * same minimum, without a division per entry. */
-        double ap = 1.0, ad = 1.0, s_tdl = 0.0, s_ldt = 0.0, s_dd = 0.0, s_tl = 0.0;
-        for (long i = 0; i < nv; ++i) {
-            if (ml[i] != 0.0) {
-                const double dt = dv[i] + rs * rl[i], dl = -ll[i] - ll[i] * itl[i] * dt;
-                dtl[i] = dt; dll[i] = dl;
-                if (tl[i] + ap * dt < 0) ap = -tl[i] / dt;
-                if (ll[i] + ad * dl < 0) ad = -ll[i] / dl;
-                s_tl += tl[i] * ll[i]; s_tdl += tl[i] * dl; s_ldt += ll[i] * dt; s_dd += dt * dl;
-            }
-            if (mu_[i] != 0.0) {
-                const double dt = -dv[i] + rs * ru[i], dl = -lu[i] - lu[i] * itu[i] * dt;
-                dtu[i] = dt; dlu[i] = dl;
-                if (tu[i] + ap * dt < 0) ap = -tu[i] / dt;
-                if (lu[i] + ad * dl < 0) ad = -lu[i] / dl;
-                s_tl += tu[i] * lu[i]; s_tdl += tu[i] * dl; s_ldt += lu[i] * dt; s_dd += dt * dl;
-            }
+        for (int j = 0; j < NE; ++j) {
+            ets[j] = rs * et[j];
+            nua[j] = esn[j] - ets[j];
         }
-        if (!split) ap = ad = dmin(ap, ad);
-        double mu_aff = ncon > 0 ? (s_tl + ad * s_tdl + ap * s_ldt + ap * ad * s_dd) / ncon : 0.0;
+        if (NE > 0) chol_solve(f.S, NE, nua, 1);
+        /* affine step: lengths, and the complementarity it would reach (for the centring) */
+        ratio_t ra = {1.0, 1.0, 0.0, 0.0, 0.0};
+        forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra);
+        if (!split) ra.ap = ra.ad = dmin(ra.ap, ra.ad);
+        const double mu_aff = ncon > 0 ? (tlsum + ra.ad * ra.s_tdl + ra.ap * ra.s_ldt + ra.ap * ra.ad * ra.s_dd) / ncon : 0.0;
         double sigma = mu > 0 ? pow(dmax(mu_aff, 0.0) / mu, 3) : 0.0;
         if (sigma > 1.0) sigma = 1.0;
         /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
         const double smu = dmax(sigma * mu, dmin(mu, 0.1 * tol));
-        /* corrector: complementarity target smu - dt_aff dlam_aff; kappa/t kept in dll/dlu */
-        for (long i = 0; i < nv; ++i) {
-            if (ml[i] != 0.0) {
-                const double kt = (smu - dtl[i] * dll[i]) * itl[i];
-                q[i] -= kt;
-                dll[i] = kt;
-            }
-            if (mu_[i] != 0.0) {
-                const double kt = (smu - dtu[i] * dlu[i]) * itu[i];
-                q[i] += kt;
-                dlu[i] = kt;
-            }
-        }
-        lq_solve(&f, A, B, q, ct, rs, ets, pvec, dv, pin, nun, 1);
-        ap = 1.0; ad = 1.0;
-        for (long i = 0; i < nv; ++i) {
-            if (ml[i] != 0.0) {
-                const double dt = dv[i] + rs * rl[i], dl = dll[i] - ll[i] * itl[i] * dt - ll[i];
-                dtl[i] = dt; dll[i] = dl;
-                if (tl[i] + ap * dt < 0) ap = -tl[i] / dt;
-                if (ll[i] + ad * dl < 0) ad = -ll[i] / dl;
-            }
-            if (mu_[i] != 0.0) {
-                const double dt = -dv[i] + rs * ru[i], dl = dlu[i] - lu[i] * itu[i] * dt - lu[i];
-                dtu[i] = dt; dlu[i] = dl;
-                if (tu[i] + ap * dt < 0) ap = -tu[i] / dt;
-                if (lu[i] + ad * dl < 0) ad = -lu[i] / dl;
-            }
-        }
+        correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn);
+        for (int j = 0; j < NE; ++j) cst.nu[j] = esn[j] - ets[j];
+        if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
+        ratio_t rc = {1.0, 1.0, 0.0, 0.0, 0.0};
+        forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc);
         const double tau = dmax(0.99, 1.0 - mu);
-        ap = dmin(1.0, tau * ap);
-        ad = dmin(1.0, tau * ad);
+        double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
         if (!split) ap = ad = dmin(ap, ad);
         if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);
         /* a primal iterate that cannot move (steps below 1e-3 five times in a row) while the
          * residuals stay: measured on the arm's infeasible QPs, which otherwise take 20-30 iterations */
         stalled = (ap < 1e-3 && res_eq > tol) ? stalled + 1 : 0;
-        for (long i = 0; i < nv; ++i) {
-            v[i] += ap * dv[i];
-            if (ml[i] != 0.0) { tl[i] += ap * dtl[i]; ll[i] += ad * dll[i]; }
-            if (mu_[i] != 0.0) { tu[i] += ap * dtu[i]; lu[i] += ad * dlu[i]; }
-        }
-        /* the first iteration's pi, nu: the full-step values (there is no previous estimate) */
-        const double api = it == 0 ? 1.0 : ad;
-        for (long i = 0; i < N * NX; ++i) pi[i] += api * (pin[i] - pi[i]);
-        for (int j = 0; j < NE; ++j) nu[j] += api * (nun[j] - nu[j]);
+        tlsum = update(&s, nv, ap, ad, rs, smu);
+        mu = ncon > 0 ? tlsum / ncon : 0.0;
+        /* the first iteration's costates: the full-step values (there is no previous estimate) */
+        cst.pending = 1;
+        cst.api = it == 0 ? 1.0 : ad;
         rs *= 1.0 - ap;
         res_eq *= 1.0 - ap;
         exact = 0;
     }
+    /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
+    if (status != 2 && status != 3) costates(&f, pvec, s.dv, &cst, pi, nu);
     stats[0] = it;
     stats[1] = mu;
     stats[2] = res_stat;
