@@ -159,7 +159,10 @@ def test_qp_mu0_changes_the_real_time_qps_only(arm_ocp, rti_loops):
     ref, _, _ = rti_loops["rti"]
     assert res.fallbacks == ref.fallbacks == 0
     assert abs(res.applied_cost / ref.applied_cost - 1) <= 1e-3
-    assert np.max(np.abs(res.x_final - ref.x_final)) <= 1e-2
+    # as between the two QP solvers below: the joint rates drift apart on the oscillating arm
+    # (measured 1.1e-2 after 1 s with the linearisation built by -O3 -march=native, below 1e-2 by -O2)
+    assert np.max(np.abs(res.x_final - ref.x_final)[:2]) <= 1e-3
+    assert np.max(np.abs(res.x_final - ref.x_final)) <= 5e-2
 
 
 def test_both_qp_solvers_give_the_same_real_time_loop(rti_loops):

@@ -1,6 +1,7 @@
 """C code generation of CasADi functions, compiled once and cached on disk.
 
-The generated source is hashed (with the compiler, flags and CasADi version); a library with
+The generated source is hashed (with the compiler, flags, CasADi version and the CPU, since the
+default flags build for this CPU: ``-O3 -march=native``); a library with
 that hash in the cache folder is loaded instead of compiling again, so a second construction of
 the same problem is instant and a changed problem compiles anew. Where no C compiler exists or
 compilation fails, the CasADi functions are used as they are (its virtual machine, slower) and
@@ -10,8 +11,10 @@ the report says why.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -34,12 +37,36 @@ def default_cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "passivempc"
 
 
+@functools.lru_cache(maxsize=None)
+def cpu_signature() -> str:
+    """The CPU's model and instruction-set flags: part of every cache key, as code built with
+    ``-march=native`` must not be loaded on another CPU (a shared cache, a cluster's workers)."""
+    found = {}
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                key = line.split(":", 1)[0].strip()
+                if key in ("model name", "flags") and key not in found:
+                    found[key] = line.strip()
+                if len(found) == 2:
+                    break
+    except OSError:
+        pass
+    return " | ".join(found.values()) or f"{platform.processor()} {platform.machine()}"
+
+
 @dataclass(frozen=True)
 class CompileOptions:
-    """How to compile: the C compiler command, its flags, and the cache folder (None: the default)."""
+    """How to compile: the C compiler command, its flags, and the cache folder (None: the default).
+
+    The default flags build for this CPU (``-march=native``): measured on the arm at N = 1750,
+    the linearisation of all 1750 intervals takes 1.27 ms instead of 1.84 ms with ``-O2``;
+    compiling takes the same time (about 1.5 s). Pass ``flags=("-O2",)`` for a library that
+    other CPUs of the same architecture can load.
+    """
 
     compiler: str = "cc"
-    flags: tuple[str, ...] = ("-O2",)
+    flags: tuple[str, ...] = ("-O3", "-march=native")
     cache_dir: Path | None = None
 
     def __post_init__(self):
@@ -62,7 +89,7 @@ class CompileReport:
 
 
 def compile_library(source: str, options: CompileOptions, *, prefix: str, extra_flags: Sequence[str] = (), names: tuple[str, ...] = ()) -> CompileReport:
-    """Compile C ``source`` into a shared library in the cache (keyed by source, compiler, flags)."""
+    """Compile C ``source`` into a shared library in the cache (keyed by source, compiler, flags, CPU)."""
     t0 = time.perf_counter()
     compiler = shutil.which(options.compiler)
     if compiler is None:
@@ -71,7 +98,7 @@ def compile_library(source: str, options: CompileOptions, *, prefix: str, extra_
             f"no C compiler {options.compiler!r} on PATH; install gcc or pass CompileOptions(compiler=...)", names,
         )
     flags = [*options.flags, *extra_flags]
-    key = hashlib.sha256("\0".join([source, options.compiler, *flags, ca.__version__]).encode()).hexdigest()[:20]
+    key = hashlib.sha256("\0".join([source, options.compiler, *flags, ca.__version__, cpu_signature()]).encode()).hexdigest()[:20]
     cache = Path(options.cache_dir) if options.cache_dir is not None else default_cache_dir()
     library = cache / f"{prefix}_{key}.so"
     hit = library.exists()

@@ -675,7 +675,11 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         ratio_t ra = {1.0, 1.0, 0.0, 0.0, 0.0};
         forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra);
         if (!split) ra.ap = ra.ad = dmin(ra.ap, ra.ad);
-        const double mu_aff = ncon > 0 ? (tlsum + ra.ad * ra.s_tdl + ra.ap * ra.s_ldt + ra.ap * ra.ad * ra.s_dd) / ncon : 0.0;
+        /* the centring from the complementarity of the affine step, taken with the shorter of its two
+         * lengths: with the primal length 3e-4 and the dual 0.999 the split lengths predicted a
+         * complementarity near zero, the centring vanished and the QP took 20 iterations instead of 8 */
+        const double am = dmin(ra.ap, ra.ad);
+        const double mu_aff = ncon > 0 ? (tlsum + am * (ra.s_tdl + ra.s_ldt) + am * am * ra.s_dd) / ncon : 0.0;
         double sigma = mu > 0 ? pow(dmax(mu_aff, 0.0) / mu, 3) : 0.0;
         if (sigma > 1.0) sigma = 1.0;
         /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
@@ -685,7 +689,9 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
         ratio_t rc = {1.0, 1.0, 0.0, 0.0, 0.0};
         forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc);
-        const double tau = dmax(0.99, 1.0 - mu);
+        /* fraction to the boundary; 0.9 rather than 0.99 while mu > 0.01: 4 % fewer iterations over 47
+         * real-time QPs of the arm's closed loop, the longest 9 instead of 14 */
+        const double tau = dmax(0.9, 1.0 - mu);
         double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
         if (!split) ap = ad = dmin(ap, ad);
         if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);

@@ -17,7 +17,6 @@ instance at N = 1750) and per-call copies, and it takes a warm start of the boun
 from __future__ import annotations
 
 import ctypes
-import platform
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -38,22 +37,6 @@ _STATUS = {
     5: "the QP looks infeasible (bound multipliers diverge while the residuals stay)",
     6: "stalled: five primal steps below 1e-3 in a row with the residuals above the tolerance (infeasible or nearly so)",
 }
-
-
-def _cpu() -> str:
-    """The CPU's model and instruction-set flags: part of the cache key of code built with -march=native."""
-    found = {}
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                key = line.split(":", 1)[0].strip()
-                if key in ("model name", "flags") and key not in found:
-                    found[key] = line.strip()
-                if len(found) == 2:
-                    break
-    except OSError:
-        pass
-    return " | ".join(found.values()) or platform.processor() or platform.machine()
 
 
 @dataclass(frozen=True)
@@ -132,7 +115,6 @@ class StageIPMSolver:
         self.options = options
         compile = CompileOptions() if compile is None else compile
         source = resources.files("passivempc").joinpath("_stage_ipm.c").read_text()
-        source = f"/* {_cpu()} */\n" + source
         dims = (f"-DNX={self.nx}", f"-DNU={self.nu}", f"-DNE={self.ne}")
         opts = CompileOptions(compiler=compile.compiler, flags=options.flags, cache_dir=compile.cache_dir)
         self.compile_report: CompileReport = compile_library(source, opts, prefix="pmpc_ipm", extra_flags=dims)
