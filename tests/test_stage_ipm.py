@@ -61,10 +61,14 @@ def _reference(dense):
     return np.asarray(sol["x"]).reshape(nv), float(sol["cost"])
 
 
-@pytest.mark.parametrize("seed,box", [(0, np.inf), (1, 0.3), (2, 0.2)])
-def test_stage_ipm_agrees_with_an_active_set_solver(seed, box, tmp_path):
+# shapes: NU = 1, 2, 3 (the inverse Cholesky factor of Fuu), no terminal equality (NE = 0) and a
+# terminal equality on every state (NE = NX)
+@pytest.mark.parametrize("seed,box,shape", [
+    (0, np.inf, (3, 2, 2)), (1, 0.3, (3, 2, 2)), (2, 0.2, (3, 2, 2)), (4, 0.3, (4, 1, 0)), (5, 0.5, (4, 3, 4)),
+])
+def test_stage_ipm_agrees_with_an_active_set_solver(seed, box, shape, tmp_path):
     rng = np.random.default_rng(seed)
-    N, nx, nu, ne = 12, 3, 2, 2
+    N, (nx, nu, ne) = 12, shape
     data, dense = _random_qp(rng, N, nx, nu, ne, box=box)
     solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
     res = solver.solve(**data, tol=1e-8, max_iter=100)
@@ -85,6 +89,12 @@ def test_stage_ipm_agrees_with_an_active_set_solver(seed, box, tmp_path):
     lam = res.multipliers[nv:] + res.multipliers[:nv]
     assert np.all(res.multipliers >= 0)
     assert np.all(lam[nx:][np.abs(np.abs(ref[nx:]) - box) > 1e-3] <= 1e-5)
+    # the costates and terminal multipliers returned satisfy stationarity with the bound multipliers
+    # (s_0 excluded: it is fixed); rows of Aeq: N dynamics blocks, s_0, the terminal equality
+    Aeq = dense["Aeq"]
+    r = dense["H"] @ v + dense["g"] - res.multipliers[:nv] + res.multipliers[nv:]
+    r += Aeq[: N * nx].T @ res.costates.reshape(-1) + Aeq[N * nx + nx:].T @ res.terminal
+    assert np.max(np.abs(r[nx:])) <= 1e-7 * max(1.0, np.max(np.abs(dense["g"])))
 
 
 def test_stage_ipm_reports_an_unreachable_terminal_state(tmp_path):
