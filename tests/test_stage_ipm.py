@@ -1,5 +1,9 @@
 """The stage-structured interior-point QP solver against an independent QP solver, and its failure modes."""
 
+import importlib.util
+import json
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -134,3 +138,18 @@ def test_stage_ipm_library_is_cached_per_problem_shape(tmp_path):
     assert reports[0].compiled and not reports[0].cache_hit
     assert reports[1].cache_hit and reports[1].library == reports[0].library  # N is a run-time size
     assert not reports[2].cache_hit and reports[2].library != reports[0].library  # nx is compiled in
+
+
+def test_replaying_the_closed_loops_qps_gives_the_same_iterations(tmp_path):
+    """benchmarks/replay_qps.py: a QP captured in the closed loop, solved again and again by the same
+    compiled solver, takes the iterations it took in the loop (no state leaks between solves)."""
+    spec = importlib.util.spec_from_file_location("replay_qps", Path(__file__).parents[1] / "benchmarks" / "replay_qps.py")
+    replay = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(replay)
+    out = tmp_path / "replay.json"
+    assert replay.main(["--intervals", "175", "--sampling-period", "0.02", "--steps", "1,3,4", "--repeats", "2", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["qps"]
+    assert [r["step"] for r in rows] == [1, 3, 4]
+    for r in rows:
+        assert r["status"] == "converged" and r["iterations"] == r["loop_iterations"] >= 1
+        assert 0 < r["per_iteration_s"] <= r["best_s"]

@@ -1,0 +1,93 @@
+"""Replay the real-time QPs of the paper's closed loop through StageIPM, one at a time.
+
+The closed loop (the real arm, ``SQP(qp=StageIPM())``) runs up to the last requested step; the
+QP of each requested step (its data and warm-start multipliers) is kept and then solved again
+``--repeats`` times with the same compiled solver. Printed per QP: interior-point iterations,
+status, best time and best time per iteration; then the totals. This isolates the QP solver
+from the rest of the step (linearisation, checks, Python) and from the closed loop's drift, so
+two versions of ``_stage_ipm.c`` can be compared on the same QPs.
+
+    .venv/bin/python benchmarks/replay_qps.py --out replay.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+import passivempc as pm
+from passivempc.bench import machine
+from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
+from passivempc.sqp import SQP
+from passivempc.stage_ipm import StageIPM
+
+# every third step of the transient (the first second) and a few after it, among them the
+# infeasible QPs near t = 2 s
+DEFAULT_STEPS = tuple(range(1, 101, 3)) + tuple(range(190, 211, 2)) + (500, 1500)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--intervals", type=int, default=1750)
+    ap.add_argument("--sampling-period", type=float, default=0.01)
+    ap.add_argument("--steps", default=",".join(map(str, DEFAULT_STEPS)), help="comma-separated real-time steps (1 = the first after the cold solve)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", default=None, help="write the results as JSON here")
+    args = ap.parse_args(argv)
+    steps = sorted({int(s) for s in args.steps.split(",") if s.strip()})
+    if not steps or steps[0] < 1:
+        ap.error(f"--steps={args.steps!r}: give positive step numbers, e.g. 1,4,7")
+    if args.repeats < 1:
+        ap.error(f"--repeats={args.repeats}: give at least 1")
+
+    ocp = paper_problem(intervals=args.intervals)
+    mpc = pm.PassiveMPC(ocp, sampling_period=args.sampling_period, solver=SQP(qp=StageIPM()))
+    ipm = mpc._instance._ipm
+    captured, count = {}, [0]
+    solve = ipm.solve
+
+    def capturing(*data, real_time=False, **kw):
+        count[0] += 1 if real_time else 0
+        keep = real_time and count[0] in steps
+        copies = [np.array(a, dtype=float, copy=True) for a in data] if keep else None
+        res = solve(*data, real_time=real_time, **kw)
+        if keep:
+            captured[count[0]] = (copies, {n: np.array(v, copy=True) if isinstance(v, np.ndarray) else v for n, v in kw.items()},
+                                  res.iterations)
+        return res
+
+    ipm.solve = capturing
+    duration = round((steps[-1] + 1) * args.sampling_period, 9)
+    pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), duration)
+    ipm.solve = solve
+
+    rows = []
+    print(f"{'step':>5} {'its':>4} {'status':<10} {'best ms':>8} {'ms/it':>6}")
+    for k in steps:
+        if k not in captured:
+            continue
+        data, kw, loop_iterations = captured[k]
+        times = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            res = ipm.solve(*data, real_time=True, **kw)
+            times.append(time.perf_counter() - t0)
+        best = min(times)
+        rows.append({"step": k, "iterations": res.iterations, "loop_iterations": loop_iterations, "status": res.message, "best_s": best,
+                     "per_iteration_s": best / max(res.iterations, 1)})
+        print(f"{k:5d} {res.iterations:4d} {res.message[:10]:<10} {best * 1e3:8.2f} {best / max(res.iterations, 1) * 1e3:6.2f}")
+    its = np.array([r["iterations"] for r in rows])
+    per = np.array([r["per_iteration_s"] for r in rows])
+    print(f"{len(rows)} QPs: {its.sum()} iterations (max {its.max()}), not converged {sum(not r['status'].startswith('converged') for r in rows)}, "
+          f"median time per iteration {np.median(per) * 1e3:.2f} ms")
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump({"command": vars(args), "machine": machine(), "qps": rows}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
