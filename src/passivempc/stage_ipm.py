@@ -3,9 +3,11 @@
 The QP of one SQP iteration on the multiple-shooting NLP has stage structure (dynamics
 couple neighbouring stages only), box bounds on every variable, a fixed initial state and a
 terminal equality on some states. ``_stage_ipm.c`` solves it with Mehrotra's predictor-
-corrector interior point; each iteration is one backward Riccati factorisation (the terminal
-equality through its Schur complement, accumulated in the same sweep) and two cheap
-forward/backward substitutions, so the cost is linear in N. Its sizes are compile-time
+corrector interior point; each iteration is four sweeps over the stages (the backward Riccati
+factorisation, with the terminal equality through its Schur complement, fused with the
+predictor's backward substitution; the forward substitutions with the step lengths; the
+corrector's backward substitution) and one update pass, so the cost is linear in N: 1.6 ms per
+iteration at N = 1750 on the development machine (BENCHMARKS.md). Its sizes are compile-time
 constants, so the library is compiled per problem shape with the system C compiler and cached
 like the generated CasADi code.
 
