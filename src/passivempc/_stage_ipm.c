@@ -689,8 +689,9 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
         ratio_t rc = {1.0, 1.0, 0.0, 0.0, 0.0};
         forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc);
-        /* fraction to the boundary; 0.9 rather than 0.99 while mu > 0.01: 4 % fewer iterations over 47
-         * real-time QPs of the arm's closed loop, the longest 9 instead of 14 */
+        /* fraction to the boundary; 0.9 rather than 0.99 while mu > 0.01: over 47 real-time QPs of the
+         * arm's closed loop 294 iterations (the longest 9) against 305 before both changes and 311
+         * (the longest 14) with the centring change alone */
         const double tau = dmax(0.9, 1.0 - mu);
         double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
         if (!split) ap = ad = dmin(ap, ad);
