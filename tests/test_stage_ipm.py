@@ -101,6 +101,26 @@ def test_stage_ipm_agrees_with_an_active_set_solver(seed, box, shape, tmp_path):
     assert np.max(np.abs(r[nx:])) <= 1e-7 * max(1.0, np.max(np.abs(dense["g"])))
 
 
+def test_stage_ipm_optimality_tolerance_leaves_the_equalities_tight(tmp_path):
+    """A looser tolerance on complementarity and stationarity alone (the real-time steps' default):
+    the equalities and bounds still hold to the tight one, complementarity to the loose one."""
+    rng = np.random.default_rng(6)
+    N, nx, nu, ne = 12, 3, 2, 2
+    data, dense = _random_qp(rng, N, nx, nu, ne, box=0.3)
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
+    tight = solver.solve(**data, tol=1e-9, max_iter=100)
+    loose = solver.solve(**data, tol=1e-9, max_iter=100, optimality_tol=1e-3)
+    assert tight.ok and loose.ok
+    assert loose.iterations < tight.iterations
+    assert loose.mu <= 1e-3 and loose.residual <= 1e-9 and tight.mu <= 1e-9
+    v = loose.step
+    assert np.max(np.abs(dense["Aeq"] @ v - dense["beq"])) <= 1e-9
+    assert np.all(v >= dense["lb"] - 1e-9) and np.all(v <= dense["ub"] + 1e-9)
+    # near the optimum: the cost within what complementarity 1e-3 allows (ncon * mu)
+    cost = lambda w: 0.5 * w @ dense["H"] @ w + dense["g"] @ w
+    assert -1e-7 <= cost(v) - cost(tight.step) <= 2 * len(v) * 1e-3
+
+
 def test_stage_ipm_reports_an_unreachable_terminal_state(tmp_path):
     rng = np.random.default_rng(3)
     N, nx, nu, ne = 6, 3, 1, 3

@@ -554,7 +554,9 @@ static double stationarity(long N, const double *H, const double *g, const doubl
 }
 
 /* Solve the QP. In: H, g, A, B, c, lb, ub, d0, eidx/e, the warm start v (primal) and lam (2 nv:
- * lower then upper bound multipliers, >= 0), opt = {tol, max_iter, t_min, lam_min, verbose, split}.
+ * lower then upper bound multipliers, >= 0), opt = {tol, max_iter, t_min, lam_min, verbose, split,
+ * tol_opt}: tol for the residuals of the equalities and bounds, tol_opt for complementarity (mean
+ * t lambda) and stationarity (relative to the largest gradient entry).
  * Out: v, lam, pi (N NX costates), nu (NE), stats = {iterations, mu, res_stat, res_eq, status}.
  * Returns 0 converged, 1 iteration limit, 2 Fuu not positive definite, 3 terminal Schur
  * complement not positive definite, 4 not finite, 5 infeasible (multipliers diverge), 6 stalled
@@ -575,6 +577,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     const int max_iter = (int)opt[1];
     const double t_min = opt[2], lam_min = opt[3];
     const int verbose = opt[4] > 0, split = opt[5] > 0;
+    const double tol_opt = opt[6];
     fact_t f;
     iter_t s;
     double *w = work;
@@ -641,7 +644,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     const double mu_start = dmax(mu, 1.0);
     for (it = 0;; ++it) {
         res_stat = -1.0;
-        if (it > 0 && mu <= tol && res_eq <= tol) {
+        if (it > 0 && mu <= tol_opt && res_eq <= tol) {
             if (!exact) {
                 /* confirm with the residuals computed from scratch */
                 res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et);
@@ -658,7 +661,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         }
         if (verbose) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
         if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = 4; break; }
-        if (res_stat >= 0.0 && res_stat <= tol * gscale && mu <= tol && res_eq <= tol) { status = 0; break; }
+        if (res_stat >= 0.0 && res_stat <= tol_opt * gscale && mu <= tol_opt && res_eq <= tol) { status = 0; break; }
         if (it >= max_iter) { status = 1; break; }
         /* multipliers growing without bound while the residuals stay: no feasible point */
         if (mu > 1e12 * mu_start && res_eq > tol) { status = 5; break; }
@@ -683,7 +686,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         double sigma = mu > 0 ? pow(dmax(mu_aff, 0.0) / mu, 3) : 0.0;
         if (sigma > 1.0) sigma = 1.0;
         /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
-        const double smu = dmax(sigma * mu, dmin(mu, 0.1 * tol));
+        const double smu = dmax(sigma * mu, dmin(mu, 0.1 * tol_opt));
         correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn);
         for (int j = 0; j < NE; ++j) cst.nu[j] = esn[j] - ets[j];
         if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);

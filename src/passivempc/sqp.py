@@ -404,10 +404,11 @@ class SQPInstance:
         tol = opts.qp.tol if opts.qp.tol is not None else opts.qp_tol
         if not converge and opts.qp.rti_tol is not None:
             tol = opts.qp.rti_tol
+        opt_tol = opts.qp.rti_optimality_tol if not converge else None
         max_iter = opts.qp.max_iter if opts.qp.max_iter is not None else (max(opts.qp_max_iter, 100) if converge else opts.qp_max_iter)
         res = self._ipm.solve(
             H, g, A, B, c, lb, ub, p - w[: self.nx], self.xbar - w[self._fix_terminal],
-            multipliers0=lam0, tol=tol, max_iter=max_iter, real_time=not converge,
+            multipliers0=lam0, tol=tol, max_iter=max_iter, real_time=not converge, optimality_tol=opt_tol,
         )
         return t1 - t0, res
 

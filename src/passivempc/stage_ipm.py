@@ -50,7 +50,13 @@ class StageIPM:
     converging SQP (None: the SQP's ``qp_tol``). ``rti_tol``: the same for the real-time steps
     (None: ``tol``); 1e-4 by default, measured on the arm at N = 1750 over 3 s of closed loop:
     2 interior-point iterations per step instead of 3, closed-loop cost changed by -3e-5
-    (relative), same fallbacks. ``split_steps``: separate primal and dual step lengths
+    (relative), same fallbacks. ``rti_optimality_tol``: the real-time steps' tolerance on
+    complementarity and stationarity alone (None: ``rti_tol``), while the equality and bound
+    residuals (the plan's gaps) keep ``rti_tol``; 1e-3 by default, measured on the arm at
+    N = 1750 over the 25 s scenario against 1e-4: the transient's QPs about one iteration shorter
+    (p99 step 14.5-14.7 instead of 16.1-16.8 ms), closed-loop cost -7e-5 (relative), the same
+    fallbacks, final error and largest plan gap.
+    ``split_steps``: separate primal and dual step lengths
     (measured: the transient's hard QPs take 8 instead of 12 iterations, median). ``max_iter``:
     interior-point iterations per QP (None: the SQP's ``qp_max_iter``). ``warm_start``: start
     the bound multipliers from the previous QP's, shifted like the plan (the primal start is
@@ -75,9 +81,10 @@ class StageIPM:
     rti_multiplier_min: float = 1e-4
     verbose: bool = False
     split_steps: bool = True
+    rti_optimality_tol: float | None = 1e-3
 
     def __post_init__(self):
-        for name in ("tol", "rti_tol"):
+        for name in ("tol", "rti_tol", "rti_optimality_tol"):
             if getattr(self, name) is not None:
                 positive(name, getattr(self, name))
         if self.max_iter is not None:
@@ -136,8 +143,11 @@ class StageIPMSolver:
         self._stats = np.zeros(8)
 
     def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, tol: float, max_iter: int,
-              real_time: bool = False) -> StageQPResult:
-        """Solve the QP (data as described in _stage_ipm.c, column-major blocks stacked)."""
+              real_time: bool = False, optimality_tol: float | None = None) -> StageQPResult:
+        """Solve the QP (data as described in _stage_ipm.c, column-major blocks stacked).
+
+        ``tol`` stops on the residuals of the equalities and bounds and, unless
+        ``optimality_tol`` is given, on complementarity and stationarity too."""
         nv = self.nv
         arrays = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (H, g, A, B, c, lb, ub, d0, e)]
         expected = [
@@ -151,7 +161,7 @@ class StageIPMSolver:
         lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)
         o = self.options
         floors = (o.rti_slack_min, o.rti_multiplier_min) if real_time and multipliers0 is not None else (o.slack_min, o.multiplier_min)
-        opt = np.array([tol, max_iter, *floors, float(o.verbose), float(o.split_steps)])
+        opt = np.array([tol, max_iter, *floors, float(o.verbose), float(o.split_steps), tol if optimality_tol is None else optimality_tol])
         status = self._lib.pmpc_ipm_solve(
             self.N, *(a.ctypes.data for a in arrays[:8]), self.eidx.ctypes.data, arrays[8].ctypes.data,
             v.ctypes.data, lam.ctypes.data, self._pi.ctypes.data, self._nu.ctypes.data, opt.ctypes.data,
