@@ -289,3 +289,20 @@ def test_stage_ipm_with_the_linearisation_in_casadis_virtual_machine_agrees():
         assert res.status.ok, res.message
         values.append(res.cost)
     assert values[0] == pytest.approx(values[1], rel=1e-12)
+
+
+def test_measuring_a_plan_gives_the_same_report_compiled_and_in_the_virtual_machine():
+    """SQPInstance.measure (the report on a plan when no QP step is taken, e.g. after a failed QP):
+    StageIPM's path calls the compiled function directly, HPIPM's and the uncompiled one go through
+    CasADi; the nonlinear z~ and the gaps, bound violation, z excess and cost agree."""
+    ocp = msd_problem(beta=0.5, intervals=30)
+    nlp, layout = pm.MultipleShooting().transcribe(ocp)
+    x0 = np.zeros(ocp.model.n_states)
+    p = layout.parameters(x0, 0.0)
+    w = layout.initial_guess(x0, 0.0) + 1e-2 * np.random.default_rng(7).standard_normal(layout.size)
+    reports = [solver.build(nlp, layout).measure(w, p) for solver in (SQP(qp=StageIPM()), SQP(qp=StageIPM(), compile=None), SQP())]
+    w0, s0 = reports[0]
+    assert s0[0] > 1e-4  # the perturbed plan has gaps: the report is not trivially zero
+    for w_next, stats in reports[1:]:
+        assert np.max(np.abs(w_next - w0)) <= 1e-12 * max(1.0, np.max(np.abs(w0)))
+        assert np.allclose(stats, s0, rtol=1e-12, atol=1e-14)

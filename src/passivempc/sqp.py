@@ -484,7 +484,13 @@ class SQPInstance:
 
     def measure(self, w, p):
         """(w with z replaced by the nonlinear z~, [max gap, max bound violation, (max z~ - beta)/beta, cost])."""
-        out = self._post(w=w, dw=np.zeros_like(w), lam=np.zeros(self.nx * self.N), p=p)
+        dw, lam = np.zeros_like(w), np.zeros(self.nx * self.N)
+        if self._ipm is not None:
+            # the compiled function called directly: through CasADi's Function call this took 3.6 ms
+            # at N = 1750, a quarter of a failed real-time step
+            w_next, _, stats = self._post_native(w, dw, lam, p)
+            return np.array(w_next, dtype=float).reshape(-1), np.array(stats, dtype=float).reshape(-1)
+        out = self._post(w=w, dw=dw, lam=lam, p=p)
         return np.asarray(out["w_next"].full()).reshape(-1), np.asarray(out["stats"].full()).reshape(-1)
 
     # ---------------------------------------------------------------- solve
