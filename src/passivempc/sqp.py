@@ -92,7 +92,7 @@ class SQP:
     ``qp``: the QP solver; None is HPIPM through CasADi (configured by the fields above),
     ``StageIPM()`` the project's own compiled Riccati interior point (src/passivempc/stage_ipm.py;
     ``qp_tol``/``qp_max_iter`` apply unless it sets its own): the same QPs, with no set-up cost
-    (0.4 s instead of 15 s at N = 1750) and a real-time step 7x faster (6.4 ms against 49 ms median on
+    (0.4 s instead of 15 s at N = 1750) and a real-time step 7x faster (6.5 ms against 49 ms median on
     the arm at N = 1750, BENCHMARKS.md; its real-time QPs stop at 1e-4). It needs a C compiler.
     """
 
