@@ -395,6 +395,28 @@ static void correct_backward(const fact_t *f, iter_t *s, const double *A, const 
  * complementarity of the affine step */
 typedef struct { double ap, ad, s_tdl, s_ldt, s_dd; } ratio_t;
 
+/* the corrector's multiplier step of one bound: slack t (1/t = it), multiplier l, slack step dt,
+ * a = the affine step's product dt dl */
+static PMPC_INLINE double corrector_dl(double smu, double a, double it, double l, double dt)
+{
+    return (smu - a) * it - l * it * dt - l;
+}
+
+/* One bound's multiplier step (the predictor's, whose product dt dl is kept in *a, or the
+ * corrector's) and the ratio test of its slack and multiplier. */
+static PMPC_INLINE void bound_step(double t, double l, double it, double dt, double *a, int corrector, double smu, ratio_t *r)
+{
+    double dl;
+    if (corrector) dl = corrector_dl(smu, *a, it, l, dt);
+    else {
+        dl = -l - l * it * dt;
+        *a = dt * dl;
+        r->s_tdl += t * dl; r->s_ldt += l * dt; r->s_dd += dt * dl;
+    }
+    if (t + r->ap * dt < 0) r->ap = -t / dt;
+    if (l + r->ad * dl < 0) r->ad = -l / dl;
+}
+
 /* The slack and multiplier steps of the variables i0 .. i0 + n - 1 from dv: the predictor's
  * (affine: the products dt dlambda are kept for the corrector) or the corrector's. The ratio test
  * divides only where the current length would cross the boundary: the same minimum, without a
@@ -404,30 +426,8 @@ static PMPC_INLINE void ratio_stage(iter_t *s, long i0, int n, double rs, int co
     for (int i = 0; i < n; ++i) {
         const long ii = i0 + i;
         const unsigned char b = s->bm[ii];
-        if (b & 1) {
-            const double t = s->tl[ii], l = s->ll[ii], it = s->itl[ii], dt = s->dv[ii] + rs * s->rl[ii];
-            double dl;
-            if (corrector) dl = (smu - s->al[ii]) * it - l * it * dt - l;
-            else {
-                dl = -l - l * it * dt;
-                s->al[ii] = dt * dl;
-                r->s_tdl += t * dl; r->s_ldt += l * dt; r->s_dd += dt * dl;
-            }
-            if (t + r->ap * dt < 0) r->ap = -t / dt;
-            if (l + r->ad * dl < 0) r->ad = -l / dl;
-        }
-        if (b & 2) {
-            const double t = s->tu[ii], l = s->lu[ii], it = s->itu[ii], dt = -s->dv[ii] + rs * s->ru[ii];
-            double dl;
-            if (corrector) dl = (smu - s->au[ii]) * it - l * it * dt - l;
-            else {
-                dl = -l - l * it * dt;
-                s->au[ii] = dt * dl;
-                r->s_tdl += t * dl; r->s_ldt += l * dt; r->s_dd += dt * dl;
-            }
-            if (t + r->ap * dt < 0) r->ap = -t / dt;
-            if (l + r->ad * dl < 0) r->ad = -l / dl;
-        }
+        if (b & 1) bound_step(s->tl[ii], s->ll[ii], s->itl[ii], s->dv[ii] + rs * s->rl[ii], &s->al[ii], corrector, smu, r);
+        if (b & 2) bound_step(s->tu[ii], s->lu[ii], s->itu[ii], -s->dv[ii] + rs * s->ru[ii], &s->au[ii], corrector, smu, r);
     }
 }
 
@@ -467,6 +467,15 @@ static void forward(const fact_t *f, iter_t *s, const double *A, const double *B
     ratio_stage(s, N * NS, NX, rs, corrector, smu, r);
 }
 
+/* one bound's step by the corrector's direction; returns the new t lambda */
+static PMPC_INLINE double bound_update(double *t, double *l, double it, double dt, double a, double ap, double ad, double smu)
+{
+    const double dl = corrector_dl(smu, a, it, *l, dt);
+    *t += ap * dt;
+    *l += ad * dl;
+    return *t * *l;
+}
+
 /* The step: v += ap dv, slacks by ap, multipliers by ad (the corrector's steps, recomputed from dv);
  * returns the new sum of t lambda. */
 static double update(iter_t *s, long nv, double ap, double ad, double rs, double smu)
@@ -476,24 +485,11 @@ static double update(iter_t *s, long nv, double ap, double ad, double rs, double
         const unsigned char b = s->bm[ii];
         const double d = s->dv[ii];
         s->v[ii] += ap * d;
-        if (b & 1) {
-            const double t = s->tl[ii], l = s->ll[ii], it = s->itl[ii], dt = d + rs * s->rl[ii];
-            const double dl = (smu - s->al[ii]) * it - l * it * dt - l;
-            s->tl[ii] = t + ap * dt;
-            s->ll[ii] = l + ad * dl;
-            m += s->tl[ii] * s->ll[ii];
-        }
-        if (b & 2) {
-            const double t = s->tu[ii], l = s->lu[ii], it = s->itu[ii], dt = -d + rs * s->ru[ii];
-            const double dl = (smu - s->au[ii]) * it - l * it * dt - l;
-            s->tu[ii] = t + ap * dt;
-            s->lu[ii] = l + ad * dl;
-            m += s->tu[ii] * s->lu[ii];
-        }
+        if (b & 1) m += bound_update(&s->tl[ii], &s->ll[ii], s->itl[ii], d + rs * s->rl[ii], s->al[ii], ap, ad, smu);
+        if (b & 2) m += bound_update(&s->tu[ii], &s->lu[ii], s->itu[ii], -d + rs * s->ru[ii], s->au[ii], ap, ad, smu);
     }
     return m;
 }
-
 
 /* exact residuals of the primal iterate: bounds (rl, ru), dynamics (ct), terminal (et); their max */
 static double residuals(long N, const double *A, const double *B, const double *c, const double *lb, const double *ub,

@@ -380,9 +380,8 @@ class SQPInstance:
         Sl = self._last_w[: lay.stage * self.N].reshape(self.N, lay.stage)[:, : self.nx]
         return int(np.argmin(np.max(np.abs(Sl - w0[: self.nx]), axis=1)))
 
-    def _ipm_multipliers(self, w0) -> np.ndarray | None:
-        """The last QP's bound multipliers, shifted like the plan (the tail starts at zero)."""
-        d = self._shift_of(w0)
+    def _ipm_multipliers(self, d: int | None) -> np.ndarray | None:
+        """The last QP's bound multipliers, shifted by d intervals like the plan (the tail starts at zero)."""
         if d is None or self._last_lam is None or not self.options.qp.warm_start:
             return None
         ns, N = self.nx + self.m, self.N
@@ -395,7 +394,7 @@ class SQPInstance:
         return out
 
     def _ipm_step(self, w, p, lz, lam0, *, converge: bool):
-        """One QP with StageIPM: (data time, step, costates, bound multipliers, ok, message, iterations)."""
+        """One QP with StageIPM: (time spent on its data, the StageQPResult)."""
         opts = self.options
         t0 = time.perf_counter()
         H, g, A, B, c, lb, ub, _ = self._dense(w, lz)
@@ -472,14 +471,10 @@ class SQPInstance:
                 return sol, True, "0", iters
         return sol, False, str(st.get("return_status", "")), iters
 
-    def _lz(self, w0):
-        """The z-multipliers for the passivity curvature: the last QP's, shifted like the plan."""
-        if not self.options.passivity_curvature or self._last_lz is None or self._last_w is None:
+    def _lz(self, d: int | None):
+        """The z-multipliers for the passivity curvature: the last QP's, shifted by d intervals like the plan."""
+        if not self.options.passivity_curvature or self._last_lz is None or d is None:
             return np.zeros((1, self.N))
-        lay = self.layout
-        s0 = w0[: self.nx]
-        Sl = self._last_w[: lay.stage * self.N].reshape(self.N, lay.stage)[:, : self.nx]
-        d = int(np.argmin(np.max(np.abs(Sl - s0), axis=1)))
         return np.concatenate([self._last_lz[d:], np.zeros(d)])[None, :]
 
     def measure(self, w, p):
@@ -500,8 +495,9 @@ class SQPInstance:
         # the warm start is projected onto the bounds (a QP step from outside may not exist)
         w = np.clip(np.asarray(w0, dtype=float).reshape(-1), self._lbw, self._ubw)
         t_start = time.perf_counter()
-        lz = self._lz(w)
-        lam_b = self._ipm_multipliers(w) if self._ipm is not None else None
+        shift = self._shift_of(w)
+        lz = self._lz(shift)
+        lam_b = self._ipm_multipliers(shift) if self._ipm is not None else None
         qp_res = None
         prep = feedback = 0.0
         qp_iters = 0
