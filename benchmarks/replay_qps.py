@@ -13,6 +13,7 @@ two versions of ``_stage_ipm.c`` can be compared on the same QPs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -45,18 +46,18 @@ def main(argv=None) -> int:
 
     ocp = paper_problem(intervals=args.intervals)
     mpc = pm.PassiveMPC(ocp, sampling_period=args.sampling_period, solver=SQP(qp=StageIPM()))
-    ipm = mpc._instance._ipm
+    ipm = mpc.problem.instance.qp_solver  # the QP-solver instance (protocol of passivempc.qp)
     captured, count = {}, [0]
     solve = ipm.solve
 
-    def capturing(*data, real_time=False, **kw):
-        count[0] += 1 if real_time else 0
-        keep = real_time and count[0] in steps
-        copies = [np.array(a, dtype=float, copy=True) for a in data] if keep else None
-        res = solve(*data, real_time=real_time, **kw)
+    def capturing(qp, warm, *, converge):
+        count[0] += 0 if converge else 1
+        keep = not converge and count[0] in steps
+        res = solve(qp, warm, converge=converge)
         if keep:
-            captured[count[0]] = (copies, {n: np.array(v, copy=True) if isinstance(v, np.ndarray) else v for n, v in kw.items()},
-                                  res.iterations)
+            copy = lambda obj: dataclasses.replace(obj, **{f.name: np.array(getattr(obj, f.name), copy=True)
+                                                          for f in dataclasses.fields(obj)})
+            captured[count[0]] = (copy(qp), None if warm is None else copy(warm), res.iterations)
         return res
 
     ipm.solve = capturing
@@ -69,11 +70,11 @@ def main(argv=None) -> int:
     for k in steps:
         if k not in captured:
             continue
-        data, kw, loop_iterations = captured[k]
+        qp, warm, loop_iterations = captured[k]
         times = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            res = ipm.solve(*data, real_time=True, **kw)
+            res = ipm.solve(qp, warm, converge=False)
             times.append(time.perf_counter() - t0)
         best = min(times)
         rows.append({"step": k, "iterations": res.iterations, "loop_iterations": loop_iterations, "status": res.message, "best_s": best,

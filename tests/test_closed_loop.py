@@ -24,7 +24,15 @@ class FailingSolver:
         fail_on = self.fail_on
 
         class Instance:
+            """The solver-instance protocol: results altered, the rest forwarded."""
+
             calls = 0
+            warm_start_multipliers = inner.warm_start_multipliers
+            compile_report = inner.compile_report
+            memory = None
+
+            def reset(self):
+                inner.reset()
 
             def solve(self, p, w0, **kw):
                 r = inner.solve(p, w0, **kw)

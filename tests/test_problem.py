@@ -97,19 +97,19 @@ def test_compile_cache_reused_and_invalidated(tmp_path, arm_ocp, arm_first):
     """A second construction loads the cached library; a changed problem compiles its own."""
     opts = pm.CompileOptions(cache_dir=tmp_path)
     first = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=pm.Ipopt(compile=opts))
-    report = first._instance.compile_report
+    report = first.problem.instance.compile_report
     assert report.compiled and not report.cache_hit and report.library.exists()
     again = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=pm.Ipopt(compile=opts))
-    assert again._instance.compile_report.cache_hit
-    assert again._instance.compile_report.library == report.library
+    assert again.problem.instance.compile_report.cache_hit
+    assert again.problem.instance.compile_report.library == report.library
     # beta enters only the bounds, not the compiled functions: same library.
     bounds_only = paper_problem(intervals=arm_ocp.intervals, passivity=pm.Passivity(beta=900.0, gamma=0.01))
     same = pm.PassiveMPC(bounds_only, sampling_period=0.02, solver=pm.Ipopt(compile=opts))
-    assert same._instance.compile_report.cache_hit
+    assert same.problem.instance.compile_report.cache_hit
     other = paper_problem(intervals=arm_ocp.intervals, passivity=pm.Passivity(beta=1000.0, gamma=0.02))
     changed = pm.PassiveMPC(other, sampling_period=0.02, solver=pm.Ipopt(compile=opts))
-    assert not changed._instance.compile_report.cache_hit
-    assert changed._instance.compile_report.library != report.library
+    assert not changed.problem.instance.compile_report.cache_hit
+    assert changed.problem.instance.compile_report.library != report.library
     # Compiled and interpreted derivatives give the same optimum.
     sol = again.solve(np.zeros(8), 0.0)
     assert sol.value == pytest.approx(arm_first.value, rel=1e-9)
@@ -122,6 +122,6 @@ def test_missing_compiler_falls_back_with_a_message(tmp_path):
 
     opts = pm.CompileOptions(compiler="no-such-cc", cache_dir=tmp_path)
     mpc = pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver=pm.Ipopt(compile=opts))
-    report = mpc._instance.compile_report
+    report = mpc.problem.instance.compile_report
     assert not report.compiled and "no C compiler 'no-such-cc'" in report.message
     assert mpc.solve([0.0, 0.0]).ok

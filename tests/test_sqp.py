@@ -1,4 +1,4 @@
-"""The structure-exploiting SQP (HPIPM) against IPOPT: same optimum, same active set, constraints met."""
+"""The structure-exploiting SQP (HPIPM and StageIPM) against IPOPT: same optimum, same active set, constraints met."""
 
 import dataclasses
 import json
@@ -9,7 +9,8 @@ import pytest
 import passivempc as pm
 from passivempc import cli
 from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
-from passivempc.sqp import SQP
+from passivempc.hpipm import Hpipm
+from passivempc.sqp import SQP, SQPMemory
 from passivempc.stage_ipm import StageIPM
 
 from conftest import msd_problem
@@ -32,7 +33,7 @@ def arm175_ipopt(arm_ocp):
     return _cold(arm_ocp, pm.Ipopt())
 
 
-QP_SOLVERS = {"hpipm": None, "stage-ipm": StageIPM()}
+QP_SOLVERS = {"hpipm": Hpipm(), "stage-ipm": StageIPM()}
 
 
 @pytest.mark.parametrize("qp", sorted(QP_SOLVERS))
@@ -79,8 +80,8 @@ def test_one_linearisation_can_break_z_le_beta_and_is_then_reported(arm_ocp):
     outcomes = {}
     for corrections in (0, 8):
         inst = SQP(max_corrections=corrections).build(nlp, layout)
-        inst._last_w = guess.copy()  # pretend the guess were the previous plan: a real-time step from it
-        inst._last_lz = np.zeros(layout.N)
+        # pretend the guess were the previous plan: a real-time step from it
+        inst.memory = SQPMemory(w=guess.copy(), lz=np.zeros(layout.N), lower=None, upper=None)
         outcomes[corrections] = inst.solve(p, guess)
     single = outcomes[0]
     z_single = layout.split(single.w)[0][:, -1]
@@ -101,17 +102,17 @@ def test_sqp_refuses_problems_it_does_not_handle():
 def test_sqp_rejects_bad_options(arm_ocp):
     with pytest.raises(pm.InvalidArgumentError, match="mode='fast'"):
         SQP(mode="fast")
-    with pytest.raises(pm.InvalidArgumentError, match="qp_tol"):
-        SQP(qp_tol=0.0)
+    with pytest.raises(pm.InvalidArgumentError, match="tol"):
+        Hpipm(tol=0.0)
     with pytest.raises(pm.UnknownOptionError, match="iter_max"):
-        SQP(hpipm_options={"iter_max": 3})
-    with pytest.raises(pm.UnknownOptionError, match="qp_mu0"):
-        SQP(hpipm_options={"mu0": 100.0})
-    with pytest.raises(pm.InvalidArgumentError, match="qp_mu0"):
-        SQP(qp_mu0=0.0)
+        Hpipm(options={"iter_max": 3})
+    with pytest.raises(pm.UnknownOptionError, match="mu0"):
+        Hpipm(options={"mu0": 100.0})
+    with pytest.raises(pm.InvalidArgumentError, match="mu0"):
+        Hpipm(mu0=0.0)
     with pytest.raises(pm.UnknownOptionError, match="split_step"):
         nlp, layout = pm.MultipleShooting().transcribe(msd_problem(intervals=10))
-        SQP(hpipm_options={"split_step": 1}).build(nlp, layout)
+        SQP(qp=Hpipm(options={"split_step": 1})).build(nlp, layout)
     assert SQP().name == "sqp-rti" and SQP(rti_iterations=2).name == "sqp-rti2" and SQP(mode="converged").name == "sqp"
     assert SQP(qp=StageIPM()).name == "sqp-ipm-rti" and SQP(mode="converged", qp=StageIPM()).name == "sqp-ipm"
     with pytest.raises(pm.InvalidArgumentError, match="qp='ipm'"):
@@ -134,7 +135,7 @@ def rti_loops(arm_ocp):
     plant = flexible_joint_robot(REAL_PARAMS)
     runs = {}
     solvers = (
-        ("ipopt", pm.Ipopt()), ("rti", SQP()), ("rti2", SQP(rti_iterations=2)), ("rti_mu0", SQP(qp_mu0=100.0)),
+        ("ipopt", pm.Ipopt()), ("rti", SQP()), ("rti2", SQP(rti_iterations=2)), ("rti_mu0", SQP(qp=Hpipm(mu0=100.0))),
         ("ipm_rti", SQP(qp=StageIPM())), ("ipm_rti2", SQP(rti_iterations=2, qp=StageIPM())),
     )
     for name, solver in solvers:
@@ -159,10 +160,12 @@ def test_qp_mu0_changes_the_real_time_qps_only(arm_ocp, rti_loops):
     ref, _, _ = rti_loops["rti"]
     assert res.fallbacks == ref.fallbacks == 0
     assert abs(res.applied_cost / ref.applied_cost - 1) <= 1e-3
-    # as between the two QP solvers below: the joint rates drift apart on the oscillating arm
-    # (measured 1.1e-2 after 1 s with the linearisation built by -O3 -march=native, below 1e-2 by -O2)
+    # as between the two QP solvers below: the joint rates drift apart on the oscillating arm. The
+    # size of that drift is set by rounding: measured 1.1e-2 after 1 s with HPIPM's data built by a
+    # library of its own, 5.5e-2 since both QP solvers take their data from one compiled
+    # linearisation (the same loops agree to the bit in CasADi's virtual machine, compile=None)
     assert np.max(np.abs(res.x_final - ref.x_final)[:2]) <= 1e-3
-    assert np.max(np.abs(res.x_final - ref.x_final)) <= 5e-2
+    assert np.max(np.abs(res.x_final - ref.x_final)) <= 1e-1
 
 
 def test_both_qp_solvers_give_the_same_real_time_loop(rti_loops):
@@ -272,12 +275,11 @@ def test_a_standalone_solve_leaves_the_real_time_loop_alone(arm_ocp):
 
 
 def test_every_solver_name_of_the_command_line_is_a_strategy_of_that_name():
-    from passivempc._names import SOLVER_NAMES
-    from passivempc.bench import make_bench_solver
-
-    for name in SOLVER_NAMES:
-        solver = make_bench_solver(name)
-        assert getattr(solver, "name", "ipopt") == name
+    for name in pm.SOLVER_NAMES:
+        solver = pm.solver_from_name(name)
+        assert solver.name == name
+    with pytest.raises(pm.InvalidArgumentError, match="'fastest' is not known; use one of ipopt"):
+        pm.solver_from_name("fastest")
 
 
 def test_stage_ipm_with_the_linearisation_in_casadis_virtual_machine_agrees():
@@ -300,7 +302,7 @@ def test_measuring_a_plan_gives_the_same_report_compiled_and_in_the_virtual_mach
     x0 = np.zeros(ocp.model.n_states)
     p = layout.parameters(x0, 0.0)
     w = layout.initial_guess(x0, 0.0) + 1e-2 * np.random.default_rng(7).standard_normal(layout.size)
-    reports = [solver.build(nlp, layout).measure(w, p) for solver in (SQP(qp=StageIPM()), SQP(qp=StageIPM(), compile=None), SQP())]
+    reports = [solver.build(nlp, layout).measure(w, p) for solver in (SQP(qp=StageIPM()), SQP(qp=StageIPM(), compile=None), SQP(qp=Hpipm()))]
     w0, s0 = reports[0]
     assert s0[0] > 1e-4  # the perturbed plan has gaps: the report is not trivially zero
     for w_next, stats in reports[1:]:

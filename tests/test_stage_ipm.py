@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import passivempc as pm
-from passivempc.stage_ipm import StageIPM, StageIPMSolver
+from passivempc._stage_ipm_lib import IPMSettings, StageIPMSolver
 
 
 def _random_qp(rng, N, nx, nu, ne, *, box):
@@ -74,8 +74,8 @@ def test_stage_ipm_agrees_with_an_active_set_solver(seed, box, shape, tmp_path):
     rng = np.random.default_rng(seed)
     N, (nx, nu, ne) = 12, shape
     data, dense = _random_qp(rng, N, nx, nu, ne, box=box)
-    solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
-    res = solver.solve(**data, tol=1e-8, max_iter=100)
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), flags=("-O3", "-march=native"), compile=pm.CompileOptions(cache_dir=tmp_path))
+    res = solver.solve(**data, settings=IPMSettings(tol=1e-8, optimality_tol=1e-8, max_iter=100))
     assert res.ok, res.message
     ref, ref_cost = _reference(dense)
     v = res.step
@@ -107,9 +107,9 @@ def test_stage_ipm_optimality_tolerance_leaves_the_equalities_tight(tmp_path):
     rng = np.random.default_rng(6)
     N, nx, nu, ne = 12, 3, 2, 2
     data, dense = _random_qp(rng, N, nx, nu, ne, box=0.3)
-    solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
-    tight = solver.solve(**data, tol=1e-9, max_iter=100)
-    loose = solver.solve(**data, tol=1e-9, max_iter=100, optimality_tol=1e-3)
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), flags=("-O3", "-march=native"), compile=pm.CompileOptions(cache_dir=tmp_path))
+    tight = solver.solve(**data, settings=IPMSettings(tol=1e-9, optimality_tol=1e-9, max_iter=100))
+    loose = solver.solve(**data, settings=IPMSettings(tol=1e-9, optimality_tol=1e-3, max_iter=100))
     assert tight.ok and loose.ok
     assert loose.iterations < tight.iterations
     assert loose.mu <= 1e-3 and loose.residual <= 1e-9 and tight.mu <= 1e-9
@@ -126,8 +126,8 @@ def test_stage_ipm_reports_an_unreachable_terminal_state(tmp_path):
     N, nx, nu, ne = 6, 3, 1, 3
     data, _ = _random_qp(rng, N, nx, nu, ne, box=np.inf)
     data["B"] = np.zeros_like(data["B"])  # the inputs cannot move the state: x_N is fixed by x_0
-    solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
-    res = solver.solve(**data, tol=1e-8, max_iter=30)
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), flags=("-O3", "-march=native"), compile=pm.CompileOptions(cache_dir=tmp_path))
+    res = solver.solve(**data, settings=IPMSettings(tol=1e-8, optimality_tol=1e-8, max_iter=30))
     assert not res.ok and res.status == 3 and "terminal equality not reachable" in res.message
 
 
@@ -136,24 +136,24 @@ def test_stage_ipm_reports_an_infeasible_qp(tmp_path):
     N, nx, nu, ne = 8, 3, 1, 2
     data, _ = _random_qp(rng, N, nx, nu, ne, box=1e-3)
     data["c"] = np.full_like(data["c"], 0.5)  # every interval pushes the state 0.5 out of a box of 1e-3
-    solver = StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
-    res = solver.solve(**data, tol=1e-8, max_iter=200)
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), flags=("-O3", "-march=native"), compile=pm.CompileOptions(cache_dir=tmp_path))
+    res = solver.solve(**data, settings=IPMSettings(tol=1e-8, optimality_tol=1e-8, max_iter=200))
     assert not res.ok and res.status in (5, 6) and "infeasible" in res.message
 
 
 def test_stage_ipm_checks_its_data_and_needs_a_compiler(tmp_path):
-    solver = StageIPMSolver(4, 2, 1, [0], StageIPM(), pm.CompileOptions(cache_dir=tmp_path))
+    solver = StageIPMSolver(4, 2, 1, [0], flags=("-O3", "-march=native"), compile=pm.CompileOptions(cache_dir=tmp_path))
     with pytest.raises(pm.InvalidArgumentError, match=r"H=.*expected"):
-        solver.solve(np.zeros(3), *[np.zeros(1)] * 8, tol=1e-8, max_iter=5)
+        solver.solve(np.zeros(3), *[np.zeros(1)] * 8, settings=IPMSettings(tol=1e-8, optimality_tol=1e-8, max_iter=5))
     with pytest.raises(pm.PassiveMPCError, match="needs a C compiler.*no-such-cc"):
-        StageIPMSolver(4, 2, 1, [0], StageIPM(), pm.CompileOptions(compiler="no-such-cc", cache_dir=tmp_path))
+        StageIPMSolver(4, 2, 1, [0], flags=("-O3", "-march=native"), compile=pm.CompileOptions(compiler="no-such-cc", cache_dir=tmp_path))
     with pytest.raises(pm.InvalidArgumentError, match="slack_min"):
-        StageIPM(slack_min=0.0)
+        pm.StageIPM(slack_min=0.0)
 
 
 def test_stage_ipm_library_is_cached_per_problem_shape(tmp_path):
     opts = pm.CompileOptions(cache_dir=tmp_path)
-    reports = [StageIPMSolver(N, nx, nu, np.arange(ne), StageIPM(), opts).compile_report
+    reports = [StageIPMSolver(N, nx, nu, np.arange(ne), compile=opts).compile_report
                for N, nx, nu, ne in ((5, 3, 1, 2), (9, 3, 1, 2), (5, 4, 1, 2))]
     assert reports[0].compiled and not reports[0].cache_hit
     assert reports[1].cache_hit and reports[1].library == reports[0].library  # N is a run-time size

@@ -13,7 +13,7 @@ from conftest import msd_problem
 @pytest.mark.parametrize("tolerance", [0.01, 0.05])
 def test_tuned_beta_is_feasible_within_tolerance_and_minimal(tolerance):
     ocp = msd_problem()
-    t = tune_passivity(ocp, [0.0, 0.0], cost_tolerance=tolerance, sampling_period=0.2)
+    t = tune_passivity(ocp, [0.0, 0.0], cost_tolerance=tolerance)
     assert t.solution.ok and t.beta > 0
     assert t.best_cost <= t.cost <= (1 + tolerance) * t.best_cost * (1 + 1e-9)
     assert t.beta < t.unconstrained_max_z  # the bound is active: it does cost something
@@ -27,14 +27,14 @@ def test_tuned_beta_is_feasible_within_tolerance_and_minimal(tolerance):
 
 def test_looser_tolerance_needs_less_energy():
     ocp = msd_problem()
-    strict = tune_passivity(ocp, [0.0, 0.0], cost_tolerance=0.005, sampling_period=0.2)
-    loose = tune_passivity(ocp, [0.0, 0.0], cost_tolerance=0.05, sampling_period=0.2)
+    strict = tune_passivity(ocp, [0.0, 0.0], cost_tolerance=0.005)
+    loose = tune_passivity(ocp, [0.0, 0.0], cost_tolerance=0.05)
     assert loose.beta < strict.beta
 
 
 def test_the_controller_starts_from_the_tuned_parameters():
     ocp = msd_problem()
-    t = tune_passivity(ocp, [0.0, 0.0], sampling_period=0.2)
+    t = tune_passivity(ocp, [0.0, 0.0])
     mpc = pm.PassiveMPC(dataclasses.replace(ocp, passivity=t.passivity), sampling_period=0.2)
     res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 2.0)
     assert res.V[0] == pytest.approx(t.cost, rel=1e-6)

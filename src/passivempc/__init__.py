@@ -13,19 +13,27 @@ from ._errors import (
     UnknownOptionError,
 )
 from ._codegen import CompileOptions, CompileReport
-from .controller import ControlStep, PassiveMPC, Solution
+from .controller import ControlStep, PassiveMPC
+from .hpipm import Hpipm
 from .model import Model
-from .ocp import Box, Equilibrium, PassiveOCP, Passivity, PointwisePassivity, QuadraticCost, TerminalEquality
+from .ocp import NoPassivity, PassiveOCP, Passivity, PassivityConstraint, PointwisePassivity, QuadraticCost
+from .ocp_solver import OCPSolver, Solution
+from .registry import SOLVER_NAMES, solver_from_name
+from .sets import Box, Equilibrium
 from .simulate import ClosedLoopResult, Plant, simulate
 from .solvers import Ipopt, SolverResult, SolveStatus
-from .terminal import TerminalSet, TerminalSetReport, terminal_set
+from .sqp import SQP
+from .stage_ipm import QPStatus, StageIPM
+from .terminal import TerminalCondition, TerminalEquality, TerminalSet, TerminalSetReport, terminal_set
 from .transcription import MultipleShooting, Residuals, Trajectory
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Box", "ClosedLoopResult", "CompileOptions", "CompileReport", "ControlStep", "DimensionError", "Equilibrium", "InfeasibleProblemError",
-    "InvalidArgumentError", "Ipopt", "Model", "MultipleShooting", "PassiveMPC", "PassiveMPCError", "PassiveOCP",
-    "Passivity", "Plant", "PointwisePassivity", "QuadraticCost", "Residuals", "SolveStatus", "Solution", "SolverResult",
-    "TerminalEquality", "TerminalSet", "TerminalSetReport", "Trajectory", "UnknownOptionError", "simulate", "terminal_set",
+    "Box", "ClosedLoopResult", "CompileOptions", "CompileReport", "ControlStep", "DimensionError", "Equilibrium", "Hpipm",
+    "InfeasibleProblemError", "InvalidArgumentError", "Ipopt", "Model", "MultipleShooting", "NoPassivity", "OCPSolver",
+    "PassiveMPC", "PassiveMPCError", "PassiveOCP", "Passivity", "PassivityConstraint", "Plant", "PointwisePassivity",
+    "QPStatus", "QuadraticCost", "Residuals", "SOLVER_NAMES", "SQP", "SolveStatus", "Solution", "SolverResult",
+    "StageIPM", "TerminalCondition", "TerminalEquality", "TerminalSet", "TerminalSetReport", "Trajectory",
+    "UnknownOptionError", "simulate", "solver_from_name", "terminal_set",
 ]

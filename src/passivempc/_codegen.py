@@ -38,9 +38,8 @@ def default_cache_dir() -> Path:
 
 
 @functools.lru_cache(maxsize=None)
-def cpu_signature() -> str:
-    """The CPU's model and instruction-set flags: part of every cache key, as code built with
-    ``-march=native`` must not be loaded on another CPU (a shared cache, a cluster's workers)."""
+def _cpuinfo() -> dict[str, str]:
+    """The first "model name" and "flags" lines of /proc/cpuinfo (empty where there is none)."""
     found = {}
     try:
         with open("/proc/cpuinfo") as fh:
@@ -52,6 +51,20 @@ def cpu_signature() -> str:
                     break
     except OSError:
         pass
+    return found
+
+
+def cpu_model() -> str:
+    """The CPU's model name (for reports)."""
+    line = _cpuinfo().get("model name")
+    return line.split(":", 1)[1].strip() if line else platform.processor() or "unknown"
+
+
+@functools.lru_cache(maxsize=None)
+def cpu_signature() -> str:
+    """The CPU's model and instruction-set flags: part of every cache key, as code built with
+    ``-march=native`` must not be loaded on another CPU (a shared cache, a cluster's workers)."""
+    found = _cpuinfo()
     return " | ".join(found.values()) or f"{platform.processor()} {platform.machine()}"
 
 

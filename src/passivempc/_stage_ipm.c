@@ -17,17 +17,22 @@
  *
  * NX, NU and NE are compile-time constants (-D flags) so that the small dense loops unroll.
  * Matrices are column-major (as CasADi stores them). The caller owns all memory: the work
- * array has pmpc_ipm_work_size(N) doubles.
+ * array has pmpc_ipm_work_size(N) doubles. The interface (settings, info, status) is in
+ * _stage_ipm.h.
  */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
 
-#ifndef NX
+#include "_stage_ipm.h"
+
+#if !defined(NX) || !defined(NU) || !defined(NE)
 #error "compile with -DNX=<states incl. z> -DNU=<inputs> -DNE=<fixed terminal states>"
 #endif
+#if NX < 1 || NU < 1 || NE < 0 || NE > NX
+#error "need NX >= 1, NU >= 1 and 0 <= NE <= NX"
+#endif
 #define NS (NX + NU)
-#define BIG 1e20
 #if defined(__GNUC__)
 #define PMPC_INLINE inline __attribute__((always_inline))
 #else
@@ -42,6 +47,46 @@ static inline double dmin(double a, double b) { return a < b ? a : b; }
 #define EL(M, i, j, ld) ((M)[(i) + (j) * (ld)])
 
 static long nv_of(long N) { return N * NS + NX; }
+
+void pmpc_ipm_dims(int *nx, int *nu, int *ne)
+{
+    if (nx) *nx = NX;
+    if (nu) *nu = NU;
+    if (ne) *ne = NE;
+}
+
+void pmpc_ipm_struct_sizes(long *settings_bytes, long *info_bytes)
+{
+    if (settings_bytes) *settings_bytes = (long)sizeof(pmpc_ipm_settings);
+    if (info_bytes) *info_bytes = (long)sizeof(pmpc_ipm_info);
+}
+
+void pmpc_ipm_default_settings(pmpc_ipm_settings *st)
+{
+    st->tol = 1e-8;
+    st->optimality_tol = 1e-8;
+    st->max_iter = 100;
+    st->slack_min = 1e-2;
+    st->multiplier_min = 1e-2;
+    st->verbose = 0;
+    st->split_steps = 1;
+    st->infinity = 1e20;
+    /* measured on the arm's infeasible QPs, which otherwise take 20-30 iterations */
+    st->divergence_factor = 1e12;
+    st->stall_step = 1e-3;
+    st->stall_iterations = 5;
+    /* 0.9 rather than 0.99 while mu > 0.01: over 47 real-time QPs of the arm's closed loop 294
+     * iterations (the longest 9) against 305 before and 311 (the longest 14) with the centring
+     * change alone */
+    st->boundary_fraction_min = 0.9;
+    st->slack_width_min = 1e-6;
+    st->slack_width_max = 1e3;
+    st->centering_exponent = 3.0;
+    st->centering_max = 1.0;
+    /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
+    st->mu_target_fraction = 0.1;
+    st->mu_start_min = 1.0;
+}
 
 /* per-stage storage of the factorisation */
 #define SZ_P (NX * NX)
@@ -549,14 +594,14 @@ static double stationarity(long N, const double *H, const double *g, const doubl
     return r;
 }
 
-/* Solve the QP. In: H, g, A, B, c, lb, ub, d0, eidx/e, the warm start v (primal) and lam (2 nv:
- * lower then upper bound multipliers, >= 0), opt = {tol, max_iter, t_min, lam_min, verbose, split,
- * tol_opt}: tol for the residuals of the equalities and bounds, tol_opt for complementarity (mean
- * t lambda) and stationarity (relative to the largest gradient entry).
- * Out: v, lam, pi (N NX costates), nu (NE), stats = {iterations, mu, res_stat, res_eq, status}.
- * Returns 0 converged, 1 iteration limit, 2 Fuu not positive definite, 3 terminal Schur
- * complement not positive definite, 4 not finite, 5 infeasible (multipliers diverge), 6 stalled
- * (five primal steps below 1e-3 in a row with the residuals above tol: infeasible or nearly so).
+/* Solve the QP (the arrays and their sizes: _stage_ipm.h). In: H, g, A, B, c, lb, ub, d0, eidx/e, the
+ * bound multipliers' warm start lam (2 nv: lower then upper, floored at multiplier_min); the primal
+ * start is v on entry with s_0 = d0. Settings: tol for the residuals of the equalities and bounds,
+ * optimality_tol for complementarity (mean t lambda) and stationarity (relative to the largest
+ * gradient entry). Out: v, lam, pi (N NX costates), nu (NE), info; returns the pmpc_ipm_status:
+ * converged, iteration limit, Fuu not positive definite, terminal Schur complement not positive
+ * definite, not finite, infeasible (multipliers diverge), stalled (stall_iterations primal steps
+ * below stall_step in a row with the residuals above tol: infeasible or nearly so).
  *
  * One iteration is four sweeps over the stages and one pass over the variables: the predictor's
  * factorisation and backward substitution (one sweep), its forward substitution with the affine
@@ -566,14 +611,17 @@ static double stationarity(long N, const double *H, const double *g, const doubl
  * and recomputed from scratch only before convergence is declared. */
 int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
                    const double *lb, const double *ub, const double *d0, const int *eidx, const double *e,
-                   double *v, double *lam, double *pi, double *nu, const double *opt, double *stats, double *work)
+                   double *v, double *lam, double *pi, double *nu,
+                   const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work)
 {
     const long nv = nv_of(N);
-    const double tol = opt[0];
-    const int max_iter = (int)opt[1];
-    const double t_min = opt[2], lam_min = opt[3];
-    const int verbose = opt[4] > 0, split = opt[5] > 0;
-    const double tol_opt = opt[6];
+    const double tol = settings->tol;
+    const int max_iter = settings->max_iter;
+    const double t_min = settings->slack_min, lam_min = settings->multiplier_min;
+    const int verbose = settings->verbose != 0, split = settings->split_steps != 0;
+    const double tol_opt = settings->optimality_tol;
+    const double big = settings->infinity;
+    const double width_min = settings->slack_width_min, width_max = settings->slack_width_max;
     fact_t f;
     iter_t s;
     double *w = work;
@@ -605,7 +653,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1], ets[NE > 0 ? NE : 1], nua[NE > 0 ? NE : 1];
 
     /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
-    for (long i = 0; i < nv; ++i) bm[i] = (unsigned char)((lb[i] > -BIG && i >= NX) | ((ub[i] < BIG && i >= NX) << 1));
+    for (long i = 0; i < nv; ++i) bm[i] = (unsigned char)((lb[i] > -big && i >= NX) | ((ub[i] < big && i >= NX) << 1));
     for (int j = 0; j < NE; ++j) bm[N * NS + eidx[j]] = 0;
     for (int i = 0; i < NX; ++i) v[i] = d0[i];
     double gscale = 1.0;
@@ -615,7 +663,7 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     for (long i = 0; i < nv; ++i) {
         /* slack floors relative to the width of the box (or 1 for a one-sided bound) */
         const unsigned char b = bm[i];
-        double width = (b == 3) ? dmax(dmin(ub[i] - lb[i], 1e3), 1e-6) : 1.0;
+        double width = (b == 3) ? dmax(dmin(ub[i] - lb[i], width_max), width_min) : 1.0;
         double tfloor = t_min * width;
         if (b & 1) {
             ++ncon;
@@ -632,12 +680,12 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     }
     for (long i = 0; i < N * NX; ++i) pi[i] = 0.0;
     for (int j = 0; j < NE; ++j) nu[j] = 0.0;
-    int status = 1, it = 0, exact = 1, stalled = 0;
+    int status = PMPC_IPM_MAX_ITER, it = 0, exact = 1, stalled = 0;
     costate_t cst = {0, 1.0, {0.0}};
     double rs = 1.0; /* the true linear residuals are rs * (rl, ru, ct, et) */
     double res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et);
     double mu = ncon > 0 ? tlsum / ncon : 0.0, res_stat = -1.0;
-    const double mu_start = dmax(mu, 1.0);
+    const double mu_start = dmax(mu, settings->mu_start_min);
     for (it = 0;; ++it) {
         res_stat = -1.0;
         if (it > 0 && mu <= tol_opt && res_eq <= tol) {
@@ -656,12 +704,12 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
             res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu);
         }
         if (verbose) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
-        if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = 4; break; }
-        if (res_stat >= 0.0 && res_stat <= tol_opt * gscale && mu <= tol_opt && res_eq <= tol) { status = 0; break; }
-        if (it >= max_iter) { status = 1; break; }
+        if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = PMPC_IPM_NOT_FINITE; break; }
+        if (res_stat >= 0.0 && res_stat <= tol_opt * gscale && mu <= tol_opt && res_eq <= tol) { status = PMPC_IPM_CONVERGED; break; }
+        if (it >= max_iter) { status = PMPC_IPM_MAX_ITER; break; }
         /* multipliers growing without bound while the residuals stay: no feasible point */
-        if (mu > 1e12 * mu_start && res_eq > tol) { status = 5; break; }
-        if (stalled >= 5) { status = 6; break; }
+        if (mu > settings->divergence_factor * mu_start && res_eq > tol) { status = PMPC_IPM_INFEASIBLE; break; }
+        if (stalled >= settings->stall_iterations) { status = PMPC_IPM_STALLED; break; }
 
         int fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu);
         if (fs) { status = fs; break; }
@@ -679,10 +727,10 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
          * complementarity near zero, the centring vanished and the QP took 20 iterations instead of 8 */
         const double am = dmin(ra.ap, ra.ad);
         const double mu_aff = ncon > 0 ? (tlsum + am * (ra.s_tdl + ra.s_ldt) + am * am * ra.s_dd) / ncon : 0.0;
-        double sigma = mu > 0 ? pow(dmax(mu_aff, 0.0) / mu, 3) : 0.0;
-        if (sigma > 1.0) sigma = 1.0;
+        double sigma = mu > 0 ? pow(dmax(mu_aff, 0.0) / mu, settings->centering_exponent) : 0.0;
+        if (sigma > settings->centering_max) sigma = settings->centering_max;
         /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
-        const double smu = dmax(sigma * mu, dmin(mu, 0.1 * tol_opt));
+        const double smu = dmax(sigma * mu, dmin(mu, settings->mu_target_fraction * tol_opt));
         correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn);
         for (int j = 0; j < NE; ++j) cst.nu[j] = esn[j] - ets[j];
         if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
@@ -691,13 +739,14 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         /* fraction to the boundary; 0.9 rather than 0.99 while mu > 0.01: over 47 real-time QPs of the
          * arm's closed loop 294 iterations (the longest 9) against 305 before both changes and 311
          * (the longest 14) with the centring change alone */
-        const double tau = dmax(0.9, 1.0 - mu);
+        const double tau = dmax(settings->boundary_fraction_min, 1.0 - mu);
         double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
         if (!split) ap = ad = dmin(ap, ad);
         if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);
-        /* a primal iterate that cannot move (steps below 1e-3 five times in a row) while the
-         * residuals stay: measured on the arm's infeasible QPs, which otherwise take 20-30 iterations */
-        stalled = (ap < 1e-3 && res_eq > tol) ? stalled + 1 : 0;
+        /* a primal iterate that cannot move (steps below stall_step stall_iterations times in a row)
+         * while the residuals stay: measured on the arm's infeasible QPs, which otherwise take 20-30
+         * iterations */
+        stalled = (ap < settings->stall_step && res_eq > tol) ? stalled + 1 : 0;
         tlsum = update(&s, nv, ap, ad, rs, smu);
         mu = ncon > 0 ? tlsum / ncon : 0.0;
         /* the first iteration's costates: the full-step values (there is no previous estimate) */
@@ -709,10 +758,14 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     }
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
     if (status != 2 && status != 3) costates(&f, pvec, s.dv, &cst, pi, nu);
-    stats[0] = it;
-    stats[1] = mu;
-    stats[2] = res_stat;
-    stats[3] = res_eq;
-    stats[4] = status;
+    if (info) {
+        info->iterations = it;
+        info->status = status;
+        info->mu = mu;
+        info->stationarity = res_stat;
+        info->residual = res_eq;
+        info->gradient_scale = gscale;
+        info->constraints = ncon;
+    }
     return status;
 }

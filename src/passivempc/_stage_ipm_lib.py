@@ -1,108 +1,351 @@
 """ctypes binding of ``_stage_ipm.c``: the compiled stage-structured interior point for one problem shape.
 
-:mod:`passivempc.stage_ipm` is the QP-solver strategy users configure; this module only loads the
-library and calls it.
+:mod:`passivempc.stage_ipm` is the QP-solver strategy users configure; this module only builds
+the library, loads it and calls it. The C interface is ``_stage_ipm.h``: a settings struct
+(:class:`IPMSettings` here, with the same defaults, checked against the library's on load), an
+info struct and a status enum (:class:`QPStatus`). Every array crosses into C through a typed
+``numpy.ctypeslib.ndpointer`` (dtype, one dimension, the exact length for this solver's shape,
+C-contiguous, writeable for outputs), so a wrong array raises ``ctypes.ArgumentError`` instead
+of being read or written out of bounds; :meth:`StageIPMSolver.solve` checks the sizes first and
+names the argument.
 """
 
 from __future__ import annotations
 
 import ctypes
+import dataclasses
+import enum
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
+from numpy.ctypeslib import ndpointer
 
 from ._codegen import CompileOptions, CompileReport, compile_library
 from ._errors import InvalidArgumentError, PassiveMPCError
 
-__all__ = ["StageIPMSolver", "StageQPResult"]
+__all__ = ["IPMSettings", "QPStatus", "StageIPMSolver", "StageQPResult", "stage_ipm_source"]
 
-_STATUS = {
-    0: "converged",
-    1: "iteration limit",
-    2: "Riccati factorisation failed (input Hessian not positive definite)",
-    3: "terminal equality not reachable (Schur complement not positive definite)",
-    4: "not finite",
-    5: "the QP looks infeasible (bound multipliers diverge while the residuals stay)",
-    6: "stalled: five primal steps below 1e-3 in a row with the residuals above the tolerance (infeasible or nearly so)",
+DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-march=native")
+
+
+class QPStatus(enum.IntEnum):
+    """The outcome of one QP (``pmpc_ipm_status`` of ``_stage_ipm.h``, same codes)."""
+
+    CONVERGED = 0
+    MAX_ITER = 1
+    FACTORIZATION_FAILED = 2
+    TERMINAL_UNREACHABLE = 3
+    NOT_FINITE = 4
+    INFEASIBLE = 5
+    STALLED = 6
+
+    @property
+    def message(self) -> str:
+        return _MESSAGES[self]
+
+
+_MESSAGES = {
+    QPStatus.CONVERGED: "converged",
+    QPStatus.MAX_ITER: "iteration limit",
+    QPStatus.FACTORIZATION_FAILED: "Riccati factorisation failed (input Hessian not positive definite)",
+    QPStatus.TERMINAL_UNREACHABLE: "terminal equality not reachable (Schur complement not positive definite)",
+    QPStatus.NOT_FINITE: "not finite",
+    QPStatus.INFEASIBLE: "the QP looks infeasible (bound multipliers diverge while the residuals stay)",
+    QPStatus.STALLED: "stalled: five primal steps below 1e-3 in a row with the residuals above the tolerance (infeasible or nearly so)",
 }
+# the messages by code (the binding's former table)
+_STATUS = {int(s): s.message for s in QPStatus}
+
+
+@dataclass(frozen=True)
+class IPMSettings:
+    """The settings of one solve (``pmpc_ipm_settings`` of ``_stage_ipm.h``; the defaults are
+    ``pmpc_ipm_default_settings``'s, checked when a library is loaded).
+
+    ``tol``: the equality and bound residuals (absolute, max norm). ``optimality_tol``:
+    complementarity (mean t lambda) and stationarity (relative to max(1, max |g|)).
+    ``max_iter``: interior-point iterations. ``slack_min``, ``multiplier_min``: floors of the
+    starting slacks (relative to the box width clamped to [``slack_width_min``,
+    ``slack_width_max``], 1 for a one-sided bound) and of the starting bound multipliers (the
+    caller chooses them per QP: a real-time step warm-started from the previous multipliers may
+    use smaller ones). ``verbose``: one line per iteration on stderr. ``split_steps``: separate
+    primal and dual step lengths. ``infinity``: bounds at or beyond it are absent.
+    ``divergence_factor``: INFEASIBLE when complementarity exceeds it times max(mu_0,
+    ``mu_start_min``) with the residuals above ``tol``. ``stall_step``, ``stall_iterations``:
+    STALLED after so many primal steps below ``stall_step`` in a row with the residuals above
+    ``tol``. ``boundary_fraction_min``: the fraction to the boundary is max(it, 1 - mu).
+    ``centering_exponent``, ``centering_max``: sigma = min(centering_max, (mu_aff /
+    mu)^centering_exponent). ``mu_target_fraction``: the centring target is at least min(mu,
+    mu_target_fraction * optimality_tol).
+    """
+
+    tol: float = 1e-8
+    optimality_tol: float = 1e-8
+    max_iter: int = 100
+    slack_min: float = 1e-2
+    multiplier_min: float = 1e-2
+    verbose: bool = False
+    split_steps: bool = True
+    infinity: float = 1e20
+    divergence_factor: float = 1e12
+    stall_step: float = 1e-3
+    stall_iterations: int = 5
+    boundary_fraction_min: float = 0.9
+    slack_width_min: float = 1e-6
+    slack_width_max: float = 1e3
+    centering_exponent: float = 3.0
+    centering_max: float = 1.0
+    mu_target_fraction: float = 0.1
+    mu_start_min: float = 1.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type in ("bool", bool):
+                if not isinstance(value, (bool, np.bool_, int, np.integer)):
+                    raise InvalidArgumentError(f"IPMSettings({f.name}={value!r}) must be True or False")
+                object.__setattr__(self, f.name, bool(value))
+            elif f.type in ("int", int):
+                minimum = 1 if f.name == "stall_iterations" else 0
+                if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+                    raise InvalidArgumentError(f"IPMSettings({f.name}={value!r}) must be an integer >= {minimum}")
+                object.__setattr__(self, f.name, int(value))
+            else:
+                try:
+                    v = float(value)
+                except (TypeError, ValueError) as exc:
+                    raise InvalidArgumentError(f"IPMSettings({f.name}={value!r}) is not a number") from exc
+                if not (math.isfinite(v) and v > 0):
+                    raise InvalidArgumentError(f"IPMSettings({f.name}={value!r}) must be finite and > 0")
+                object.__setattr__(self, f.name, v)
+        if self.slack_width_min > self.slack_width_max:
+            raise InvalidArgumentError(
+                f"IPMSettings(slack_width_min={self.slack_width_min!r}, slack_width_max={self.slack_width_max!r}): the minimum exceeds the maximum"
+            )
+        for name in ("boundary_fraction_min",):
+            if not getattr(self, name) < 1.0:
+                raise InvalidArgumentError(f"IPMSettings({name}={getattr(self, name)!r}) must be < 1")
+
+    def replace(self, **changes) -> IPMSettings:
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _ctype(f: dataclasses.Field):
+    return {"float": ctypes.c_double, "int": ctypes.c_int, "bool": ctypes.c_int}[f.type if isinstance(f.type, str) else f.type.__name__]
+
+
+class _Settings(ctypes.Structure):
+    """Mirror of ``pmpc_ipm_settings`` (field for field, in the header's order)."""
+
+    _fields_ = [(f.name, _ctype(f)) for f in dataclasses.fields(IPMSettings)]
+
+    @classmethod
+    def of(cls, settings: IPMSettings) -> _Settings:
+        return cls(*(int(v) if isinstance(v, bool) else v for v in dataclasses.astuple(settings)))
+
+    def to_settings(self) -> IPMSettings:
+        return IPMSettings(**{name: getattr(self, name) for name, _ in self._fields_})
+
+
+class _Info(ctypes.Structure):
+    """Mirror of ``pmpc_ipm_info``."""
+
+    _fields_ = [
+        ("iterations", ctypes.c_int), ("status", ctypes.c_int), ("mu", ctypes.c_double), ("stationarity", ctypes.c_double),
+        ("residual", ctypes.c_double), ("gradient_scale", ctypes.c_double), ("constraints", ctypes.c_long),
+    ]
 
 
 @dataclass
 class StageQPResult:
-    status: int
+    status: QPStatus
     iterations: int
     step: np.ndarray
     multipliers: np.ndarray  # lower then upper bound multipliers, 2 * nv
     costates: np.ndarray  # multipliers of the N dynamics constraints, N x nx
     terminal: np.ndarray  # multipliers of the terminal equality
     mu: float
-    stationarity: float
+    stationarity: float  # -1 where it was not evaluated (a failed factorisation, a divergence)
     residual: float
     message: str = field(default="")
+    gradient_scale: float = 1.0  # stationarity is relative to it
 
     @property
     def ok(self) -> bool:
-        return self.status == 0
+        return self.status == QPStatus.CONVERGED
+
+
+def stage_ipm_source() -> str:
+    """The solver's C source with ``_stage_ipm.h`` inlined: one translation unit (its hash keys the cache)."""
+    pkg = resources.files("passivempc")
+    header = pkg.joinpath("_stage_ipm.h").read_text()
+    source = pkg.joinpath("_stage_ipm.c").read_text()
+    include = '#include "_stage_ipm.h"\n'
+    if include not in source:
+        raise PassiveMPCError("_stage_ipm.c does not include _stage_ipm.h")
+    return source.replace(include, header, 1)
+
+
+def dims_flags(nx: int, nu: int, ne: int) -> tuple[str, str, str]:
+    return (f"-DNX={nx}", f"-DNU={nu}", f"-DNE={ne}")
+
+
+def build_library(nx: int, nu: int, ne: int, *, flags: Sequence[str] = DEFAULT_FLAGS, compile: CompileOptions | None = None) -> CompileReport:
+    """Compile (or find in the cache) the library for one shape without loading it."""
+    compile = CompileOptions() if compile is None else compile
+    opts = CompileOptions(compiler=compile.compiler, flags=tuple(flags), cache_dir=compile.cache_dir)
+    return compile_library(stage_ipm_source(), opts, prefix="pmpc_ipm", extra_flags=dims_flags(nx, nu, ne))
+
+
+def _load(library: Path | str, nx: int, nu: int, ne: int) -> ctypes.CDLL:
+    """Load a compiled library and check that it was built for (nx, nu, ne) and that the structs match."""
+    lib = ctypes.CDLL(str(library))
+    c_int_p, c_long_p = ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_long)
+    try:
+        lib.pmpc_ipm_dims.restype = None
+        lib.pmpc_ipm_dims.argtypes = [c_int_p] * 3
+        lib.pmpc_ipm_struct_sizes.restype = None
+        lib.pmpc_ipm_struct_sizes.argtypes = [c_long_p] * 2
+        lib.pmpc_ipm_default_settings.restype = None
+        lib.pmpc_ipm_default_settings.argtypes = [ctypes.POINTER(_Settings)]
+        lib.pmpc_ipm_work_size.restype = ctypes.c_long
+        lib.pmpc_ipm_work_size.argtypes = [ctypes.c_long]
+        lib.pmpc_ipm_solve.restype = ctypes.c_int
+    except AttributeError as exc:
+        raise PassiveMPCError(f"{library} is not a StageIPM library of this version ({exc})") from exc
+    d = [ctypes.c_int(-1) for _ in range(3)]
+    lib.pmpc_ipm_dims(*(ctypes.byref(x) for x in d))
+    got = tuple(x.value for x in d)
+    if got != (nx, nu, ne):
+        raise PassiveMPCError(
+            f"{library} was compiled for nx={got[0]}, nu={got[1]}, ne={got[2]}; the problem has nx={nx}, nu={nu}, ne={ne}"
+        )
+    sizes = [ctypes.c_long(-1) for _ in range(2)]
+    lib.pmpc_ipm_struct_sizes(*(ctypes.byref(x) for x in sizes))
+    if (sizes[0].value, sizes[1].value) != (ctypes.sizeof(_Settings), ctypes.sizeof(_Info)):
+        raise PassiveMPCError(
+            f"{library}: pmpc_ipm_settings/pmpc_ipm_info have {sizes[0].value}/{sizes[1].value} bytes, "
+            f"the binding's mirrors {ctypes.sizeof(_Settings)}/{ctypes.sizeof(_Info)}"
+        )
+    return lib
+
+
+def library_default_settings(lib: ctypes.CDLL) -> IPMSettings:
+    """``pmpc_ipm_default_settings`` of a loaded library, as IPMSettings."""
+    st = _Settings()
+    lib.pmpc_ipm_default_settings(ctypes.byref(st))
+    return st.to_settings()
 
 
 class StageIPMSolver:
-    """The compiled solver for one problem shape: N intervals, nx states (with z), nu inputs, terminal indices."""
+    """The compiled solver for one problem shape: N intervals, nx states (with z), nu inputs, terminal indices.
 
-    def __init__(self, N: int, nx: int, nu: int, terminal_index, options: StageIPM, compile: CompileOptions | None):
-        self.N, self.nx, self.nu = int(N), int(nx), int(nu)
-        self.eidx = np.ascontiguousarray(terminal_index, dtype=np.int32)
-        self.ne = len(self.eidx)
-        self.nv = self.N * (self.nx + self.nu) + self.nx
-        self.options = options
-        compile = CompileOptions() if compile is None else compile
-        source = resources.files("passivempc").joinpath("_stage_ipm.c").read_text()
-        dims = (f"-DNX={self.nx}", f"-DNU={self.nu}", f"-DNE={self.ne}")
-        opts = CompileOptions(compiler=compile.compiler, flags=options.flags, cache_dir=compile.cache_dir)
-        self.compile_report: CompileReport = compile_library(source, opts, prefix="pmpc_ipm", extra_flags=dims)
+    ``flags``: the compiler flags of the solver's C code (with -DNX/-DNU/-DNE added);
+    ``compile``: the compiler and cache folder (its flags are not used; None: the defaults).
+    """
+
+    def __init__(self, N: int, nx: int, nu: int, terminal_index, *, flags: Sequence[str] = DEFAULT_FLAGS,
+                 compile: CompileOptions | None = None):
+        self._shape(N, nx, nu, terminal_index)
+        self.flags = tuple(flags)
+        self.compile_report: CompileReport = build_library(self.nx, self.nu, self.ne, flags=self.flags, compile=compile)
         if not self.compile_report.compiled:
             raise PassiveMPCError(
                 f"StageIPM needs a C compiler: {self.compile_report.message}. Use SQP() with HPIPM (qp=None) instead"
             )
-        lib = ctypes.CDLL(str(self.compile_report.library))
-        lib.pmpc_ipm_work_size.restype = ctypes.c_long
-        lib.pmpc_ipm_work_size.argtypes = [ctypes.c_long]
-        lib.pmpc_ipm_solve.restype = ctypes.c_int
-        lib.pmpc_ipm_solve.argtypes = [ctypes.c_long] + [ctypes.c_void_p] * 17
+        self._setup(_load(self.compile_report.library, self.nx, self.nu, self.ne))
+
+    @classmethod
+    def from_library(cls, library: Path | str, N: int, nx: int, nu: int, terminal_index) -> StageIPMSolver:
+        """A solver on an already compiled library (its sizes are checked against the shape)."""
+        self = cls.__new__(cls)
+        self._shape(N, nx, nu, terminal_index)
+        self.flags = ()
+        self.compile_report = CompileReport(True, True, Path(library), 0.0, f"loaded {Path(library).name}")
+        self._setup(_load(library, self.nx, self.nu, self.ne))
+        return self
+
+    def _shape(self, N, nx, nu, terminal_index):
+        for name, value, minimum in (("N", N, 1), ("nx", nx, 1), ("nu", nu, 1)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+                raise InvalidArgumentError(f"StageIPMSolver({name}={value!r}) must be an integer >= {minimum}")
+        self.N, self.nx, self.nu = int(N), int(nx), int(nu)
+        idx = np.asarray(terminal_index)
+        if idx.ndim != 1 or (idx.size and not np.issubdtype(idx.dtype, np.integer)):
+            raise InvalidArgumentError(f"StageIPMSolver(terminal_index={terminal_index!r}) must be a 1-D sequence of integers")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.nx or len(np.unique(idx)) != idx.size):
+            raise InvalidArgumentError(
+                f"StageIPMSolver(terminal_index={idx.tolist()!r}) must be distinct state indices in 0..{self.nx - 1}"
+            )
+        self.eidx = np.ascontiguousarray(idx, dtype=np.intc)
+        self.ne = len(self.eidx)
+        self.nv = self.N * (self.nx + self.nu) + self.nx
+
+    def _setup(self, lib: ctypes.CDLL):
+        N, nx, nu, ne, nv = self.N, self.nx, self.nu, self.ne, self.nv
         self._lib = lib
-        self._work = np.zeros(lib.pmpc_ipm_work_size(self.N))
-        self._pi = np.zeros(self.N * self.nx)
-        self._nu = np.zeros(max(self.ne, 1))
-        self._stats = np.zeros(8)
+        self.default_settings = library_default_settings(lib)
+        self._sizes = {
+            "H": N * (nx + nu) ** 2 + nx * nx, "g": nv, "A": N * nx * nx, "B": N * nx * nu, "c": N * nx,
+            "lb": nv, "ub": nv, "d0": nx, "e": ne,
+        }
+        work = int(lib.pmpc_ipm_work_size(N))
 
-    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, tol: float, max_iter: int,
-              real_time: bool = False, optimality_tol: float | None = None) -> StageQPResult:
-        """Solve the QP (data as described in _stage_ipm.c, column-major blocks stacked).
+        def arr(n, dtype=np.float64, out=False):
+            return ndpointer(dtype=dtype, ndim=1, shape=(n,), flags=("C_CONTIGUOUS", "WRITEABLE") if out else "C_CONTIGUOUS")
 
-        ``tol`` stops on the residuals of the equalities and bounds and, unless
-        ``optimality_tol`` is given, on complementarity and stationarity too."""
-        nv = self.nv
-        arrays = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (H, g, A, B, c, lb, ub, d0, e)]
-        expected = [
-            self.N * (self.nx + self.nu) ** 2 + self.nx * self.nx, nv, self.N * self.nx**2, self.N * self.nx * self.nu,
-            self.N * self.nx, nv, nv, self.nx, self.ne,
+        # the work and output arrays are the solver's own; an empty terminal equality still passes one entry
+        self._ne1 = max(ne, 1)
+        lib.pmpc_ipm_solve.argtypes = [
+            ctypes.c_long, *(arr(self._sizes[n]) for n in ("H", "g", "A", "B", "c", "lb", "ub", "d0")),
+            arr(self._ne1, np.intc), arr(self._ne1),
+            arr(nv, out=True), arr(2 * nv, out=True), arr(N * nx, out=True), arr(self._ne1, out=True),
+            ctypes.POINTER(_Settings), ctypes.POINTER(_Info), arr(work, out=True),
         ]
-        for name, a, size in zip(("H", "g", "A", "B", "c", "lb", "ub", "d0", "e"), arrays, expected):
-            if a.size != size:
-                raise InvalidArgumentError(f"StageIPMSolver.solve({name}=...) has {a.size} entries; expected {size}")
+        self._solve = lib.pmpc_ipm_solve
+        self._work = np.zeros(work)
+        self._eidx1 = np.zeros(self._ne1, dtype=np.intc)
+        self._eidx1[:ne] = self.eidx
+        self._pi = np.zeros(N * nx)
+        self._nu = np.zeros(self._ne1)
+        self._c_settings: tuple[IPMSettings, _Settings] | None = None
+
+    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, settings: IPMSettings | None = None) -> StageQPResult:
+        """Solve the QP (data as described in _stage_ipm.h, column-major blocks stacked), from the zero
+        step and the bound multipliers ``multipliers0`` (2 nv, lower then upper; None: zeros, i.e.
+        the floor ``settings.multiplier_min``). ``settings``: None for :class:`IPMSettings`'s defaults."""
+        if settings is None:
+            settings = IPMSettings()
+        elif not isinstance(settings, IPMSettings):
+            raise InvalidArgumentError(f"StageIPMSolver.solve(settings={settings!r}) must be an IPMSettings")
+        nv = self.nv
+        names = ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")
+        arrays = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (H, g, A, B, c, lb, ub, d0, e)]
+        for name, a in zip(names, arrays):
+            if a.size != self._sizes[name]:
+                raise InvalidArgumentError(f"StageIPMSolver.solve({name}=...) has {a.size} entries; expected {self._sizes[name]}")
+        if self.ne == 0:
+            arrays[8] = np.zeros(1)
         v = np.zeros(nv)  # the primal start: the zero step
         lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)
-        o = self.options
-        floors = (o.rti_slack_min, o.rti_multiplier_min) if real_time and multipliers0 is not None else (o.slack_min, o.multiplier_min)
-        opt = np.array([tol, max_iter, *floors, float(o.verbose), float(o.split_steps), tol if optimality_tol is None else optimality_tol])
-        status = self._lib.pmpc_ipm_solve(
-            self.N, *(a.ctypes.data for a in arrays[:8]), self.eidx.ctypes.data, arrays[8].ctypes.data,
-            v.ctypes.data, lam.ctypes.data, self._pi.ctypes.data, self._nu.ctypes.data, opt.ctypes.data,
-            self._stats.ctypes.data, self._work.ctypes.data,
+        if lam.size != 2 * nv:
+            raise InvalidArgumentError(f"StageIPMSolver.solve(multipliers0=...) has {lam.size} entries; expected {2 * nv}")
+        if self._c_settings is None or self._c_settings[0] is not settings:
+            self._c_settings = (settings, _Settings.of(settings))
+        info = _Info()
+        code = self._solve(
+            self.N, *arrays[:8], self._eidx1, arrays[8], v, lam, self._pi, self._nu,
+            ctypes.byref(self._c_settings[1]), ctypes.byref(info), self._work,
         )
-        it, mu, stat, res = self._stats[:4]
+        status = QPStatus(code)
         return StageQPResult(
-            status=int(status), iterations=int(it), step=v, multipliers=lam, costates=self._pi.reshape(self.N, self.nx).copy(),
-            terminal=self._nu[: self.ne].copy(), mu=float(mu), stationarity=float(stat), residual=float(res),
-            message=_STATUS.get(int(status), f"status {status}"),
+            status=status, iterations=int(info.iterations), step=v, multipliers=lam,
+            costates=self._pi.reshape(self.N, self.nx).copy(), terminal=self._nu[: self.ne].copy(),
+            mu=float(info.mu), stationarity=float(info.stationarity), residual=float(info.residual),
+            message=status.message, gradient_scale=float(info.gradient_scale),
         )

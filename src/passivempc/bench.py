@@ -26,53 +26,19 @@ import casadi as ca
 import numpy as np
 
 from ._errors import InvalidArgumentError
+from ._codegen import cpu_model
 from ._threads import THREAD_VARIABLES, limit_threads
+from .registry import solver_from_name
+from .report import statistics as _stats
 
-__all__ = ["SOLVERS", "make_bench_solver", "machine", "run_closed_loop", "compare", "scaling", "main", "format_table"]
-
-#: Solver names the benchmark knows, and the strategy each stands for.
-SOLVERS: dict[str, Callable[[], object]] = {}
-
-
-def _register():
-    from .solvers import Ipopt
-    from .sqp import SQP
-    from .stage_ipm import StageIPM
-
-    SOLVERS.update({
-        "ipopt": Ipopt,
-        "sqp-rti": lambda: SQP(mode="rti"),
-        "sqp-rti2": lambda: SQP(mode="rti", rti_iterations=2),
-        "sqp": lambda: SQP(mode="converged"),
-        "sqp-ipm-rti": lambda: SQP(mode="rti", qp=StageIPM()),
-        "sqp-ipm-rti2": lambda: SQP(mode="rti", rti_iterations=2, qp=StageIPM()),
-        "sqp-ipm": lambda: SQP(mode="converged", qp=StageIPM()),
-    })
-
-
-def make_bench_solver(name: str):
-    """The strategy a solver name stands for (the names are ``passivempc._names.SOLVER_NAMES``)."""
-    if not SOLVERS:
-        _register()
-    if name not in SOLVERS:
-        raise InvalidArgumentError(f"solver {name!r} is not known to the benchmark; use one of {sorted(SOLVERS)}")
-    return SOLVERS[name]()
-
+__all__ = ["machine", "run_closed_loop", "compare", "scaling", "main", "format_table"]
 
 def machine() -> dict:
     """nproc, CPU model, thread settings and versions: what a timing depends on."""
     from .report import versions
 
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     return {
-        "nproc": os.cpu_count(), "cpu": cpu, "machine": platform.machine(),
+        "nproc": os.cpu_count(), "cpu": cpu_model(), "machine": platform.machine(),
         "threads": {v: os.environ.get(v) for v in (*THREAD_VARIABLES, "OPENBLAS_CORETYPE")},
         "versions": versions(),
     }
@@ -83,31 +49,39 @@ class _Recorder:
 
     def __init__(self, solver):
         self.solver = solver
-        self.name = getattr(solver, "name", type(solver).__name__)
-        self.warm_start_multipliers = getattr(solver, "warm_start_multipliers", False)
+        self.name = solver.name
         self.results: list = []
         self.instance = None
 
     def build(self, nlp, layout):
-        inner = self.solver.build(nlp, layout)
-        self.instance = inner
-        rec = self
-
-        class _Instance:
-            def solve(self, p, w0, **kw):
-                r = inner.solve(p, w0, **kw)
-                rec.results.append(r)
-                return r
-
-        return _Instance()
+        self.instance = _RecordingInstance(self.solver.build(nlp, layout), self.results)
+        return self.instance
 
 
-def _stats(v) -> dict:
-    v = np.asarray(v, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return {"median": None, "p95": None, "p99": None, "max": None}
-    return {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "p99": float(np.percentile(v, 99)), "max": float(np.max(v))}
+class _RecordingInstance:
+    """A built solver that records its results and forwards the rest of the protocol unchanged."""
+
+    def __init__(self, inner, results: list):
+        self.inner = inner
+        self.results = results
+        self.warm_start_multipliers = inner.warm_start_multipliers
+        self.compile_report = inner.compile_report
+
+    def solve(self, p, w0, **kw):
+        r = self.inner.solve(p, w0, **kw)
+        self.results.append(r)
+        return r
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    @property
+    def memory(self):
+        return self.inner.memory
+
+    @memory.setter
+    def memory(self, value) -> None:
+        self.inner.memory = value
 
 
 def _interval_costs(result, ocp) -> np.ndarray:
@@ -143,7 +117,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
 
     ocp = paper_problem(horizon=horizon, intervals=intervals)
     model = flexible_joint_robot(REAL_PARAMS if plant == "real" else NOMINAL_PARAMS)
-    rec = _Recorder(make_bench_solver(name))
+    rec = _Recorder(solver_from_name(name))
     t0 = time.perf_counter()
     mpc = PassiveMPC(ocp, sampling_period=sampling_period, solver=rec)
     build = time.perf_counter() - t0
@@ -167,7 +141,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     z_all = np.append(res.z, res.z_final)
     costs = _interval_costs(res, ocp)
     info = {}
-    report = getattr(rec.instance, "compile_report", None)
+    report = rec.instance.compile_report
     if report is not None:
         info["compile"] = report.message
     summary = {
@@ -275,7 +249,7 @@ def main(args) -> int:
     limit_threads()
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     for s in solvers:
-        make_bench_solver(s)  # unknown names fail before anything runs
+        solver_from_name(s)  # unknown names fail before anything runs
     if args.steps < 1 or args.ipopt_steps < 1:
         raise InvalidArgumentError(f"--steps={args.steps} / --ipopt-steps={args.ipopt_steps} must be >= 1")
     out = {"command": " ".join(sys.argv), "machine": machine()}

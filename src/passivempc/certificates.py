@@ -118,8 +118,8 @@ def certify(
         "worst_time": float(result.t[worst_j]) if worst_j is not None else None,
     }
     # Theorem 2: the measured passivity integral
-    gamma = float(getattr(ocp.passivity, "gamma", 0.0))
-    beta = getattr(ocp.passivity, "beta", None)
+    gamma = float(ocp.passivity.gamma)
+    beta = ocp.passivity.beta
     z0 = float(result.z[0])
     integral = z0 + np.concatenate([[0.0], np.cumsum(steps["z_increment"])])
     top = float(integral.max())

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from ._names import SOLVER_NAMES
+from .registry import SOLVER_NAMES, solver_from_name
 from ._threads import limit_threads
 
 DEFAULT_DURATION = 25.0  # seconds: the real arm settles (error < 1e-2) at about 19.9 s (see README)
@@ -93,12 +93,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def make_solver(name: str):
-    from .bench import make_bench_solver
-
-    return make_bench_solver(name)
-
-
 def passivity_from_args(args, default):
     """The passivity constraint the options ask for; ``default`` supplies beta/gamma not given."""
     from .ocp import Passivity, PointwisePassivity
@@ -120,8 +114,8 @@ def tuned(ocp, x0, args):
 
     from .tuning import tune_passivity
 
-    t = tune_passivity(ocp, x0, cost_tolerance=args.cost_tolerance, gamma=getattr(ocp.passivity, "gamma", args.gamma),
-                       sampling_period=args.sampling_period)
+    gamma = ocp.passivity.gamma if ocp.passivity.beta is not None else args.gamma
+    t = tune_passivity(ocp, x0, cost_tolerance=args.cost_tolerance, gamma=gamma)
     report = {"beta": t.beta, "gamma": t.gamma, "cost": t.cost, "best_cost": t.best_cost,
               "relative_cost": t.relative_cost, "cost_tolerance": t.cost_tolerance,
               "unconstrained_max_z": t.unconstrained_max_z, "trials": t.trials}
@@ -147,7 +141,7 @@ def run_example(args):
     if args.horizon is not None:
         sizes["horizon"] = args.horizon
     default = ex.problem(**sizes).passivity
-    if not hasattr(default, "beta"):
+    if default.beta is None:
         from .ocp import Passivity
 
         default = Passivity()
@@ -168,7 +162,7 @@ def run_example(args):
     out = Path(f"results/{name}") if args.out is None else Path(args.out)
     args.sampling_period = delta
     x0 = np.array(ex.x0, dtype=float)
-    solver = make_solver(args.solver)
+    solver = solver_from_name(args.solver)
     if args.tune_passivity:
         ocp, extra["passivity_tuning"] = tuned(ocp, x0, args)
     t0 = time.perf_counter()

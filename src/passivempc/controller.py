@@ -1,9 +1,20 @@
-"""The receding-horizon passive controller of eq. (7).
+"""The receding-horizon passive controller of eq. (7), with the passivity state z of eq. (12).
 
 At each sampling instant it solves P(x, z) from the measured plant state, applies the first
 delta seconds of the optimal input (every interval inside delta, not just the first) and keeps
-the shifted plan of eqs. (9)-(10) as the next warm start. This object is the one place where
-mutable state lives: the current plan and the warm-start memory.
+the shifted plan of eqs. (9)-(10) as the next warm start. After the period it carries z to the
+next instant itself (:meth:`PassiveMPC.update_z`): by eq. (12) from the measured output (the
+supply u'w + gamma u'u integrated over the period, Theorem 2) or from the plan's prediction
+z0(delta). This object is the one place where the loop's mutable state lives: z, the current
+plan and the warm-start memory.
+
+A loop on real hardware::
+
+    mpc.start(x0)                      # z = 0
+    while running:
+        step = mpc.step(read_state())  # solves P(x, z) with the controller's own z
+        apply(step.inputs)             # one input per interval of the period
+        mpc.update_z(outputs=read_outputs())  # the d + 1 outputs at the interval boundaries
 
 Failure handling: if a solve fails in the loop, the controller applies the next delta of the
 last successful plan, shifted (feasible for the nominal model by Theorem 1), and records it;
@@ -13,49 +24,21 @@ plan to fall back on: its failure raises :class:`InfeasibleProblemError`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from functools import cached_property
+from dataclasses import dataclass
 from typing import Literal
 
+import casadi as ca
 import numpy as np
 
-from ._errors import InfeasibleProblemError, InvalidArgumentError
+from ._errors import DimensionError, InfeasibleProblemError, InvalidArgumentError, PassiveMPCError
 from ._validation import vector
 from .ocp import PassiveOCP
-from .solvers import Ipopt, SolverResult, SolveStatus
-from .transcription import Layout, MultipleShooting, Residuals, Trajectory
+from .ocp_solver import OCPSolver, Solution
+from .transcription import Layout, MultipleShooting
 
 __all__ = ["PassiveMPC", "Solution", "ControlStep", "ZUpdate"]
 
 ZUpdate = Literal["measured", "predicted"]
-
-
-@dataclass(frozen=True)
-class Solution:
-    """One solve of P(x, z): the value V(x, z), the trajectories and the solver's report.
-
-    ``residuals`` (constraint residuals by name) is computed when first asked for, so that the
-    receding-horizon step does not pay for it.
-    """
-
-    x0: np.ndarray
-    z0: float
-    value: float
-    trajectory: Trajectory
-    status: SolveStatus
-    iterations: int
-    solve_time: float
-    message: str
-    w: np.ndarray
-    layout: Layout = field(repr=False, compare=False)
-
-    @property
-    def ok(self) -> bool:
-        return self.status.ok
-
-    @cached_property
-    def residuals(self) -> Residuals:
-        return self.layout.residuals(self.w, self.layout.parameters(self.x0, self.z0))
 
 
 @dataclass(frozen=True)
@@ -70,17 +53,18 @@ class ControlStep:
     x_predicted: np.ndarray  # x0(delta) of that plan
     predicted_cost: float  # sum of the applied intervals' stage costs in that plan
     local: bool = False  # True if the local feedback of the terminal set was applied (no solve)
+    z: float = 0.0  # the passivity state the problem was solved with
 
 
 class PassiveMPC:
     """Passive MPC for ``ocp``, re-solved every ``sampling_period`` seconds.
 
     ``solver`` is a strategy object (default :class:`~passivempc.solvers.Ipopt`);
-    ``z_update`` chooses how z is carried from one solve to the next: ``"measured"``
-    (eq. 12, Theorem 2: z grows by the integral of u'w + gamma u'u with w the plant's measured
-    output) or ``"predicted"`` (z0(delta) of the plan, as in section 3's text). With a terminal
-    set and ``local_feedback=True`` the controller switches for good to the set's local feedback
-    once the measured state is in X_f (dual mode); otherwise it keeps the MPC.
+    ``z_update`` chooses how :meth:`update_z` carries z from one solve to the next:
+    ``"measured"`` (eq. 12, Theorem 2: z grows by the integral of u'w + gamma u'u with w the
+    plant's measured output) or ``"predicted"`` (z0(delta) of the plan, as in section 3's text).
+    With a terminal set and ``local_feedback=True`` the controller switches for good to the
+    set's local feedback once the measured state is in X_f (dual mode); otherwise it keeps the MPC.
     """
 
     def __init__(
@@ -104,28 +88,49 @@ class PassiveMPC:
         if local_feedback and ocp.terminal_set is None:
             raise InvalidArgumentError("local_feedback=True needs a terminal set (ocp.terminal = TerminalSet); the problem has x(T) = x_bar")
         self.local_feedback = bool(local_feedback)
-        self.solver = Ipopt() if solver is None else solver
-        self.transcription = MultipleShooting() if transcription is None else transcription
-        nlp, layout = self.transcription.transcribe(ocp)
-        self.nlp: object = nlp
-        self.layout: Layout = layout
-        self._instance = self.solver.build(nlp, layout)
+        self.problem = OCPSolver(ocp, solver=solver, transcription=transcription)
+        self.solver = self.problem.solver
+        self.transcription = self.problem.transcription
+        layout = self.problem.layout
+        self.supply_rate: ca.Function = layout.supply_rate
+        u = ca.SX.sym("u", ocp.model.n_inputs)
+        y = ca.SX.sym("y", ocp.model.n_inputs)
+        self._period_supply = ca.Function("rate", [u, y], [self.supply_rate(u, y)]).map(self.steps_per_sample + 1)
         self.reset()
+
+    @property
+    def layout(self) -> Layout:
+        """The transcription's layout of the decision vector (for analysis; the loop does not need it)."""
+        return self.problem.layout
+
+    @property
+    def nlp(self):
+        return self.problem.nlp
 
     # ---------------------------------------------------------------- memory
     def reset(self) -> None:
-        """Forget the plan and warm start (the next step is a first solve)."""
+        """Forget z, the plan and every warm start (the next step is a first solve, with z = 0)."""
         self._plan: Solution | None = None
         self._offset = 0
         self._guess: np.ndarray | None = None
         self._lam: tuple | None = None
         self._local = False
-        self._forget_solver_memory()
+        self._last: ControlStep | None = None
+        self.z = 0.0
+        self.problem.instance.reset()
 
-    def _forget_solver_memory(self) -> None:
-        forget = getattr(self._instance, "reset", None)  # solvers with a memory of their own (SQP)
-        if forget is not None:
-            forget()
+    def start(self, x0, z0: float = 0.0) -> None:
+        """Begin a new run from (x0, z0): everything of an earlier run is forgotten.
+
+        Raises if x0 is outside X or z0 is above the passivity bound beta (P(x0, z0) would be
+        infeasible for every input)."""
+        self.reset()
+        self.ocp.check_initial_state(x0)
+        z0 = float(vector("z0", z0, 1)[0])
+        beta = self.ocp.passivity.z_bound
+        if z0 > beta:
+            raise InvalidArgumentError(f"z0={z0:g} is above beta={beta:g}: P(x0, z0) has no feasible input; start with z0 <= beta")
+        self.z = z0
 
     @property
     def warm_start(self) -> np.ndarray | None:
@@ -138,53 +143,27 @@ class PassiveMPC:
         return self._plan
 
     # ---------------------------------------------------------------- solving
-    def _check_point(self, x, z) -> tuple[np.ndarray, float]:
-        model = self.ocp.model
-        x = vector("x", x, model.n_states, names=model.states)
-        z = vector("z", z, 1)[0]
-        return x, float(z)
-
-    def _solve(self, x, z, guess, lam=None, *, cold: bool = False) -> tuple[Solution, tuple | None]:
-        if cold:
-            self._forget_solver_memory()
-        p = self.layout.parameters(x, z)
-        kw = {} if lam is None else {"lam_g0": lam[0], "lam_w0": lam[1]}
-        raw: SolverResult = self._instance.solve(p, guess, **kw)
-        traj = self.layout.decode(raw.w)
-        sol = Solution(
-            x0=x, z0=z, value=raw.cost, trajectory=traj, status=raw.status, iterations=raw.iterations,
-            solve_time=raw.solve_time, message=raw.message, w=raw.w, layout=self.layout,
-        )
-        return sol, (None if raw.lam_g is None else (raw.lam_g, raw.lam_w))
-
     def solve(self, x, z: float = 0.0, *, initial_guess: np.ndarray | None = None) -> Solution:
-        """Solve P(x, z) once, without touching the controller's plan.
+        """Solve P(x, z) once, without touching the controller's plan, z or warm start (see
+        :meth:`OCPSolver.solve`)."""
+        return self.problem.solve(x, z, initial_guess=initial_guess)
 
-        ``initial_guess`` is a raw NLP vector (e.g. ``layout.shift(previous.w, d)``); by
-        default states are interpolated from x to x_bar.
-        """
-        x, z = self._check_point(x, z)
-        guess = self.layout.initial_guess(x, z) if initial_guess is None else np.asarray(initial_guess, dtype=float)
-        # a solver's own warm-start memory (SQP) is neither used nor changed by a standalone solve
-        saved = getattr(self._instance, "memory", None)
-        try:
-            return self._solve(x, z, guess, cold=True)[0]
-        finally:
-            if saved is not None:
-                self._instance.memory = saved
+    def step(self, x, z: float | None = None) -> ControlStep:
+        """Solve P(x, z) warm-started from the shifted plan and return the inputs to apply.
 
-    def step(self, x, z: float) -> ControlStep:
-        """Solve P(x, z) warm-started from the shifted plan and return the inputs to apply."""
-        x, z = self._check_point(x, z)
-        d = self.steps_per_sample
-        ts = self.ocp.terminal_set
-        if self.local_feedback and (self._local or (self._plan is not None and ts.contains(x))):
+        ``z`` defaults to the controller's own passivity state (carried by :meth:`update_z`);
+        passing it sets that state first."""
+        x, z = self.problem.check_point(x, self.z if z is None else z)
+        self.z = z
+        if self.local_feedback and (self._local or (self._plan is not None and self.ocp.terminal_set.contains(x))):
             self._local = True
-            return self._local_step(x, z)
-        first = self._plan is None
-        if first:
+            self._last = self._local_step(x, z)
+            return self._last
+        d = self.steps_per_sample
+        layout = self.problem.layout
+        if self._plan is None:
             x = self.ocp.check_initial_state(x)
-            sol, lam = self._solve(x, z, self.layout.initial_guess(x, z))  # reset() emptied the solver's memory
+            sol, lam = self.problem.iterate(x, z, layout.initial_guess(x, z))  # reset() emptied the solver's memory
             if not sol.ok:
                 raise InfeasibleProblemError(
                     f"the first problem P(x0, z0={z}) could not be solved ({sol.message}: {sol.status.hint}); "
@@ -192,20 +171,64 @@ class PassiveMPC:
                     sol.residuals.worst,
                 )
         else:
-            lam = self._lam if getattr(self.solver, "warm_start_multipliers", False) else None
-            sol, lam = self._solve(x, z, self._guess, lam)
+            lam = self._lam if self.problem.instance.warm_start_multipliers else None
+            sol, lam = self.problem.iterate(x, z, self._guess, lam)
         if sol.ok:
             self._plan, self._offset = sol, 0
-            self._guess = self.layout.shift(sol.w, d)
+            self._guess = layout.shift(sol.w, d)
             self._lam = lam
-            return self._from_plan(sol, fallback=False)
-        self._offset += d
-        self._guess = self.layout.shift(self._guess, d)
-        return self._from_plan(sol, fallback=True)
+            self._last = self._from_plan(sol, z, fallback=False)
+        else:
+            self._offset += d
+            self._guess = layout.shift(self._guess, d)
+            self._last = self._from_plan(sol, z, fallback=True)
+        return self._last
+
+    def update_z(self, *, supply: float | None = None, outputs=None) -> float:
+        """Carry z over the sampling period just applied (eq. 12) and return the new z.
+
+        In ``"measured"`` mode give either ``supply``, the integral over the period of the supply
+        rate (u'w + gamma u'u for the paper's arm, in deviations from the target pair) as a plant
+        model integrates it, or ``outputs``, the measured outputs w at the d + 1 boundaries of the
+        period's intervals (integrated by the trapezoidal rule under each interval's constant
+        input). In ``"predicted"`` mode z becomes the plan's z0(delta) and both are ignored.
+        """
+        step = self._last
+        if step is None:
+            raise PassiveMPCError("update_z() before any step(): call step(x) first, then update_z(...) after applying its inputs")
+        if self.z_update == "predicted":
+            self.z = step.z_predicted
+            return self.z
+        if (supply is None) == (outputs is None):
+            raise InvalidArgumentError(
+                "update_z(): give exactly one of supply= (the integrated supply over the period) or outputs= "
+                f"(the {self.steps_per_sample + 1} measured outputs at the interval boundaries)"
+            )
+        if outputs is not None:
+            d, m = self.steps_per_sample, self.ocp.model.n_inputs
+            w = np.asarray(outputs, dtype=float)
+            if w.shape != (d + 1, m) or not np.all(np.isfinite(w)):
+                raise DimensionError(f"outputs has shape {w.shape}; expected ({d + 1}, {m}) finite values: the output at each interval boundary")
+            u = np.vstack([step.inputs, step.inputs[-1:]])
+            left = np.asarray(self._period_supply(u.T, w.T), dtype=float).reshape(-1)
+            right = np.asarray(self._period_supply(np.vstack([step.inputs[:1], step.inputs]).T, w.T), dtype=float).reshape(-1)
+            # interval j: input u_j, outputs w_j and w_{j+1}
+            supply = float(np.sum(0.5 * self.ocp.interval * (left[:-1] + right[1:])))
+        supply = float(supply)
+        if not np.isfinite(supply):
+            raise InvalidArgumentError(f"update_z(supply={supply}) is not finite; pass the integral of the supply rate over the period")
+        self.z = self.z + supply
+        return self.z
+
+    def candidate_check(self, x, z) -> tuple[float, float, str] | None:
+        """Theorem 1's check of the shifted plan for the new problem P(x, z) (None: no candidate)."""
+        if self._guess is None or (self._last is not None and self._last.local):
+            return None
+        return self.problem.layout.candidate_check(self._guess, x, z)
 
     def _local_step(self, x, z) -> ControlStep:
         """The terminal set's feedback over one period, evaluated along the model's prediction."""
-        layout, d = self.layout, self.steps_per_sample
+        layout, d = self.problem.layout, self.steps_per_sample
         s = np.append(x, z)
         inputs, cost = [], 0.0
         for _ in range(d):
@@ -216,10 +239,10 @@ class PassiveMPC:
             s = np.asarray(s_next, dtype=float).reshape(-1)
         return ControlStep(
             inputs=np.array(inputs), solution=None, fallback=False, plan_exhausted=False,
-            z_predicted=float(s[-1]), x_predicted=s[: layout.n].copy(), predicted_cost=cost, local=True,
+            z_predicted=float(s[-1]), x_predicted=s[: layout.n].copy(), predicted_cost=cost, local=True, z=z,
         )
 
-    def _from_plan(self, sol: Solution, *, fallback: bool) -> ControlStep:
+    def _from_plan(self, sol: Solution, z: float, *, fallback: bool) -> ControlStep:
         plan, d, N = self._plan.trajectory, self.steps_per_sample, self.ocp.intervals
         start = self._offset
         stop = start + d
@@ -229,5 +252,5 @@ class PassiveMPC:
         return ControlStep(
             inputs=inputs, solution=sol, fallback=fallback, plan_exhausted=stop > N,
             z_predicted=float(plan.z[end]), x_predicted=plan.x[end].copy(),
-            predicted_cost=float(np.sum(plan.stage_costs[start:end])),
+            predicted_cost=float(np.sum(plan.stage_costs[start:end])), z=z,
         )

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -22,56 +21,56 @@ import numpy as np
 from ._errors import DimensionError, InvalidArgumentError
 from ._validation import positive, positive_int, vector
 from .model import Model
+from .sets import Box, Equilibrium
+from .terminal import TerminalCondition, TerminalEquality, TerminalSet
 
-if TYPE_CHECKING:
-    from .terminal import TerminalSet
+__all__ = [
+    "Box", "Equilibrium", "NoPassivity", "PassiveOCP", "Passivity", "PassivityConstraint", "PointwisePassivity",
+    "QuadraticCost", "TerminalEquality", "TerminalSet",
+]
 
-__all__ = ["Box", "Passivity", "QuadraticCost", "Equilibrium", "TerminalEquality", "PassiveOCP"]
 
+class PassivityConstraint:
+    """What every kind of passivity constraint answers for itself (no module dispatches on the kind).
 
-@dataclass(frozen=True, eq=False)
-class Box:
-    """A box {v : lower <= v <= upper}; entries may be +-inf."""
+    ``rate(u, y, u_bar, y_bar)``: z' (CasADi); ``z_bound``: the bound on z along the horizon (inf:
+    none); ``node_constraint``: a constraint <= 0 at every node, or None; ``check(ocp)``: the kind's
+    own conditions on the problem; ``settings()``: what a report records.
+    """
 
-    lower: np.ndarray
-    upper: np.ndarray
-
-    def __post_init__(self):
-        lo = vector("Box.lower", self.lower, allow_inf=True)
-        hi = vector("Box.upper", self.upper, lo.shape[0], allow_inf=True)
-        bad = np.flatnonzero(lo > hi)
-        if bad.size:
-            i = int(bad[0])
-            raise InvalidArgumentError(
-                f"Box: lower[{i}] = {lo[i]} is above upper[{i}] = {hi[i]}; swap them or fix the bounds"
-            )
-        object.__setattr__(self, "lower", lo)
-        object.__setattr__(self, "upper", hi)
-
-    @classmethod
-    def symmetric(cls, bound) -> Box:
-        b = np.abs(vector("bound", bound, allow_inf=True))
-        return cls(-b, b)
-
-    @classmethod
-    def unbounded(cls, size: int) -> Box:
-        return cls(np.full(size, -np.inf), np.full(size, np.inf))
+    beta: float | None = None
+    gamma: float = 0.0
+    kind: str = ""
 
     @property
-    def size(self) -> int:
-        return self.lower.shape[0]
+    def z_bound(self) -> float:
+        return np.inf if self.beta is None else float(self.beta)
 
-    def violation(self, values) -> np.ndarray:
-        """Amount by which each row of ``values`` leaves the box (0 inside)."""
-        v = np.atleast_2d(np.asarray(values, dtype=float))
-        return np.maximum(np.maximum(self.lower - v, v - self.upper), 0.0).max(axis=-1)
+    def rate(self, u, y, u_bar=0.0, y_bar=0.0):
+        raise NotImplementedError
 
-    def contains(self, values, tol: float = 0.0) -> bool:
-        return bool(np.all(self.violation(values) <= tol))
+    def node_constraint(self, u, y, u_bar, y_bar):
+        return None
+
+    def check(self, ocp: PassiveOCP) -> None:
+        return None
+
+    def settings(self) -> dict:
+        return {"kind": self.kind, "beta": self.beta, "gamma": self.gamma}
+
+
+@dataclass(frozen=True)
+class NoPassivity(PassivityConstraint):
+    """The standard MPC (``passivity=None``): z is logged with z' = du'dy but not bounded."""
+
+    kind = "none"
+
+    def rate(self, u, y, u_bar=0.0, y_bar=0.0):
+        return ca.dot(u - u_bar, y - y_bar)
 
 
 @dataclass(frozen=True, eq=False)
-class Passivity:
+class Passivity(PassivityConstraint):
     """The passivity constraint of eqs. (4)-(5): z' = u'y + gamma u'u, z <= beta along the horizon.
 
     ``beta > 0`` bounds the energy the controller may deliver; ``gamma >= 0`` weights u'u
@@ -90,6 +89,7 @@ class Passivity:
     gamma: float = 0.01
     phi: Callable | None = None
     psi: Callable | None = None
+    kind = "integral"
 
     def __post_init__(self):
         object.__setattr__(self, "beta", positive("beta", self.beta, fix="beta bounds the supplied energy; pick it > 0"))
@@ -110,9 +110,12 @@ class Passivity:
             r = r + ca.dot(dy, self.phi(dy))
         return r
 
+    def check(self, ocp: PassiveOCP) -> None:
+        _check_sign_conditions(ocp)
+
 
 @dataclass(frozen=True)
-class PointwisePassivity:
+class PointwisePassivity(PassivityConstraint):
     """The pointwise constraint du'dy <= -rho dy'dy at every node (MATLAB nlmpc; Raff et al. 2007).
 
     Offered for comparison with the integral constraint of the paper; z is still logged
@@ -121,9 +124,13 @@ class PointwisePassivity:
     """
 
     rho: float = 0.0
+    kind = "pointwise"
 
     def __post_init__(self):
         object.__setattr__(self, "rho", positive("rho", self.rho, strict=False, fix="use rho >= 0"))
+
+    def settings(self) -> dict:
+        return {**super().settings(), "rho": self.rho}
 
     def rate(self, u, y, u_bar=0.0, y_bar=0.0):
         return ca.dot(u - u_bar, y - y_bar)
@@ -169,30 +176,14 @@ def _weight(name: str, w, size: int) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class Equilibrium:
-    """The target pair (x_bar, u_bar) with f(x_bar, u_bar) = 0."""
-
-    state: np.ndarray
-    input: np.ndarray
-
-    def __post_init__(self):
-        object.__setattr__(self, "state", vector("equilibrium.state", self.state))
-        object.__setattr__(self, "input", vector("equilibrium.input", self.input))
-
-
-@dataclass(frozen=True)
-class TerminalEquality:
-    """Terminal constraint x(T) = x_bar of eq. (6)."""
-
-
-@dataclass(frozen=True, eq=False)
 class PassiveOCP:
     """P(x, z) of eq. (6).
 
     ``terminal`` is :class:`TerminalEquality` (x(T) = x_bar) or a
-    :class:`~passivempc.terminal.TerminalSet` (Remark 1). ``passivity`` is the paper's integral constraint (:class:`Passivity`), the pointwise form
-    (:class:`PointwisePassivity`) or None for the standard MPC (z is then still logged, with
-    z' = du'dy, but not bounded).
+    :class:`~passivempc.terminal.TerminalSet` (Remark 1). ``passivity`` is the paper's integral
+    constraint (:class:`Passivity`), the pointwise form (:class:`PointwisePassivity`) or None for
+    the standard MPC, stored as :class:`NoPassivity` (z is then still logged, with z' = du'dy,
+    but not bounded).
     """
 
     model: Model
@@ -202,8 +193,8 @@ class PassiveOCP:
     state_bounds: Box
     input_bounds: Box
     equilibrium: Equilibrium
-    passivity: Passivity | PointwisePassivity | None = field(default_factory=Passivity)
-    terminal: TerminalEquality | TerminalSet = field(default_factory=TerminalEquality)
+    passivity: PassivityConstraint | None = field(default_factory=Passivity)
+    terminal: TerminalCondition = field(default_factory=TerminalEquality)
     equilibrium_tol: float = 1e-8
 
     def __post_init__(self):
@@ -234,12 +225,13 @@ class PassiveOCP:
             raise InvalidArgumentError(f"stage_cost(x, u) failed on CasADi symbols: {exc}") from exc
         if not hasattr(cost, "numel") or cost.numel() != 1:
             raise DimensionError("stage_cost(x, u) must return a scalar CasADi expression")
-        if not isinstance(self.terminal, TerminalEquality) and not hasattr(self.terminal, "lyapunov"):
+        if not isinstance(self.terminal, TerminalCondition):
             raise InvalidArgumentError(f"terminal={self.terminal!r}; pass TerminalEquality() or a TerminalSet")
-        if self.passivity is not None and not isinstance(self.passivity, (Passivity, PointwisePassivity)):
+        if self.passivity is None:
+            object.__setattr__(self, "passivity", NoPassivity())
+        if not isinstance(self.passivity, PassivityConstraint):
             raise InvalidArgumentError(f"passivity={self.passivity!r}; pass Passivity(...), PointwisePassivity(...) or None")
-        if isinstance(self.passivity, Passivity):
-            _check_sign_conditions(self)
+        self.passivity.check(self)
         l_bar = float(ca.Function("l", [], [self.stage_cost(ca.DM(eq.state), ca.DM(eq.input))])()["o0"])
         if abs(l_bar) > 1e-9:
             raise InvalidArgumentError(f"stage_cost(x_bar, u_bar) = {l_bar:.3g}; the stage cost must vanish at the target")
@@ -253,19 +245,23 @@ class PassiveOCP:
         """z' as a CasADi function of (u, y), in deviations from (u_bar, y_bar)."""
         m = self.model.n_inputs
         u, y = ca.SX.sym("u", m), ca.SX.sym("y", m)
-        rule = self.passivity if self.passivity is not None else PointwisePassivity(0.0)
-        rate = rule.rate(u, y, ca.DM(self.equilibrium.input), ca.DM(self.output_target))
+        rate = self.passivity.rate(u, y, ca.DM(self.equilibrium.input), ca.DM(self.output_target))
         return ca.Function("supply_rate", [u, y], [rate], ["u", "y"], ["zdot"])
 
     @property
-    def terminal_set(self):
-        """The TerminalSet, or None for the terminal equality."""
-        return None if isinstance(self.terminal, TerminalEquality) else self.terminal
+    def stage_cost_function(self) -> ca.Function:
+        """l(x, u) as a CasADi function (the transcription, the SQP and the simulation build it here)."""
+        xs, us = ca.SX.sym("x", self.model.n_states), ca.SX.sym("u", self.model.n_inputs)
+        return ca.Function("l", [xs, us], [self.stage_cost(xs, us)])
+
+    @property
+    def terminal_set(self) -> TerminalSet | None:
+        """The terminal set with its local feedback (Remark 1), or None for the terminal equality."""
+        return self.terminal.local_set
 
     def tail_input(self, x) -> np.ndarray:
         """The input appended by the shift (eqs. 9-10): u_bar, or the local feedback with a terminal set."""
-        ts = self.terminal_set
-        return self.equilibrium.input if ts is None else np.asarray(ts.feedback(x), dtype=float).reshape(-1)
+        return self.terminal.tail_input(x, self.equilibrium.input)
 
     @property
     def interval(self) -> float:

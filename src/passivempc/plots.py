@@ -107,6 +107,6 @@ def standard_figures(result: ClosedLoopResult, ocp: PassiveOCP) -> dict:
         f"state_{name}.png": plot_signals(result, [name], ocp=ocp, title=name) for name in result.state_names
     }
     figs["inputs.png"] = plot_signals(result, list(result.input_names), ocp=ocp, title="inputs")
-    if hasattr(ocp.passivity, "beta"):
+    if ocp.passivity.beta is not None:
         figs["z_over_beta.png"] = plot_z_over_beta(result, ocp.passivity.beta)
     return figs

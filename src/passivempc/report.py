@@ -40,10 +40,12 @@ def settle_time(result: ClosedLoopResult, target: np.ndarray, tolerance: float) 
     return float(result.t_fine[outside[-1] + 1])
 
 
-def _stats(values: np.ndarray) -> dict[str, float]:
+def statistics(values) -> dict[str, float | None]:
+    """Median, p95, p99, max and mean of the finite values (None each where there are none)."""
     v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
     if v.size == 0:
-        return {"median": float("nan"), "p95": float("nan"), "p99": float("nan"), "max": float("nan")}
+        return {"median": None, "p95": None, "p99": None, "max": None, "mean": None}
     return {
         "median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "p99": float(np.percentile(v, 99)),
         "max": float(np.max(v)), "mean": float(np.mean(v)),
@@ -60,11 +62,11 @@ def summarize(
     """
     target = ocp.equilibrium.state
     final_error = float(np.max(np.abs(result.x_final - target)))
-    beta = getattr(ocp.passivity, "beta", None)
+    beta = ocp.passivity.beta
     z_all = np.append(result.z, result.z_final)
     solver_info = {}
     if solver is not None:
-        solver_info = {"name": getattr(solver, "name", type(solver).__name__)}
+        solver_info = {"name": solver.name}
         if dataclasses.is_dataclass(solver):
             solver_info["options"] = {f.name: _jsonable(getattr(solver, f.name)) for f in dataclasses.fields(solver)}
     summary = {
@@ -81,8 +83,8 @@ def summarize(
         "max_input_violation": float(np.max(ocp.input_bounds.violation(result.u_fine))),
         "first_solve_time_s": float(result.solve_time[0]),
         "first_solve_iterations": int(result.iterations[0]),
-        "solve_time_s": _stats(result.solve_time[1:]),
-        "iterations": _stats(result.iterations[1:]),
+        "solve_time_s": statistics(result.solve_time[1:]),
+        "iterations": statistics(result.iterations[1:]),
         "steps": int(result.steps),
         "failed_solves": int(sum(s not in ("success", "acceptable", "local") for s in result.status)),
         "local_feedback_steps": int(sum(s == "local" for s in result.status)),

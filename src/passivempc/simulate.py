@@ -138,8 +138,8 @@ def simulate(
     z = float(vector("z0", z0, 1)[0])
     d = controller.steps_per_sample
     dt = ocp.interval
-    gamma = controller.layout.gamma
-    sim = Plant(plant, dt, supply_rate=controller.layout.supply_rate, rtol=rtol, atol=atol)
+    sim = Plant(plant, dt, supply_rate=controller.supply_rate, rtol=rtol, atol=atol)
+    controller.start(x, z)  # a run always starts afresh: no plan, z or warm start of an earlier run
     n, m = plant.n_states, plant.n_inputs
 
     T = np.arange(K) * delta
@@ -165,12 +165,11 @@ def simulate(
     zrate = np.empty(K * d)
     events: list[str] = []
     applied_cost = 0.0
-    xs, us = ca.SX.sym("x", n), ca.SX.sym("u", m)
-    stage_cost = ca.Function("l", [xs, us], [ocp.stage_cost(xs, us)])
+    stage_cost = ocp.stage_cost_function
     Xf[0] = x
     wall = time.perf_counter()
     for k in range(K):
-        step = controller.step(x, z)
+        step = controller.step(x)
         sol = step.solution
         X[k], Z[k], Y[k] = x, z, plant.output(x)
         if sol is None:  # the terminal set's local feedback
@@ -198,16 +197,16 @@ def simulate(
             applied_cost += 0.5 * dt * (c0 + float(stage_cost(x, u)))
             Uf[i], Xf[i + 1] = u, x
             dz += zrate[i]
-        z = z + dz if controller.z_update == "measured" else step.z_predicted
-        if check_candidates and controller.warm_start is not None and not step.local:
-            cand_mismatch[k], cand_res[k], cand_worst[k] = controller.layout.candidate_check(controller.warm_start, x, z)
+        z = controller.update_z(supply=dz)  # eq. (12), or the prediction: the controller's choice
+        if check_candidates and (check := controller.candidate_check(x, z)) is not None:
+            cand_mismatch[k], cand_res[k], cand_worst[k] = check
         if progress is not None:
             progress(k, K, (k + 1) * delta, step)
     settings = {
         "duration": duration, "sampling_period": delta, "horizon": ocp.horizon, "intervals": ocp.intervals,
         "z_update": controller.z_update, "plant": plant.name, "plant_params": dict(plant.params),
-        "model_params": dict(ocp.model.params), "beta": getattr(ocp.passivity, "beta", None),
-        "gamma": gamma, "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
+        "model_params": dict(ocp.model.params), "beta": ocp.passivity.beta,
+        "gamma": ocp.passivity.gamma, "passivity": ocp.passivity.settings(), "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
     }
     return ClosedLoopResult(
         t=T, x=X, y=Y, z=Z, u=U, V=V, status=status, iterations=iters, solve_time=stime, fallback=fb,

@@ -66,7 +66,27 @@ class SolverResult:
 
 
 class SolverInstance(Protocol):
+    """A built solver. Its state is declared, never probed for:
+
+    ``solve(p, w0, lam_g0=, lam_w0=)``: one solve for parameters p = (x, z) from the guess w0;
+    ``reset()``: forget the solver's own warm-start memory (the next solve is a first one);
+    ``memory``: that memory, to save and restore around a standalone solve (None if it keeps none);
+    ``warm_start_multipliers``: whether the controller should pass the previous NLP multipliers;
+    ``compile_report``: what was compiled (None: nothing).
+    """
+
+    warm_start_multipliers: bool
+    compile_report: CompileReport | None
+
     def solve(self, p: np.ndarray, w0: np.ndarray, *, lam_g0=None, lam_w0=None) -> SolverResult: ...
+
+    def reset(self) -> None: ...
+
+    @property
+    def memory(self) -> object | None: ...
+
+    @memory.setter
+    def memory(self, value: object | None) -> None: ...
 
 
 class Solver(Protocol):
@@ -154,9 +174,14 @@ _DERIVATIVES = {"grad_f": "nlp_grad_f", "jac_g": "nlp_jac_g", "hess_lag": "nlp_h
 
 
 class IpoptInstance:
+    """IPOPT for one NLP; it keeps no memory between solves (the controller passes the warm start)."""
+
+    memory = None  # no warm-start memory of its own: reset() and memory = ... change nothing
+
     def __init__(self, options: Ipopt, nlp: NLP):
         self.options = options
         self.nlp = nlp
+        self.warm_start_multipliers = options.warm_start_multipliers
         prob = {"x": nlp.w, "p": nlp.p, "f": nlp.f, "g": nlp.g}
         base = {"ipopt": options.ipopt_options(), "print_time": False, "expand": options.expand, "error_on_fail": False}
         self._solver = ca.nlpsol("passive_mpc", "ipopt", prob, base)
@@ -168,6 +193,9 @@ class IpoptInstance:
             if self.compile_report.compiled:
                 extra = dict(zip(_DERIVATIVES, compiled))
                 self._solver = ca.nlpsol("passive_mpc", "ipopt", prob, {**base, **extra, "calc_lam_p": False})
+
+    def reset(self) -> None:
+        return None
 
     def solve(self, p, w0, *, lam_g0=None, lam_w0=None) -> SolverResult:
         nlp = self.nlp

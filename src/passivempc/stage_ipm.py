@@ -18,16 +18,19 @@ instance at N = 1750) and per-call copies, and it takes a warm start of the boun
 
 from __future__ import annotations
 
-import ctypes
-from dataclasses import dataclass, field
-from importlib import resources
+from dataclasses import dataclass, field, fields
+from typing import ClassVar
 
 import numpy as np
 
-from ._stage_ipm_lib import StageIPMSolver, StageQPResult
+from ._codegen import CompileOptions, CompileReport
+from ._errors import InvalidArgumentError
+from ._stage_ipm_lib import IPMSettings, QPStatus, StageIPMSolver, StageQPResult
 from ._validation import positive, positive_int
+from .qp import QPResult, QPStructure, QPWarmStart, StageQP
 
-__all__ = ["StageIPM", "StageIPMSolver", "StageQPResult"]
+__all__ = ["StageIPM", "StageIPMInstance", "QPStatus"]
+
 
 @dataclass(frozen=True)
 class StageIPM:
@@ -35,7 +38,7 @@ class StageIPM:
 
     ``tol``: stopping tolerance on complementarity (mean t*lambda), the equality and bound
     residuals (absolute) and stationarity (relative to the largest gradient entry) of QPs in a
-    converging SQP (None: the SQP's ``qp_tol``). ``rti_tol``: the same for the real-time steps
+    converging SQP (and of the first, cold solve). ``rti_tol``: the same for the real-time steps
     (None: ``tol``); 1e-4 by default, measured on the arm at N = 1750 over 3 s of closed loop:
     2 interior-point iterations per step instead of 3, closed-loop cost changed by -3e-5
     (relative), same fallbacks. ``rti_optimality_tol``: the real-time steps' tolerance on
@@ -46,7 +49,7 @@ class StageIPM:
     fallbacks, final error and largest plan gap.
     ``split_steps``: separate primal and dual step lengths
     (measured: the transient's hard QPs take 8 instead of 12 iterations, median). ``max_iter``:
-    interior-point iterations per QP (None: the SQP's ``qp_max_iter``). ``warm_start``: start
+    interior-point iterations per QP. ``warm_start``: start
     the bound multipliers from the previous QP's, shifted like the plan (the primal start is
     always the zero step at the shifted plan). ``slack_min``/``multiplier_min``: floors for the
     starting slacks (relative to the width of the box) and multipliers of a cold QP or one inside
@@ -56,11 +59,17 @@ class StageIPM:
     previous step's multipliers (measured at N = 1750 once the transient is over: 4 iterations per
     QP with 1e-2, 3 with 1e-4). ``flags``: compiler flags for the solver's C code (it is compiled for this CPU).
     ``verbose``: print one line per iteration (complementarity, residuals) to stderr.
+    ``infinity``: bounds at or beyond it are absent; ``divergence_factor``: a QP whose barrier
+    parameter grows by this factor over its start while the equality residual stays above the
+    tolerance is declared infeasible; ``stall_step``/``stall_iterations``: a QP whose primal step
+    length stays below ``stall_step`` that many iterations in a row (residuals above the
+    tolerance) is declared stalled; ``boundary_fraction_min``: the fraction to the boundary is
+    max(boundary_fraction_min, 1 - mu).
     """
 
-    tol: float | None = None
+    tol: float = 1e-6
     rti_tol: float | None = 1e-4
-    max_iter: int | None = None
+    max_iter: int = 100
     warm_start: bool = True
     slack_min: float = 1e-2
     multiplier_min: float = 1e-2
@@ -70,14 +79,80 @@ class StageIPM:
     verbose: bool = False
     split_steps: bool = True
     rti_optimality_tol: float | None = 1e-3
+    infinity: float = 1e20
+    divergence_factor: float = 1e12
+    stall_step: float = 1e-3
+    stall_iterations: int = 5
+    boundary_fraction_min: float = 0.9
+    name: str = field(default="stage-ipm", init=False)
+    label: ClassVar[str] = "StageIPM"
 
     def __post_init__(self):
-        for name in ("tol", "rti_tol", "rti_optimality_tol"):
+        positive("tol", self.tol)
+        for name in ("rti_tol", "rti_optimality_tol"):
             if getattr(self, name) is not None:
                 positive(name, getattr(self, name))
-        if self.max_iter is not None:
-            positive_int("max_iter", self.max_iter)
-        for name in ("slack_min", "multiplier_min", "rti_slack_min", "rti_multiplier_min"):
+        positive_int("max_iter", self.max_iter)
+        positive_int("stall_iterations", self.stall_iterations)
+        for name in ("slack_min", "multiplier_min", "rti_slack_min", "rti_multiplier_min", "infinity", "divergence_factor", "stall_step"):
             positive(name, getattr(self, name))
+        if not 0.0 < self.boundary_fraction_min < 1.0:
+            raise InvalidArgumentError(
+                f"StageIPM(boundary_fraction_min={self.boundary_fraction_min!r}); use a fraction in (0, 1) such as 0.9"
+            )
         if not isinstance(self.flags, tuple):
             object.__setattr__(self, "flags", tuple(self.flags))
+
+    @property
+    def uses_warm_start(self) -> bool:
+        return self.warm_start
+
+    def settings(self, *, converge: bool, warm: bool) -> IPMSettings:
+        """The C solver's settings for one QP: a converging SQP's QP or a real-time step's, warm or cold."""
+        tol = self.tol if converge or self.rti_tol is None else self.rti_tol
+        opt_tol = tol if converge or self.rti_optimality_tol is None else self.rti_optimality_tol
+        real_time_warm = not converge and warm
+        shared = {f.name: getattr(self, f.name) for f in fields(IPMSettings) if f.name in _PASSED}
+        return IPMSettings(
+            **shared, tol=tol, optimality_tol=opt_tol,
+            slack_min=self.rti_slack_min if real_time_warm else self.slack_min,
+            multiplier_min=self.rti_multiplier_min if real_time_warm else self.multiplier_min,
+        )
+
+    def build(self, structure: QPStructure, compile: CompileOptions | None = None) -> StageIPMInstance:
+        return StageIPMInstance(self, structure, compile)
+
+
+# the StageIPM fields passed unchanged to the C solver's settings
+_PASSED = {"max_iter", "verbose", "split_steps", "infinity", "divergence_factor", "stall_step", "stall_iterations",
+           "boundary_fraction_min"}
+
+
+class StageIPMInstance:
+    """The compiled solver for one QP shape, behind the QP-solver protocol of :mod:`passivempc.qp`."""
+
+    def __init__(self, options: StageIPM, structure: QPStructure, compile: CompileOptions | None):
+        self.options = options
+        self.structure = structure
+        self._solver = StageIPMSolver(structure.N, structure.nx, structure.nu, structure.terminal_index,
+                                      flags=options.flags, compile=compile)
+        self.compile_report: CompileReport = self._solver.compile_report
+
+    def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool) -> QPResult:
+        lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
+        res = self._solver.solve(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.d0, qp.e, multipliers0=lam0,
+                                 settings=self.options.settings(converge=converge, warm=lam0 is not None))
+        nv = self.structure.nv
+        return QPResult(
+            ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,
+            costates=res.costates.reshape(-1), initial=self._initial_multiplier(qp, res), terminal=res.terminal,
+            lower=res.multipliers[:nv], upper=res.multipliers[nv:],
+        )
+
+    def _initial_multiplier(self, qp: StageQP, res: StageQPResult) -> np.ndarray:
+        """The multiplier of s_0 = d0 from the stationarity of the QP in s_0 (StageIPM eliminates s_0)."""
+        nx, ns = self.structure.nx, self.structure.nx + self.structure.nu
+        H0 = np.asarray(qp.H).reshape(-1)[: ns * ns].reshape(ns, ns, order="F")
+        A0 = np.asarray(qp.A).reshape(-1)[: nx * nx].reshape(nx, nx, order="F")
+        r = np.asarray(qp.g).reshape(-1)[:nx] + H0[:nx] @ res.step[:ns] + A0.T @ res.costates[0]
+        return -r

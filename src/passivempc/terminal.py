@@ -24,9 +24,50 @@ import numpy as np
 from ._errors import InvalidArgumentError
 from ._validation import positive, positive_int, vector
 from .model import Model
-from .ocp import Box
+from .sets import Box
 
-__all__ = ["TerminalSet", "TerminalSetReport", "terminal_set"]
+__all__ = ["TerminalCondition", "TerminalEquality", "TerminalSet", "TerminalSetReport", "terminal_set"]
+
+
+class TerminalCondition:
+    """What every terminal condition answers for itself (no module dispatches on the kind).
+
+    ``constraint(x_N, x_bar) -> (g, lower, upper)``: the NLP rows (CasADi) and their bounds;
+    ``tail_input(x, u_bar)``: the input the shift of eqs. (9)-(10) appends at state x;
+    ``fixed_states``: the state indices fixed at x_bar by an equality (for solvers that take
+    only that form), None if the condition is not of that form; ``local_set``: the terminal set
+    whose local law a dual-mode controller may switch to, or None; ``label(i, states)``: the
+    name of the i-th row.
+    """
+
+    fixed_states: bool = False
+    local_set = None
+
+    def constraint(self, x_N, x_bar):
+        raise NotImplementedError
+
+    def tail_input(self, x, u_bar) -> np.ndarray:
+        raise NotImplementedError
+
+    def label(self, i: int, states) -> str:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class TerminalEquality(TerminalCondition):
+    """Terminal constraint x(T) = x_bar of eq. (6)."""
+
+    fixed_states = True
+
+    def constraint(self, x_N, x_bar):
+        n = int(x_N.numel())
+        return x_N - ca.DM(x_bar), np.zeros(n), np.zeros(n)
+
+    def tail_input(self, x, u_bar) -> np.ndarray:
+        return u_bar
+
+    def label(self, i: int, states) -> str:
+        return f"terminal equality {states[i]}"
 
 
 @dataclass(frozen=True)
@@ -44,7 +85,7 @@ class TerminalSetReport:
 
 
 @dataclass(frozen=True, eq=False)
-class TerminalSet:
+class TerminalSet(TerminalCondition):
     """X_f = {x : lyapunov(x) <= level} with the local law ``feedback(x)``; both CasADi functions of x."""
 
     lyapunov: ca.Function
@@ -58,9 +99,19 @@ class TerminalSet:
     def contains(self, x) -> bool:
         return float(self.lyapunov(np.asarray(x, dtype=float))) <= self.level
 
-    def constraint(self, x):
-        """<= 0 on X_f (CasADi)."""
-        return self.lyapunov(x) - self.level
+    @property
+    def local_set(self) -> TerminalSet:
+        return self
+
+    def constraint(self, x_N, x_bar=None):
+        """W(x_N) - level <= 0 on X_f (CasADi), with its bounds."""
+        return self.lyapunov(x_N) - self.level, np.array([-np.inf]), np.zeros(1)
+
+    def tail_input(self, x, u_bar=None) -> np.ndarray:
+        return np.asarray(self.feedback(x), dtype=float).reshape(-1)
+
+    def label(self, i: int, states) -> str:
+        return "terminal set W(x_N) <= level"
 
 
 def terminal_set(

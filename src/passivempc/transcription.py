@@ -22,9 +22,31 @@ import numpy as np
 
 from ._codegen import CompileOptions, compile_functions
 from ._validation import positive_int
-from .ocp import PassiveOCP, Passivity, PointwisePassivity
+from .ocp import PassiveOCP
 
-__all__ = ["MultipleShooting", "NLP", "Layout", "Trajectory", "Residuals"]
+__all__ = ["MultipleShooting", "NLP", "Layout", "Trajectory", "Residuals", "rk4_substeps"]
+
+
+def rk4_substeps(deriv, s, h: float, substeps: int):
+    """The classic RK4 scheme on s' = deriv(s) with ``substeps`` steps of length h (CasADi).
+
+    Returns the end state and, per step, its four evaluation points (s_j, s_j + h/2 k1,
+    s_j + h/2 k2, s_j + h k3), whose Simpson weights h/6 (1, 2, 2, 1) give the quadrature of a
+    running cost. The one RK4 of the library: the NLP's dynamics and cost, the SQP's
+    linearisation and the shift all come from it.
+    """
+    sk, points = s, []
+    for _ in range(substeps):
+        k1 = deriv(sk)
+        p2 = sk + h / 2 * k1
+        k2 = deriv(p2)
+        p3 = sk + h / 2 * k2
+        k3 = deriv(p3)
+        p4 = sk + h * k3
+        k4 = deriv(p4)
+        points.append((sk, p2, p3, p4))
+        sk = sk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return sk, points
 
 
 @dataclass(frozen=True)
@@ -109,30 +131,32 @@ class Layout:
         self.stage = self.nx + self.m
         self.size = self.stage * self.N + self.nx
         self.dt = ocp.interval
-        self.gamma = float(getattr(ocp.passivity, "gamma", 0.0))
+        self.gamma = float(ocp.passivity.gamma)
+        self.beta = ocp.passivity.z_bound  # inf without an integral bound
         self.supply_rate = ocp.supply_rate()
         self.step = self._rk4_step(ocp, method.substeps)
         self._build()
 
     # ---------------------------------------------------------------- construction
-    def _rk4_step(self, ocp: PassiveOCP, substeps: int) -> ca.Function:
-        model = ocp.model
-        s = ca.SX.sym("s", self.nx)
-        u = ca.SX.sym("u", self.m)
-        f, h, rate = model.dynamics, model.output_map, self.supply_rate
+    def rk4(self, s, u):
+        """One interval of the augmented dynamics [x' ; z'] by RK4 (CasADi): (s_next, evaluation points)."""
+        f, h, rate, n = self.ocp.model.dynamics, self.ocp.model.output_map, self.supply_rate, self.n
 
         def aug(sv):
-            xv = sv[: self.n]
-            return ca.vertcat(f(xv, u), rate(u, h(xv))), ocp.stage_cost(xv, u)
+            xv = sv[:n]
+            return ca.vertcat(f(xv, u), rate(u, h(xv)))
 
+        return rk4_substeps(aug, s, self.dt / self.method.substeps, self.method.substeps)
+
+    def _rk4_step(self, ocp: PassiveOCP, substeps: int) -> ca.Function:
+        s = ca.SX.sym("s", self.nx)
+        u = ca.SX.sym("u", self.m)
+        cost = ocp.stage_cost_function
         h_sub = self.dt / substeps
-        sk, q = s, 0
-        for _ in range(substeps):
-            k1, l1 = aug(sk)
-            k2, l2 = aug(sk + h_sub / 2 * k1)
-            k3, l3 = aug(sk + h_sub / 2 * k2)
-            k4, l4 = aug(sk + h_sub * k3)
-            sk = sk + h_sub / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        sk, points = self.rk4(s, u)
+        q = 0
+        for p1, p2, p3, p4 in points:
+            l1, l2, l3, l4 = (cost(p[: self.n], u) for p in (p1, p2, p3, p4))
             q = q + h_sub / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
         return ca.Function("rk4", [s, u], [sk, q], ["s", "u"], ["s_next", "cost"])
 
@@ -145,14 +169,14 @@ class Layout:
         S_all = ca.horzcat(S, w[self.stage * N :])
         S_next, L = self.step.map(N)(S, U)
         gaps = S_next - S_all[:, 1:]
-        tset = ocp.terminal_set
-        terminal = S_all[:n, N] - ca.DM(ocp.equilibrium.state) if tset is None else tset.constraint(S_all[:n, N])
+        terminal, t_lower, t_upper = ocp.terminal.constraint(S_all[:n, N], ocp.equilibrium.state)
         self.n_terminal = int(terminal.numel())
         blocks = [S_all[:, 0] - p, ca.vec(gaps), terminal]
-        pointwise = isinstance(ocp.passivity, PointwisePassivity)
-        if pointwise:
-            uu, yy = ca.SX.sym("u", m), ca.SX.sym("y", m)
-            c = ca.Function("pw", [uu, yy], [ocp.passivity.node_constraint(uu, yy, ca.DM(ocp.equilibrium.input), ca.DM(ocp.output_target))])
+        uu, yy = ca.SX.sym("u", m), ca.SX.sym("y", m)
+        node = ocp.passivity.node_constraint(uu, yy, ca.DM(ocp.equilibrium.input), ca.DM(ocp.output_target))
+        self.n_node = 0 if node is None else N
+        if node is not None:
+            c = ca.Function("pw", [uu, yy], [node])
             Y = ocp.model.output_map.map(N)(S[:n, :])
             blocks.append(ca.vec(c.map(N)(U, Y)))
         g = ca.vertcat(*blocks)
@@ -161,7 +185,7 @@ class Layout:
         lbw = np.full(self.size, -np.inf)
         ubw = np.full(self.size, np.inf)
         Xb, Ub = ocp.state_bounds, ocp.input_bounds
-        beta = ocp.passivity.beta if isinstance(ocp.passivity, Passivity) else np.inf
+        beta = self.beta
         for k in range(N + 1):
             o = k * self.stage
             if k >= 1:
@@ -169,13 +193,12 @@ class Layout:
                 ubw[o + n] = beta
             if k < N:
                 lbw[o + nx : o + nx + m], ubw[o + nx : o + nx + m] = Ub.lower, Ub.upper
-        ng = nx + nx * N + self.n_terminal + (N if pointwise else 0)
-        lbg = np.zeros(ng)
-        if tset is not None:
-            lbg[nx + nx * N] = -np.inf  # W(x_N) - level <= 0
-        if pointwise:
-            lbg[ng - N :] = -np.inf
-        self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=lbg, ubg=np.zeros(ng))
+        ng = nx + nx * N + self.n_terminal + self.n_node
+        lbg, ubg = np.zeros(ng), np.zeros(ng)
+        t0 = nx + nx * N
+        lbg[t0 : t0 + self.n_terminal], ubg[t0 : t0 + self.n_terminal] = t_lower, t_upper
+        lbg[ng - self.n_node :] = -np.inf  # node constraints <= 0
+        self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=lbg, ubg=ubg)
         self.ng = ng
         fg = ca.Function("layout_fg", [w, p], [f, g], ["w", "p"], ["f", "g"])
         costs = ca.Function("layout_L", [w], [L])
@@ -198,6 +221,53 @@ class Layout:
         S = np.asarray(S, dtype=float)
         U = np.asarray(U, dtype=float)
         return np.concatenate([np.hstack([S[:-1], U]).reshape(-1), S[-1]])
+
+    # ---------------------------------------------------------------- indices (the only ones into w)
+    @property
+    def z_index(self) -> np.ndarray:
+        """Entries of w holding z at the nodes 0..N."""
+        return np.arange(self.N + 1) * self.stage + self.n
+
+    @property
+    def initial_index(self) -> np.ndarray:
+        """Entries of w holding s_0 = (x_0, z_0)."""
+        return np.arange(self.nx)
+
+    @property
+    def terminal_index(self) -> np.ndarray:
+        """Entries of w holding x_N (without z_N)."""
+        return self.N * self.stage + np.arange(self.n)
+
+    def split_symbolic(self, w):
+        """(S, U, s_N) of a CasADi vector w: S the nx x N interval states, U the m x N inputs."""
+        V = ca.reshape(w[: self.stage * self.N], self.stage, self.N)
+        return V[: self.nx, :], V[self.nx :, :], w[self.stage * self.N :]
+
+    def node_states(self, w) -> np.ndarray:
+        """The augmented states s_0..s_{N-1} of w as an (N, nx) view."""
+        return np.asarray(w, dtype=float).reshape(-1)[: self.stage * self.N].reshape(self.N, self.stage)[:, : self.nx]
+
+    def nearest_shift(self, previous, w) -> int:
+        """The number of intervals d by which plan ``w`` starts later than plan ``previous``: the
+        node of ``previous`` nearest to w's initial state."""
+        s0 = np.asarray(w, dtype=float).reshape(-1)[: self.nx]
+        return int(np.argmin(np.max(np.abs(self.node_states(previous) - s0), axis=1)))
+
+    def shift_variables(self, v, d: int) -> np.ndarray:
+        """A vector with one entry per entry of w (bound multipliers, say) shifted by d intervals like
+        the plan: the dropped intervals' entries go, the last d intervals start at zero, the
+        terminal node's entries are kept."""
+        v = np.asarray(v, dtype=float).reshape(-1)
+        out = np.zeros_like(v)
+        ns, N = self.stage, self.N
+        out[: (N - d) * ns] = v[d * ns : N * ns]
+        out[N * ns :] = v[N * ns :]
+        return out
+
+    def shift_intervals(self, values, d: int) -> np.ndarray:
+        """One value per interval, shifted by d intervals (the last d start at zero)."""
+        values = np.asarray(values, dtype=float).reshape(-1)
+        return np.concatenate([values[d:], np.zeros(d)])
 
     def parameters(self, x, z) -> np.ndarray:
         return np.concatenate([np.asarray(x, dtype=float).reshape(-1), [float(z)]])
@@ -289,9 +359,7 @@ class Layout:
             return f"dynamics gap {self._s_name(j)}[k={k}->{k + 1}]"
         i -= self.nx * self.N
         if i < self.n_terminal:
-            if self.ocp.terminal_set is not None:
-                return "terminal set W(x_N) <= level"
-            return f"terminal equality {self.ocp.model.states[i]}"
+            return self.ocp.terminal.label(i, self.ocp.model.states)
         return f"pointwise passivity [k={i - self.n_terminal}]"
 
 

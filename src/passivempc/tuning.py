@@ -21,8 +21,8 @@ import dataclasses
 from dataclasses import dataclass
 
 from ._errors import InfeasibleProblemError
-from ._validation import positive, vector
-from .controller import PassiveMPC, Solution
+from ._validation import positive, positive_int, vector
+from .ocp_solver import OCPSolver, Solution
 from .ocp import PassiveOCP, Passivity
 from .solvers import Ipopt
 
@@ -60,21 +60,21 @@ def tune_passivity(
     *,
     cost_tolerance: float = 0.01,
     gamma: float | None = None,
-    sampling_period: float | None = None,
     solver: Ipopt | None = None,
     beta_rtol: float = 1e-3,
     max_trials: int = 40,
 ) -> PassivityTuning:
     """Solve P0 for ``ocp`` from (x0, z0): the smallest beta within ``cost_tolerance`` of V*."""
     cost_tolerance = positive("cost_tolerance", cost_tolerance, fix="a relative cost increase such as 0.01")
+    beta_rtol = positive("beta_rtol", beta_rtol, fix="the relative accuracy of the bisection on beta, such as 1e-3")
+    max_trials = positive_int("max_trials", max_trials)
     base = ocp.passivity if isinstance(ocp.passivity, Passivity) else Passivity()
     gamma = base.gamma if gamma is None else positive("gamma", gamma, strict=False, fix="use gamma >= 0")
     x0 = ocp.check_initial_state(x0)
     z0 = float(vector("z0", z0, 1)[0])
     solver = Ipopt() if solver is None else solver
-    delta = ocp.interval if sampling_period is None else sampling_period
     free_ocp = dataclasses.replace(ocp, passivity=dataclasses.replace(base, beta=_UNBOUNDED, gamma=gamma))
-    free = PassiveMPC(free_ocp, sampling_period=delta, solver=solver)
+    free = OCPSolver(free_ocp, solver=solver)
     best = free.solve(x0, z0)
     if not best.ok:
         raise InfeasibleProblemError(
@@ -94,7 +94,7 @@ def tune_passivity(
     while hi - lo > beta_rtol * max(hi, 1e-12) and trials < max_trials:
         mid = 0.5 * (lo + hi)
         trial = dataclasses.replace(ocp, passivity=dataclasses.replace(base, beta=max(mid, 1e-12), gamma=gamma))
-        sol = PassiveMPC(trial, sampling_period=delta, solver=solver).solve(x0, z0, initial_guess=accepted.w)
+        sol = OCPSolver(trial, solver=solver).solve(x0, z0, initial_guess=accepted.w)
         trials += 1
         if sol.ok and sol.value <= threshold:
             hi, accepted = mid, sol
@@ -102,7 +102,7 @@ def tune_passivity(
             lo = mid
     beta = max(hi, 1e-12)
     check_ocp = dataclasses.replace(ocp, passivity=dataclasses.replace(base, beta=beta, gamma=gamma))
-    check = PassiveMPC(check_ocp, sampling_period=delta, solver=solver).solve(x0, z0, initial_guess=accepted.w)
+    check = OCPSolver(check_ocp, solver=solver).solve(x0, z0, initial_guess=accepted.w)
     if not check.ok:
         raise InfeasibleProblemError(f"P0: P(x0, z0) with the chosen beta={beta:.6g} could not be solved ({check.message})")
     return PassivityTuning(

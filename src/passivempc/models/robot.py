@@ -155,7 +155,7 @@ def paper_figures(result, ocp: PassiveOCP) -> dict:
         "fig6_dtheta.png": plot_signals(result, ["dtheta1", "dtheta2"], ocp=ocp, title="Fig. 6: dtheta", ylabel="rad/s"),
         "fig8_u.png": plot_signals(result, ["u1", "u2"], ocp=ocp, title="Fig. 8: u (u1 dashed, u2 solid)", ylabel="N m", zoom=0.2),
     }
-    if hasattr(ocp.passivity, "beta"):
+    if ocp.passivity.beta is not None:
         figs["fig7_z_over_beta.png"] = plot_z_over_beta(result, ocp.passivity.beta, title="Fig. 7: z(t)/beta")
     return dict(sorted(figs.items()))
 

@@ -1,0 +1,102 @@
+/* passivempc's stage-structured interior-point QP solver: the public interface.
+ *
+ * A primal-dual (Mehrotra predictor-corrector) interior point for the QP of one SQP iteration on
+ * a multiple-shooting NLP, over v = [s_0, u_0, s_1, u_1, ..., s_{N-1}, u_{N-1}, s_N]
+ * (s_k in R^nx, u_k in R^nu, nv = N (nx + nu) + nx variables):
+ *
+ *   min  sum_k 1/2 [s_k; u_k]' H_k [s_k; u_k] + g_k'[s_k; u_k] + 1/2 s_N' H_N s_N + g_N' s_N
+ *   s.t. s_{k+1} = A_k s_k + B_k u_k + c_k          (k = 0..N-1)
+ *        s_0 = d0                                   (fixed; its bounds are not used)
+ *        s_N[eidx[j]] = e[j]                        (j = 0..ne-1; their bounds are not used)
+ *        lb <= v <= ub                              (entries with |bound| >= infinity are absent)
+ *
+ * The sizes nx, nu and ne are fixed when the library is compiled (-DNX, -DNU, -DNE);
+ * pmpc_ipm_dims reports them, and a caller must check them against its problem before the first
+ * solve. N is a run-time size. All matrices are column-major, stacked stage after stage:
+ *
+ *   H    N (nx+nu)^2 + nx^2   H_0 .. H_{N-1} ((nx+nu) x (nx+nu)), then H_N (nx x nx)
+ *   g    nv                   A  N nx^2      B  N nx nu     c  N nx
+ *   lb   nv                   ub nv          d0 nx          eidx, e  ne
+ *   v    nv (out: the solution)
+ *   lam  2 nv (in: the warm start, lower- then upper-bound multipliers, floored at
+ *        settings->multiplier_min; out: the multipliers of the solution)
+ *   pi   N nx (out: the multipliers of the dynamics)       nu  ne (out: of the terminal equality)
+ *   work pmpc_ipm_work_size(N) doubles, owned by the caller (no allocation inside)
+ *
+ * The solver is reentrant: all state lives in the arguments.
+ */
+#ifndef PMPC_STAGE_IPM_H
+#define PMPC_STAGE_IPM_H
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* The outcome of pmpc_ipm_solve (also its return value). */
+typedef enum pmpc_ipm_status {
+    PMPC_IPM_CONVERGED = 0,             /* residuals <= tol, complementarity and stationarity <= optimality_tol */
+    PMPC_IPM_MAX_ITER = 1,              /* max_iter iterations without convergence */
+    PMPC_IPM_FACTORIZATION_FAILED = 2,  /* a Riccati stage's Fuu is not positive definite (Hessian not convex) */
+    PMPC_IPM_TERMINAL_UNREACHABLE = 3,  /* the terminal Schur complement is not positive definite */
+    PMPC_IPM_NOT_FINITE = 4,            /* NaN or infinity in the iterate (or in the data) */
+    PMPC_IPM_INFEASIBLE = 5,            /* complementarity grows by divergence_factor while the residuals stay */
+    PMPC_IPM_STALLED = 6                /* stall_iterations primal steps below stall_step in a row, residuals above tol */
+} pmpc_ipm_status;
+
+/* Settings: fill with pmpc_ipm_default_settings, then change fields. */
+typedef struct pmpc_ipm_settings {
+    double tol;                    /* equality and bound residuals (absolute, max norm) */
+    double optimality_tol;         /* complementarity (mean t lambda); stationarity relative to max(1, max |g|) */
+    int max_iter;                  /* interior-point iterations */
+    double slack_min;              /* floor of the starting slacks, relative to the box width (see below) */
+    double multiplier_min;         /* floor of the starting bound multipliers */
+    int verbose;                   /* nonzero: one line per iteration on stderr */
+    int split_steps;               /* nonzero: separate primal and dual step lengths */
+    double infinity;               /* bounds with value >= infinity (or <= -infinity) are absent */
+    double divergence_factor;      /* INFEASIBLE when mu > divergence_factor * max(mu_0, mu_start_min) */
+    double stall_step;             /* a primal step length below this counts towards STALLED */
+    int stall_iterations;          /* so many such steps in a row: STALLED */
+    double boundary_fraction_min;  /* fraction to the boundary: max(boundary_fraction_min, 1 - mu) */
+    double slack_width_min;        /* the box width scaling slack_min is clamped to */
+    double slack_width_max;        /*   [slack_width_min, slack_width_max] (one-sided bounds: width 1) */
+    double centering_exponent;     /* sigma = min(centering_max, (mu_aff / mu)^centering_exponent) */
+    double centering_max;
+    double mu_target_fraction;     /* the centring target is at least min(mu, mu_target_fraction * optimality_tol) */
+    double mu_start_min;           /* the reference for divergence: max(mu_0, mu_start_min) */
+} pmpc_ipm_settings;
+
+/* What the solve did. */
+typedef struct pmpc_ipm_info {
+    int iterations;        /* interior-point iterations taken */
+    int status;            /* a pmpc_ipm_status */
+    double mu;             /* final complementarity (mean t lambda) */
+    double stationarity;   /* final max |H v + g - ll + lu + C' pi| over the free variables; -1 if not evaluated */
+    double residual;       /* final max residual of the equalities and bounds */
+    double gradient_scale; /* max(1, max |g|) over the free variables: stationarity is relative to it */
+    long constraints;      /* the number of bounds present */
+} pmpc_ipm_info;
+
+/* The sizes the library was compiled for. */
+void pmpc_ipm_dims(int *nx, int *nu, int *ne);
+
+/* sizeof(pmpc_ipm_settings) and sizeof(pmpc_ipm_info): a binding checks its mirror of the structs. */
+void pmpc_ipm_struct_sizes(long *settings_bytes, long *info_bytes);
+
+/* The defaults (the values the library used before they became settings). */
+void pmpc_ipm_default_settings(pmpc_ipm_settings *settings);
+
+/* The number of doubles of the work array for N intervals. */
+long pmpc_ipm_work_size(long N);
+
+/* Solve the QP (see above for the arrays and their sizes); settings must not be NULL, info may be.
+ * Returns the pmpc_ipm_status, also stored in info->status. */
+int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
+                   const double *lb, const double *ub, const double *d0, const int *eidx, const double *e,
+                   double *v, double *lam, double *pi, double *nu,
+                   const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* PMPC_STAGE_IPM_H */

@@ -1,0 +1,151 @@
+"""The SQP's linearisation of the multiple-shooting NLP of P(x, z) (eq. 6) into a stage QP.
+
+One object owns the compiled stage functions: ``qp(w, lz, p)`` linearises every interval at the
+plan w (the dynamics by the transcription's own RK4, :meth:`Layout.rk4`) into a
+:class:`~passivempc.qp.StageQP`, and ``post(w, dw, costates, p)`` takes a QP step, projects it onto
+the bounds, replaces z by the z the plan really accumulates and measures the plan.
+
+The Hessian is a Gauss-Newton Hessian of the RK4 cost quadrature: sum_i c_i J_i'(d^2 l)J_i over
+the RK4 evaluation points (a convex stage cost is assumed, as QuadraticCost checks), plus, with
+``lz > 0``, the convex part lz d^2(dz)/du^2 of the passivity dynamics' curvature (see
+:mod:`passivempc.sqp`), plus ``regularization`` on the diagonal.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ._codegen import CompileOptions, CompileReport, NativeFunction, compile_functions
+from .qp import QPStructure, StageQP
+from .transcription import Layout
+
+__all__ = ["SQPLinearization"]
+
+
+def _stage_functions(layout: Layout) -> tuple[ca.Function, ca.Function]:
+    """``lin(s, u, lz) -> (F, L, A, B, H, g)`` of one interval and ``ev(s, u) -> (F, L)``, as SX functions.
+
+    A = dF/ds, B = dF/du, g = dL/d(s, u), H the Gauss-Newton Hessian of L (plus lz d^2 dz/du^2).
+    """
+    ocp = layout.ocp
+    n, m, nx = layout.n, layout.m, layout.nx
+    s = ca.SX.sym("s", nx)
+    u = ca.SX.sym("u", m)
+    lz = ca.SX.sym("lz")
+    xs, us = ca.SX.sym("x", n), ca.SX.sym("u", m)
+    xu = ca.vertcat(xs, us)
+    lfun = ocp.stage_cost_function
+    hess_l = ca.Function("hl", [xs, us], [ca.hessian(ocp.stage_cost(xs, us), xu)[0]])
+    hs = layout.dt / layout.method.substeps
+    sk, nodes = layout.rk4(s, u)
+    q, points = 0, []
+    for p1, p2, p3, p4 in nodes:
+        for wgt, pt in ((1, p1), (2, p2), (2, p3), (1, p4)):
+            points.append((hs / 6 * wgt, pt))
+            q = q + hs / 6 * wgt * lfun(pt[:n], u)
+    su = ca.vertcat(s, u)
+    H = ca.SX.zeros(nx + m, nx + m)
+    for wgt, pt in points:
+        J = ca.jacobian(ca.vertcat(pt[:n], u), su)
+        H = H + wgt * J.T @ hess_l(pt[:n], u) @ J
+    dz = sk[n] - s[n]
+    Huu = ca.hessian(dz, u)[0]
+    H[nx:, nx:] = H[nx:, nx:] + ca.fmax(lz, 0) * Huu
+    H = 0.5 * (H + H.T)
+    lin = ca.Function(
+        "sqp_lin", [s, u, lz],
+        [sk, q, ca.jacobian(sk, s), ca.jacobian(sk, u), ca.densify(H), ca.densify(ca.gradient(q, su))],
+        ["s", "u", "lz"], ["F", "L", "A", "B", "H", "g"],
+    )
+    ev = ca.Function("sqp_ev", [s, u], [sk, q], ["s", "u"], ["F", "L"])
+    return lin, ev
+
+
+class SQPLinearization:
+    """The compiled linearisation and step of one transcription (``compile=None``: CasADi's VM)."""
+
+    def __init__(self, layout: Layout, *, regularization: float, compile: CompileOptions | None):
+        self.layout = layout
+        self.regularization = float(regularization)
+        self.structure = QPStructure(layout.N, layout.nx, layout.m, np.arange(layout.n))
+        self._lbw, self._ubw = layout.nlp.lbw.copy(), layout.nlp.ubw.copy()
+        self.xbar = np.asarray(layout.ocp.equilibrium.state, dtype=float)
+        dense, post = self._build()
+        self.compile_report: CompileReport | None = None
+        compiled = [dense, post]
+        if compile is not None:
+            compiled, self.compile_report = compile_functions(compiled, compile, prefix="pmpc_sqp")
+        if self.compile_report is not None and self.compile_report.compiled:
+            # the compiled functions called directly: through CasADi's Function call the post step
+            # took 3.6 ms more at N = 1750
+            self._prep = NativeFunction(dense, self.compile_report.library)
+            self._post = NativeFunction(post, self.compile_report.library)
+        else:
+            self._prep = lambda *a, _f=compiled[0]: [np.asarray(o) for o in _f(*a)]
+            self._post = lambda *a, _f=compiled[1]: [np.asarray(o) for o in _f(*a)]
+
+    def _build(self) -> tuple[ca.Function, ca.Function]:
+        lay = self.layout
+        N, nx, m, n = lay.N, lay.nx, lay.m, lay.n
+        ns = nx + m
+        lin, ev = _stage_functions(lay)
+        w = ca.MX.sym("w", lay.size)
+        lz = ca.MX.sym("lz", 1, N)
+        S, U, sN = lay.split_symbolic(w)
+        S_next = ca.horzcat(S[:, 1:], sN)
+        F, L, A, B, Hs, G = lin.map(N, "serial")(S, U, lz)
+        reg = self.regularization
+        H = ca.vertcat(ca.vec(Hs) + reg * np.tile(np.eye(ns).ravel(), N), reg * np.eye(nx).ravel())
+        g = ca.vertcat(ca.vec(G), ca.DM.zeros(nx))
+        c = ca.vec(F - S_next)
+        lb, ub = ca.DM(self._lbw) - w, ca.DM(self._ubw) - w
+        dense = ca.Function(
+            "sqp_prep_dense", [w, lz], [ca.densify(o) for o in (H, g, ca.vec(A), ca.vec(B), c, lb, ub, ca.sum2(L))],
+            ["w", "lz"], ["h", "g", "a", "b", "c", "lb", "ub", "f"],
+        )
+
+        dw = ca.MX.sym("dw", lay.size)
+        lam = ca.MX.sym("lam", nx * N)
+        p = ca.MX.sym("p", nx)
+        w1 = ca.fmin(ca.fmax(w + dw, ca.DM(self._lbw)), ca.DM(self._ubw))
+        S1, U1, sN1 = lay.split_symbolic(w1)
+        F1, L1 = ev.map(N, "serial")(S1, U1)
+        dz = F1[n, :] - S1[n, :]
+        z_nl = ca.vertcat(p[n], p[n] + ca.cumsum(dz.T))
+        zi = lay.z_index.tolist()
+        term = lay.terminal_index.tolist()
+        w2 = ca.MX(w1)
+        w2[zi] = z_nl
+        Sn1 = ca.horzcat(S1[:, 1:], sN1)
+        gap = ca.mmax(ca.fabs(F1[:n, :] - Sn1[:n, :]))
+        gap = ca.fmax(gap, ca.mmax(ca.fabs(w1[lay.initial_index[:n].tolist()] - p[:n])))
+        gap = ca.fmax(gap, ca.mmax(ca.fabs(w1[term] - ca.DM(self.xbar))))
+        viol = ca.fmax(ca.fmax(ca.DM(self._lbw) - w2, w2 - ca.DM(self._ubw)), 0)
+        viol[zi] = 0
+        beta = lay.beta
+        scale = float(beta) if np.isfinite(beta) else 1.0
+        z_excess = (ca.mmax(z_nl[1:]) - float(beta if np.isfinite(beta) else 1e300)) / scale
+        step = ca.mmax(ca.fabs(w2 - w)) / (1 + ca.mmax(ca.fabs(w2)))
+        lz_new = ca.reshape(lam, nx, N)[n, :]
+        stats = ca.vertcat(gap, ca.mmax(viol), z_excess, ca.sum2(L1), step)
+        post = ca.Function("sqp_post", [w, dw, lam, p], [w2, lz_new, stats], ["w", "dw", "lam", "p"], ["w_next", "lz", "stats"])
+        return dense, post
+
+    def qp(self, w: np.ndarray, lz: np.ndarray, p: np.ndarray) -> StageQP:
+        """The stage QP in the step from plan w, for the problem with parameters p = (x, z)."""
+        H, g, A, B, c, lb, ub, _ = self._prep(w, lz)
+        lay = self.layout
+        return StageQP(H=H, g=g, A=A, B=B, c=c, lb=lb, ub=ub, d0=p - w[lay.initial_index],
+                       e=self.xbar - w[lay.terminal_index])
+
+    def post(self, w, dw, costates, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(w + dw projected onto the bounds with z replaced by the nonlinear z~, the z-costates,
+        [max gap, max bound violation, (max z~ - beta)/beta, cost, step length])."""
+        w_next, lz, stats = self._post(w, dw, costates, p)
+        return np.array(w_next, dtype=float).reshape(-1), np.array(lz, dtype=float), np.array(stats, dtype=float).reshape(-1)
+
+    def measure(self, w, p) -> tuple[np.ndarray, np.ndarray]:
+        """The report of ``post`` on plan w itself (no step)."""
+        w_next, _, stats = self.post(w, np.zeros_like(w), np.zeros(self.layout.nx * self.layout.N), p)
+        return w_next, stats

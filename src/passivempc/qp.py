@@ -1,0 +1,108 @@
+"""The QP-solver strategy of the SQP: the stage-structured QP of one SQP iteration and its solution.
+
+Every SQP iteration (:mod:`passivempc.sqp`) linearises P(x, z) at the current plan into
+
+    min  sum_k 1/2 v_k'H_k v_k + g_k'v_k + 1/2 s_N'H_N s_N + g_N's_N,   v_k = (s_k, u_k)
+    s.t. s_{k+1} = A_k s_k + B_k u_k + c_k   (k = 0..N-1),   s_0 = d0,
+         s_N[i] = e_i for the terminal indices i,   lb <= v <= ub,
+
+in the step from the plan (s = [x; z] the augmented state of eq. 6). A QP solver is a frozen
+options object with ``build(structure, compile) -> instance``; the instance solves a
+:class:`StageQP` (``solve(qp, warm, converge=...) -> QPResult``). The two implementations are
+:class:`~passivempc.hpipm.Hpipm` (HPIPM through CasADi) and
+:class:`~passivempc.stage_ipm.StageIPM` (the project's compiled Riccati interior point).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from ._codegen import CompileOptions, CompileReport
+
+__all__ = ["QPStructure", "StageQP", "QPWarmStart", "QPResult", "QPSolver", "QPSolverInstance"]
+
+
+@dataclass(frozen=True)
+class QPStructure:
+    """The shape of the stage QP: N stages, nx states (z included), nu inputs, the terminal indices."""
+
+    N: int
+    nx: int
+    nu: int
+    terminal_index: np.ndarray
+
+    @property
+    def nv(self) -> int:
+        return self.N * (self.nx + self.nu) + self.nx
+
+
+@dataclass(frozen=True)
+class StageQP:
+    """One QP's data: dense blocks, column-major, stacked stage after stage.
+
+    ``H``: N blocks (nx+nu)^2 then the terminal nx^2 block; ``g``: nv; ``A``: N blocks nx^2;
+    ``B``: N blocks nx*nu; ``c``: N*nx; ``lb``/``ub``: nv (the entries of s_0 and of the fixed
+    terminal states are not used); ``d0``: s_0; ``e``: the fixed terminal values.
+    """
+
+    H: np.ndarray
+    g: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    c: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    d0: np.ndarray
+    e: np.ndarray
+
+
+@dataclass(frozen=True)
+class QPWarmStart:
+    """Bound multipliers (lower, upper; one per variable) to start a QP from, already shifted like the plan."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """A QP's solution: the step, the multipliers of every constraint, and how it ended.
+
+    ``costates``: the N*nx multipliers of the dynamics rows; ``initial``: of s_0 = d0;
+    ``terminal``: of the fixed terminal states; ``lower``/``upper``: of the bounds (>= 0).
+    """
+
+    ok: bool
+    message: str
+    iterations: int
+    step: np.ndarray
+    costates: np.ndarray
+    initial: np.ndarray
+    terminal: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @property
+    def bound_multipliers(self) -> np.ndarray:
+        """Signed bound multipliers, upper minus lower (CasADi's ``lam_x`` convention)."""
+        return self.upper - self.lower
+
+
+class QPSolverInstance(Protocol):
+    compile_report: CompileReport | None
+
+    def solve(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool) -> QPResult:
+        """Solve ``qp``; ``converge``: the QP of a converging SQP (tight tolerances) rather than a
+        real-time step; ``warm``: the previous QP's multipliers, shifted (solvers may ignore it)."""
+        ...
+
+
+class QPSolver(Protocol):
+    name: str  # for reports and registry names
+    label: str  # for messages ("HPIPM", "StageIPM")
+    uses_warm_start: bool  # whether it starts from the previous QP's multipliers
+
+    def build(self, structure: QPStructure, compile: CompileOptions | None) -> QPSolverInstance: ...
