@@ -1,4 +1,4 @@
-"""HPIPM through CasADi's ``conic`` interface as the SQP's QP solver (:mod:`passivempc.qp`).
+"""The stage QP of P(x, z)'s SQP (eq. 6 linearised) by HPIPM, through CasADi's ``conic`` interface.
 
 HPIPM (a Riccati-based interior point) is told the OCP structure (N, nx, nu per stage). The
 stage QP's dense blocks are placed into the sparsity its interface is built for: the Hessian is

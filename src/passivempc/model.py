@@ -1,4 +1,4 @@
-"""Continuous-time models x' = f(x, u; p), y = h(x; p) with named signals and parameters.
+"""The plant of eq. (1): continuous-time models x' = f(x, u; p), y = h(x; p) with named signals and parameters.
 
 A nominal model and a mismatched "real" plant are the same :class:`Model` with other parameter
 values (:meth:`Model.with_params`). The output has as many entries as the input, so that the

@@ -1,4 +1,4 @@
-"""Numeric passivity analysis of a model: is dS/dt <= u'y - rho y'y on X x U?
+"""Numeric passivity analysis of a model (eqs. 2-3, Proposition 1's hypothesis): is dS/dt <= u'y - rho y'y on X x U?
 
 ``check_passivity`` tests the dissipation inequality pointwise at sampled (x, u) and along
 simulated trajectories with random piecewise-constant inputs, reports the worst point found

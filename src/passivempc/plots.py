@@ -1,4 +1,4 @@
-"""Figures of a closed-loop run in the style of the paper's Figs. 3-8.
+"""Figures of a closed-loop run (eq. 7) in the style of the paper's Figs. 3-8.
 
 Each function returns a matplotlib Figure and never calls ``show()``. Index 1 of a pair is
 dashed and index 2 solid, as in the paper; bounds are drawn where they apply.

@@ -1,4 +1,4 @@
-"""The QP-solver strategy of the SQP: the stage-structured QP of one SQP iteration and its solution.
+"""The QP-solver strategy of the SQP: the stage QP of P(x, z) (eq. 6) linearised at a plan, and its solution.
 
 Every SQP iteration (:mod:`passivempc.sqp`) linearises P(x, z) at the current plan into
 

@@ -1,4 +1,4 @@
-"""Summaries and files of a closed-loop run: results.csv, summary.json."""
+"""Summaries and files of a closed-loop run of eq. (7): results.csv, summary.json."""
 
 from __future__ import annotations
 

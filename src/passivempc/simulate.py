@@ -1,4 +1,4 @@
-"""Closed-loop simulation of the passive controller against a plant model.
+"""The closed loop of eq. (7) and Proposition 1: the passive controller driving a (mismatched) plant model.
 
 The plant (any :class:`Model` with the controller's dimensions, e.g. the mismatched arm) is
 integrated by CVODES with tight tolerances under the piecewise-constant inputs the controller

@@ -1,4 +1,4 @@
-"""Solver strategies for the transcribed NLP.
+"""Solver strategies for the transcribed NLP of P(x, z) (eq. 6): the protocol, and IPOPT (the paper's solver).
 
 A strategy is a small frozen options object with ``build(nlp, layout) -> instance``; the
 instance solves the NLP for given parameters and warm start and returns a

@@ -1,4 +1,4 @@
-"""The project's own QP solver for SQP: a Riccati-based primal-dual interior point, compiled.
+"""The stage QP of P(x, z)'s SQP (eq. 6 linearised) by the project's own compiled Riccati interior point.
 
 The QP of one SQP iteration on the multiple-shooting NLP has stage structure (dynamics
 couple neighbouring stages only), box bounds on every variable, a fixed initial state and a

@@ -1,4 +1,4 @@
-"""Direct multiple shooting of P(x, z): ``transcribe(ocp) -> (NLP, Layout)``.
+"""Direct multiple shooting of P(x, z) (eq. 6) and the shift of eqs. (9)-(10): ``transcribe(ocp) -> (NLP, Layout)``.
 
 Each of the N intervals of length dt = T/N carries a piecewise-constant input u_k and is
 integrated by RK4 with ``substeps`` sub-steps on the augmented state s = [x; z] with

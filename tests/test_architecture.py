@@ -1,0 +1,138 @@
+"""The shapes a user relies on: the controller owns z (eq. 12), solver state is declared and
+forwarded, a run starts afresh, Layout shifts plans and multipliers consistently, no import cycle."""
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import passivempc as pm
+from passivempc.bench import _Recorder
+from passivempc.simulate import Plant
+
+from conftest import msd_problem
+
+SRC = Path(pm.__file__).parent
+
+
+def test_a_reset_under_the_bench_recorder_clears_the_sqp_memory():
+    mpc = pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver=_Recorder(pm.SQP(qp=pm.StageIPM())))
+    pm.simulate(mpc, msd_problem().model, [0.0, 0.0], 1.0)
+    inner = mpc.problem.instance.inner
+    assert inner.memory is not None and mpc.problem.instance.memory is inner.memory
+    mpc.reset()
+    assert inner.memory is None
+
+
+def test_driving_the_controller_by_hand_is_simulate():
+    """The step API with the supply a plant measures gives the run simulate() gives: simulate is a plant driver."""
+    ocp = msd_problem()
+    plant_model = ocp.model.with_params(m1=1.3, c1=0.05)
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.Ipopt())
+    ref = pm.simulate(mpc, plant_model, [0.0, 0.0], 2.0)
+    plant = Plant(plant_model, ocp.interval, supply_rate=mpc.supply_rate)
+    x = np.zeros(2)
+    mpc.start(x)
+    zs, us = [], []
+    for _ in range(ref.steps):
+        zs.append(mpc.z)
+        step = mpc.step(x)
+        supply = 0.0
+        for u in step.inputs:
+            x, _, _, dz = plant.advance(x, u)
+            supply += dz
+        us.append(step.inputs[0])
+        mpc.update_z(supply=supply)
+    np.testing.assert_array_equal(np.array(zs), ref.z)
+    np.testing.assert_array_equal(np.array(us), ref.u)
+    assert mpc.z == ref.z_final
+
+
+def test_z_from_measured_outputs_matches_the_integrated_supply():
+    """update_z(outputs=...): eq. (12) from the outputs at the interval boundaries (trapezoidal rule)
+    agrees with the supply the plant integrates, to the rule's accuracy."""
+    ocp = msd_problem(intervals=40)
+    real = ocp.model.with_params(m1=1.3, c1=0.05)
+    by_outputs = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.Ipopt())
+    plant = Plant(real, ocp.interval, supply_rate=by_outputs.supply_rate)
+    x = np.zeros(2)
+    by_outputs.start(x)
+    z_exact = 0.0
+    for _ in range(5):
+        step = by_outputs.step(x)
+        outputs = [real.output(x)]
+        for u in step.inputs:
+            x, _, _, dz = plant.advance(x, u)
+            z_exact += dz
+            outputs.append(real.output(x))
+        by_outputs.update_z(outputs=np.array(outputs))
+    assert abs(z_exact) > 1e-3  # energy did flow
+    assert by_outputs.z == pytest.approx(z_exact, rel=2e-2)
+
+
+def test_predicted_z_and_update_errors():
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, z_update="predicted")
+    with pytest.raises(pm.PassiveMPCError, match="before any step"):
+        mpc.update_z(supply=0.0)
+    step = mpc.step([0.0, 0.0])
+    assert mpc.update_z(supply=123.0) == step.z_predicted  # the prediction, not the measurement
+    measured = pm.PassiveMPC(ocp, sampling_period=0.2)
+    measured.step([0.0, 0.0])
+    with pytest.raises(pm.InvalidArgumentError, match="exactly one of supply"):
+        measured.update_z()
+    with pytest.raises(pm.DimensionError, match=r"outputs has shape \(2,\); expected \(3, 1\)"):
+        measured.update_z(outputs=[0.0, 0.0])
+    with pytest.raises(pm.InvalidArgumentError, match="z0=5 is above beta=2"):
+        measured.start([0.0, 0.0], z0=5.0)
+
+
+def test_a_second_run_on_the_same_controller_starts_afresh():
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()))
+    runs = [pm.simulate(mpc, ocp.model, [0.0, 0.0], 2.0) for _ in range(2)]
+    assert runs[1].V[0] == runs[0].V[0]
+    assert runs[1].applied_cost == runs[0].applied_cost
+
+
+def test_the_one_shot_solver_needs_no_sampling_period_and_checks_its_guess():
+    ocp = msd_problem()
+    solver = pm.OCPSolver(ocp)
+    sol = solver.solve([0.0, 0.0])
+    assert sol.ok and sol.trajectory.z.max() <= ocp.passivity.beta * (1 + 1e-8)
+    again = solver.solve([0.0, 0.0], initial_guess=sol.w)
+    assert again.value == pytest.approx(sol.value, rel=1e-8)
+    with pytest.raises(pm.DimensionError, match="initial_guess has 3 entries"):
+        solver.solve([0.0, 0.0], initial_guess=np.zeros(3))
+    with pytest.raises(pm.InvalidArgumentError, match="solver='ipopt' is not a solver strategy"):
+        pm.OCPSolver(ocp, solver="ipopt")
+
+
+def test_layout_shifts_plans_and_multipliers_by_the_same_intervals():
+    ocp = msd_problem(intervals=12)
+    layout = pm.OCPSolver(ocp).layout
+    w = np.random.default_rng(3).standard_normal(layout.size)
+    for d in (1, 3):
+        shifted = layout.shift(w, d)
+        assert layout.nearest_shift(w, shifted) == d
+        v = layout.shift_variables(w, d)
+        S, U = layout.split(v)
+        S0, U0 = layout.split(w)
+        np.testing.assert_array_equal(S[: layout.N - d], S0[d : layout.N])
+        np.testing.assert_array_equal(U[: layout.N - d], U0[d:])
+        assert not U[layout.N - d :].any() and np.array_equal(S[-1], S0[-1])
+    assert np.array_equal(w[layout.z_index], layout.split(w)[0][:, -1])
+    assert np.array_equal(w[layout.terminal_index], layout.split(w)[0][-1, :-1])
+
+
+def _imports(module: str) -> set[str]:
+    tree = ast.parse((SRC / f"{module}.py").read_text())
+    return {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module}
+
+
+def test_problem_modules_have_no_import_cycle_and_solvers_do_not_index_w():
+    assert "ocp" not in _imports("terminal") and "ocp" not in _imports("sets") and "terminal" not in _imports("sets")
+    for module in ("sqp", "hpipm", "stage_ipm", "controller", "simulate"):
+        text = (SRC / f"{module}.py").read_text()
+        assert "stage * " not in text and "layout.stage" not in text, module  # offsets into w live in transcription.py
