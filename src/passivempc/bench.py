@@ -124,8 +124,8 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     plan_residual = []
 
     def _progress(k, K, t, step):
-        plan_residual.append(step.solution.residuals.max_bound if step.solution.ok else np.nan)
-        if progress:
+        plan_residual.append(step.solution.residuals.max_bound if step.solution is not None and step.solution.ok else np.nan)
+        if progress and step.solution is not None:
             print(f"\r{name}: step {k + 1}/{K} {step.solution.solve_time * 1e3:8.1f} ms", end="" if k + 1 < K else "\n",
                   file=sys.stderr, flush=True)
 
@@ -248,8 +248,14 @@ def main(args) -> int:
     """Entry point of ``passivempc bench`` (arguments parsed by the CLI)."""
     limit_threads()
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+    if not solvers:
+        raise InvalidArgumentError(f"--solvers {args.solvers!r} names no solver; give a comma-separated list such as ipopt,sqp-ipm-rti")
     for s in solvers:
         solver_from_name(s)  # unknown names fail before anything runs
+    path = Path(args.out)
+    if path.is_dir():
+        raise InvalidArgumentError(f"--out {path} is a folder; name the JSON file to write, such as {path / 'bench.json'}")
+    path.parent.mkdir(parents=True, exist_ok=True)
     if args.steps < 1 or args.ipopt_steps < 1:
         raise InvalidArgumentError(f"--steps={args.steps} / --ipopt-steps={args.ipopt_steps} must be >= 1")
     out = {"command": " ".join(sys.argv), "machine": machine()}
@@ -270,8 +276,6 @@ def main(args) -> int:
         print(format_table(out["closed_loop"]))
     from .report import _jsonable
 
-    path = Path(args.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(_jsonable(out), indent=2) + "\n")
     print(f"written to {path}")
     return 0

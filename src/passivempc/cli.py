@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
 
-from .registry import SOLVER_NAMES, solver_from_name
+from ._errors import InvalidArgumentError
 from ._threads import limit_threads
+from .registry import SOLVER_NAMES, solver_from_name
 
 DEFAULT_DURATION = 25.0  # seconds: the real arm settles (error < 1e-2) at about 19.9 s (see README)
 
@@ -28,10 +30,9 @@ class Progress:
         sol = step.solution
         eta = (time.perf_counter() - self.start) / frac * (1 - frac)
         fb = " FALLBACK" if step.fallback else ""
-        line = (
-            f"[{'#' * int(self.width * frac):<{self.width}}] t={t:7.3f} s  step {k + 1}/{K}  "
-            f"solve {sol.solve_time * 1e3:7.1f} ms  {sol.iterations:3d} it  {sol.status.value}{fb}  eta {eta:5.0f} s"
-        )
+        what = ("local feedback (no solve)          " if sol is None else
+                f"solve {sol.solve_time * 1e3:7.1f} ms  {sol.iterations:3d} it  {sol.status.value}{fb}")
+        line = f"[{'#' * int(self.width * frac):<{self.width}}] t={t:7.3f} s  step {k + 1}/{K}  {what}  eta {eta:5.0f} s"
         if self.tty:
             self.stream.write("\r" + line + ("\n" if k + 1 == K else ""))
             self.stream.flush()
@@ -53,8 +54,9 @@ def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=Non
     p.add_argument("--z-update", choices=["measured", "predicted"], default="measured", help="how z is carried between solves (default %(default)s)")
     p.add_argument("--beta", type=float, default=beta, help="passivity bound beta (default %(default)s)")
     p.add_argument("--gamma", type=float, default=gamma, help="passivity weight gamma (default %(default)s)")
-    p.add_argument("--no-passivity", action="store_true", help="drop the passivity constraint (standard MPC)")
-    p.add_argument("--pointwise-passivity", type=float, default=None, metavar="RHO",
+    kind = p.add_mutually_exclusive_group()
+    kind.add_argument("--no-passivity", action="store_true", help="drop the passivity constraint (standard MPC)")
+    kind.add_argument("--pointwise-passivity", type=float, default=None, metavar="RHO",
                    help="instead of the integral constraint, du'dy <= -RHO dy'dy at every node (for comparison)")
     p.add_argument("--tune-passivity", action="store_true",
                    help="choose beta by P0 (eq. 8): the smallest beta within --cost-tolerance of the best cost, for --gamma")
@@ -159,7 +161,9 @@ def run_example(args):
     plant = ex.plant() if args.plant == "real" else ocp.model
     delta = ex.sampling_period if args.sampling_period is None else args.sampling_period
     duration = ex.duration if args.duration is None else args.duration
-    out = Path(f"results/{name}") if args.out is None else Path(args.out)
+    out = prepare_out_dir(Path(f"results/{name}") if args.out is None else Path(args.out))
+    if not math.isfinite(args.tolerance) or args.tolerance <= 0:
+        raise InvalidArgumentError(f"--tolerance {args.tolerance}: give a positive distance to the target, such as 0.01")
     args.sampling_period = delta
     x0 = np.array(ex.x0, dtype=float)
     solver = solver_from_name(args.solver)
@@ -170,13 +174,20 @@ def run_example(args):
                      local_feedback=getattr(args, "local_feedback", False))
     build = time.perf_counter() - t0
     progress = None if args.no_progress else Progress()
-    result = simulate(mpc, plant, x0, duration, progress=progress)
+    stopped = None
+    try:
+        result = simulate(mpc, plant, x0, duration, progress=progress)
+    except BaseException as exc:
+        result = getattr(exc, "partial_result", None)
+        if result is None or result.steps == 0:
+            raise
+        stopped = exc
     certificate = certify(result, ocp, plant)
     summary = summarize(
         result, ocp, solver=solver, tolerance=args.tolerance, certificate=certificate,
-        extra={**extra, "build_time_s": build, "threads": threads, "plant_kind": args.plant, "command": " ".join(sys.argv)},
+        extra={**extra, "build_time_s": build, "threads": threads, "plant_kind": args.plant, "command": " ".join(sys.argv),
+               "completed": result.completed, "stop_reason": result.stop_reason},
     )
-    out.mkdir(parents=True, exist_ok=True)
     write_csv(result, out / "results.csv")
     write_summary(summary, out / "summary.json")
     if name == "robot":
@@ -187,7 +198,31 @@ def run_example(args):
         figures = standard_figures(result, ocp)
     save_figures(figures, out)
     summary["_out"] = str(out)
+    if stopped is not None:
+        raise RunStopped(result.stop_reason, out) from stopped
     return summary, certificate
+
+
+class RunStopped(Exception):
+    """A run that stopped early after its partial results were written."""
+
+    def __init__(self, reason: str, out: Path):
+        super().__init__(reason)
+        self.out = out
+
+
+def prepare_out_dir(out: Path) -> Path:
+    """Create the output folder before anything runs, so that a bad path costs no simulation."""
+    if out.exists() and not out.is_dir():
+        raise InvalidArgumentError(f"--out {out}: a file of that name exists; name a folder (it is created if missing)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".passivempc-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise InvalidArgumentError(f"--out {out}: cannot write there ({exc.strerror}); name a writable folder") from None
+    return out
 
 
 def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> None:
@@ -226,6 +261,10 @@ def main(argv: list[str] | None = None) -> int:
     except PassiveMPCError as exc:
         print(f"passivempc: error: {exc}", file=sys.stderr)
         return 2
+    except RunStopped as exc:
+        print(f"passivempc: run {exc}; partial results written to {exc.out}/ (summary.json has \"completed\": false)",
+              file=sys.stderr)
+        return 130 if isinstance(exc.__cause__, KeyboardInterrupt) else 1
     print_summary(summary, Path(summary.pop("_out")), certificate)
     return 0
 

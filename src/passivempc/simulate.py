@@ -89,6 +89,8 @@ class ClosedLoopResult:
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
     settings: dict = field(default_factory=dict)
+    completed: bool = True  # False: the run stopped early (an interrupt, a plant or solver failure)
+    stop_reason: str = ""  # why it stopped early: the time, the state and the cause
 
     @property
     def steps(self) -> int:
@@ -118,6 +120,11 @@ def simulate(
     problem P(x(t+delta), z(t+delta)) and its worst residual logged (``candidate_residual``). A failed solve inside
     the loop falls back (see :class:`PassiveMPC`) and is logged in ``status``, ``fallback`` and
     ``events``; only the first problem may raise (:class:`InfeasibleProblemError`).
+
+    Nothing is lost when a run stops early (an interrupt, a plant whose integration fails, a
+    solver that raises, ...): the exception is re-raised with ``exc.partial_result``, a
+    :class:`ClosedLoopResult` of every completed step with ``completed=False`` and
+    ``stop_reason`` naming the time, the state and the cause.
     """
     ocp = controller.ocp
     if not isinstance(plant, Model):
@@ -168,51 +175,71 @@ def simulate(
     stage_cost = ocp.stage_cost_function
     Xf[0] = x
     wall = time.perf_counter()
-    for k in range(K):
-        step = controller.step(x)
-        sol = step.solution
-        X[k], Z[k], Y[k] = x, z, plant.output(x)
-        if sol is None:  # the terminal set's local feedback
-            V[k] = np.nan
-            status.append("local")
-            if k == 0 or status[k - 1] != "local":
-                events.append(f"t={T[k]:.4f}: state in the terminal set; switched to its local feedback")
-        else:
-            V[k] = sol.value if sol.ok else np.nan
-            status.append(sol.status.value)
-            iters[k], stime[k] = sol.iterations, sol.solve_time
-        fb[k], exhausted[k] = step.fallback, step.plan_exhausted
-        zpred[k], pcost[k] = step.z_predicted, step.predicted_cost
-        U[k] = step.inputs[0]
-        if step.fallback:
-            what = "u_bar (plan exhausted)" if step.plan_exhausted else "the shifted previous plan"
-            events.append(f"t={T[k]:.4f}: solve failed ({sol.message}); applied {what}")
-        dz = 0.0
-        for j in range(d):
-            u = step.inputs[j]
-            i = k * d + j
-            # the applied cost, integrated on the plant trajectory by the trapezoidal rule
-            c0 = float(stage_cost(x, u))
-            x, supply[i], wsq[i], zrate[i] = sim.advance(x, u)
-            applied_cost += 0.5 * dt * (c0 + float(stage_cost(x, u)))
-            Uf[i], Xf[i + 1] = u, x
-            dz += zrate[i]
-        z = controller.update_z(supply=dz)  # eq. (12), or the prediction: the controller's choice
-        if check_candidates and (check := controller.candidate_check(x, z)) is not None:
-            cand_mismatch[k], cand_res[k], cand_worst[k] = check
-        if progress is not None:
-            progress(k, K, (k + 1) * delta, step)
+    done, x_done, z_done, cost_done = 0, x.copy(), z, 0.0  # the state after the last completed period
+    stop: BaseException | None = None
+    try:
+        for k in range(K):
+            step = controller.step(x)
+            sol = step.solution
+            X[k], Z[k], Y[k] = x, z, plant.output(x)
+            if sol is None:  # the terminal set's local feedback
+                V[k] = np.nan
+                status.append("local")
+                if k == 0 or status[k - 1] != "local":
+                    events.append(f"t={T[k]:.4f}: state in the terminal set; switched to its local feedback")
+            else:
+                V[k] = sol.value if sol.ok else np.nan
+                status.append(sol.status.value)
+                iters[k], stime[k] = sol.iterations, sol.solve_time
+            fb[k], exhausted[k] = step.fallback, step.plan_exhausted
+            zpred[k], pcost[k] = step.z_predicted, step.predicted_cost
+            U[k] = step.inputs[0]
+            if step.fallback:
+                what = "u_bar (plan exhausted)" if step.plan_exhausted else "the shifted previous plan"
+                events.append(f"t={T[k]:.4f}: solve failed ({sol.message}); applied {what}")
+            dz = 0.0
+            for j in range(d):
+                u = step.inputs[j]
+                i = k * d + j
+                # the applied cost, integrated on the plant trajectory by the trapezoidal rule
+                c0 = float(stage_cost(x, u))
+                x, supply[i], wsq[i], zrate[i] = sim.advance(x, u)
+                applied_cost += 0.5 * dt * (c0 + float(stage_cost(x, u)))
+                Uf[i], Xf[i + 1] = u, x
+                dz += zrate[i]
+            z = controller.update_z(supply=dz)  # eq. (12), or the prediction: the controller's choice
+            if check_candidates and (check := controller.candidate_check(x, z)) is not None:
+                cand_mismatch[k], cand_res[k], cand_worst[k] = check
+            if progress is not None:
+                progress(k, K, (k + 1) * delta, step)
+            done, x_done, z_done, cost_done = k + 1, x.copy(), z, applied_cost
+    except BaseException as exc:  # every failure: recorded with the completed steps, then re-raised
+        stop = exc
     settings = {
         "duration": duration, "sampling_period": delta, "horizon": ocp.horizon, "intervals": ocp.intervals,
         "z_update": controller.z_update, "plant": plant.name, "plant_params": dict(plant.params),
         "model_params": dict(ocp.model.params), "beta": ocp.passivity.beta,
         "gamma": ocp.passivity.gamma, "passivity": ocp.passivity.settings(), "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
     }
-    return ClosedLoopResult(
-        t=T, x=X, y=Y, z=Z, u=U, V=V, status=status, iterations=iters, solve_time=stime, fallback=fb,
-        plan_exhausted=exhausted, z_predicted=zpred, predicted_cost=pcost,
-        candidate_mismatch=cand_mismatch, candidate_residual=cand_res, candidate_worst=cand_worst, x_final=x, z_final=z,
-        t_fine=np.arange(K * d + 1) * dt, x_fine=Xf, u_fine=Uf, supply_fine=supply, output_sq_fine=wsq, z_rate_fine=zrate,
-        applied_cost=applied_cost, events=events, state_names=plant.states, input_names=plant.inputs,
-        settings=settings,
+    reason = ""
+    if stop is not None:
+        cause = f"{type(stop).__name__}: {stop}".rstrip(": ") if str(stop) else type(stop).__name__
+        reason = (f"stopped at t={done * delta:.4f} s after {done} of {K} steps, state "
+                  f"{np.array2string(x_done, precision=4, separator=', ')}, z={z_done:.6g}: {cause}")
+        events.append(reason)
+    n_fine = done * d
+    result = ClosedLoopResult(
+        t=T[:done], x=X[:done], y=Y[:done], z=Z[:done], u=U[:done], V=V[:done], status=status[:done], iterations=iters[:done],
+        solve_time=stime[:done], fallback=fb[:done], plan_exhausted=exhausted[:done], z_predicted=zpred[:done],
+        predicted_cost=pcost[:done], candidate_mismatch=cand_mismatch[:done], candidate_residual=cand_res[:done],
+        candidate_worst=cand_worst[:done], x_final=x_done, z_final=z_done,
+        t_fine=np.arange(n_fine + 1) * dt, x_fine=Xf[: n_fine + 1], u_fine=Uf[:n_fine], supply_fine=supply[:n_fine],
+        output_sq_fine=wsq[:n_fine], z_rate_fine=zrate[:n_fine], applied_cost=cost_done, events=events,
+        state_names=plant.states, input_names=plant.inputs, settings=settings, completed=stop is None, stop_reason=reason,
     )
+    if stop is not None:
+        # the same exception, carrying the log of every completed step and saying where it stopped
+        stop.partial_result = result
+        stop.add_note(f"passivempc.simulate: {reason}; the completed steps are in exc.partial_result")
+        raise stop
+    return result

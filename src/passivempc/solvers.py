@@ -8,7 +8,10 @@ through the same two methods.
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import signal
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -203,7 +206,10 @@ class IpoptInstance:
         if self.options.warm_start_multipliers and lam_g0 is not None:
             args.update(lam_g0=lam_g0, lam_x0=lam_w0)
         t0 = time.perf_counter()
-        sol = self._solver(**args)
+        with _interrupts_raise() as interrupted:
+            sol = self._solver(**args)
+        if interrupted:  # IPOPT stopped because of Ctrl-C: that is never a "failed solve"
+            raise KeyboardInterrupt("interrupted during an IPOPT solve")
         elapsed = time.perf_counter() - t0
         stats = self._solver.stats()
         msg = str(stats.get("return_status", "unknown"))
@@ -214,6 +220,27 @@ class IpoptInstance:
             lam_g=np.asarray(sol["lam_g"], dtype=float).reshape(-1),
             lam_w=np.asarray(sol["lam_x"], dtype=float).reshape(-1),
         )
+
+
+@contextlib.contextmanager
+def _interrupts_raise():
+    """Record a SIGINT that arrives during the block (CasADi turns the KeyboardInterrupt into a
+    failed solve, "NonIpopt_Exception_Thrown"); the caller re-raises it. Main thread only."""
+    seen: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield seen
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def _on_interrupt(signum, frame):
+        seen.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, _on_interrupt)
+    try:
+        yield seen
+    finally:
+        signal.signal(signal.SIGINT, previous if previous is not None else signal.default_int_handler)
 
 
 def _check_ipopt_options(options: Mapping[str, object]) -> None:

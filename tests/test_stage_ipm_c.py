@@ -1,0 +1,642 @@
+"""The compiled stage-structured interior point as a numerical library: its C interface, its binding,
+and its answers on QPs of the arm's closed loop against an independent QP solver.
+
+Everything here goes through ``passivempc._stage_ipm_lib`` only (not the SQP).
+
+The fixture ``tests/fixtures/arm_qps.npz`` (regenerate with ``benchmarks/capture_qp_fixture.py``)
+holds QPs captured from the closed loop of the paper's problem at N = 175 on the real arm: the cold
+first QP, two of the transient, the last feasible one before the infeasible QPs near t = 1.9 s
+(near-infeasible), the first infeasible one, and a late one; with cvxopt's solutions (a sparse
+interior point on the whole QP: no Riccati recursion) and the least relaxation of the bounds that
+makes each QP feasible (HiGHS). Tolerances against the reference, with tol = 1e-9 and
+optimality_tol = 5e-9: objective 1e-9 relative (max(1, |cost|)), primal step 1e-5 relative to
+max(1, max |step|) (the cold QP has weakly active bounds: the point is determined to about
+sqrt(complementarity)), equalities and bounds 1e-9.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import importlib.util
+import os
+import re
+import shutil
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from passivempc._codegen import CompileOptions
+from passivempc._errors import InvalidArgumentError, PassiveMPCError
+from passivempc._stage_ipm_lib import (
+    IPMSettings, QPStatus, StageIPMSolver, StageQPResult, _Info, _Settings, build_library, library_default_settings,
+    stage_ipm_source,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURE = ROOT / "tests" / "fixtures" / "arm_qps.npz"
+HEADER = ROOT / "src" / "passivempc" / "_stage_ipm.h"
+SOURCE = ROOT / "src" / "passivempc" / "_stage_ipm.c"
+DATA = ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")
+
+FIXTURE_SETTINGS = IPMSettings(tol=1e-9, optimality_tol=5e-9, max_iter=100)
+WARM_FLOORS = {"slack_min": 1e-4, "multiplier_min": 1e-4}  # the real-time steps' floors
+COST_RTOL, STEP_RTOL, FEAS_TOL = 1e-9, 1e-5, 1e-9
+
+
+def _capture_module():
+    spec = importlib.util.spec_from_file_location("capture_qp_fixture", ROOT / "benchmarks" / "capture_qp_fixture.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+capture = _capture_module()
+
+
+def _fixture():
+    z = np.load(FIXTURE)
+    out = {}
+    for name in z["names"]:
+        out[str(name)] = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(f"{name}/")}
+    return out
+
+
+QPS = _fixture()
+FEASIBLE = [n for n, q in QPS.items() if float(q["ref_min_violation"]) == 0.0]
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return CompileOptions(cache_dir=tmp_path_factory.mktemp("ipm_cache"))
+
+
+@pytest.fixture(scope="module")
+def arm_solver(cache):
+    q = QPS["cold"]
+    N, nx, nu = (int(x) for x in q["dims"])
+    return StageIPMSolver(N, nx, nu, q["eidx"], compile=cache)
+
+
+def _data(q):
+    return [q[k] for k in DATA]
+
+
+def _blocks(q, N, nx, nu):
+    ns = nx + nu
+    Hs = [q["H"][k * ns * ns:(k + 1) * ns * ns].reshape(ns, ns, order="F") for k in range(N)]
+    return Hs, q["H"][N * ns * ns:].reshape(nx, nx, order="F")
+
+
+def _cost(q, v, N, nx, nu):
+    ns = nx + nu
+    Hs, HN = _blocks(q, N, nx, nu)
+    quad = sum(0.5 * v[k * ns:(k + 1) * ns] @ Hs[k] @ v[k * ns:(k + 1) * ns] for k in range(N))
+    return float(quad + 0.5 * v[N * ns:] @ HN @ v[N * ns:] + q["g"] @ v)
+
+
+def _kkt(q, res: StageQPResult, N, nx, nu):
+    """The KKT residuals of a result: (equalities, bound violation, stationarity relative to max(1, |g|),
+    complementarity max |slack * multiplier|), from the dense form of capture_qp_fixture."""
+    P, g, Aeq, beq, G, h = capture.dense_qp(dict(q, dims=np.array([N, nx, nu]), eidx=np.asarray(q["eidx"])))
+    v, nv = res.step, len(res.step)
+    eq = float(np.max(np.abs(Aeq @ v - beq)))
+    viol = float(max(0.0, np.max(G @ v - h))) if G.shape[0] else 0.0
+    ll, lu = res.multipliers[:nv], res.multipliers[nv:]
+    # rows of Aeq: N dynamics blocks (A s + B u - s+ = -c: the costates enter with that sign), s_0, the terminal rows
+    r = P @ v + g - ll + lu + Aeq[: N * nx].T @ res.costates.reshape(-1) + Aeq[N * nx + nx:].T @ res.terminal
+    stat = float(np.max(np.abs(r[nx:]))) / max(1.0, float(np.max(np.abs(g[nx:]))))
+    lb, ub = q["lb"], q["ub"]
+    free = np.zeros(nv, dtype=bool)
+    free[:nx] = True
+    free[N * (nx + nu) + np.asarray(q["eidx"], dtype=int)] = True
+    comp = 0.0
+    for mask, slack, lam in ((lb > -1e20) & ~free, v - lb, ll), ((ub < 1e20) & ~free, ub - v, lu):
+        if mask.any():
+            comp = max(comp, float(np.max(np.abs(slack[mask] * lam[mask]))))
+    return eq, viol, stat, comp
+
+
+def _random_stage_qp(rng, N, nx, nu, ne, *, box, flat_last_state=False):
+    """A random convex stage QP in the layout of _stage_ipm.c. ``flat_last_state``: the last state is
+    like the real problem's z, an integrator of the others with no curvature in the Hessian (a linear
+    cost and a lower bound keep it bounded)."""
+    ns = nx + nu
+    nv = N * ns + nx
+    H, A, B = [], [], []
+    for _ in range(N):
+        M = rng.standard_normal((ns, ns))
+        Hk = M @ M.T / ns + 0.1 * np.eye(ns)
+        Ak = np.eye(nx) + 0.1 * rng.standard_normal((nx, nx))
+        if flat_last_state:
+            Hk[nx - 1, :] = Hk[:, nx - 1] = 0.0
+            Ak[nx - 1, :] = 0.0
+            Ak[nx - 1, nx - 1] = 1.0
+            Ak[nx - 1, : nx - 1] = 0.05 * rng.standard_normal(nx - 1)
+        H.append(Hk)
+        A.append(Ak)
+        B.append(rng.standard_normal((nx, nu)) / np.sqrt(nu))
+    M = rng.standard_normal((nx, nx))
+    HN = M @ M.T / nx + 0.1 * np.eye(nx)
+    if flat_last_state:
+        HN[nx - 1, :] = HN[:, nx - 1] = 0.0
+    g = rng.standard_normal(nv)
+    c = 0.1 * rng.standard_normal(N * nx)
+    lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+    lb[nx:], ub[nx:] = -box, box
+    if flat_last_state:
+        z = np.arange(1, N + 1) * ns + nx - 1
+        g[z] = np.abs(g[z]) * 1e-2  # the cost pushes z down onto its lower bound
+        lb[z], ub[z] = -0.2, np.inf
+        c[nx - 1::nx] = 0.0
+    return dict(
+        H=np.concatenate([h.ravel(order="F") for h in H] + [HN.ravel(order="F")]), g=g,
+        A=np.concatenate([a.ravel(order="F") for a in A]), B=np.concatenate([b.ravel(order="F") for b in B]),
+        c=c, lb=lb, ub=ub, d0=np.zeros(nx), e=0.05 * rng.standard_normal(ne),
+    )
+
+
+def _as_fixture(data, N, nx, nu, ne):
+    return dict(data, dims=np.array([N, nx, nu]), eidx=np.arange(ne, dtype=np.int32))
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. the arm's QPs against the reference
+
+
+@pytest.mark.parametrize("start", ["cold", "warm"])
+@pytest.mark.parametrize("name", FEASIBLE)
+def test_fixture_qp_matches_the_reference_solution(name, start, arm_solver):
+    q = QPS[name]
+    N, nx, nu = (int(x) for x in q["dims"])
+    if start == "cold":
+        res = arm_solver.solve(*_data(q), settings=FIXTURE_SETTINGS)
+    else:
+        # the loop's warm start (the previous QP's multipliers, shifted); the cold QP has none: its own solution's
+        lam0 = q["multipliers0"] if q["multipliers0"].size else q["loop_multipliers"]
+        res = arm_solver.solve(*_data(q), multipliers0=lam0, settings=FIXTURE_SETTINGS.replace(**WARM_FLOORS))
+    assert res.status is QPStatus.CONVERGED and res.ok, res.message
+    ref, ref_cost = q["ref_step"], float(q["ref_cost"])
+    assert abs(_cost(q, res.step, N, nx, nu) - ref_cost) <= COST_RTOL * max(1.0, abs(ref_cost))
+    assert np.max(np.abs(res.step - ref)) <= STEP_RTOL * max(1.0, float(np.max(np.abs(ref))))
+    eq, viol, stat, comp = _kkt(q, res, N, nx, nu)
+    assert eq <= FEAS_TOL and viol <= FEAS_TOL
+    assert stat <= 1e-7 and comp <= 1e-6
+    assert res.residual <= FIXTURE_SETTINGS.tol and res.mu <= FIXTURE_SETTINGS.optimality_tol
+    assert np.all(res.multipliers >= 0)
+
+
+def test_warm_start_takes_fewer_iterations_on_the_arm(arm_solver):
+    for name in FEASIBLE:
+        q = QPS[name]
+        cold = arm_solver.solve(*_data(q), settings=FIXTURE_SETTINGS)
+        warm = arm_solver.solve(*_data(q), multipliers0=cold.multipliers, settings=FIXTURE_SETTINGS.replace(**WARM_FLOORS))
+        assert cold.ok and warm.ok and warm.iterations < cold.iterations, name
+
+
+@pytest.mark.parametrize("name", list(QPS))
+def test_fixture_qp_reproduces_the_closed_loop(name, arm_solver):
+    """With the loop's settings (its tolerances, iteration limit and starting floors) the solver takes the
+    iterations it took in the loop and returns the same step (to the bit on the CPU that captured it)."""
+    q = QPS[name]
+    settings = IPMSettings(tol=float(q["tol"]), optimality_tol=float(q["optimality_tol"]), max_iter=int(q["max_iter"]),
+                           slack_min=float(q["slack_min"]), multiplier_min=float(q["multiplier_min"]))
+    lam0 = q["multipliers0"] if q["multipliers0"].size else None
+    res = arm_solver.solve(*_data(q), multipliers0=lam0, settings=settings)
+    assert int(res.status) == int(q["loop_status"]) and res.iterations == int(q["loop_iterations"])
+    scale = max(1.0, float(np.max(np.abs(q["loop_step"]))))
+    assert np.max(np.abs(res.step - q["loop_step"])) <= 1e-9 * scale
+
+
+def test_fixture_infeasible_qp_is_reported(arm_solver):
+    q = QPS["infeasible"]
+    assert float(q["ref_min_violation"]) > 1e-4  # independent: no point satisfies the bounds within 1e-4
+    assert str(q["ref_status"]) != "optimal"
+    for lam0, settings in ((None, FIXTURE_SETTINGS), (q["multipliers0"], FIXTURE_SETTINGS.replace(**WARM_FLOORS))):
+        res = arm_solver.solve(*_data(q), multipliers0=lam0, settings=settings)
+        assert res.status in (QPStatus.INFEASIBLE, QPStatus.STALLED) and "infeasible" in res.message
+        assert res.residual > settings.tol
+
+
+def test_fixture_is_small_and_complete():
+    assert FIXTURE.stat().st_size < 4e6
+    assert {"cold", "late", "near_infeasible", "infeasible"} <= set(QPS) and len(FEASIBLE) >= 4
+    for q in QPS.values():
+        N, nx, nu = (int(x) for x in q["dims"])
+        assert N == 175 and q["H"].size == N * (nx + nu) ** 2 + nx * nx
+        # the real problem's Hessian has no curvature in z (the state after the arm's 8) but the SQP's
+        # regularisation 1e-9 on the diagonal
+        Hs, HN = _blocks(q, N, nx, nu)
+        for h in Hs + [HN]:
+            assert 0 <= h[nx - 1, nx - 1] <= 1e-9
+            assert np.all(np.delete(h[nx - 1], nx - 1) == 0) and np.all(np.delete(h[:, nx - 1], nx - 1) == 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. each status on purpose
+
+
+SMALL = (8, 3, 2, 2)
+
+
+@pytest.fixture(scope="module")
+def small_solver(cache):
+    N, nx, nu, ne = SMALL
+    return StageIPMSolver(N, nx, nu, np.arange(ne), compile=cache)
+
+
+def _small(seed, box=0.3):
+    N, nx, nu, ne = SMALL
+    return _random_stage_qp(np.random.default_rng(seed), N, nx, nu, ne, box=box)
+
+
+def test_status_converged(small_solver):
+    res = small_solver.solve(**_small(0), settings=IPMSettings())
+    assert res.status is QPStatus.CONVERGED and res.ok and res.message == "converged"
+    assert 0 <= res.stationarity <= 1e-8 * res.gradient_scale and res.residual <= 1e-8
+
+
+@pytest.mark.parametrize("max_iter", [0, 1])
+def test_status_iteration_limit(small_solver, max_iter):
+    res = small_solver.solve(**_small(0), settings=IPMSettings(max_iter=max_iter))
+    assert res.status is QPStatus.MAX_ITER and not res.ok and res.iterations == max_iter
+    assert res.message == "iteration limit" and res.stationarity >= 0  # evaluated at the limit
+
+
+def test_status_factorization_failed_on_an_indefinite_hessian(small_solver):
+    data = _small(0)
+    N, nx, nu, _ = SMALL
+    ns = nx + nu
+    H = data["H"].copy()
+    k = N // 2
+    block = H[k * ns * ns:(k + 1) * ns * ns].reshape(ns, ns, order="F")
+    block[nx:, nx:] -= 50.0 * np.eye(nu)  # negative curvature in the inputs of one stage
+    H[k * ns * ns:(k + 1) * ns * ns] = block.ravel(order="F")
+    res = small_solver.solve(**dict(data, H=H), settings=IPMSettings())
+    assert res.status is QPStatus.FACTORIZATION_FAILED and "factorisation failed" in res.message
+    assert res.iterations == 0
+
+
+def test_status_terminal_unreachable(cache):
+    N, nx, nu, ne = 6, 3, 1, 3
+    data = _random_stage_qp(np.random.default_rng(3), N, nx, nu, ne, box=np.inf)
+    data["B"] = np.zeros_like(data["B"])  # the inputs cannot move the state: s_N is fixed by s_0
+    res = StageIPMSolver(N, nx, nu, np.arange(ne), compile=cache).solve(**data, settings=IPMSettings(max_iter=30))
+    assert res.status is QPStatus.TERMINAL_UNREACHABLE and "terminal equality not reachable" in res.message
+
+
+@pytest.mark.parametrize("where", ["g", "c", "e"])
+def test_status_not_finite(small_solver, where):
+    data = _small(0)
+    bad = data[where].copy()
+    bad[len(bad) // 2] = np.nan
+    res = small_solver.solve(**dict(data, **{where: bad}), settings=IPMSettings())
+    assert res.status is QPStatus.NOT_FINITE and res.message == "not finite"
+
+
+def test_nan_in_matrices_and_bounds(small_solver):
+    """What NaN elsewhere does (the C code's semantics, documented): in A or H the Cholesky test
+    !(d > 0) fails, a NaN bound compares false with the infinity test and counts as absent."""
+    data = _small(0)
+    A = data["A"].copy()
+    A[len(A) // 2] = np.nan
+    assert small_solver.solve(**dict(data, A=A), settings=IPMSettings()).status in (QPStatus.FACTORIZATION_FAILED, QPStatus.NOT_FINITE)
+    lb = data["lb"].copy()
+    lb[7] = np.nan
+    assert small_solver.solve(**dict(data, lb=lb), settings=IPMSettings()).status is QPStatus.CONVERGED
+
+
+def _contradictory(seed=1):
+    N, nx, nu, _ = SMALL
+    data = _small(seed)
+    lb, ub = data["lb"].copy(), data["ub"].copy()
+    i = nx + nu + nx  # the first input of stage 1
+    lb[i], ub[i] = 0.5, -0.5  # lower bound above the upper one
+    return dict(data, lb=lb, ub=ub)
+
+
+def test_status_infeasible_on_contradictory_bounds(small_solver):
+    res = small_solver.solve(**_contradictory(), settings=IPMSettings(max_iter=200))
+    assert res.status is QPStatus.INFEASIBLE and "infeasible" in res.message and res.residual > 1e-8
+
+
+def test_status_stalled(small_solver):
+    # the same QP with the divergence test switched off stalls; and a QP whose state is pushed out of
+    # a tiny box every interval stalls with the defaults
+    res = small_solver.solve(**_contradictory(), settings=IPMSettings(max_iter=200, divergence_factor=1e300))
+    assert res.status is QPStatus.STALLED and res.iterations == 5
+    data = _small(4, box=1e-3)
+    data["c"] = np.full_like(data["c"], 0.5)
+    res = small_solver.solve(**data, settings=IPMSettings(max_iter=200))
+    assert res.status is QPStatus.STALLED and "stalled" in res.message
+    longer = small_solver.solve(**data, settings=IPMSettings(max_iter=200, stall_iterations=7))
+    assert longer.status is QPStatus.STALLED and longer.iterations == res.iterations + 2
+
+
+def test_every_status_has_a_code_in_the_header_and_a_message():
+    text = HEADER.read_text()
+    codes = {m.group(1): int(m.group(2)) for m in re.finditer(r"PMPC_IPM_([A-Z_]+)\s*=\s*(\d+)", text)}
+    assert codes == {s.name: int(s) for s in QPStatus}
+    assert all(s.message for s in QPStatus) and len({s.message for s in QPStatus}) == len(QPStatus)
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. a long horizon with a flat direction like z
+
+
+LONG = (1000, 4, 2, 3)
+
+
+@pytest.fixture(scope="module")
+def long_qp(cache):
+    N, nx, nu, ne = LONG
+    data = _random_stage_qp(np.random.default_rng(11), N, nx, nu, ne, box=0.5, flat_last_state=True)
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), compile=cache)
+    return data, solver.solve(**data, settings=IPMSettings(tol=1e-9, optimality_tol=1e-8))
+
+
+def test_long_horizon_with_zero_curvature_in_the_last_state(long_qp):
+    """N = 1000, the last state an integrator without curvature (like z): the KKT conditions, computed
+    here from the dense form, certify the solution (a convex QP: feasible, multipliers >= 0, stationary,
+    complementary)."""
+    N, nx, nu, ne = LONG
+    data, res = long_qp
+    assert res.ok, res.message
+    q = _as_fixture(data, N, nx, nu, ne)
+    eq, viol, stat, comp = _kkt(q, res, N, nx, nu)
+    assert eq <= 1e-6 and viol <= 1e-6 and stat <= 1e-6 and comp <= 1e-6
+    assert np.all(res.multipliers >= 0)
+    # bounds bind, z among them (its cost pushes it down onto its lower bound)
+    z = np.arange(1, N + 1) * (nx + nu) + nx - 1
+    assert np.sum(np.abs(res.step[z] - data["lb"][z]) < 1e-6) > 10
+    assert np.sum(np.abs(np.abs(res.step[nx:]) - 0.5) < 1e-6) > 10
+
+
+@pytest.mark.slow
+def test_long_horizon_agrees_with_an_active_set_solver(long_qp):
+    """The same QP by HiGHS's active-set QP solver through CasADi (about 15 s)."""
+    import casadi as ca
+    import scipy.sparse as sp
+
+    N, nx, nu, ne = LONG
+    data, res = long_qp
+    q = _as_fixture(data, N, nx, nu, ne)
+    P, g, Aeq, beq, _, _ = capture.dense_qp(q)
+    nv = len(g)
+    free = np.zeros(nv, dtype=bool)
+    free[:nx] = True
+    free[N * (nx + nu) + np.arange(ne)] = True
+    lbx = np.where((data["lb"] > -1e20) & ~free, data["lb"], -np.inf)
+    ubx = np.where((data["ub"] < 1e20) & ~free, data["ub"], np.inf)
+
+    def dm(M):
+        M = sp.csc_matrix(M)
+        return ca.DM(ca.Sparsity(M.shape[0], M.shape[1], M.indptr.tolist(), M.indices.tolist()), M.data)
+
+    H, A = dm(P), dm(Aeq)
+    qp = ca.conic("ref", "highs", {"h": H.sparsity(), "a": A.sparsity()}, {"error_on_fail": True, "highs": {"output_flag": False}})
+    sol = qp(h=H, g=g, a=A, lba=beq, uba=beq, lbx=lbx, ubx=ubx)
+    ref, ref_cost = np.asarray(sol["x"]).reshape(-1), float(sol["cost"])
+    assert abs(_cost(q, res.step, N, nx, nu) - ref_cost) <= 1e-8 * max(1.0, abs(ref_cost))
+    assert np.max(np.abs(res.step - ref)) <= 1e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. step-length and warm-start paths
+
+
+def test_common_step_length_path(arm_solver):
+    q = QPS["transient15"]
+    N, nx, nu = (int(x) for x in q["dims"])
+    split = arm_solver.solve(*_data(q), settings=FIXTURE_SETTINGS)
+    common = arm_solver.solve(*_data(q), settings=FIXTURE_SETTINGS.replace(split_steps=False))
+    assert split.ok and common.ok and split.iterations != common.iterations
+    ref_cost = float(q["ref_cost"])
+    assert abs(_cost(q, common.step, N, nx, nu) - ref_cost) <= COST_RTOL * max(1.0, abs(ref_cost))
+    assert np.max(np.abs(common.step - q["ref_step"])) <= STEP_RTOL * max(1.0, float(np.max(np.abs(q["ref_step"]))))
+
+
+def test_warm_start_floors_and_no_state_between_solves(small_solver):
+    data = _small(2)
+    nv = small_solver.nv
+    settings = IPMSettings()
+    cold = small_solver.solve(**data, settings=settings)
+    # zero (or negative) multipliers are floored: the same as no warm start, to the bit
+    for lam0 in (np.zeros(2 * nv), -np.ones(2 * nv)):
+        same = small_solver.solve(**data, multipliers0=lam0, settings=settings)
+        assert np.array_equal(same.step, cold.step) and np.array_equal(same.multipliers, cold.multipliers)
+        assert same.iterations == cold.iterations
+    # the warm start is copied, not overwritten
+    lam0 = cold.multipliers.copy()
+    warm = small_solver.solve(**data, multipliers0=lam0, settings=settings.replace(slack_min=1e-4, multiplier_min=1e-4))
+    assert np.array_equal(lam0, cold.multipliers)
+    assert warm.ok and warm.iterations < cold.iterations
+    assert np.max(np.abs(warm.step - cold.step)) <= 1e-6
+    # nothing carries over from one solve to the next (another QP in between)
+    small_solver.solve(**_small(5), settings=settings)
+    again = small_solver.solve(**data, settings=settings)
+    assert np.array_equal(again.step, cold.step) and np.array_equal(again.costates, cold.costates)
+    assert np.array_equal(again.terminal, cold.terminal)
+
+
+def test_settings_reach_the_solver(small_solver):
+    data = _small(0)
+    loose = small_solver.solve(**data, settings=IPMSettings(optimality_tol=1e-3))
+    tight = small_solver.solve(**data, settings=IPMSettings(optimality_tol=1e-9, tol=1e-9))
+    assert loose.ok and tight.ok and loose.iterations < tight.iterations and loose.mu <= 1e-3 and tight.mu <= 1e-9
+    # infinity: bounds of 1e6 are absent if infinity is below them
+    wide = dict(data, lb=np.maximum(data["lb"], -1e6), ub=np.minimum(data["ub"], 1e6))
+    wide["lb"][3:], wide["ub"][3:] = -1e6, 1e6
+    free = small_solver.solve(**wide, settings=IPMSettings(infinity=1e5))
+    boxed = small_solver.solve(**wide, settings=IPMSettings())
+    assert free.ok and boxed.ok and np.count_nonzero(free.multipliers) == 0 < np.count_nonzero(boxed.multipliers)
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. the binding: defaults, struct mirrors, typed arrays, shapes
+
+
+def test_python_defaults_equal_the_c_defaults(small_solver):
+    assert small_solver.default_settings == IPMSettings()
+    assert library_default_settings(small_solver._lib) == IPMSettings()
+    # the mirror has the header's fields in the header's order
+    body = re.search(r"typedef struct pmpc_ipm_settings \{(.*?)\} pmpc_ipm_settings;", HEADER.read_text(), re.S).group(1)
+    names = re.findall(r"^\s*(?:double|int)\s+(\w+);", body, re.M)
+    assert names == [f.name for f in dataclasses.fields(IPMSettings)] == [n for n, _ in _Settings._fields_]
+    body = re.search(r"typedef struct pmpc_ipm_info \{(.*?)\} pmpc_ipm_info;", HEADER.read_text(), re.S).group(1)
+    assert re.findall(r"^\s*(?:double|int|long)\s+(\w+);", body, re.M) == [n for n, _ in _Info._fields_]
+
+
+def test_settings_are_validated():
+    for bad in ({"tol": 0.0}, {"optimality_tol": -1.0}, {"max_iter": -1}, {"max_iter": 2.5}, {"slack_min": np.nan},
+                {"stall_iterations": 0}, {"boundary_fraction_min": 1.0}, {"slack_width_min": 1e4}, {"verbose": "yes"}):
+        with pytest.raises(InvalidArgumentError, match=next(iter(bad))):
+            IPMSettings(**bad)
+    assert IPMSettings(max_iter=np.int64(3)).max_iter == 3 and IPMSettings(verbose=1).verbose is True
+
+
+def test_wrong_arrays_raise_at_the_c_boundary(small_solver):
+    """The raw entry point's ndpointer argtypes refuse a wrong dtype, a non-contiguous array, a wrong
+    length and a read-only output, instead of reading or writing out of bounds."""
+    s = small_solver
+    data = _small(0)
+    args = [np.ascontiguousarray(data[k], dtype=float) for k in DATA[:8]]
+    e = np.ascontiguousarray(data["e"])
+    nv, N, nx = s.nv, s.N, s.nx
+    out = [np.zeros(nv), np.zeros(2 * nv), np.zeros(N * nx), np.zeros(s._ne1)]
+    st, info = _Settings.of(IPMSettings()), _Info()
+
+    def call(args=args, eidx=s._eidx1, e=e, out=out, work=s._work):
+        return s._solve(N, *args, eidx, e, *out, ctypes.byref(st), ctypes.byref(info), work)
+
+    assert call() == 0 and info.iterations > 0
+    wrong = [
+        dict(args=[args[0].astype(np.float32)] + args[1:]),  # dtype
+        dict(args=[np.repeat(args[0], 2)[::2]] + args[1:]),  # not contiguous
+        dict(args=args[:1] + [args[1][:-1]] + args[2:]),  # one entry short
+        dict(eidx=s._eidx1.astype(np.int64)),  # the indices' dtype
+        dict(out=[out[0][:-1]] + out[1:]),  # output too short
+        dict(work=s._work[:-1]),  # work array too short
+    ]
+    ro = np.zeros(2 * nv)
+    ro.setflags(write=False)
+    wrong.append(dict(out=[out[0], ro] + out[2:]))  # read-only output
+    for kw in wrong:
+        with pytest.raises(ctypes.ArgumentError):
+            call(**kw)
+
+
+def test_wrong_arrays_raise_in_solve(small_solver):
+    data = _small(0)
+    for name in DATA:
+        bad = dict(data, **{name: np.zeros(data[name].size + 1)})
+        with pytest.raises(InvalidArgumentError, match=rf"{name}=.*has {data[name].size + 1} entries; expected {data[name].size}"):
+            small_solver.solve(**bad, settings=IPMSettings())
+    with pytest.raises(InvalidArgumentError, match=rf"multipliers0=.*expected {2 * small_solver.nv}"):
+        small_solver.solve(**data, multipliers0=np.ones(small_solver.nv), settings=IPMSettings())
+    with pytest.raises(InvalidArgumentError, match="settings"):
+        small_solver.solve(**data, settings={"tol": 1e-8})
+    # arrays of another dtype or layout are converted, not misread
+    ref = small_solver.solve(**data, settings=IPMSettings())
+    strided = {k: np.repeat(v, 2)[::2] for k, v in data.items()}
+    assert not strided["H"].flags.c_contiguous
+    res = small_solver.solve(**strided, settings=IPMSettings())
+    assert np.array_equal(res.step, ref.step)
+    res = small_solver.solve(**dict(data, d0=np.zeros(3, dtype=np.int32), c=data["c"].astype(np.float32).astype(object)), settings=IPMSettings())
+    assert res.ok
+
+
+def test_shape_is_checked(cache, small_solver):
+    for bad in (dict(N=0), dict(nx=0), dict(nu=-1), dict(terminal_index=[0, 3]), dict(terminal_index=[1, 1]), dict(terminal_index=[0.5])):
+        kw = dict(N=4, nx=3, nu=2, terminal_index=[0, 1]) | bad
+        with pytest.raises(InvalidArgumentError):
+            StageIPMSolver(kw.pop("N"), kw.pop("nx"), kw.pop("nu"), kw.pop("terminal_index"), compile=cache)
+    with pytest.raises(PassiveMPCError, match="needs a C compiler.*no-such-cc"):
+        StageIPMSolver(4, 2, 1, [0], compile=CompileOptions(compiler="no-such-cc", cache_dir=cache.cache_dir))
+
+
+def test_a_library_of_other_dimensions_raises_on_load(small_solver):
+    lib = small_solver.compile_report.library  # compiled for nx = 3, nu = 2, ne = 2
+    assert StageIPMSolver.from_library(lib, 5, 3, 2, [0, 1]).nv == 5 * 5 + 3
+    for nx, nu, eidx in ((4, 2, [0, 1]), (3, 1, [0, 1]), (3, 2, [0])):
+        with pytest.raises(PassiveMPCError, match=r"compiled for nx=3, nu=2, ne=2; the problem has"):
+            StageIPMSolver.from_library(lib, 5, nx, nu, eidx)
+
+
+def test_library_is_cached_per_shape_and_flags(cache):
+    a = build_library(3, 2, 2, compile=cache)
+    assert a.compiled and a.cache_hit  # built by the fixtures above
+    assert build_library(3, 2, 2, flags=("-O2",), compile=cache).library != a.library
+    assert '#include "_stage_ipm.h"' not in stage_ipm_source() and "pmpc_ipm_settings" in stage_ipm_source()
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. strict compiler warnings and sanitizers
+
+
+def _gcc():
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip("gcc is not on PATH")
+    return gcc
+
+
+SHAPES = [(9, 2, 8), (3, 2, 2), (3, 1, 3), (4, 2, 3), (4, 1, 0), (2, 1, 1)]  # the arm's, the tests', NE = 0
+
+
+def test_builds_without_warnings(tmp_path):
+    gcc = _gcc()
+    procs = []
+    for nx, nu, ne in SHAPES:
+        cmd = [gcc, "-std=c11", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O3", "-march=native", f"-DNX={nx}", f"-DNU={nu}",
+               f"-DNE={ne}", "-I", str(SOURCE.parent), "-c", str(SOURCE), "-o", str(tmp_path / f"ipm_{nx}_{nu}_{ne}.o")]
+        procs.append((cmd, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)))
+    for cmd, p in procs:
+        _, err = p.communicate()
+        assert p.returncode == 0 and not err.strip(), f"{' '.join(cmd)}\n{err}"
+
+
+_ASAN_DRIVER = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from passivempc._stage_ipm_lib import IPMSettings, QPStatus, StageIPMSolver
+    library, fixture = sys.argv[1], sys.argv[2]
+    z = np.load(fixture)
+    data_names = ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")
+    solver = None
+    seen = set()
+    for name in z["names"]:
+        q = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(f"{name}/")}
+        N, nx, nu = (int(x) for x in q["dims"])
+        if solver is None:
+            solver = StageIPMSolver.from_library(library, N, nx, nu, q["eidx"])
+        data = [q[k] for k in data_names]
+        lam0 = q["multipliers0"] if q["multipliers0"].size else None
+        for settings, m0 in ((IPMSettings(tol=1e-9, optimality_tol=5e-9), None),
+                             (IPMSettings(tol=float(q["tol"]), optimality_tol=float(q["optimality_tol"]), max_iter=int(q["max_iter"]),
+                                          slack_min=float(q["slack_min"]), multiplier_min=float(q["multiplier_min"])), lam0),
+                             (IPMSettings(split_steps=False, max_iter=3), lam0)):
+            res = solver.solve(*data, multipliers0=m0, settings=settings)
+            seen.add(res.status)
+            if settings.max_iter == int(q["max_iter"]) and settings.tol == float(q["tol"]):
+                assert res.iterations == int(q["loop_iterations"]), (name, res.iterations)
+    # the failure paths: an indefinite Hessian, NaN, an unreachable terminal state
+    q = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("late/")}
+    data = {k: q[k].copy() for k in data_names}
+    ns = nx + nu
+    H = data["H"].copy(); H[(N - 1) * ns * ns + nx * ns + nx] = -1e6
+    seen.add(solver.solve(**dict(data, H=H)).status)
+    g = data["g"].copy(); g[20] = np.nan
+    seen.add(solver.solve(**dict(data, g=g)).status)
+    seen.add(solver.solve(**dict(data, B=np.zeros_like(data["B"]))).status)
+    print(sorted(int(s) for s in seen))
+""")
+
+
+def test_sanitizers_on_the_fixture(tmp_path):
+    gcc = _gcc()
+    libasan = subprocess.run([gcc, "-print-file-name=libasan.so"], capture_output=True, text=True).stdout.strip()
+    if not libasan or not os.path.isabs(libasan) or not os.path.exists(libasan):
+        pytest.skip("libasan is not installed for gcc")
+    q = QPS["cold"]
+    N, nx, nu = (int(x) for x in q["dims"])
+    flags = ("-O1", "-g", "-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=undefined")
+    report = build_library(nx, nu, len(q["eidx"]), flags=flags, compile=CompileOptions(compiler=gcc, cache_dir=tmp_path))
+    assert report.compiled, report.message
+    script = tmp_path / "drive.py"
+    script.write_text(_ASAN_DRIVER)
+    env = dict(os.environ, LD_PRELOAD=libasan, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0:halt_on_error=1",
+               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, str(script), str(report.library), str(FIXTURE)], capture_output=True, text=True,
+                          env=env, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "runtime error" not in proc.stderr and "AddressSanitizer" not in proc.stderr, proc.stderr[-4000:]
+    seen = eval(proc.stdout.strip().splitlines()[-1])
+    assert {0, 2, 3, 4} <= set(seen) and ({5, 6} & set(seen)), seen
+    assert time.perf_counter() - t0 < 120
