@@ -2,22 +2,21 @@
 
 The paper's problem at N = 175 (``paper_problem(intervals=175)``, sampling period 0.02 s) runs in
 closed loop on the real arm (``flexible_joint_robot(REAL_PARAMS)``) with ``SQP(qp=StageIPM())``
-(real-time iterations). ``StageIPMSolver.solve`` is wrapped to record the data of every QP, its
-warm-start multipliers, the settings it was solved with (tolerances, iteration limit and the
-starting floors the options chose) and what the solver returned. Kept: the cold first QP, a few
-of the transient, the hardest QP near t = 2 s (the arm's near-infeasible ones) and a late one.
-Each kept QP is then solved by an independent solver (cvxopt's sparse interior point on the
-same QP as one sparse problem: no Riccati recursion, no stage structure) to tight tolerances;
-its solution and objective are stored with the QP.
+(real-time iterations). The QP-solver instance (``mpc.problem.instance.qp_solver``, the protocol of
+``passivempc.qp``: ``solve(qp, warm, *, converge)``) is wrapped to record the data of every QP (a
+``StageQP``), its warm start (a ``QPWarmStart``), the settings it is solved with
+(``StageIPM.settings(converge=..., warm=...)``: tolerances, iteration limit and starting floors)
+and what the solver returned. Kept: the cold first QP, a few of the transient, the hardest QP near
+t = 2 s (the arm's near-infeasible ones) and a late one. Each kept QP is then solved by an
+independent solver (cvxopt's sparse interior point on the same QP as one sparse problem: no
+Riccati recursion, no stage structure) to tight tolerances; its solution and objective are stored
+with the QP.
 
-Run it with a frozen, installed version of the library (so that it does not depend on a
-refactoring in progress), for instance the non-editable install in ``/tmp/basevenv``:
+Run it from the repository's root with its own environment:
 
-    /tmp/basevenv/bin/python benchmarks/capture_qp_fixture.py --out tests/fixtures/arm_qps.npz
+    .venv/bin/python benchmarks/capture_qp_fixture.py --out tests/fixtures/arm_qps.npz
 
-The recorder wraps the frozen version's ``StageIPMSolver.solve(..., tol, max_iter, real_time,
-optimality_tol)`` (the binding before the settings struct) and records the starting floors its
-options chose. ``--intervals 1750 --sampling-period 0.01`` captures the real-time scenario instead.
+``--intervals 1750 --sampling-period 0.01`` captures the real-time scenario instead.
 
 ``--all PATH`` also writes every QP of the run with the solver's outputs (large; not committed):
 two versions of ``_stage_ipm.c`` can be checked to give the same results on all of them.
@@ -25,7 +24,8 @@ two versions of ``_stage_ipm.c`` can be checked to give the same results on all 
 The fixture's keys are ``<name>/<field>``; ``names`` lists the QPs. Fields: the data ``H g A B c
 lb ub d0 e eidx`` (layout of ``_stage_ipm.c``), ``multipliers0`` (the warm start the loop passed;
 empty for a cold QP), ``tol optimality_tol max_iter slack_min multiplier_min`` (the loop's
-settings), the loop solver's ``loop_status loop_iterations loop_step loop_multipliers``, the
+settings), ``real_time`` (a real-time step's QP rather than a converging SQP's), the loop solver's
+``loop_status loop_iterations loop_step loop_multipliers loop_costates loop_terminal``, the
 reference ``ref_step ref_cost ref_status`` (cvxopt's), ``ref_min_violation`` (the least
 relaxation of the bounds that makes the QP feasible: 0 unless infeasible), and ``dims = (N, nx, nu)``, ``time``.
 """
@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import passivempc as pm
-    import passivempc.stage_ipm as stage_ipm
+    from passivempc._stage_ipm_lib import QPStatus
     from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
     from passivempc.sqp import SQP
     from passivempc.stage_ipm import StageIPM
@@ -133,34 +133,38 @@ def main(argv=None) -> int:
     delta, N = args.sampling_period, args.intervals
     ocp = paper_problem(intervals=N)
     mpc = pm.PassiveMPC(ocp, sampling_period=delta, solver=SQP(qp=StageIPM()))
-    ipm = mpc._instance._ipm
+    ipm = mpc.problem.instance.qp_solver  # the QP-solver instance (protocol of passivempc.qp)
+    if not isinstance(getattr(ipm, "options", None), StageIPM):
+        raise SystemExit(f"the loop's QP solver is {type(ipm).__name__}, not StageIPM's instance")
+    structure = ipm.structure
+    status_of = {s.message: s for s in QPStatus}  # QPResult carries the C status as its message
     captured = []
-    solve = stage_ipm.StageIPMSolver.solve
+    solve = ipm.solve
     clock = {"t": 0.0}
 
-    def recording(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, tol, max_iter, real_time=False, optimality_tol=None):
-        o = self.options
-        floors = (o.rti_slack_min, o.rti_multiplier_min) if real_time and multipliers0 is not None else (o.slack_min, o.multiplier_min)
-        q = {n: np.array(a, dtype=float, copy=True).reshape(-1) for n, a in zip("H g A B c lb ub d0 e".split(), (H, g, A, B, c, lb, ub, d0, e))}
-        q["eidx"] = np.array(self.eidx, dtype=np.int32)
-        q["dims"] = np.array([self.N, self.nx, self.nu])
-        q["multipliers0"] = np.zeros(0) if multipliers0 is None else np.array(multipliers0, dtype=float, copy=True).reshape(-1)
-        q["tol"], q["max_iter"] = float(tol), int(max_iter)
-        q["optimality_tol"] = float(tol if optimality_tol is None else optimality_tol)
-        q["slack_min"], q["multiplier_min"] = map(float, floors)
-        q["real_time"] = bool(real_time)
+    def recording(qp, warm=None, *, converge):
+        settings = ipm.options.settings(converge=converge, warm=warm is not None)
+        q = {n: np.array(getattr(qp, n), dtype=float, copy=True).reshape(-1) for n in "H g A B c lb ub d0 e".split()}
+        q["eidx"] = np.array(structure.terminal_index, dtype=np.int32)
+        q["dims"] = np.array([structure.N, structure.nx, structure.nu])
+        q["multipliers0"] = (np.zeros(0) if warm is None else
+                             np.concatenate([np.asarray(warm.lower, dtype=float).reshape(-1),
+                                             np.asarray(warm.upper, dtype=float).reshape(-1)]))
+        q["tol"], q["max_iter"] = float(settings.tol), int(settings.max_iter)
+        q["optimality_tol"] = float(settings.optimality_tol)
+        q["slack_min"], q["multiplier_min"] = float(settings.slack_min), float(settings.multiplier_min)
+        q["real_time"] = not converge
         q["time"] = clock["t"]
-        res = solve(self, H, g, A, B, c, lb, ub, d0, e, multipliers0=multipliers0, tol=tol, max_iter=max_iter,
-                    real_time=real_time, optimality_tol=optimality_tol)
-        q["loop_status"], q["loop_iterations"] = int(res.status), int(res.iterations)
-        q["loop_step"], q["loop_multipliers"] = res.step.copy(), res.multipliers.copy()
-        q["loop_costates"], q["loop_terminal"] = res.costates.copy(), res.terminal.copy()
+        res = solve(qp, warm, converge=converge)
+        q["loop_status"], q["loop_iterations"] = int(status_of[res.message]), int(res.iterations)
+        q["loop_step"] = np.array(res.step, dtype=float, copy=True)
+        q["loop_multipliers"] = np.concatenate([np.asarray(res.lower, dtype=float), np.asarray(res.upper, dtype=float)])
+        q["loop_costates"] = np.array(res.costates, dtype=float, copy=True).reshape(structure.N, structure.nx)
+        q["loop_terminal"] = np.array(res.terminal, dtype=float, copy=True)
         captured.append(q)
         return res
 
-    if ipm is None or not hasattr(ipm, "options"):
-        raise SystemExit("run this with the frozen version of passivempc (StageIPMSolver with an options object), e.g. /tmp/basevenv/bin/python")
-    stage_ipm.StageIPMSolver.solve = recording
+    ipm.solve = recording
     plant = flexible_joint_robot(REAL_PARAMS)
     t0 = time.perf_counter()
     # the time of each QP: the controller's steps are counted
@@ -172,8 +176,11 @@ def main(argv=None) -> int:
         return out
 
     mpc.step = counting
-    pm.simulate(mpc, plant, np.zeros(8), args.duration)
-    stage_ipm.StageIPMSolver.solve = solve
+    try:
+        pm.simulate(mpc, plant, np.zeros(8), args.duration)
+    finally:
+        ipm.solve = solve
+        del mpc.step
     print(f"{len(captured)} QPs in {time.perf_counter() - t0:.1f} s")
 
     if args.all:

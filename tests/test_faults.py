@@ -1,5 +1,7 @@
-"""Fault injection: a run that stops early keeps every completed step; interrupts always stop a run."""
+"""Fault injection: a run that stops early keeps every completed step; interrupts always stop a run;
+the last resort when no plan is left."""
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -96,3 +98,78 @@ def test_ctrl_c_during_ipopt_stops_the_run_and_writes_the_partial_results(tmp_pa
     assert summary["completed"] is False and "KeyboardInterrupt" in summary["stop_reason"]
     assert summary["failed_solves"] == 0 and summary["steps"] >= 1
     assert (out / "results.csv").read_text().count("\n") == summary["steps"] + 1
+
+
+class _Failing:
+    """A solver strategy around IPOPT whose solves number ``first`` to ``last`` (0-based) fail."""
+
+    def __init__(self, first: int, last: int):
+        self.inner, self.first, self.last, self.name = pm.Ipopt(), first, last, "failing-ipopt"
+        self.resets = 0
+
+    def build(self, nlp, layout):
+        inner, outer = self.inner.build(nlp, layout), self
+
+        class Instance:
+            calls = 0
+            warm_start_multipliers = False
+            compile_report = None
+            memory = None
+
+            def reset(self):
+                outer.resets += 1
+
+            def solve(self, p, w0, **kw):
+                r = inner.solve(p, w0, **kw)
+                Instance.calls += 1
+                if outer.first <= Instance.calls - 1 <= outer.last:
+                    import dataclasses
+
+                    return dataclasses.replace(r, status=pm.SolveStatus.FAILED, message="injected failure", w=w0)
+                return r
+
+        return Instance()
+
+
+def _shifted_storage(ocp, x):
+    k, m = ocp.model.params["k1"], ocp.model.params["m1"]
+    xbar = ocp.equilibrium.state
+    return 0.5 * m * (x[:, 1] - xbar[1]) ** 2 + 0.5 * k * (x[:, 0] - xbar[0]) ** 2
+
+
+def test_the_passive_last_resort_takes_over_when_no_plan_is_left_and_hands_back():
+    """P(x, z) 'infeasible' for longer than a plan lasts: the damping injection u = u_bar - K (y - y_bar)
+    is applied (it dissipates the shifted storage faster than u_bar), every step re-tries P cold, and
+    the MPC takes over again at the first success; every switch is logged."""
+    base = msd_problem(intervals=10, horizon=1.0)  # a plan lasts 1 s = 5 periods of 0.2 s
+    runs = {}
+    for name, law in (("damping", pm.DampingInjection(gain=2.0)), ("hold", None)):
+        ocp = dataclasses.replace(base, last_resort=law)
+        solver = _Failing(3, 14)
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=solver)
+        runs[name] = (pm.simulate(mpc, ocp.model, [0.0, 0.0], 4.0), solver, mpc)
+    res, solver, mpc = runs["damping"]
+    exhausted = np.flatnonzero(res.plan_exhausted)
+    assert exhausted.size > 0 and exhausted[0] == 3 + 4  # the shifted plan covered steps 3-6
+    assert not res.fallback[15:].any() and res.status[15] == "success"  # handed back at the first success
+    assert solver.resets >= exhausted.size  # cold re-tries, one per step without a plan
+    assert any("damping injection (no plan left)" in e for e in res.events)
+    assert any("back to the MPC" in e for e in res.events)
+    # the applied inputs of the last resort are the law at the predicted states, saturated to U
+    K, ubar = 2.0, base.equilibrium.input
+    k = exhausted[0]
+    u0 = np.clip(ubar - K * (base.model.output(res.x[k]) - base.output_target), -5, 5)
+    np.testing.assert_allclose(res.u[k], u0, rtol=0, atol=1e-12)
+    # damping injected at the passive output dissipates the (shifted) storage faster than holding u_bar
+    d = mpc.steps_per_sample
+    a, b = exhausted[0] * d, (exhausted[-1] + 1) * d
+    drop = {name: -np.diff(_shifted_storage(base, r.x_fine[[a, b]]))[0] for name, (r, _, _) in runs.items()}
+    assert drop["damping"] > drop["hold"] > 0
+    assert runs["hold"][0].u[k][0] == pytest.approx(ubar[0])
+
+
+def test_last_resort_arguments_are_checked():
+    with pytest.raises(pm.InvalidArgumentError, match="not positive definite"):
+        pm.DampingInjection(gain=-1.0)
+    with pytest.raises(pm.InvalidArgumentError, match="last_resort='pd'"):
+        pm.PassiveMPC(msd_problem(), sampling_period=0.2, last_resort="pd")

@@ -14,6 +14,7 @@ from ._errors import (
 )
 from ._codegen import CompileOptions, CompileReport
 from .controller import ControlStep, PassiveMPC
+from .fallback import DampingInjection, HoldInput, LastResort, LocalLaw
 from .hpipm import Hpipm
 from .model import Model
 from .ocp import NoPassivity, PassiveOCP, Passivity, PassivityConstraint, PointwisePassivity, QuadraticCost
@@ -30,7 +31,8 @@ from .transcription import MultipleShooting, Residuals, Trajectory
 __version__ = "0.1.0"
 
 __all__ = [
-    "Box", "ClosedLoopResult", "CompileOptions", "CompileReport", "ControlStep", "DimensionError", "Equilibrium", "Hpipm",
+    "Box", "ClosedLoopResult", "CompileOptions", "CompileReport", "ControlStep", "DampingInjection", "DimensionError",
+    "Equilibrium", "HoldInput", "Hpipm", "LastResort", "LocalLaw",
     "InfeasibleProblemError", "InvalidArgumentError", "Ipopt", "Model", "MultipleShooting", "NoPassivity", "OCPSolver",
     "PassiveMPC", "PassiveMPCError", "PassiveOCP", "Passivity", "PassivityConstraint", "Plant", "PointwisePassivity",
     "QPStatus", "QuadraticCost", "Residuals", "SOLVER_NAMES", "SQP", "SolveStatus", "Solution", "SolverResult",

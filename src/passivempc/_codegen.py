@@ -4,22 +4,33 @@ The generated source is hashed (with the compiler, flags, CasADi version and the
 default flags build for this CPU: ``-O3 -march=native``); a library with
 that hash in the cache folder is loaded instead of compiling again, so a second construction of
 the same problem is instant and a changed problem compiles anew. Where no C compiler exists or
-compilation fails, the CasADi functions are used as they are (its virtual machine, slower) and
-the report says why.
+compilation fails (or exceeds ``CompileOptions.timeout``), the CasADi functions are used as they
+are (its virtual machine, slower) and the report says why (``CompileReport.warning()``).
+
+The cache trusts only what it verified: a build compiles in a temporary folder of the cache,
+renames the library into place (atomic), then writes ``<library>.sha256`` (size and SHA-256);
+a library is loaded only when it matches that file, and is rebuilt otherwise. Builds of one
+entry by several processes take a lock file; leftovers of killed builds are removed after
+``STALE_SECONDS``. The compiler is ``$CC`` (else ``cc``) unless ``CompileOptions.compiler`` names one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import hashlib
+import json
+import math
 import os
 import platform
+import shlex
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,7 +39,15 @@ import numpy as np
 
 from ._errors import InvalidArgumentError
 
-__all__ = ["CompileOptions", "CompileReport", "NativeFunction", "compile_functions", "compile_library", "default_cache_dir"]
+try:
+    import fcntl
+except ImportError:  # Windows: builds of one entry are not serialised (still safe, see compile_library)
+    fcntl = None
+
+__all__ = [
+    "CompileOptions", "CompileReport", "NativeFunction", "clean_stale_temporaries", "compile_functions", "compile_library",
+    "compile_summary", "default_cache_dir",
+]
 
 
 def default_cache_dir() -> Path:
@@ -68,9 +87,19 @@ def cpu_signature() -> str:
     return " | ".join(found.values()) or f"{platform.processor()} {platform.machine()}"
 
 
+_TMP_PREFIX = ".pmpc-tmp-"  # the temporary folders of builds in progress (or killed) in the cache
+STALE_SECONDS = 600.0  # a temporary folder untouched for longer is the leftover of an interrupted build
+_LOCKING = fcntl is not None  # builds of one cache entry take a lock file (safety does not depend on it)
+
+
 @dataclass(frozen=True)
 class CompileOptions:
-    """How to compile: the C compiler command, its flags, and the cache folder (None: the default).
+    """How to compile: the C compiler command, its flags, the cache folder (None: the default) and
+    the compiler's time limit in seconds.
+
+    ``compiler=None`` (the default) uses ``$CC`` where it is set, else ``cc``; an explicit
+    command (which may carry arguments, e.g. ``"ccache gcc"``) wins over ``$CC``. A compiler
+    that runs longer than ``timeout`` is killed and the build falls back as when compilation fails.
 
     The default flags build for this CPU (``-march=native``): measured on the arm at N = 1750,
     the linearisation of all 1750 intervals takes 1.27 ms instead of 1.84 ms with ``-O2``;
@@ -78,20 +107,41 @@ class CompileOptions:
     other CPUs of the same architecture can load.
     """
 
-    compiler: str = "cc"
+    compiler: str | None = None
     flags: tuple[str, ...] = ("-O3", "-march=native")
     cache_dir: Path | None = None
+    timeout: float = 300.0
 
     def __post_init__(self):
         if not isinstance(self.flags, tuple):
             object.__setattr__(self, "flags", tuple(self.flags))
-        if not self.compiler:
-            raise InvalidArgumentError("compiler='' is empty; name a C compiler command such as 'cc' or 'gcc'")
+        if self.compiler is not None and (not isinstance(self.compiler, str) or not self.compiler.strip()):
+            raise InvalidArgumentError(
+                f"compiler={self.compiler!r} is empty; name a C compiler command such as 'cc' or 'gcc', or pass None for $CC or cc"
+            )
+        t = self.timeout
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) or not math.isfinite(t) or t <= 0:
+            raise InvalidArgumentError(
+                f"CompileOptions(timeout={t!r}) must be a finite number of seconds > 0; pass e.g. timeout=300 (the default)"
+            )
+        object.__setattr__(self, "timeout", float(t))
+
+    def compiler_command(self) -> tuple[str, str]:
+        """The compiler command in use and where it came from: ``compiler=``, ``$CC`` or the default ``cc``."""
+        if self.compiler is not None:
+            return self.compiler.strip(), "compiler="
+        env = os.environ.get("CC", "").strip()
+        return (env, "$CC") if env else ("cc", "default")
 
 
 @dataclass(frozen=True)
 class CompileReport:
-    """What happened: ``compiled`` (native code in use), ``cache_hit``, the library path, seconds, a message."""
+    """What happened: ``compiled`` (native code in use), ``cache_hit``, the library path, seconds, a message.
+
+    Where no compiled code is in use, ``reason`` says why in a few words and ``fallback`` is
+    ``"casadi-vm"`` if the functions run in CasADi's virtual machine instead; ``warning()`` is the
+    one-line message to show the user (None when compiled).
+    """
 
     compiled: bool
     cache_hit: bool
@@ -99,46 +149,265 @@ class CompileReport:
     seconds: float
     message: str
     functions: tuple[str, ...] = field(default=())
+    reason: str | None = None
+    fallback: str | None = None
+    rebuilt: bool = False
+
+    def warning(self) -> str | None:
+        """One line for the user where compiled code is unavailable (None when it is in use)."""
+        if self.compiled:
+            return None
+        reason = self.reason or self.message
+        cache_problem = reason.startswith("cannot write the compile cache")
+        head = f"compiled code unavailable ({reason})" if cache_problem else f"no working C compiler ({reason})"
+        fix = "set PASSIVEMPC_CACHE to a writable folder" if cache_problem else "install gcc or set CC"
+        if self.fallback == "casadi-vm":
+            return f"{head}: the solver runs in CasADi's virtual machine, about 3-7x slower; {fix}"
+        return f"{head}: no compiled code; {fix}"
+
+
+def compile_summary(reports: Iterable[CompileReport | None]) -> dict:
+    """For summary.json: ``{"compiled": bool, "message": str, "libraries": [...], "cache_hits": int,
+    "seconds": float}``; ``compiled`` is True when every report (None entries are skipped) compiled,
+    and ``message`` is the warning (each distinct one once) or a line saying what was compiled."""
+    given = [r for r in reports if r is not None]
+    libraries = [str(r.library) for r in given if r.compiled and r.library is not None]
+    hits = sum(1 for r in given if r.compiled and r.cache_hit)
+    seconds = round(sum(r.seconds for r in given), 3)
+    if not given:
+        return {"compiled": False, "message": "no compiled code: compilation not used (compile=None)",
+                "libraries": [], "cache_hits": 0, "seconds": 0.0}
+    warnings = list(dict.fromkeys(w for w in (r.warning() for r in given) if w is not None))
+    if warnings:
+        return {"compiled": False, "message": " | ".join(warnings), "libraries": libraries, "cache_hits": hits, "seconds": seconds}
+    rebuilt = sum(1 for r in given if r.rebuilt)
+    msg = f"compiled: {len(given)} librar{'y' if len(given) == 1 else 'ies'} ({hits} from the cache"
+    msg += f", {rebuilt} damaged cache entr{'y' if rebuilt == 1 else 'ies'} rebuilt)" if rebuilt else ")"
+    return {"compiled": True, "message": msg, "libraries": libraries, "cache_hits": hits, "seconds": seconds}
+
+
+# ---------------------------------------------------------------- the cache: verified entries only
+def _manifest_path(library: Path) -> Path:
+    return library.with_name(library.name + ".sha256")
+
+
+def _digest(path: Path) -> tuple[int, str]:
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            h.update(chunk)
+            size += len(chunk)
+    return size, h.hexdigest()
+
+
+def _verify(library: Path) -> tuple[str, str]:
+    """("ok" | "missing" | "damaged", why): an entry is trusted only if its checksum file (written
+    after the library) gives the library's size and SHA-256."""
+    manifest = _manifest_path(library)
+    has_lib, has_manifest = library.exists(), manifest.exists()
+    if not has_lib and not has_manifest:
+        return "missing", "not in the cache"
+    if not has_lib:
+        return "damaged", "the library is missing, its checksum file is there"
+    if not has_manifest:
+        return "damaged", "no checksum file: an interrupted build or an older cache"
+    try:
+        data = json.loads(manifest.read_text())
+        size, digest = int(data["size"]), str(data["sha256"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return "damaged", f"unreadable checksum file ({exc})"
+    try:
+        got_size, got_digest = _digest(library)
+    except OSError as exc:
+        return "damaged", f"unreadable library ({exc})"
+    if got_size != size:
+        return "damaged", f"{got_size} bytes, the checksum file says {size}"
+    if got_digest != digest:
+        return "damaged", "its SHA-256 differs from the checksum file"
+    return "ok", ""
+
+
+@contextlib.contextmanager
+def _entry_lock(library: Path, wait: float):
+    """A lock file per cache entry, so concurrent builds of one entry compile it once. Where
+    locking is unavailable or the holder takes longer than ``wait`` seconds, the build proceeds
+    without it: correctness rests on the atomic renames and the checksums, not on the lock."""
+    if not _LOCKING:
+        yield False
+        return
+    try:
+        fh = open(library.with_name(f".{library.name}.lock"), "a+b")
+    except OSError:
+        yield False
+        return
+    locked = False
+    try:
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+                locked = True
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.05)
+            except OSError:  # a file system without locks
+                break
+        yield locked
+    finally:
+        if locked:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+        fh.close()
+
+
+def _lock_is_free(lock: Path) -> bool:
+    """True where nobody holds ``lock`` (or it does not exist, or locking is unavailable)."""
+    if not _LOCKING or not lock.exists():
+        return True
+    try:
+        with open(lock, "a+b") as fh:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+        return True
+    except OSError:
+        return False
+
+
+def clean_stale_temporaries(cache: Path, *, older_than: float = STALE_SECONDS) -> list[Path]:
+    """Remove the leftovers of interrupted builds in ``cache``: temporary folders and files
+    (``.pmpc-tmp-*``, and the ``tmp*`` folders of older versions holding only .c/.so files) not
+    modified for ``older_than`` seconds and whose entry no running build holds. Returns what was removed."""
+    removed = []
+    now = time.time()
+    try:
+        entries = list(os.scandir(cache))
+    except OSError:
+        return removed
+    for entry in entries:
+        name = entry.name
+        try:
+            if now - entry.stat(follow_symlinks=False).st_mtime <= older_than:
+                continue
+            if name.startswith(_TMP_PREFIX):
+                library = name[len(_TMP_PREFIX):].rsplit("-", 1)[0]
+                if library and not _lock_is_free(cache / f".{library}.lock"):
+                    continue  # a build of that entry is running (a long timeout)
+            elif not (name.startswith("tmp") and entry.is_dir(follow_symlinks=False)
+                      and all(Path(f).suffix in (".c", ".so") for f in os.listdir(entry.path))):
+                continue
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(entry.path)
+            else:
+                os.unlink(entry.path)
+            removed.append(Path(entry.path))
+        except OSError:  # another process removed it first, or it is not ours to remove
+            continue
+    return removed
+
+
+def _run_compiler(argv: list[str], timeout: float) -> tuple[int | None, str]:
+    """(return code, stderr); None for a compiler killed after ``timeout`` seconds. The compiler runs
+    in its own process group, so its children (cc1, as, ld, or a wrapper's) are killed with it."""
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _, err = proc.communicate(timeout=timeout)
+        return proc.returncode, err
+    except BaseException as exc:
+        if hasattr(os, "killpg"):
+            with contextlib.suppress(OSError):
+                os.killpg(proc.pid, signal.SIGKILL)
+        with contextlib.suppress(OSError):
+            proc.kill()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.communicate(timeout=10)
+        if isinstance(exc, subprocess.TimeoutExpired):
+            return None, ""
+        raise
 
 
 def compile_library(source: str, options: CompileOptions, *, prefix: str, extra_flags: Sequence[str] = (), names: tuple[str, ...] = ()) -> CompileReport:
-    """Compile C ``source`` into a shared library in the cache (keyed by source, compiler, flags, CPU)."""
+    """Compile C ``source`` into a shared library in the cache (keyed by source, compiler, flags, CPU).
+
+    A cached library is used only after its size and SHA-256 match its checksum file; a damaged
+    or unverifiable entry is rebuilt. A build compiles in a temporary folder of the cache, renames
+    the library into place (atomic) and then writes the checksum file, so a reader never trusts a
+    half-written file, and concurrent builds of one entry (several processes) are safe.
+    """
     t0 = time.perf_counter()
-    compiler = shutil.which(options.compiler)
-    if compiler is None:
+    command, origin = options.compiler_command()
+    try:
+        argv0 = shlex.split(command)
+    except ValueError as exc:
+        reason = f"C compiler command {command!r} ({origin}) cannot be parsed: {exc}"
+        return CompileReport(False, False, None, 0.0, f"{reason}; fix the quoting", names, reason=reason)
+    exe = shutil.which(argv0[0]) if argv0 else None
+    if exe is None:
+        where = " (from $CC)" if origin == "$CC" else ""
+        reason = f"no C compiler {command!r}{where} on PATH"
         return CompileReport(
-            False, False, None, 0.0,
-            f"no C compiler {options.compiler!r} on PATH; install gcc or pass CompileOptions(compiler=...)", names,
+            False, False, None, 0.0, f"{reason}; install gcc, set CC or pass CompileOptions(compiler=...)", names, reason=reason,
         )
     flags = [*options.flags, *extra_flags]
-    key = hashlib.sha256("\0".join([source, options.compiler, *flags, ca.__version__, cpu_signature()]).encode()).hexdigest()[:20]
+    key = hashlib.sha256("\0".join([source, command, exe, *flags, ca.__version__, cpu_signature()]).encode()).hexdigest()[:20]
     cache = Path(options.cache_dir) if options.cache_dir is not None else default_cache_dir()
     library = cache / f"{prefix}_{key}.so"
-    hit = library.exists()
-    if not hit:
-        try:
-            cache.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=cache) as tmp:
+
+    def done(hit: bool, damaged: str | None) -> CompileReport:
+        s = time.perf_counter() - t0
+        if hit:
+            msg = f"loaded cached {library.name} in {s:.2f} s"
+        elif damaged:
+            msg = f"rebuilt a damaged cache entry {library.name} ({damaged}): compiled in {s:.2f} s"
+        else:
+            msg = f"compiled {library.name} in {s:.2f} s"
+        return CompileReport(True, hit, library, s, msg, names, rebuilt=bool(damaged) and not hit)
+
+    def failed(reason: str, fix: str) -> CompileReport:
+        return CompileReport(False, False, None, time.perf_counter() - t0, f"{reason}; {fix}", names, reason=reason)
+
+    state, why = _verify(library)
+    if state == "ok":
+        return done(True, None)
+    damaged = why if state == "damaged" else None
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        clean_stale_temporaries(cache)
+        with _entry_lock(library, wait=options.timeout + 60.0):
+            state, why = _verify(library)  # another process may have built it while this one waited
+            if state == "ok":
+                return done(True, None)
+            if state == "damaged" and damaged is None:
+                damaged = why
+            with tempfile.TemporaryDirectory(prefix=f"{_TMP_PREFIX}{library.name}-", dir=cache) as tmp:
                 src = Path(tmp) / f"{prefix}.c"
                 src.write_text(source)
                 out = Path(tmp) / library.name
-                proc = subprocess.run([compiler, *flags, "-fPIC", "-shared", str(src), "-o", str(out), "-lm"], capture_output=True, text=True)
-                if proc.returncode != 0:
-                    return CompileReport(False, False, None, time.perf_counter() - t0, f"compilation failed ({proc.stderr.strip()[-300:]})", names)
+                code, err = _run_compiler([exe, *argv0[1:], *flags, "-fPIC", "-shared", str(src), "-o", str(out), "-lm"], options.timeout)
+                if code is None:
+                    return failed(
+                        f"the C compiler {command!r} did not finish within CompileOptions(timeout={options.timeout:g}) s and was killed",
+                        "pass a larger timeout, or check the compiler (set CC or compiler=)",
+                    )
+                if code != 0:
+                    return failed(f"compilation failed with {command!r} ({err.strip()[-300:]})", "check the compiler (set CC or compiler=)")
+                size, digest = _digest(out)
+                manifest_tmp = Path(tmp) / "manifest"
+                manifest_tmp.write_text(json.dumps({"library": library.name, "size": size, "sha256": digest}) + "\n")
+                _manifest_path(library).unlink(missing_ok=True)  # no reader trusts the old checksum with the new file
                 os.replace(out, library)  # atomic: a concurrent process sees all or nothing
-        except OSError as exc:
-            return CompileReport(
-                False, False, None, time.perf_counter() - t0, f"cannot write the compile cache {cache} ({exc}); set PASSIVEMPC_CACHE", names,
-            )
-    seconds = time.perf_counter() - t0
-    return CompileReport(True, hit, library, seconds, f"{'loaded cached' if hit else 'compiled'} {library.name} in {seconds:.2f} s", names)
+                os.replace(manifest_tmp, _manifest_path(library))  # last: the entry is trusted from now on
+    except OSError as exc:
+        return failed(f"cannot write the compile cache {cache} ({exc})", "set PASSIVEMPC_CACHE to a writable folder")
+    return done(False, damaged)
 
 
 def compile_functions(functions: Sequence[ca.Function], options: CompileOptions, *, prefix: str = "pmpc") -> tuple[list[ca.Function], CompileReport]:
     """Compile ``functions`` into one shared library (cached) and return them loaded from it.
 
     Where compilation is impossible the functions come back as they are (CasADi's virtual
-    machine, slower) and the report says why.
+    machine, slower) and the report says why (``report.warning()`` is the line for the user).
     """
     names = tuple(f.name() for f in functions)
     gen = ca.CodeGenerator(f"{prefix}.c", {"with_header": False})
@@ -147,7 +416,7 @@ def compile_functions(functions: Sequence[ca.Function], options: CompileOptions,
     report = compile_library(gen.dump(), options, prefix=prefix, names=names)
     if not report.compiled:
         msg = f"{report.message}: using CasADi's virtual machine (slower)"
-        return list(functions), CompileReport(False, False, None, report.seconds, msg, names)
+        return list(functions), CompileReport(False, False, None, report.seconds, msg, names, reason=report.reason, fallback="casadi-vm")
     return [ca.external(name, str(report.library)) for name in names], report
 
 

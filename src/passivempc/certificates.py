@@ -54,10 +54,24 @@ class Certificate:
 
     def lines(self) -> list[str]:
         f, ly, cp, pd = self.recursive_feasibility, self.lyapunov, self.controller_passivity, self.plant_dissipation
+        if f.get("nominal_plant") is False:
+            # Theorem 1 is a statement about the nominal model: on another plant the measured state
+            # leaves the prediction, so only the plan's own constraints are expected to hold
+            theorem1 = (
+                f"Theorem 1   applies to the nominal model; this plant is mismatched, so the shifted plan starts off the "
+                f"measured state (worst relative mismatch {f['worst_initial_mismatch']:.3g}, expected). The plan's own "
+                f"constraints (gaps, bounds, terminal) held within {f['tolerance']:.1e} in "
+                f"{f['constraints_held_steps']}/{f['checked_steps']} steps; worst residual {f['worst_residual']:.3g} "
+                f"({f['worst_entry'] or 'none'}; a real-time solver's plans carry gaps of its QP tolerance)"
+            )
+        else:
+            theorem1 = (
+                f"Theorem 1   shifted plan feasible for the next problem in {f['feasible_steps']}/{f['checked_steps']} steps "
+                f"(tolerance {f['tolerance']:.1e}); worst residual {f['worst_residual']:.3g} ({f['worst_entry'] or 'none'}), "
+                f"worst relative initial mismatch {f['worst_initial_mismatch']:.3g} (the RK4 error of one period on the nominal plant)"
+            )
         out = [
-            f"Theorem 1   shifted plan feasible for the next problem in {f['feasible_steps']}/{f['checked_steps']} steps "
-            f"(tolerance {f['tolerance']:.1e}); worst residual {f['worst_residual']:.3g} ({f['worst_entry'] or 'none'}), "
-            f"worst relative initial mismatch {f['worst_initial_mismatch']:.3g}",
+            theorem1,
             f"Lyapunov    V(next) - V + int l <= {ly['tolerance']:.3g} in {ly['checked_steps'] - ly['violations']}/{ly['checked_steps']} steps; "
             f"worst {ly['worst']:.3g} at t={ly['worst_time']}",
         ]
@@ -98,6 +112,8 @@ def certify(
     feas = {
         "checked_steps": int(checked.sum()),
         "feasible_steps": int(np.sum((res[checked] <= feasibility_tol) & (mis[checked] <= feasibility_tol))),
+        "constraints_held_steps": int(np.sum(res[checked] <= feasibility_tol)),
+        "nominal_plant": None if plant is None else bool(plant.same_signals(ocp.model) and dict(plant.params) == dict(ocp.model.params)),
         "tolerance": feasibility_tol,
         "worst_residual": float(res[worst_i]) if worst_i is not None else 0.0,
         "worst_entry": result.candidate_worst[worst_i] if worst_i is not None else "",

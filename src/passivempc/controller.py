@@ -17,9 +17,14 @@ A loop on real hardware::
         mpc.update_z(outputs=read_outputs())  # the d + 1 outputs at the interval boundaries
 
 Failure handling: if a solve fails in the loop, the controller applies the next delta of the
-last successful plan, shifted (feasible for the nominal model by Theorem 1), and records it;
-once that plan has run out it applies u_bar and says so. The first problem P(x0, z0) has no
-plan to fall back on: its failure raises :class:`InfeasibleProblemError`.
+last successful plan, shifted (feasible for the nominal model by Theorem 1), and records it.
+Once that plan has run out it applies its last resort, a passive output feedback
+(:mod:`passivempc.fallback`: the problem's own, such as the damping injection
+u = u_bar - K (y - y_bar), or the terminal set's local law; u_bar where the problem names
+none), and from then on every step re-tries P(x, z) cold from the measured state (the solver's
+warm-start memory forgotten, an SQP iterating to convergence), handing back to the MPC as soon as
+that succeeds. The first problem P(x0, z0) has no plan to fall back on: its failure raises
+:class:`InfeasibleProblemError`.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import numpy as np
 
 from ._errors import DimensionError, InfeasibleProblemError, InvalidArgumentError, PassiveMPCError
 from ._validation import vector
+from .fallback import LastResort, default_last_resort
 from .ocp import PassiveOCP
 from .ocp_solver import OCPSolver, Solution
 from .transcription import Layout, MultipleShooting
@@ -54,6 +60,8 @@ class ControlStep:
     predicted_cost: float  # sum of the applied intervals' stage costs in that plan
     local: bool = False  # True if the local feedback of the terminal set was applied (no solve)
     z: float = 0.0  # the passivity state the problem was solved with
+    recovery: bool = False  # True if this solve was a cold re-try from the measured state (no plan was left)
+    last_resort: str = ""  # the law applied because no plan was left ("" if none)
 
 
 class PassiveMPC:
@@ -65,6 +73,8 @@ class PassiveMPC:
     plant's measured output) or ``"predicted"`` (z0(delta) of the plan, as in section 3's text).
     With a terminal set and ``local_feedback=True`` the controller switches for good to the
     set's local feedback once the measured state is in X_f (dual mode); otherwise it keeps the MPC.
+    ``last_resort``: the law applied once the last plan has run out (None: the problem's own, see
+    :func:`passivempc.fallback.default_last_resort`).
     """
 
     def __init__(
@@ -76,6 +86,7 @@ class PassiveMPC:
         transcription: MultipleShooting | None = None,
         z_update: ZUpdate = "measured",
         local_feedback: bool = False,
+        last_resort: LastResort | None = None,
     ):
         if not isinstance(ocp, PassiveOCP):
             raise InvalidArgumentError(f"ocp must be a PassiveOCP, got {type(ocp).__name__}")
@@ -88,6 +99,10 @@ class PassiveMPC:
         if local_feedback and ocp.terminal_set is None:
             raise InvalidArgumentError("local_feedback=True needs a terminal set (ocp.terminal = TerminalSet); the problem has x(T) = x_bar")
         self.local_feedback = bool(local_feedback)
+        if last_resort is not None and not isinstance(last_resort, LastResort):
+            raise InvalidArgumentError(f"last_resort={last_resort!r}; pass a law such as pm.DampingInjection(gain=...) or None")
+        self.last_resort: LastResort = default_last_resort(ocp) if last_resort is None else last_resort
+        self._resort = self.last_resort.build(ocp)
         self.problem = OCPSolver(ocp, solver=solver, transcription=transcription)
         self.solver = self.problem.solver
         self.transcription = self.problem.transcription
@@ -170,19 +185,50 @@ class PassiveMPC:
                     f"largest constraint residuals: {sol.residuals.describe()}",
                     sol.residuals.worst,
                 )
-        else:
-            lam = self._lam if self.problem.instance.warm_start_multipliers else None
-            sol, lam = self.problem.iterate(x, z, self._guess, lam)
+        recovery = False
+        if self._plan is not None:
+            if self._last is not None and self._last.plan_exhausted:
+                # no plan left: re-try cold from the measured state
+                recovery = True
+                self.problem.instance.reset()
+                sol, lam = self.problem.iterate(x, z, layout.initial_guess(x, z))
+            else:
+                lam = self._lam if self.problem.instance.warm_start_multipliers else None
+                sol, lam = self.problem.iterate(x, z, self._guess, lam)
         if sol.ok:
             self._plan, self._offset = sol, 0
             self._guess = layout.shift(sol.w, d)
             self._lam = lam
-            self._last = self._from_plan(sol, z, fallback=False)
+            self._last = self._from_plan(sol, z, fallback=False, recovery=recovery)
         else:
             self._offset += d
             self._guess = layout.shift(self._guess, d)
-            self._last = self._from_plan(sol, z, fallback=True)
+            if self._offset + d > self.ocp.intervals:
+                self._last = self._last_resort_step(x, z, sol, recovery=recovery)
+            else:
+                self._last = self._from_plan(sol, z, fallback=True, recovery=recovery)
         return self._last
+
+    def _last_resort_step(self, x, z, sol: Solution, *, recovery: bool) -> ControlStep:
+        """The last resort over one period (no plan left), evaluated along the model's prediction."""
+        inputs, s_end, cost = self._rollout(x, z, self._resort)
+        return ControlStep(
+            inputs=inputs, solution=sol, fallback=True, plan_exhausted=True, z_predicted=float(s_end[-1]),
+            x_predicted=s_end[:-1].copy(), predicted_cost=cost, z=z, recovery=recovery, last_resort=self.last_resort.name,
+        )
+
+    def _rollout(self, x, z, law) -> tuple[np.ndarray, np.ndarray, float]:
+        """Inputs of ``law`` over one period along the model's prediction, the end state [x; z], the cost."""
+        layout = self.problem.layout
+        s = np.append(x, z)
+        inputs, cost = [], 0.0
+        for _ in range(self.steps_per_sample):
+            u = law(s[: layout.n])
+            s_next, c = layout.step(s, u)
+            inputs.append(u)
+            cost += float(c)
+            s = np.asarray(s_next, dtype=float).reshape(-1)
+        return np.array(inputs), s, cost
 
     def update_z(self, *, supply: float | None = None, outputs=None) -> float:
         """Carry z over the sampling period just applied (eq. 12) and return the new z.
@@ -228,21 +274,13 @@ class PassiveMPC:
 
     def _local_step(self, x, z) -> ControlStep:
         """The terminal set's feedback over one period, evaluated along the model's prediction."""
-        layout, d = self.problem.layout, self.steps_per_sample
-        s = np.append(x, z)
-        inputs, cost = [], 0.0
-        for _ in range(d):
-            u = self.ocp.tail_input(s[: layout.n])
-            s_next, c = layout.step(s, u)
-            inputs.append(u)
-            cost += float(c)
-            s = np.asarray(s_next, dtype=float).reshape(-1)
+        inputs, s, cost = self._rollout(x, z, self.ocp.tail_input)
         return ControlStep(
-            inputs=np.array(inputs), solution=None, fallback=False, plan_exhausted=False,
-            z_predicted=float(s[-1]), x_predicted=s[: layout.n].copy(), predicted_cost=cost, local=True, z=z,
+            inputs=inputs, solution=None, fallback=False, plan_exhausted=False,
+            z_predicted=float(s[-1]), x_predicted=s[:-1].copy(), predicted_cost=cost, local=True, z=z,
         )
 
-    def _from_plan(self, sol: Solution, z: float, *, fallback: bool) -> ControlStep:
+    def _from_plan(self, sol: Solution, z: float, *, fallback: bool, recovery: bool = False) -> ControlStep:
         plan, d, N = self._plan.trajectory, self.steps_per_sample, self.ocp.intervals
         start = self._offset
         stop = start + d
@@ -252,5 +290,5 @@ class PassiveMPC:
         return ControlStep(
             inputs=inputs, solution=sol, fallback=fallback, plan_exhausted=stop > N,
             z_predicted=float(plan.z[end]), x_predicted=plan.x[end].copy(),
-            predicted_cost=float(np.sum(plan.stage_costs[start:end])), z=z,
+            predicted_cost=float(np.sum(plan.stage_costs[start:end])), z=z, recovery=recovery,
         )

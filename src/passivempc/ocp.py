@@ -183,7 +183,10 @@ class PassiveOCP:
     :class:`~passivempc.terminal.TerminalSet` (Remark 1). ``passivity`` is the paper's integral
     constraint (:class:`Passivity`), the pointwise form (:class:`PointwisePassivity`) or None for
     the standard MPC, stored as :class:`NoPassivity` (z is then still logged, with z' = du'dy,
-    but not bounded).
+    but not bounded). ``last_resort``: the passive output feedback (e.g.
+    :class:`~passivempc.fallback.DampingInjection`) a controller applies once P(x, z) has failed
+    for longer than its last plan lasts (None: the terminal set's local law if there is one,
+    else u_bar).
     """
 
     model: Model
@@ -196,9 +199,13 @@ class PassiveOCP:
     passivity: PassivityConstraint | None = field(default_factory=Passivity)
     terminal: TerminalCondition = field(default_factory=TerminalEquality)
     equilibrium_tol: float = 1e-8
+    last_resort: object | None = None  # a passivempc.fallback.LastResort the controller applies once no plan is left
 
     def __post_init__(self):
         model = self.model
+        if not isinstance(model, Model):
+            raise InvalidArgumentError(f"model={model!r} is not a Model; build one with pm.Model.from_functions(...)")
+        object.__setattr__(self, "equilibrium_tol", positive("equilibrium_tol", self.equilibrium_tol, fix="a small tolerance on |f(x_bar, u_bar)| such as 1e-8"))
         n, m = model.n_states, model.n_inputs
         object.__setattr__(self, "horizon", positive("horizon", self.horizon, fix="the prediction horizon T in seconds"))
         object.__setattr__(self, "intervals", positive_int("intervals", self.intervals))
@@ -232,6 +239,13 @@ class PassiveOCP:
         if not isinstance(self.passivity, PassivityConstraint):
             raise InvalidArgumentError(f"passivity={self.passivity!r}; pass Passivity(...), PointwisePassivity(...) or None")
         self.passivity.check(self)
+        if self.last_resort is not None:
+            from .fallback import LastResort
+
+            if not isinstance(self.last_resort, LastResort):
+                raise InvalidArgumentError(
+                    f"last_resort={self.last_resort!r}; pass a law such as passivempc.DampingInjection(gain=...) or None"
+                )
         l_bar = float(ca.Function("l", [], [self.stage_cost(ca.DM(eq.state), ca.DM(eq.input))])()["o0"])
         if abs(l_bar) > 1e-9:
             raise InvalidArgumentError(f"stage_cost(x_bar, u_bar) = {l_bar:.3g}; the stage cost must vanish at the target")

@@ -195,8 +195,11 @@ def simulate(
             zpred[k], pcost[k] = step.z_predicted, step.predicted_cost
             U[k] = step.inputs[0]
             if step.fallback:
-                what = "u_bar (plan exhausted)" if step.plan_exhausted else "the shifted previous plan"
-                events.append(f"t={T[k]:.4f}: solve failed ({sol.message}); applied {what}")
+                what = f"{step.last_resort} (no plan left)" if step.last_resort else "the shifted previous plan"
+                retry = "cold re-try from the measured state " if step.recovery else ""
+                events.append(f"t={T[k]:.4f}: {retry}solve failed ({sol.message}); applied {what}")
+            elif step.recovery:
+                events.append(f"t={T[k]:.4f}: P(x, z) solved again cold from the measured state; back to the MPC")
             dz = 0.0
             for j in range(d):
                 u = step.inputs[j]
@@ -219,7 +222,7 @@ def simulate(
         "duration": duration, "sampling_period": delta, "horizon": ocp.horizon, "intervals": ocp.intervals,
         "z_update": controller.z_update, "plant": plant.name, "plant_params": dict(plant.params),
         "model_params": dict(ocp.model.params), "beta": ocp.passivity.beta,
-        "gamma": ocp.passivity.gamma, "passivity": ocp.passivity.settings(), "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
+        "gamma": ocp.passivity.gamma, "passivity": ocp.passivity.settings(), "last_resort": controller.last_resort.name, "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
     }
     reason = ""
     if stop is not None:

@@ -18,6 +18,7 @@ import casadi as ca
 import numpy as np
 
 from ..model import Model
+from ..fallback import DampingInjection
 from ..ocp import Box, Equilibrium, PassiveOCP, Passivity, QuadraticCost
 
 __all__ = [
@@ -141,6 +142,9 @@ def paper_problem(
     return PassiveOCP(
         model=model, stage_cost=cost, horizon=horizon, intervals=intervals, state_bounds=X, input_bounds=U,
         equilibrium=Equilibrium(state=xbar, input=np.zeros(2)), passivity=passivity,
+        # the last resort once no plan is left: damping injected at the motor velocities (the passive
+        # output), with the gain of the terminal set's motor-side PD law
+        last_resort=DampingInjection(gain=20.0),
     )
 
 
