@@ -1,5 +1,7 @@
 """Bad input: each case raises an exception that names the argument, the value and the fix."""
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -131,3 +133,36 @@ def test_weights_and_cost_checks():
     ocp = msd_problem()
     with pytest.raises(pm.InvalidArgumentError, match=r"stage_cost\(x_bar, u_bar\) = 1; the stage cost must vanish"):
         pm.PassiveOCP(**{**ocp.__dict__, "stage_cost": lambda x, u: ca.sumsqr(x)})
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: pm.Ipopt(print_level="x"), r"print_level='x'"),
+    (lambda: pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver="ipopt"), r"solver='ipopt' is not a solver strategy"),
+    (lambda: pm.Box.unbounded(-1), r"Box.unbounded\(size=-1\)"),
+    (lambda: pm.Box([np.inf], [np.inf]), r"contains no real number"),
+    (lambda: pm.Plant(msd_problem().model, 0.1, rtol=-1.0), r"rtol=-1.0 must be finite and > 0"),
+    (lambda: pm.simulate(pm.PassiveMPC(msd_problem(), sampling_period=0.2), msd_problem().model, [0, 0], 0.2, rtol=-1), r"rtol=-1"),
+])
+def test_more_bad_arguments_are_named(make, match):
+    with pytest.raises((pm.InvalidArgumentError, pm.DimensionError), match=match):
+        make()
+
+
+def test_problem_and_analysis_arguments_are_named():
+    from passivempc.passivity import check_passivity
+    from passivempc.tuning import tune_passivity
+
+    ocp = msd_problem()
+    with pytest.raises(pm.InvalidArgumentError, match="model='x' is not a Model"):
+        pm.PassiveOCP(**{**{f: getattr(ocp, f) for f in ("stage_cost", "horizon", "intervals", "state_bounds",
+                                                          "input_bounds", "equilibrium")}, "model": "x"})
+    with pytest.raises(pm.InvalidArgumentError, match="equilibrium_tol=nan"):
+        dataclasses.replace(ocp, equilibrium_tol=float("nan"))
+    with pytest.raises(pm.InvalidArgumentError, match="intervals"):
+        check_passivity(ocp.model, state_bounds=ocp.state_bounds, input_bounds=ocp.input_bounds, intervals=0)
+    for kw, name in (({"beta_rtol": float("nan")}, "beta_rtol"), ({"max_trials": 0}, "max_trials")):
+        with pytest.raises(pm.InvalidArgumentError, match=name):
+            tune_passivity(ocp, [0.0, 0.0], **kw)
+    with pytest.raises(pm.InvalidArgumentError, match="spread=nan"):
+        pm.terminal_set(ocp.model, feedback=lambda x: [0.0], lyapunov=lambda x: x[0] ** 2, state_bounds=ocp.state_bounds,
+                        input_bounds=ocp.input_bounds, target=[1.0, 0.0], spread=float("nan"))

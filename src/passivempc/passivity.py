@@ -79,6 +79,9 @@ def check_passivity(
         raise DimensionError(f"state_bounds/input_bounds must have sizes {n} and {m} for model {model.name!r}")
     samples = positive_int("samples", samples)
     positive("duration", duration)
+    intervals = positive_int("intervals", intervals)
+    trajectories = positive_int("trajectories", trajectories, minimum=0)
+    positive("scale", scale)
     rho = float(rho)
     if not np.isfinite(rho):
         raise InvalidArgumentError(f"rho={rho} must be finite")

@@ -26,6 +26,12 @@ class Box:
     def __post_init__(self):
         lo = vector("Box.lower", self.lower, allow_inf=True)
         hi = vector("Box.upper", self.upper, lo.shape[0], allow_inf=True)
+        empty = np.flatnonzero((lo == np.inf) | (hi == -np.inf))
+        if empty.size:
+            i = int(empty[0])
+            raise InvalidArgumentError(
+                f"Box: [{lo[i]}, {hi[i]}] at entry {i} contains no real number; use -inf as a lower and +inf as an upper bound"
+            )
         bad = np.flatnonzero(lo > hi)
         if bad.size:
             i = int(bad[0])
@@ -42,6 +48,8 @@ class Box:
 
     @classmethod
     def unbounded(cls, size: int) -> Box:
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+            raise InvalidArgumentError(f"Box.unbounded(size={size!r}); give the number of entries, an integer >= 1")
         return cls(np.full(size, -np.inf), np.full(size, np.inf))
 
     @property

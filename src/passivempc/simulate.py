@@ -31,6 +31,8 @@ class Plant:
     def __init__(self, model: Model, interval: float, *, supply_rate: ca.Function | None = None, rtol: float = 1e-10, atol: float = 1e-10):
         self.model = model
         self.interval = positive("interval", interval)
+        rtol = positive("rtol", rtol, fix="CVODES' relative tolerance, such as 1e-10")
+        atol = positive("atol", atol, fix="CVODES' absolute tolerance, such as 1e-10")
         x = ca.SX.sym("x", model.n_states)
         u = ca.SX.sym("u", model.n_inputs)
         w = model.output_map(x)

@@ -143,6 +143,8 @@ class Ipopt:
         positive("acceptable_tol", self.acceptable_tol)
         positive("bound_relax_factor", self.bound_relax_factor, strict=False)
         positive_int("max_iter", self.max_iter)
+        if isinstance(self.print_level, bool) or not isinstance(self.print_level, int) or not 0 <= self.print_level <= 12:
+            raise InvalidArgumentError(f"Ipopt(print_level={self.print_level!r}); use an integer from 0 (silent) to 12")
         if self.max_wall_time is not None:
             positive("max_wall_time", self.max_wall_time)
         if self.linear_solver not in ("mumps", "ma27", "ma57", "ma86", "ma97"):

@@ -139,7 +139,12 @@ def terminal_set(
     n = model.n_states
     xbar = vector("target", target, n, names=model.states)
     samples = positive_int("samples", samples)
-    x = ca.SX.sym("x", n)
+    spread = positive("spread", spread, fix="the half-width of the sampled box around the target, such as 1.0")
+    if not 0.0 <= margin < 1.0:
+        raise InvalidArgumentError(f"terminal_set(margin={margin!r}); use a fraction in [0, 1) such as 0.05")
+    positive_int("boundary_simulations", boundary_simulations, minimum=0)
+    positive("simulation_time", simulation_time)
+    positive("tolerance", tolerance, strict=False)
     W = ca.Function("W", [x], [lyapunov(x)])
     k = ca.Function("kappa", [x], [ca.vertcat(feedback(x))])
     if abs(float(W(xbar))) > 1e-9:
