@@ -153,7 +153,7 @@ def test_the_passive_last_resort_takes_over_when_no_plan_is_left_and_hands_back(
     assert exhausted.size > 0 and exhausted[0] == 3 + 4  # the shifted plan covered steps 3-6
     assert not res.fallback[15:].any() and res.status[15] == "success"  # handed back at the first success
     assert solver.resets >= exhausted.size  # cold re-tries, one per step without a plan
-    assert any("damping injection (no plan left)" in e for e in res.events)
+    assert any("damping injection (plan exhausted)" in e for e in res.events)
     assert any("back to the MPC" in e for e in res.events)
     # the applied inputs of the last resort are the law at the predicted states, saturated to U
     K, ubar = 2.0, base.equilibrium.input

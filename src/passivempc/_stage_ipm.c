@@ -20,9 +20,11 @@
  * array has pmpc_ipm_work_size(N) doubles. The interface (settings, info, status) is in
  * _stage_ipm.h.
  */
+#define _POSIX_C_SOURCE 199309L /* clock_gettime */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
+#include <time.h>
 
 #include "_stage_ipm.h"
 
@@ -47,6 +49,14 @@ static inline double dmin(double a, double b) { return a < b ? a : b; }
 #define EL(M, i, j, ld) ((M)[(i) + (j) * (ld)])
 
 static long nv_of(long N) { return N * NS + NX; }
+
+/* seconds on the monotonic clock */
+static double now_s(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
 
 void pmpc_ipm_dims(int *nx, int *nu, int *ne)
 {
@@ -86,6 +96,7 @@ void pmpc_ipm_default_settings(pmpc_ipm_settings *st)
     /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
     st->mu_target_fraction = 0.1;
     st->mu_start_min = 1.0;
+    st->time_limit = 0.0;
 }
 
 /* per-stage storage of the factorisation */
@@ -622,6 +633,9 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     const double tol_opt = settings->optimality_tol;
     const double big = settings->infinity;
     const double width_min = settings->slack_width_min, width_max = settings->slack_width_max;
+    const double time_limit = settings->time_limit;
+    const double t_start = time_limit > 0.0 ? now_s() : 0.0;
+    double t_iterations = 0.0; /* when the first iteration began */
     fact_t f;
     iter_t s;
     double *w = work;
@@ -710,6 +724,13 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         /* multipliers growing without bound while the residuals stay: no feasible point */
         if (mu > settings->divergence_factor * mu_start && res_eq > tol) { status = PMPC_IPM_INFEASIBLE; break; }
         if (stalled >= settings->stall_iterations) { status = PMPC_IPM_STALLED; break; }
+        if (time_limit > 0.0) {
+            /* stop before an iteration that would end after the limit (its cost: the mean so far) */
+            const double t = now_s();
+            if (it == 0) t_iterations = t;
+            const double mean = it > 0 ? (t - t_iterations) / it : 0.0;
+            if (t - t_start + mean > time_limit) { status = PMPC_IPM_TIME_LIMIT; break; }
+        }
 
         int fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu);
         if (fs) { status = fs; break; }

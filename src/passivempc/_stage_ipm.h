@@ -40,7 +40,8 @@ typedef enum pmpc_ipm_status {
     PMPC_IPM_TERMINAL_UNREACHABLE = 3,  /* the terminal Schur complement is not positive definite */
     PMPC_IPM_NOT_FINITE = 4,            /* NaN or infinity in the iterate (or in the data) */
     PMPC_IPM_INFEASIBLE = 5,            /* complementarity grows by divergence_factor while the residuals stay */
-    PMPC_IPM_STALLED = 6                /* stall_iterations primal steps below stall_step in a row, residuals above tol */
+    PMPC_IPM_STALLED = 6,               /* stall_iterations primal steps below stall_step in a row, residuals above tol */
+    PMPC_IPM_TIME_LIMIT = 7             /* stopped before an iteration that would end after time_limit */
 } pmpc_ipm_status;
 
 /* Settings: fill with pmpc_ipm_default_settings, then change fields. */
@@ -63,6 +64,8 @@ typedef struct pmpc_ipm_settings {
     double centering_max;
     double mu_target_fraction;     /* the centring target is at least min(mu, mu_target_fraction * optimality_tol) */
     double mu_start_min;           /* the reference for divergence: max(mu_0, mu_start_min) */
+    double time_limit;             /* seconds for the solve, 0: none; before each iteration the solver stops if the
+                                      time so far plus the mean iteration time would pass it (CLOCK_MONOTONIC) */
 } pmpc_ipm_settings;
 
 /* What the solve did. */

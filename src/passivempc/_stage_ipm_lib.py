@@ -42,6 +42,7 @@ class QPStatus(enum.IntEnum):
     NOT_FINITE = 4
     INFEASIBLE = 5
     STALLED = 6
+    TIME_LIMIT = 7
 
     @property
     def message(self) -> str:
@@ -56,6 +57,7 @@ _MESSAGES = {
     QPStatus.NOT_FINITE: "not finite",
     QPStatus.INFEASIBLE: "the QP looks infeasible (bound multipliers diverge while the residuals stay)",
     QPStatus.STALLED: "stalled: five primal steps below 1e-3 in a row with the residuals above the tolerance (infeasible or nearly so)",
+    QPStatus.TIME_LIMIT: "time limit: stopped before an iteration that would end after it",
 }
 # the messages by code (the binding's former table)
 _STATUS = {int(s): s.message for s in QPStatus}
@@ -80,7 +82,9 @@ class IPMSettings:
     ``tol``. ``boundary_fraction_min``: the fraction to the boundary is max(it, 1 - mu).
     ``centering_exponent``, ``centering_max``: sigma = min(centering_max, (mu_aff /
     mu)^centering_exponent). ``mu_target_fraction``: the centring target is at least min(mu,
-    mu_target_fraction * optimality_tol).
+    mu_target_fraction * optimality_tol). ``time_limit``: seconds for the solve (0: none);
+    before each iteration the solver stops (TIME_LIMIT) if the time so far plus the mean
+    iteration time would pass it.
     """
 
     tol: float = 1e-8
@@ -101,6 +105,7 @@ class IPMSettings:
     centering_max: float = 1.0
     mu_target_fraction: float = 0.1
     mu_start_min: float = 1.0
+    time_limit: float = 0.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -119,6 +124,9 @@ class IPMSettings:
                     v = float(value)
                 except (TypeError, ValueError) as exc:
                     raise InvalidArgumentError(f"IPMSettings({f.name}={value!r}) is not a number") from exc
+                if f.name == "time_limit" and math.isfinite(v) and v >= 0:
+                    object.__setattr__(self, f.name, v)
+                    continue
                 if not (math.isfinite(v) and v > 0):
                     raise InvalidArgumentError(f"IPMSettings({f.name}={value!r}) must be finite and > 0")
                 object.__setattr__(self, f.name, v)

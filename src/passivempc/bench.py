@@ -66,6 +66,7 @@ class _RecordingInstance:
         self.results = results
         self.warm_start_multipliers = inner.warm_start_multipliers
         self.compile_report = inner.compile_report
+        self.supports_deadline = inner.supports_deadline
 
     def solve(self, p, w0, **kw):
         r = self.inner.solve(p, w0, **kw)
@@ -108,7 +109,7 @@ class LoopRun:
 
 
 def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: float, plant: str = "real",
-                    horizon: float = 3.5, progress: bool = False) -> LoopRun:
+                    horizon: float = 3.5, progress: bool = False, deadline: float | str | None = None) -> LoopRun:
     """The paper's closed loop for ``steps`` sampling periods with solver ``name``."""
     from .controller import PassiveMPC
     from .models import NOMINAL_PARAMS, REAL_PARAMS, flexible_joint_robot
@@ -119,7 +120,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     model = flexible_joint_robot(REAL_PARAMS if plant == "real" else NOMINAL_PARAMS)
     rec = _Recorder(solver_from_name(name))
     t0 = time.perf_counter()
-    mpc = PassiveMPC(ocp, sampling_period=sampling_period, solver=rec)
+    mpc = PassiveMPC(ocp, sampling_period=sampling_period, solver=rec, deadline=None if name == "ipopt" else deadline)
     build = time.perf_counter() - t0
     plan_residual = []
 
@@ -160,7 +161,8 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         "max_plan_bound_violation": float(np.nanmax(plan_residual)) if np.any(np.isfinite(plan_residual)) else None,
         "max_z_over_beta": float(np.max(z_all) / beta),
         "final_error": float(np.max(np.abs(res.x_final - ocp.equilibrium.state))),
-        "failed_solves": int(sum(not r.status.ok for r in results)),
+        "failed_solves": int(sum(not r.status.ok and r.status.value != "deadline" for r in results)),
+        "deadline_steps": int(sum(r.status.value == "deadline" for r in results)),
         "fallbacks": int(res.fallbacks),
         **info,
     }
@@ -198,7 +200,7 @@ def _ms(v):
 
 def format_table(runs: list[dict]) -> str:
     head = (f"{'solver':<13} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} {'max':>8} {'prep':>7} {'fdbk':>7} "
-            f"{'iters':>5} {'cost':>11} {'/ipopt':>8} {'viol':>8} {'z/beta':>8} {'fail':>4} {'fb':>4}")
+            f"{'iters':>5} {'cost':>11} {'/ipopt':>8} {'viol':>8} {'z/beta':>8} {'fail':>4} {'dl':>4} {'fb':>4}")
     lines = [head, "-" * len(head)]
     for s in runs:
         st = s["solve_time_s"]
@@ -209,9 +211,10 @@ def format_table(runs: list[dict]) -> str:
         lines.append(
             f"{s['solver']:<13} {s['steps']:>5} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['p99']):>8} {_ms(st['max']):>8} "
             f"{_ms(prep):>7} {_ms(fb):>7} {s['iterations']['median'] or 0:>5.0f} {s['applied_cost']:>11.6g} "
-            f"{'-' if ratio is None else f'{ratio:.5f}':>8} {viol:>8.2g} {s['max_z_over_beta']:>8.5f} {s['failed_solves']:>4} {s['fallbacks']:>4}"
+            f"{'-' if ratio is None else f'{ratio:.5f}':>8} {viol:>8.2g} {s['max_z_over_beta']:>8.5f} {s['failed_solves']:>4} {s.get('deadline_steps', 0):>4} {s['fallbacks']:>4}"
         )
-    lines.append("times in ms per sampling instant (first, cold solve excluded); /ipopt: cost ratio over IPOPT's steps")
+    lines.append("times in ms per sampling instant (first, cold solve excluded); /ipopt: cost ratio over IPOPT's steps; "
+                 "fail: failed solves, dl: steps stopped by the deadline, fb: fallbacks (both)")
     return "\n".join(lines)
 
 
@@ -268,10 +271,11 @@ def main(args) -> int:
         for name in solvers:
             steps = args.ipopt_steps if name == "ipopt" else args.steps
             runs.append(run_closed_loop(name, intervals=args.intervals, steps=steps, sampling_period=args.sampling_period,
-                                        plant=args.plant, progress=not args.no_progress))
+                                        plant=args.plant, progress=not args.no_progress, deadline=args.deadline))
         compare(runs)
         out["closed_loop"] = [r.summary for r in runs]
         out["settings"] = {"intervals": args.intervals, "sampling_period": args.sampling_period, "plant": args.plant,
+                           "deadline": args.deadline,
                            "steps": args.steps, "ipopt_steps": args.ipopt_steps}
         print(format_table(out["closed_loop"]))
     from .report import _jsonable

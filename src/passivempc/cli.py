@@ -42,9 +42,23 @@ class Progress:
         self._last_pct = pct
 
 
+def _deadline(text: str):
+    if text == "period":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give seconds (such as 0.01) or 'period'") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a positive number of seconds or 'period'")
+    return value
+
+
 def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=None, horizon=None, sampling_period=None,
                      beta=None, gamma=None, out=None):
     """Options shared by ``robot`` and ``run``; a None default means "the example's own"."""
+    p.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period",
+                   help="a deadline per real-time step (default: none, so results do not depend on the machine's speed)")
     p.add_argument("--duration", type=float, default=duration, metavar="SECONDS", help="simulated time (default %(default)s)")
     p.add_argument("--intervals", type=int, default=intervals, metavar="N", help="shooting intervals N over the horizon (default %(default)s)")
     p.add_argument("--horizon", type=float, default=horizon, metavar="SECONDS", help="prediction horizon T (default %(default)s)")
@@ -92,6 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--scaling", action="store_true", help="per-step time for N in 175, 350, 875, 1750, 3500 at T = 3.5 s (delta 0.02 s)")
     bench.add_argument("--out", type=Path, default=Path("bench.json"), metavar="FILE", help="JSON output (default %(default)s)")
     bench.add_argument("--no-progress", action="store_true", help="no progress output")
+    bench.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period",
+                       help="a deadline per real-time step (default: none); a step that reaches it applies the shifted plan")
+    from .campaign import add_parser as add_campaign_parser
+
+    add_campaign_parser(sub)
     return parser
 
 
@@ -171,7 +190,7 @@ def run_example(args):
         ocp, extra["passivity_tuning"] = tuned(ocp, x0, args)
     t0 = time.perf_counter()
     mpc = PassiveMPC(ocp, sampling_period=delta, solver=solver, z_update=args.z_update,
-                     local_feedback=getattr(args, "local_feedback", False))
+                     local_feedback=getattr(args, "local_feedback", False), deadline=args.deadline)
     build = time.perf_counter() - t0
     progress = None if args.no_progress else Progress()
     stopped = None
@@ -238,7 +257,8 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
         f"max violation        state {summary['max_state_violation']:.3g}, input {summary['max_input_violation']:.3g}",
         f"first solve          {summary['first_solve_time_s']:.3f} s, {summary['first_solve_iterations']} iterations",
         f"solve time           median {st['median'] * 1e3:.1f} ms, p95 {st['p95'] * 1e3:.1f} ms, max {st['max'] * 1e3:.1f} ms",
-        f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['fallbacks']} fallbacks)",
+        f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['deadline_steps']} "
+        f"stopped by the deadline, {summary['fallbacks']} fallbacks)",
         f"written to           {out}/ (results.csv, summary.json, figures as PNG)",
     ]
     if certificate is not None:
@@ -256,6 +276,10 @@ def main(argv: list[str] | None = None) -> int:
             from .bench import main as bench_main
 
             return bench_main(args)
+        if args.command == "campaign":
+            from .campaign import main_from_args
+
+            return main_from_args(args)
         if args.command in ("robot", "run"):
             summary, certificate = run_example(args)
     except PassiveMPCError as exc:

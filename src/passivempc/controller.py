@@ -29,6 +29,7 @@ that succeeds. The first problem P(x0, z0) has no plan to fall back on: its fail
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Literal
 
@@ -36,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from ._errors import DimensionError, InfeasibleProblemError, InvalidArgumentError, PassiveMPCError
-from ._validation import vector
+from ._validation import positive, vector
 from .fallback import LastResort, default_last_resort
 from .ocp import PassiveOCP
 from .ocp_solver import OCPSolver, Solution
@@ -74,7 +75,11 @@ class PassiveMPC:
     With a terminal set and ``local_feedback=True`` the controller switches for good to the
     set's local feedback once the measured state is in X_f (dual mode); otherwise it keeps the MPC.
     ``last_resort``: the law applied once the last plan has run out (None: the problem's own, see
-    :func:`passivempc.fallback.default_last_resort`).
+    :func:`passivempc.fallback.default_last_resort`). ``deadline``: seconds from the call of
+    :meth:`step` by which every in-loop solve returns ("period": the sampling period; None, the
+    default: no deadline, so that results do not depend on the machine's speed); a solve stopped
+    by it has status ``deadline`` and the shifted plan is applied, as after a failure. The first,
+    cold solve has none.
     """
 
     def __init__(
@@ -87,6 +92,7 @@ class PassiveMPC:
         z_update: ZUpdate = "measured",
         local_feedback: bool = False,
         last_resort: LastResort | None = None,
+        deadline: float | str | None = None,
     ):
         if not isinstance(ocp, PassiveOCP):
             raise InvalidArgumentError(f"ocp must be a PassiveOCP, got {type(ocp).__name__}")
@@ -104,6 +110,16 @@ class PassiveMPC:
         self.last_resort: LastResort = default_last_resort(ocp) if last_resort is None else last_resort
         self._resort = self.last_resort.build(ocp)
         self.problem = OCPSolver(ocp, solver=solver, transcription=transcription)
+        if deadline == "period":
+            deadline = self.sampling_period
+        if deadline is not None:
+            deadline = positive("deadline", deadline, fix="seconds per step, or 'period' for the sampling period")
+            if not self.problem.instance.supports_deadline:
+                raise InvalidArgumentError(
+                    f"deadline={deadline:g} needs a solver that stops on time, such as SQP(mode='rti', qp=StageIPM()); "
+                    f"{self.problem.solver.name} does not (Ipopt(max_wall_time=...) bounds IPOPT's time)"
+                )
+        self.deadline: float | None = deadline
         self.solver = self.problem.solver
         self.transcription = self.problem.transcription
         layout = self.problem.layout
@@ -168,6 +184,7 @@ class PassiveMPC:
 
         ``z`` defaults to the controller's own passivity state (carried by :meth:`update_z`);
         passing it sets that state first."""
+        t_call = time.perf_counter()
         x, z = self.problem.check_point(x, self.z if z is None else z)
         self.z = z
         if self.local_feedback and (self._local or (self._plan is not None and self.ocp.terminal_set.contains(x))):
@@ -194,7 +211,8 @@ class PassiveMPC:
                 sol, lam = self.problem.iterate(x, z, layout.initial_guess(x, z))
             else:
                 lam = self._lam if self.problem.instance.warm_start_multipliers else None
-                sol, lam = self.problem.iterate(x, z, self._guess, lam)
+                deadline = None if self.deadline is None else t_call + self.deadline
+                sol, lam = self.problem.iterate(x, z, self._guess, lam, deadline=deadline)
         if sol.ok:
             self._plan, self._offset = sol, 0
             self._guess = layout.shift(sol.w, d)

@@ -82,6 +82,7 @@ class HpipmInstance:
     """Two CasADi ``conic`` objects (the real-time preset and the robust one) for one QP shape."""
 
     compile_report = None
+    supports_time_limit = False  # CasADi's HPIPM interface cannot stop on a clock
 
     def __init__(self, options: Hpipm, structure: QPStructure):
         self.options = options
@@ -135,7 +136,7 @@ class HpipmInstance:
                 "reg_prim, lq_fact, lam_min, t_min, warm_start, abs_form, comp_dual_sol_eq, comp_res_exit (not split_step, ric_alg)"
             ) from None
 
-    def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool) -> QPResult:
+    def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None) -> QPResult:
         nx = self.structure.nx
         flat = {k: np.asarray(getattr(qp, k), dtype=float).reshape(-1) for k in ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")}
         lbx, ubx = flat["lb"].copy(), flat["ub"].copy()

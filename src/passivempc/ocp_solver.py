@@ -76,12 +76,16 @@ class OCPSolver:
         z = vector("z", z, 1)[0]
         return x, float(z)
 
-    def iterate(self, x, z, guess, multipliers: tuple | None = None) -> tuple[Solution, tuple | None]:
+    def iterate(self, x, z, guess, multipliers: tuple | None = None, *, deadline: float | None = None) -> tuple[Solution, tuple | None]:
         """A solve warm-started from ``guess`` (and the solver's own memory): the controller's step.
 
-        Returns the solution and the NLP multipliers (lam_g, lam_w) for the next warm start."""
+        ``deadline``: an absolute ``time.perf_counter()`` time the solver must return by (solvers
+        with ``supports_deadline``). Returns the solution and the NLP multipliers (lam_g, lam_w)
+        for the next warm start."""
         p = self.layout.parameters(x, z)
         kw = {} if multipliers is None else {"lam_g0": multipliers[0], "lam_w0": multipliers[1]}
+        if deadline is not None:
+            kw["deadline"] = deadline
         raw: SolverResult = self.instance.solve(p, guess, **kw)
         sol = Solution(
             x0=x, z0=z, value=raw.cost, trajectory=self.layout.decode(raw.w), status=raw.status,

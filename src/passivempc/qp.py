@@ -84,6 +84,7 @@ class QPResult:
     terminal: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
+    timed_out: bool = False  # stopped on its time limit (not a failure of the QP)
 
     @property
     def bound_multipliers(self) -> np.ndarray:
@@ -93,10 +94,13 @@ class QPResult:
 
 class QPSolverInstance(Protocol):
     compile_report: CompileReport | None
+    supports_time_limit: bool
 
-    def solve(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool) -> QPResult:
+    def solve(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool, time_limit: float | None = None) -> QPResult:
         """Solve ``qp``; ``converge``: the QP of a converging SQP (tight tolerances) rather than a
-        real-time step; ``warm``: the previous QP's multipliers, shifted (solvers may ignore it)."""
+        real-time step; ``warm``: the previous QP's multipliers, shifted (solvers may ignore it);
+        ``time_limit``: seconds the QP may take (``QPResult.timed_out`` if it stopped on it; a
+        solver that cannot stop on time says so with ``supports_time_limit = False``)."""
         ...
 
 

@@ -197,7 +197,7 @@ def simulate(
             zpred[k], pcost[k] = step.z_predicted, step.predicted_cost
             U[k] = step.inputs[0]
             if step.fallback:
-                what = f"{step.last_resort} (no plan left)" if step.last_resort else "the shifted previous plan"
+                what = f"{step.last_resort} (plan exhausted)" if step.last_resort else "the shifted previous plan"
                 retry = "cold re-try from the measured state " if step.recovery else ""
                 events.append(f"t={T[k]:.4f}: {retry}solve failed ({sol.message}); applied {what}")
             elif step.recovery:

@@ -37,6 +37,7 @@ class SolveStatus(enum.Enum):
     MAX_ITERATIONS = "max_iterations"
     INFEASIBLE = "infeasible"
     FAILED = "failed"
+    DEADLINE = "deadline"
 
     @property
     def ok(self) -> bool:
@@ -50,6 +51,7 @@ class SolveStatus(enum.Enum):
             SolveStatus.MAX_ITERATIONS: "iteration or time limit reached; raise max_iter or improve the initial guess",
             SolveStatus.INFEASIBLE: "the problem looks infeasible: check x0 against X, beta, and whether the target is reachable within the horizon",
             SolveStatus.FAILED: "the solver stopped with an error; see the message",
+            SolveStatus.DEADLINE: "the step's deadline came before the solver finished; the shifted plan was applied (not a failure of the problem)",
         }[self]
 
 
@@ -75,13 +77,15 @@ class SolverInstance(Protocol):
     ``reset()``: forget the solver's own warm-start memory (the next solve is a first one);
     ``memory``: that memory, to save and restore around a standalone solve (None if it keeps none);
     ``warm_start_multipliers``: whether the controller should pass the previous NLP multipliers;
-    ``compile_report``: what was compiled (None: nothing).
+    ``compile_report``: what was compiled (None: nothing); ``supports_deadline``: whether
+    ``solve(..., deadline=t)`` (an absolute ``time.perf_counter()`` time) is honoured.
     """
 
     warm_start_multipliers: bool
     compile_report: CompileReport | None
+    supports_deadline: bool
 
-    def solve(self, p: np.ndarray, w0: np.ndarray, *, lam_g0=None, lam_w0=None) -> SolverResult: ...
+    def solve(self, p: np.ndarray, w0: np.ndarray, *, lam_g0=None, lam_w0=None, deadline: float | None = None) -> SolverResult: ...
 
     def reset(self) -> None: ...
 
@@ -182,6 +186,7 @@ class IpoptInstance:
     """IPOPT for one NLP; it keeps no memory between solves (the controller passes the warm start)."""
 
     memory = None  # no warm-start memory of its own: reset() and memory = ... change nothing
+    supports_deadline = False  # bound IPOPT's time with Ipopt(max_wall_time=...) instead
 
     def __init__(self, options: Ipopt, nlp: NLP):
         self.options = options
@@ -202,7 +207,9 @@ class IpoptInstance:
     def reset(self) -> None:
         return None
 
-    def solve(self, p, w0, *, lam_g0=None, lam_w0=None) -> SolverResult:
+    def solve(self, p, w0, *, lam_g0=None, lam_w0=None, deadline: float | None = None) -> SolverResult:
+        if deadline is not None:
+            raise InvalidArgumentError("Ipopt cannot stop on a step deadline; use Ipopt(max_wall_time=...) or a real-time SQP")
         nlp = self.nlp
         args = dict(x0=w0, p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg)
         if self.options.warm_start_multipliers and lam_g0 is not None:

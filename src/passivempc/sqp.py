@@ -151,6 +151,8 @@ class SQPInstance:
         reports = [r for r in (self.linearization.compile_report, self.qp_solver.compile_report) if r is not None]
         self.compile_report: CompileReport | None = reports[0] if reports else None
         self._memory: SQPMemory | None = None
+        self.supports_deadline = bool(self.qp_solver.supports_time_limit)
+        self._post_time = 0.0  # the last measured time of a step's post-processing (for deadlines)
 
     def reset(self) -> None:
         """Forget the previous plan and multipliers: the next solve is a first (converging) one."""
@@ -180,8 +182,20 @@ class SQPInstance:
             return None
         return QPWarmStart(self.layout.shift_variables(mem.lower, d), self.layout.shift_variables(mem.upper, d))
 
-    def solve(self, p, w0, *, lam_g0=None, lam_w0=None) -> SolverResult:
+    def solve(self, p, w0, *, lam_g0=None, lam_w0=None, deadline: float | None = None) -> SolverResult:
+        """One call: a real-time step (or, with no memory, a converging first solve).
+
+        ``deadline``: an absolute ``time.perf_counter()`` time by which the call must return. No
+        SQP iteration is begun that the last one's duration says would end after it, and the QP
+        gets the time left minus the measured post-processing time; a call stopped that way has
+        status DEADLINE (the controller then applies the shifted plan). It returns at most about
+        one QP iteration's error of the mean plus the post-processing (about 0.5 ms at N = 1750)
+        after the deadline."""
         opts, lay = self.options, self.layout
+        if deadline is not None and not self.supports_deadline:
+            raise InvalidArgumentError(
+                f"SQP(qp={type(opts.qp).__name__}(...)) cannot stop a QP on a deadline; use SQP(qp=StageIPM()) or no deadline"
+            )
         p = np.asarray(p, dtype=float).reshape(-1)
         # the warm start is projected onto the bounds (a QP step from outside may not exist)
         w = np.clip(np.asarray(w0, dtype=float).reshape(-1), self._lbw, self._ubw)
@@ -200,22 +214,34 @@ class SQPInstance:
         status, message = SolveStatus.MAX_ITERATIONS, "iteration limit reached"
         stats = None
         k = 0
+        last_iteration = 0.0
         for k in range(1, max_sqp + 1):
             t0 = time.perf_counter()
+            if deadline is not None and k > 1 and t0 + last_iteration > deadline:
+                status, message = SolveStatus.DEADLINE, f"deadline: no time for SQP iteration {k} (the last took {last_iteration * 1e3:.2f} ms)"
+                res = None
+                break
             qp = self.linearization.qp(w, lz, p)
             t1 = time.perf_counter()
-            res = self.qp_solver.solve(qp, warm, converge=converge)
+            limit = None if deadline is None else deadline - t1 - self._post_time
+            res = self.qp_solver.solve(qp, warm, converge=converge, time_limit=limit)
             qp_iters += res.iterations
             if not res.ok:
                 feedback += time.perf_counter() - t1
                 prep += t1 - t0
                 first_prep = t1 - t0 if first_prep is None else first_prep
-                status, message = SolveStatus.FAILED, f"QP failed in SQP iteration {k} ({self._qp_label} status {res.message})"
+                if res.timed_out:
+                    status, message = SolveStatus.DEADLINE, f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations"
+                else:
+                    status, message = SolveStatus.FAILED, f"QP failed in SQP iteration {k} ({self._qp_label} status {res.message})"
                 res = None
                 break
             warm = QPWarmStart(res.lower, res.upper)
+            t_post = time.perf_counter()
             w, lz, stats = self.linearization.post(w, res.step, res.costates, p)
             t2 = time.perf_counter()
+            self._post_time = t2 - t_post
+            last_iteration = t2 - t0
             prep += t1 - t0
             feedback += t2 - t1
             first_prep = t1 - t0 if first_prep is None else first_prep

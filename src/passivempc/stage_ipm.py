@@ -138,15 +138,20 @@ class StageIPMInstance:
                                       flags=options.flags, compile=compile)
         self.compile_report: CompileReport = self._solver.compile_report
 
-    def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool) -> QPResult:
+    supports_time_limit = True
+
+    def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None) -> QPResult:
         lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
-        res = self._solver.solve(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.d0, qp.e, multipliers0=lam0,
-                                 settings=self.options.settings(converge=converge, warm=lam0 is not None))
+        settings = self.options.settings(converge=converge, warm=lam0 is not None)
+        if time_limit is not None:
+            # a limit already reached still lets the solver check once, then stop
+            settings = settings.replace(time_limit=max(float(time_limit), 1e-9))
+        res = self._solver.solve(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.d0, qp.e, multipliers0=lam0, settings=settings)
         nv = self.structure.nv
         return QPResult(
             ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,
             costates=res.costates.reshape(-1), initial=self._initial_multiplier(qp, res), terminal=res.terminal,
-            lower=res.multipliers[:nv], upper=res.multipliers[nv:],
+            lower=res.multipliers[:nv], upper=res.multipliers[nv:], timed_out=res.status == QPStatus.TIME_LIMIT,
         )
 
     def _initial_multiplier(self, qp: StageQP, res: StageQPResult) -> np.ndarray:

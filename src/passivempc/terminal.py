@@ -145,6 +145,7 @@ def terminal_set(
     positive_int("boundary_simulations", boundary_simulations, minimum=0)
     positive("simulation_time", simulation_time)
     positive("tolerance", tolerance, strict=False)
+    x = ca.SX.sym("x", n)
     W = ca.Function("W", [x], [lyapunov(x)])
     k = ca.Function("kappa", [x], [ca.vertcat(feedback(x))])
     if abs(float(W(xbar))) > 1e-9:

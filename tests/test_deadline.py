@@ -1,0 +1,62 @@
+"""Deadline-bounded real-time steps: a step that cannot finish in time applies the shifted plan,
+is logged as 'deadline' and counted apart from failures; no deadline changes nothing."""
+
+import numpy as np
+import pytest
+
+import passivempc as pm
+from passivempc._stage_ipm_lib import IPMSettings, QPStatus, StageIPMSolver
+from passivempc.report import summarize
+
+from conftest import msd_problem
+
+
+def _random_qp(rng, N=30, nx=3, nu=1):
+    ns = nx + nu
+    H = np.concatenate([np.eye(ns).ravel()] * N + [np.eye(nx).ravel()])
+    nv = N * ns + nx
+    data = dict(H=H, g=rng.standard_normal(nv), A=np.tile((0.9 * np.eye(nx)).ravel(order="F"), N),
+                B=np.tile(rng.standard_normal(nx * nu), N), c=np.zeros(N * nx), lb=np.full(nv, -1.0), ub=np.full(nv, 1.0),
+                d0=np.zeros(nx), e=np.zeros(0))
+    return data
+
+
+def test_the_c_solver_stops_on_its_time_limit_and_a_generous_one_changes_nothing(tmp_path):
+    rng = np.random.default_rng(0)
+    data = _random_qp(rng)
+    solver = StageIPMSolver(30, 3, 1, [], compile=pm.CompileOptions(cache_dir=tmp_path))
+    free = solver.solve(**data, settings=IPMSettings(tol=1e-8, optimality_tol=1e-8))
+    roomy = solver.solve(**data, settings=IPMSettings(tol=1e-8, optimality_tol=1e-8, time_limit=1e6))
+    tight = solver.solve(**data, settings=IPMSettings(tol=1e-8, optimality_tol=1e-8, time_limit=1e-12))
+    assert free.status == QPStatus.CONVERGED and free.iterations > 2
+    assert roomy.status == QPStatus.CONVERGED and roomy.iterations == free.iterations
+    np.testing.assert_array_equal(roomy.step, free.step)  # the clock is read, nothing else changes
+    assert tight.status == QPStatus.TIME_LIMIT and tight.iterations == 0 and "time limit" in tight.message
+    with pytest.raises(pm.InvalidArgumentError, match="time_limit=-1"):
+        IPMSettings(time_limit=-1.0)
+
+
+def test_steps_that_reach_the_deadline_apply_the_shifted_plan_and_are_counted_apart():
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=1e-9)
+    res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 1.0)
+    assert res.status[0] == "success"  # the first, cold solve has no deadline
+    assert res.status[1:] == ["deadline"] * (res.steps - 1)
+    assert res.fallback[1:].all() and not res.plan_exhausted.any()
+    s = summarize(res, ocp)
+    assert s["deadline_steps"] == res.steps - 1 and s["failed_solves"] == 0
+    assert all("deadline: the QP of SQP iteration 1 stopped after 0 iterations" in e for e in res.events)
+    # the applied inputs are the first plan's, shifted: the same as a run whose solves all fail
+    first = mpc.plan
+    np.testing.assert_array_equal(res.u_fine, first.trajectory.u[: res.u_fine.shape[0]])
+
+
+def test_a_deadline_needs_a_solver_that_stops_on_time():
+    ocp = msd_problem()
+    with pytest.raises(pm.InvalidArgumentError, match="deadline=0.01 needs a solver that stops on time"):
+        pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.Ipopt(), deadline=0.01)
+    with pytest.raises(pm.InvalidArgumentError, match="deadline=0.01 needs a solver that stops on time"):
+        pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.Hpipm()), deadline=0.01)
+    with pytest.raises(pm.InvalidArgumentError, match="deadline=-1"):
+        pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=-1)
+    assert pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="period").deadline == 0.2
