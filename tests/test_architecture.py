@@ -136,3 +136,32 @@ def test_problem_modules_have_no_import_cycle_and_solvers_do_not_index_w():
     for module in ("sqp", "hpipm", "stage_ipm", "controller", "simulate"):
         text = (SRC / f"{module}.py").read_text()
         assert "stage * " not in text and "layout.stage" not in text, module  # offsets into w live in transcription.py
+
+
+def test_prepare_then_feedback_is_the_same_step():
+    """prepare() linearises at the shifted plan before the measurement; the step that follows (the
+    feedback phase) gives the inputs a step without preparation gives, to the bit."""
+    ocp = msd_problem()
+    plant_model = ocp.model.with_params(m1=1.3, c1=0.05)
+    runs = []
+    for prepare in (False, True):
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=_Recorder(pm.SQP(qp=pm.StageIPM())))
+        plant = Plant(plant_model, ocp.interval, supply_rate=mpc.supply_rate)
+        x = np.zeros(2)
+        mpc.start(x)
+        us = []
+        for _ in range(8):
+            step = mpc.step(x)
+            us.append(step.inputs.copy())
+            if prepare:
+                mpc.prepare()
+            supply = 0.0
+            for u in step.inputs:
+                x, _, _, dz = plant.advance(x, u)
+                supply += dz
+            mpc.update_z(supply=supply)
+        runs.append((np.array(us), mpc.z, mpc.solver.results))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+    prepared = runs[1][2][1:]
+    assert all(r.feedback_time < r.solve_time and r.preparation_time > 0 for r in prepared)

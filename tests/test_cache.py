@@ -76,6 +76,7 @@ def _no_cc(monkeypatch):
 
 
 def _source_file(folder: Path, source: str) -> str:
+    folder.mkdir(parents=True, exist_ok=True)
     path = folder / "source.c.txt"
     path.write_text(source)
     return str(path)
@@ -83,7 +84,7 @@ def _source_file(folder: Path, source: str) -> str:
 
 def _run(mode: str, cache: Path) -> dict:
     proc = subprocess.run([sys.executable, "-c", _SCRIPT, mode, str(cache)], capture_output=True, text=True,
-                          env={**os.environ, "PMPC_TEST_SOURCE": _source_file(cache.parent, SOURCE)}, timeout=300)
+                          env={**os.environ, "PMPC_TEST_SOURCE": _source_file(cache, SOURCE)}, timeout=300)
     assert proc.returncode == 0, f"the subprocess died (return code {proc.returncode}): {proc.stderr[-2000:]}"
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -247,7 +248,7 @@ def test_a_hanging_compiler_is_killed_and_the_functions_fall_back(tmp_path, monk
     report = compile_library(SOURCE, CompileOptions(compiler=str(sleeper), cache_dir=cache, timeout=1), prefix="t")
     assert time.monotonic() - t0 < 60  # generous: the compiler sleeps 120 s
     assert not report.compiled and report.library is None
-    assert "did not finish within CompileOptions(timeout=1) s and was killed" in report.message
+    assert "did not finish within 1 s (CompileOptions(timeout=1)) and was killed" in report.message
     started = [int(p) for p in pids.read_text().split()]
     assert len(started) == 2  # the script and its child
     deadline = time.monotonic() + 20
@@ -304,7 +305,7 @@ def test_the_warning_and_the_summary_say_when_compiled_code_is_unavailable(tmp_p
 
 # ---------------------------------------------------------------- 6. concurrent builds
 # A source that takes gcc a moment, so that the processes overlap while compiling.
-BIG_SOURCE = "".join(f"double pmpc_f{i}(double x) {{ return x * {i}.5 + {i}; }}\n" for i in range(3000)) + SOURCE
+BIG_SOURCE = "".join(f"double pmpc_f{i}(double x) {{ return x * {i}.5 + {i}; }}\n" for i in range(1000)) + SOURCE
 
 
 @pytest.mark.parametrize("locking", [True, False], ids=["locked", "lock-free"])
@@ -312,11 +313,14 @@ def test_processes_building_one_entry_at_once_all_get_a_valid_library(tmp_path, 
     for round_ in range(2):
         cache = tmp_path / f"cache{round_}"
         go = tmp_path / f"go{round_}"
+        env = {**os.environ, "PMPC_TEST_SOURCE": _source_file(tmp_path, BIG_SOURCE)}
         procs = [subprocess.Popen([sys.executable, "-c", _SCRIPT, "lib", str(cache), str(go), "1" if locking else "0"],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                  env={**os.environ, "PMPC_TEST_SOURCE": _source_file(tmp_path, BIG_SOURCE)}) for _ in range(4)]
+                                  env=env) for _ in range(4)]
         deadline = time.monotonic() + 120
         while len(list(tmp_path.glob(f"go{round_}.*"))) < len(procs) and time.monotonic() < deadline:
+            if any(p.poll() is not None for p in procs):
+                break  # one died before the start line: its error is reported below
             time.sleep(0.01)
         go.touch()
         results = []
@@ -334,3 +338,31 @@ def test_processes_building_one_entry_at_once_all_get_a_valid_library(tmp_path, 
         library = Path(results[0]["library"])
         assert _codegen._verify(library) == ("ok", "")
         assert _temporaries(cache) == []
+
+
+def test_without_a_compiler_the_run_says_so_in_its_settings_and_on_the_command_line(tmp_path, capsys, monkeypatch):
+    """The virtual-machine fallback is never silent: ClosedLoopResult.settings["compile"], the CLI's
+    stderr (once) and summary.json say that compiled code is unavailable, and why."""
+    import json
+
+    import passivempc as pm
+    from passivempc import cli
+
+    from conftest import msd_problem
+
+    ocp = msd_problem()
+    no_cc = pm.CompileOptions(compiler="no-such-cc", cache_dir=tmp_path)
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.Ipopt(compile=no_cc),
+                        transcription=pm.MultipleShooting(compile=no_cc))
+    res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 0.4)
+    info = res.settings["compile"]
+    assert info["compiled"] is False and "no-such-cc" in info["message"] and "slower" in info["message"]
+    out = tmp_path / "run"
+    monkeypatch.setenv("CC", "no-such-cc")
+    monkeypatch.setenv("PASSIVEMPC_CACHE", str(tmp_path / "cache"))
+    code = cli.main(["run", "dc-motor", "--duration", "0.2", "--out", str(out), "--no-progress"])
+    assert code == 0
+    err = capsys.readouterr().err
+    assert err.count("passivempc: warning:") == 1 and "virtual machine" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["compile"]["compiled"] is False

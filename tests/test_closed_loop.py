@@ -34,6 +34,9 @@ class FailingSolver:
             def reset(self):
                 inner.reset()
 
+            def prepare(self, w0):
+                inner.prepare(w0)
+
             def solve(self, p, w0, **kw):
                 r = inner.solve(p, w0, **kw)
                 Instance.calls += 1

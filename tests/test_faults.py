@@ -119,6 +119,9 @@ class _Failing:
             def reset(self):
                 outer.resets += 1
 
+            def prepare(self, w0):
+                pass
+
             def solve(self, p, w0, **kw):
                 r = inner.solve(p, w0, **kw)
                 Instance.calls += 1

@@ -117,7 +117,7 @@ class CompileOptions:
             object.__setattr__(self, "flags", tuple(self.flags))
         if self.compiler is not None and (not isinstance(self.compiler, str) or not self.compiler.strip()):
             raise InvalidArgumentError(
-                f"compiler={self.compiler!r} is empty; name a C compiler command such as 'cc' or 'gcc', or pass None for $CC or cc"
+                f"compiler={self.compiler!r} is not a C compiler command; name one such as 'cc' or 'gcc', or pass None ($CC, else cc)"
             )
         t = self.timeout
         if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) or not math.isfinite(t) or t <= 0:
@@ -387,7 +387,7 @@ def compile_library(source: str, options: CompileOptions, *, prefix: str, extra_
                 code, err = _run_compiler([exe, *argv0[1:], *flags, "-fPIC", "-shared", str(src), "-o", str(out), "-lm"], options.timeout)
                 if code is None:
                     return failed(
-                        f"the C compiler {command!r} did not finish within CompileOptions(timeout={options.timeout:g}) s and was killed",
+                        f"the C compiler {command!r} did not finish within {options.timeout:g} s (CompileOptions(timeout={options.timeout:g})) and was killed",
                         "pass a larger timeout, or check the compiler (set CC or compiler=)",
                     )
                 if code != 0:

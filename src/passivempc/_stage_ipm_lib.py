@@ -206,7 +206,7 @@ def dims_flags(nx: int, nu: int, ne: int) -> tuple[str, str, str]:
 def build_library(nx: int, nu: int, ne: int, *, flags: Sequence[str] = DEFAULT_FLAGS, compile: CompileOptions | None = None) -> CompileReport:
     """Compile (or find in the cache) the library for one shape without loading it."""
     compile = CompileOptions() if compile is None else compile
-    opts = CompileOptions(compiler=compile.compiler, flags=tuple(flags), cache_dir=compile.cache_dir)
+    opts = CompileOptions(compiler=compile.compiler, flags=tuple(flags), cache_dir=compile.cache_dir, timeout=compile.timeout)
     return compile_library(stage_ipm_source(), opts, prefix="pmpc_ipm", extra_flags=dims_flags(nx, nu, ne))
 
 

@@ -76,6 +76,9 @@ class _RecordingInstance:
     def reset(self) -> None:
         self.inner.reset()
 
+    def prepare(self, w0) -> None:
+        self.inner.prepare(w0)
+
     @property
     def memory(self):
         return self.inner.memory
@@ -142,9 +145,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     z_all = np.append(res.z, res.z_final)
     costs = _interval_costs(res, ocp)
     info = {}
-    report = rec.instance.compile_report
-    if report is not None:
-        info["compile"] = report.message
+    info["compile"] = mpc.problem.compile_summary
     summary = {
         "solver": name, "intervals": intervals, "sampling_period": sampling_period, "steps": int(res.steps),
         "build_time_s": build, "wall_time_s": wall,

@@ -192,6 +192,9 @@ def run_example(args):
     mpc = PassiveMPC(ocp, sampling_period=delta, solver=solver, z_update=args.z_update,
                      local_feedback=getattr(args, "local_feedback", False), deadline=args.deadline)
     build = time.perf_counter() - t0
+    compiled = mpc.problem.compile_summary
+    if not compiled["compiled"]:
+        print(f"passivempc: warning: {compiled['message']}", file=sys.stderr)  # said once, before the run
     progress = None if args.no_progress else Progress()
     stopped = None
     try:
@@ -205,7 +208,7 @@ def run_example(args):
     summary = summarize(
         result, ocp, solver=solver, tolerance=args.tolerance, certificate=certificate,
         extra={**extra, "build_time_s": build, "threads": threads, "plant_kind": args.plant, "command": " ".join(sys.argv),
-               "completed": result.completed, "stop_reason": result.stop_reason},
+               "completed": result.completed, "stop_reason": result.stop_reason, "compile": compiled},
     )
     write_csv(result, out / "results.csv")
     write_summary(summary, out / "summary.json")

@@ -12,8 +12,9 @@ A loop on real hardware::
 
     mpc.start(x0)                      # z = 0
     while running:
-        step = mpc.step(read_state())  # solves P(x, z) with the controller's own z
+        step = mpc.step(read_state())  # solves P(x, z) with the controller's own z (the feedback phase)
         apply(step.inputs)             # one input per interval of the period
+        mpc.prepare()                  # linearise for the next step while the plant runs
         mpc.update_z(outputs=read_outputs())  # the d + 1 outputs at the interval boundaries
 
 Failure handling: if a solve fails in the loop, the controller applies the next delta of the
@@ -247,6 +248,15 @@ class PassiveMPC:
             cost += float(c)
             s = np.asarray(s_next, dtype=float).reshape(-1)
         return np.array(inputs), s, cost
+
+    def prepare(self) -> None:
+        """The preparation phase of the next real-time step: call it after applying a step's inputs,
+        while the plant runs. A real-time SQP linearises at the shifted plan now, so that the next
+        :meth:`step` (the feedback phase) only solves the QP once the measurement arrives; results
+        are the same as without it. Solvers with nothing to prepare (IPOPT) ignore it."""
+        if self._plan is None or self._local or (self._last is not None and self._last.plan_exhausted):
+            return
+        self.problem.instance.prepare(self._guess)
 
     def update_z(self, *, supply: float | None = None, outputs=None) -> float:
         """Carry z over the sampling period just applied (eq. 12) and return the new z.

@@ -132,12 +132,14 @@ class SQPLinearization:
         post = ca.Function("sqp_post", [w, dw, lam, p], [w2, lz_new, stats], ["w", "dw", "lam", "p"], ["w_next", "lz", "stats"])
         return dense, post
 
-    def qp(self, w: np.ndarray, lz: np.ndarray, p: np.ndarray) -> StageQP:
-        """The stage QP in the step from plan w, for the problem with parameters p = (x, z)."""
+    def qp(self, w: np.ndarray, lz: np.ndarray, p: np.ndarray | None) -> StageQP:
+        """The stage QP in the step from plan w, for the problem with parameters p = (x, z) (None: d0
+        is left empty, to be filled when the measurement arrives). The arrays are the compiled
+        function's output buffers, overwritten by the next call."""
         H, g, A, B, c, lb, ub, _ = self._prep(w, lz)
         lay = self.layout
-        return StageQP(H=H, g=g, A=A, B=B, c=c, lb=lb, ub=ub, d0=p - w[lay.initial_index],
-                       e=self.xbar - w[lay.terminal_index])
+        d0 = None if p is None else p - w[lay.initial_index]
+        return StageQP(H=H, g=g, A=A, B=B, c=c, lb=lb, ub=ub, d0=d0, e=self.xbar - w[lay.terminal_index])
 
     def post(self, w, dw, costates, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(w + dw projected onto the bounds with z replaced by the nonlinear z~, the z-costates,

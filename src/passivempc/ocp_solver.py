@@ -13,6 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
+from ._codegen import compile_summary
 from ._errors import DimensionError, InvalidArgumentError
 from ._validation import vector
 from .ocp import PassiveOCP
@@ -69,6 +70,16 @@ class OCPSolver:
         self.nlp = nlp
         self.layout: Layout = layout
         self.instance: SolverInstance = solver.build(nlp, layout)
+
+    @property
+    def compile_reports(self) -> list:
+        """What was compiled for this problem: the transcription's functions and the solver's."""
+        return [r for r in (self.layout.compile_report, self.instance.compile_report) if r is not None]
+
+    @property
+    def compile_summary(self) -> dict:
+        """``compile_summary`` of the reports: whether compiled code is in use and, if not, why and what it costs."""
+        return compile_summary(self.compile_reports)
 
     def check_point(self, x, z) -> tuple[np.ndarray, float]:
         model = self.ocp.model

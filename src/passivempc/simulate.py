@@ -212,6 +212,7 @@ def simulate(
                 applied_cost += 0.5 * dt * (c0 + float(stage_cost(x, u)))
                 Uf[i], Xf[i + 1] = u, x
                 dz += zrate[i]
+            controller.prepare()  # the next step's preparation, "while the plant runs"
             z = controller.update_z(supply=dz)  # eq. (12), or the prediction: the controller's choice
             if check_candidates and (check := controller.candidate_check(x, z)) is not None:
                 cand_mismatch[k], cand_res[k], cand_worst[k] = check
@@ -224,7 +225,8 @@ def simulate(
         "duration": duration, "sampling_period": delta, "horizon": ocp.horizon, "intervals": ocp.intervals,
         "z_update": controller.z_update, "plant": plant.name, "plant_params": dict(plant.params),
         "model_params": dict(ocp.model.params), "beta": ocp.passivity.beta,
-        "gamma": ocp.passivity.gamma, "passivity": ocp.passivity.settings(), "last_resort": controller.last_resort.name, "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
+        "gamma": ocp.passivity.gamma, "passivity": ocp.passivity.settings(), "last_resort": controller.last_resort.name,
+        "compile": controller.problem.compile_summary, "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
     }
     reason = ""
     if stop is not None:

@@ -89,6 +89,10 @@ class SolverInstance(Protocol):
 
     def reset(self) -> None: ...
 
+    def prepare(self, w0: np.ndarray) -> None:
+        """Work for the next solve from w0 that needs no measurement (a real-time SQP's linearisation)."""
+        ...
+
     @property
     def memory(self) -> object | None: ...
 
@@ -206,6 +210,9 @@ class IpoptInstance:
 
     def reset(self) -> None:
         return None
+
+    def prepare(self, w0) -> None:
+        return None  # IPOPT has no measurement-independent phase
 
     def solve(self, p, w0, *, lam_g0=None, lam_w0=None, deadline: float | None = None) -> SolverResult:
         if deadline is not None:

@@ -35,6 +35,7 @@ iterates to convergence) and ``"converged"`` (iterate to tolerance).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -149,10 +150,12 @@ class SQPInstance:
         self.qp_solver = options.qp.build(self.linearization.structure, options.compile)
         self._qp_label = options.qp.label
         reports = [r for r in (self.linearization.compile_report, self.qp_solver.compile_report) if r is not None]
-        self.compile_report: CompileReport | None = reports[0] if reports else None
+        # one report for the instance: the first one that did not compile, else the linearisation's
+        self.compile_report: CompileReport | None = next((r for r in reports if not r.compiled), reports[0] if reports else None)
         self._memory: SQPMemory | None = None
         self.supports_deadline = bool(self.qp_solver.supports_time_limit)
         self._post_time = 0.0  # the last measured time of a step's post-processing (for deadlines)
+        self._prepared: tuple | None = None  # the preparation of the next real-time step (see prepare)
 
     def reset(self) -> None:
         """Forget the previous plan and multipliers: the next solve is a first (converging) one."""
@@ -165,6 +168,21 @@ class SQPInstance:
     @memory.setter
     def memory(self, value: SQPMemory | None) -> None:
         self._memory = value
+
+    def prepare(self, w0) -> None:
+        """The preparation phase of a real-time step, before the measurement arrives: the linearisation
+        at the warm start w0 (it does not depend on the measured state). The next ``solve`` from the
+        same w0 and memory then only solves the QP (its feedback phase); any other call discards it."""
+        self._prepared = None
+        if self._memory is None or self.options.mode == "converged":
+            return  # the next solve converges from scratch: nothing to prepare
+        t0 = time.perf_counter()
+        mem, lay = self._memory, self.layout
+        w = np.clip(np.asarray(w0, dtype=float).reshape(-1), self._lbw, self._ubw)
+        shift = lay.nearest_shift(mem.w, w)
+        lz = self._curvature_multipliers(mem, shift)
+        qp = self.linearization.qp(w, lz, None)
+        self._prepared = (np.array(w0, dtype=float, copy=True), mem, w, shift, lz, qp, time.perf_counter() - t0)
 
     def measure(self, w, p):
         """(w with z replaced by the nonlinear z~, [max gap, max bound violation, (max z~ - beta)/beta, cost, step])."""
@@ -201,8 +219,15 @@ class SQPInstance:
         w = np.clip(np.asarray(w0, dtype=float).reshape(-1), self._lbw, self._ubw)
         t_start = time.perf_counter()
         mem = self._memory
-        shift = None if mem is None else lay.nearest_shift(mem.w, w)
-        lz = self._curvature_multipliers(mem, shift)
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None and not (prepared[1] is mem and np.array_equal(prepared[0], np.asarray(w0, dtype=float).reshape(-1))):
+            prepared = None  # prepared for another warm start or memory
+        if prepared is not None:
+            _, _, w, shift, lz, prepared_qp, prepared_time = prepared
+        else:
+            shift = None if mem is None else lay.nearest_shift(mem.w, w)
+            lz = self._curvature_multipliers(mem, shift)
+            prepared_qp, prepared_time = None, 0.0
         warm = self._warm_start(mem, shift)
         res: QPResult | None = None
         prep = feedback = 0.0
@@ -221,7 +246,10 @@ class SQPInstance:
                 status, message = SolveStatus.DEADLINE, f"deadline: no time for SQP iteration {k} (the last took {last_iteration * 1e3:.2f} ms)"
                 res = None
                 break
-            qp = self.linearization.qp(w, lz, p)
+            if k == 1 and prepared_qp is not None:
+                qp = dataclasses.replace(prepared_qp, d0=p - w[lay.initial_index])
+            else:
+                qp = self.linearization.qp(w, lz, p)
             t1 = time.perf_counter()
             limit = None if deadline is None else deadline - t1 - self._post_time
             res = self.qp_solver.solve(qp, warm, converge=converge, time_limit=limit)
@@ -262,6 +290,8 @@ class SQPInstance:
             w, stats = self.measure(w, p)
         gap, bound, z_excess, cost, _ = stats
         elapsed = time.perf_counter() - t_start
+        if prepared_qp is not None:  # the linearisation was done by prepare(): it counts as preparation
+            first_prep, elapsed = prepared_time, elapsed + prepared_time
         if status.ok:
             self._memory = SQPMemory(
                 w=w.copy(), lz=np.asarray(lz).reshape(-1).copy(),
