@@ -51,7 +51,8 @@ def test_injected_failures_fall_back_to_the_shifted_plan_and_are_counted():
     ocp = msd_problem()
     d = 2
     healthy = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.Ipopt())
-    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=FailingSolver(frozenset({3, 4})))
+    # recover_after=None: no cold re-try after a failure (that path, and its event, are tested in test_recovery.py)
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=FailingSolver(frozenset({3, 4})), recover_after=None)
     ref = pm.simulate(healthy, ocp.model, [0.0, 0.0], 2.0)
     res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 2.0)
     assert res.fallbacks == 2 and list(np.flatnonzero(res.fallback)) == [3, 4]

@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 
 from ._errors import DimensionError, InfeasibleProblemError, InvalidArgumentError, PassiveMPCError
-from ._validation import positive, vector
+from ._validation import positive, positive_int, vector
 from .fallback import LastResort, default_last_resort
 from .ocp import PassiveOCP
 from .ocp_solver import OCPSolver, Solution
@@ -62,7 +62,7 @@ class ControlStep:
     predicted_cost: float  # sum of the applied intervals' stage costs in that plan
     local: bool = False  # True if the local feedback of the terminal set was applied (no solve)
     z: float = 0.0  # the passivity state the problem was solved with
-    recovery: bool = False  # True if this solve was a cold re-try from the measured state (no plan was left)
+    recovery: str = ""  # "" or how this solve re-tried cold: "from the shifted plan" or "from the measured state"
     last_resort: str = ""  # the law applied because no plan was left ("" if none)
 
 
@@ -80,7 +80,9 @@ class PassiveMPC:
     :meth:`step` by which every in-loop solve returns ("period": the sampling period; None, the
     default: no deadline, so that results do not depend on the machine's speed); a solve stopped
     by it has status ``deadline`` and the shifted plan is applied, as after a failure. The first,
-    cold solve has none.
+    cold solve has none. ``recover_after``: after so many consecutive failed solves, re-try cold
+    (the solver's memory forgotten, so a real-time SQP iterates to convergence) from the shifted
+    plan; None (the default): only once the last plan has run out, from the measured state.
     """
 
     def __init__(
@@ -94,6 +96,7 @@ class PassiveMPC:
         local_feedback: bool = False,
         last_resort: LastResort | None = None,
         deadline: float | str | None = None,
+        recover_after: int | None = 1,
     ):
         if not isinstance(ocp, PassiveOCP):
             raise InvalidArgumentError(f"ocp must be a PassiveOCP, got {type(ocp).__name__}")
@@ -121,6 +124,7 @@ class PassiveMPC:
                     f"{self.problem.solver.name} does not (Ipopt(max_wall_time=...) bounds IPOPT's time)"
                 )
         self.deadline: float | None = deadline
+        self.recover_after = None if recover_after is None else positive_int("recover_after", recover_after)
         self.solver = self.problem.solver
         self.transcription = self.problem.transcription
         layout = self.problem.layout
@@ -148,6 +152,7 @@ class PassiveMPC:
         self._lam: tuple | None = None
         self._local = False
         self._last: ControlStep | None = None
+        self._failures = 0  # consecutive failed in-loop solves
         self.z = 0.0
         self.problem.instance.reset()
 
@@ -203,17 +208,22 @@ class PassiveMPC:
                     f"largest constraint residuals: {sol.residuals.describe()}",
                     sol.residuals.worst,
                 )
-        recovery = False
+        recovery = ""
         if self._plan is not None:
-            if self._last is not None and self._last.plan_exhausted:
-                # no plan left: re-try cold from the measured state
-                recovery = True
+            exhausted = self._last is not None and self._last.plan_exhausted
+            if exhausted or (self.recover_after is not None and self._failures >= self.recover_after):
+                # a cold re-try: the solver's memory forgotten (a real-time SQP then iterates to
+                # convergence), from the measured state once no plan is left, else from the shifted plan
+                recovery = "from the measured state" if exhausted else "from the shifted plan"
                 self.problem.instance.reset()
-                sol, lam = self.problem.iterate(x, z, layout.initial_guess(x, z))
+                guess = layout.initial_guess(x, z) if exhausted else self._guess
+                deadline = None if self.deadline is None else t_call + self.deadline
+                sol, lam = self.problem.iterate(x, z, guess, deadline=deadline)
             else:
                 lam = self._lam if self.problem.instance.warm_start_multipliers else None
                 deadline = None if self.deadline is None else t_call + self.deadline
                 sol, lam = self.problem.iterate(x, z, self._guess, lam, deadline=deadline)
+        self._failures = 0 if sol.ok else self._failures + 1
         if sol.ok:
             self._plan, self._offset = sol, 0
             self._guess = layout.shift(sol.w, d)
@@ -228,7 +238,7 @@ class PassiveMPC:
                 self._last = self._from_plan(sol, z, fallback=True, recovery=recovery)
         return self._last
 
-    def _last_resort_step(self, x, z, sol: Solution, *, recovery: bool) -> ControlStep:
+    def _last_resort_step(self, x, z, sol: Solution, *, recovery: str) -> ControlStep:
         """The last resort over one period (no plan left), evaluated along the model's prediction."""
         inputs, s_end, cost = self._rollout(x, z, self._resort)
         return ControlStep(
@@ -308,7 +318,7 @@ class PassiveMPC:
             z_predicted=float(s[-1]), x_predicted=s[:-1].copy(), predicted_cost=cost, local=True, z=z,
         )
 
-    def _from_plan(self, sol: Solution, z: float, *, fallback: bool, recovery: bool = False) -> ControlStep:
+    def _from_plan(self, sol: Solution, z: float, *, fallback: bool, recovery: str = "") -> ControlStep:
         plan, d, N = self._plan.trajectory, self.steps_per_sample, self.ocp.intervals
         start = self._offset
         stop = start + d

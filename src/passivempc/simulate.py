@@ -198,10 +198,10 @@ def simulate(
             U[k] = step.inputs[0]
             if step.fallback:
                 what = f"{step.last_resort} (plan exhausted)" if step.last_resort else "the shifted previous plan"
-                retry = "cold re-try from the measured state " if step.recovery else ""
+                retry = f"cold re-try {step.recovery}: " if step.recovery else ""
                 events.append(f"t={T[k]:.4f}: {retry}solve failed ({sol.message}); applied {what}")
             elif step.recovery:
-                events.append(f"t={T[k]:.4f}: P(x, z) solved again cold from the measured state; back to the MPC")
+                events.append(f"t={T[k]:.4f}: P(x, z) solved again cold {step.recovery}; back to the MPC")
             dz = 0.0
             for j in range(d):
                 u = step.inputs[j]
