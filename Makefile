@@ -40,3 +40,14 @@ test-slow: $(STAMP)
 
 clean:
 	rm -rf $(VENV) results
+
+# The documentation site (MkDocs + Material + mkdocstrings; the tutorials' code runs during the build, so
+# an API change that breaks one fails it). docs-check opens built pages in headless Chromium
+# (Debian: apt-get install -y chromium) and checks that the equations were typeset and the images load.
+.PHONY: docs docs-check
+docs: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[docs]'
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
+
+docs-check: docs
+	$(BIN)/python docs/tools/check_site.py site
