@@ -54,11 +54,25 @@ def _deadline(text: str):
     return value
 
 
+def _recover_after(text: str):
+    if text == "none":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number of failed steps >= 1, or 'none'") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number of failed steps >= 1, or 'none'")
+    return value
+
+
 def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=None, horizon=None, sampling_period=None,
                      beta=None, gamma=None, out=None):
     """Options shared by ``robot`` and ``run``; a None default means "the example's own"."""
     p.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period",
                    help="a deadline per real-time step (default: none, so results do not depend on the machine's speed)")
+    p.add_argument("--recover-after", type=_recover_after, default=1, metavar="N|none",
+                   help="re-try cold after N consecutive failed solves (default %(default)s; none: only once the plan has run out)")
     p.add_argument("--duration", type=float, default=duration, metavar="SECONDS", help="simulated time (default %(default)s)")
     p.add_argument("--intervals", type=int, default=intervals, metavar="N", help="shooting intervals N over the horizon (default %(default)s)")
     p.add_argument("--horizon", type=float, default=horizon, metavar="SECONDS", help="prediction horizon T (default %(default)s)")
@@ -190,7 +204,8 @@ def run_example(args):
         ocp, extra["passivity_tuning"] = tuned(ocp, x0, args)
     t0 = time.perf_counter()
     mpc = PassiveMPC(ocp, sampling_period=delta, solver=solver, z_update=args.z_update,
-                     local_feedback=getattr(args, "local_feedback", False), deadline=args.deadline)
+                     local_feedback=getattr(args, "local_feedback", False), deadline=args.deadline,
+                     recover_after=args.recover_after)
     build = time.perf_counter() - t0
     compiled = mpc.problem.compile_summary
     if not compiled["compiled"]:
