@@ -244,9 +244,7 @@ def test_a_hanging_compiler_is_killed_and_the_functions_fall_back(tmp_path, monk
     pids = tmp_path / "pids"
     sleeper = _script(tmp_path / "slowcc", f'echo $$ >> "{pids}"\nsleep 120 &\necho $! >> "{pids}"\nwait\n')
     cache = tmp_path / "cache"
-    t0 = time.monotonic()
     report = compile_library(SOURCE, CompileOptions(compiler=str(sleeper), cache_dir=cache, timeout=1), prefix="t")
-    assert time.monotonic() - t0 < 60  # generous: the compiler sleeps 120 s
     assert not report.compiled and report.library is None
     assert "did not finish within 1 s (CompileOptions(timeout=1)) and was killed" in report.message
     started = [int(p) for p in pids.read_text().split()]

@@ -60,15 +60,20 @@ def test_the_progress_line_and_a_local_feedback_step(capsys):
     assert "local feedback (no solve)" in stream.getvalue()
 
 
-def test_bad_out_paths_and_options_fail_before_anything_runs(tmp_path):
+def test_bad_out_paths_and_options_fail_before_anything_runs(tmp_path, monkeypatch):
+    import passivempc.bench as bench_module
+
+    def never(*args, **kwargs):
+        raise AssertionError("a closed loop ran before the arguments were checked")
+
+    monkeypatch.setattr(sys.modules["passivempc.simulate"], "simulate", never)
+    monkeypatch.setattr(bench_module, "run_closed_loop", never)
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    t0 = time.perf_counter()
     assert cli.main(["run", "msd-chain", "--out", str(blocker), "--no-progress"]) == 2
     assert cli.main(["bench", "--solvers", "", "--out", str(tmp_path / "b.json")]) == 2
     assert cli.main(["bench", "--solvers", "ipopt", "--out", str(tmp_path)]) == 2
     assert cli.main(["run", "msd-chain", "--tolerance", "nan", "--out", str(tmp_path / "o"), "--no-progress"]) == 2
-    assert time.perf_counter() - t0 < 60  # generous: nothing was simulated
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(["robot", "--no-passivity", "--pointwise-passivity", "0.1"])
 

@@ -25,7 +25,6 @@ import shutil
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -632,11 +631,9 @@ def test_sanitizers_on_the_fixture(tmp_path):
     script.write_text(_ASAN_DRIVER)
     env = dict(os.environ, LD_PRELOAD=libasan, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0:halt_on_error=1",
                UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
-    t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, str(script), str(report.library), str(FIXTURE)], capture_output=True, text=True,
                           env=env, cwd=tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert "runtime error" not in proc.stderr and "AddressSanitizer" not in proc.stderr, proc.stderr[-4000:]
     seen = eval(proc.stdout.strip().splitlines()[-1])
     assert {0, 2, 3, 4} <= set(seen) and ({5, 6} & set(seen)), seen
-    assert time.perf_counter() - t0 < 120

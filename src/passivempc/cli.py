@@ -42,28 +42,25 @@ class Progress:
         self._last_pct = pct
 
 
-def _deadline(text: str):
-    if text == "period":
-        return text
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give seconds (such as 0.01) or 'period'") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a positive number of seconds or 'period'")
-    return value
+def _number_or_word(word: str, word_value, convert, valid, hint: str):
+    """An argparse type: ``word`` (giving ``word_value``) or a number that ``convert`` reads and ``valid`` accepts."""
+
+    def parse(text: str):
+        if text == word:
+            return word_value
+        try:
+            value = convert(text)
+        except ValueError:
+            value = None
+        if value is None or not valid(value):
+            raise argparse.ArgumentTypeError(f"{text!r}: give {hint} or '{word}'")
+        return value
+
+    return parse
 
 
-def _recover_after(text: str):
-    if text == "none":
-        return None
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number of failed steps >= 1, or 'none'") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number of failed steps >= 1, or 'none'")
-    return value
+_deadline = _number_or_word("period", "period", float, lambda v: math.isfinite(v) and v > 0, "a positive number of seconds (such as 0.01)")
+_recover_after = _number_or_word("none", None, int, lambda v: v >= 1, "a whole number of failed steps >= 1")
 
 
 def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=None, horizon=None, sampling_period=None,

@@ -199,6 +199,8 @@ class PassiveMPC:
             return self._last
         d = self.steps_per_sample
         layout = self.problem.layout
+        recovery = ""
+        deadline = None if self.deadline is None else t_call + self.deadline
         if self._plan is None:
             x = self.ocp.check_initial_state(x)
             sol, lam = self.problem.iterate(x, z, layout.initial_guess(x, z))  # reset() emptied the solver's memory
@@ -208,21 +210,18 @@ class PassiveMPC:
                     f"largest constraint residuals: {sol.residuals.describe()}",
                     sol.residuals.worst,
                 )
-        recovery = ""
-        if self._plan is not None:
-            exhausted = self._last is not None and self._last.plan_exhausted
-            if exhausted or (self.recover_after is not None and self._failures >= self.recover_after):
-                # a cold re-try: the solver's memory forgotten (a real-time SQP then iterates to
-                # convergence), from the measured state once no plan is left, else from the shifted plan
-                recovery = "from the measured state" if exhausted else "from the shifted plan"
-                self.problem.instance.reset()
-                guess = layout.initial_guess(x, z) if exhausted else self._guess
-                deadline = None if self.deadline is None else t_call + self.deadline
-                sol, lam = self.problem.iterate(x, z, guess, deadline=deadline)
-            else:
-                lam = self._lam if self.problem.instance.warm_start_multipliers else None
-                deadline = None if self.deadline is None else t_call + self.deadline
-                sol, lam = self.problem.iterate(x, z, self._guess, lam, deadline=deadline)
+        elif (exhausted := self._last is not None and self._last.plan_exhausted) or (
+            self.recover_after is not None and self._failures >= self.recover_after
+        ):
+            # a cold re-try: the solver's memory forgotten (a real-time SQP then iterates to
+            # convergence), from the measured state once no plan is left, else from the shifted plan
+            recovery = "from the measured state" if exhausted else "from the shifted plan"
+            self.problem.instance.reset()
+            guess = layout.initial_guess(x, z) if exhausted else self._guess
+            sol, lam = self.problem.iterate(x, z, guess, deadline=deadline)
+        else:
+            lam = self._lam if self.problem.instance.warm_start_multipliers else None
+            sol, lam = self.problem.iterate(x, z, self._guess, lam, deadline=deadline)
         self._failures = 0 if sol.ok else self._failures + 1
         if sol.ok:
             self._plan, self._offset = sol, 0
@@ -319,14 +318,12 @@ class PassiveMPC:
         )
 
     def _from_plan(self, sol: Solution, z: float, *, fallback: bool, recovery: str = "") -> ControlStep:
-        plan, d, N = self._plan.trajectory, self.steps_per_sample, self.ocp.intervals
-        start = self._offset
-        stop = start + d
-        ubar = self.ocp.tail_input(plan.x[N])
-        inputs = np.vstack([plan.u[start:min(stop, N)], np.tile(ubar, (max(0, stop - max(start, N)), 1))])
-        end = min(stop, N)
+        """The next period of the current plan (its offset + d <= N: a plan that has run out gives way to
+        the last resort in :meth:`step`)."""
+        plan = self._plan.trajectory
+        start, stop = self._offset, self._offset + self.steps_per_sample
         return ControlStep(
-            inputs=inputs, solution=sol, fallback=fallback, plan_exhausted=stop > N,
-            z_predicted=float(plan.z[end]), x_predicted=plan.x[end].copy(),
-            predicted_cost=float(np.sum(plan.stage_costs[start:end])), z=z, recovery=recovery,
+            inputs=plan.u[start:stop].copy(), solution=sol, fallback=fallback, plan_exhausted=False,
+            z_predicted=float(plan.z[stop]), x_predicted=plan.x[stop].copy(),
+            predicted_cost=float(np.sum(plan.stage_costs[start:stop])), z=z, recovery=recovery,
         )

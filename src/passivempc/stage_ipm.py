@@ -137,12 +137,14 @@ class StageIPMInstance:
         self._solver = StageIPMSolver(structure.N, structure.nx, structure.nu, structure.terminal_index,
                                       flags=options.flags, compile=compile)
         self.compile_report: CompileReport = self._solver.compile_report
+        # the four settings a QP can need, built once (not per QP on the real-time path)
+        self._settings = {(c, w): options.settings(converge=c, warm=w) for c in (False, True) for w in (False, True)}
 
     supports_time_limit = True
 
     def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None) -> QPResult:
         lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
-        settings = self.options.settings(converge=converge, warm=lam0 is not None)
+        settings = self._settings[(converge, lam0 is not None)]
         if time_limit is not None:
             # a limit already reached still lets the solver check once, then stop
             settings = settings.replace(time_limit=max(float(time_limit), 1e-9))
