@@ -684,17 +684,9 @@ def load_records(out_dir: str | Path):
 
 
 def _versions() -> dict:
-    from importlib import metadata
-
     from .report import versions
 
-    out = versions()
-    for pkg in ("dask", "distributed", "pandas", "pyarrow"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
+    return versions(extra=("dask", "distributed", "pandas", "pyarrow"))
 
 
 def _prepare(out: Path, spec: CampaignSpec, resume: bool, *, write: bool = True) -> None:
@@ -940,12 +932,10 @@ def _failed_task_record(spec: CampaignSpec, index: int, what: str, exc: BaseExce
 
 
 def _stats(values) -> dict:
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return {"median": None, "p10": None, "p90": None, "max": None, "count": 0}
-    return {"median": float(np.median(v)), "p10": float(np.percentile(v, 10)), "p90": float(np.percentile(v, 90)),
-            "max": float(np.max(v)), "count": int(v.size)}
+    from .report import statistics
+
+    finite = np.isfinite(np.asarray(values, dtype=float))
+    return {**statistics(values, percentiles=(10, 90)), "count": int(finite.sum())}
 
 
 def _fmt(v, spec=".3g") -> str:

@@ -18,10 +18,10 @@ from .simulate import ClosedLoopResult
 __all__ = ["summarize", "write_csv", "write_summary", "versions", "settle_time"]
 
 
-def versions() -> dict[str, str]:
-    """Versions of Python and the packages that made a result."""
+def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    """Versions of Python and the packages that made a result (and of the ``extra`` packages)."""
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
-    for pkg in ("passivempc", "casadi", "numpy", "scipy", "matplotlib"):
+    for pkg in ("passivempc", "casadi", "numpy", "scipy", "matplotlib", *extra):
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
@@ -40,14 +40,14 @@ def settle_time(result: ClosedLoopResult, target: np.ndarray, tolerance: float) 
     return float(result.t_fine[outside[-1] + 1])
 
 
-def statistics(values) -> dict[str, float | None]:
-    """Median, p95, p99, max and mean of the finite values (None each where there are none)."""
+def statistics(values, percentiles: tuple[int, ...] = (95, 99)) -> dict[str, float | None]:
+    """Median, the ``percentiles`` (keys p95, p99, ...), max and mean of the finite values (None each where there are none)."""
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     if v.size == 0:
-        return {"median": None, "p95": None, "p99": None, "max": None, "mean": None}
+        return {"median": None, **{f"p{q}": None for q in percentiles}, "max": None, "mean": None}
     return {
-        "median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "p99": float(np.percentile(v, 99)),
+        "median": float(np.median(v)), **{f"p{q}": float(np.percentile(v, q)) for q in percentiles},
         "max": float(np.max(v)), "mean": float(np.mean(v)),
     }
 
