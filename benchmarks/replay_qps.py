@@ -56,7 +56,7 @@ def main(argv=None) -> int:
         res = solve(qp, warm, converge=converge, time_limit=time_limit)
         if keep:
             copy = lambda obj: dataclasses.replace(obj, **{f.name: np.array(getattr(obj, f.name), copy=True)
-                                                          for f in dataclasses.fields(obj)})
+                                                          for f in dataclasses.fields(obj) if getattr(obj, f.name) is not None})
             captured[count[0]] = (copy(qp), None if warm is None else copy(warm), res.iterations)
         return res
 

@@ -491,7 +491,7 @@ def test_wrong_arrays_raise_at_the_c_boundary(small_solver):
     st, info = _Settings.of(IPMSettings()), _Info()
 
     def call(args=args, eidx=s._eidx1, e=e, out=out, work=s._work):
-        return s._solve(N, *args, eidx, e, *out, ctypes.byref(st), ctypes.byref(info), work)
+        return s._solve(N, *args[:7], None, None, args[7], eidx, e, *out, ctypes.byref(st), ctypes.byref(info), work)
 
     assert call() == 0 and info.iterations > 0
     wrong = [

@@ -20,7 +20,7 @@ from .model import Model
 from .ocp import NoPassivity, PassiveOCP, Passivity, PassivityConstraint, PointwisePassivity, QuadraticCost
 from .ocp_solver import OCPSolver, Solution
 from .registry import SOLVER_NAMES, solver_from_name
-from .sets import Box, Equilibrium
+from .sets import Box, Equilibrium, SoftBounds
 from .simulate import ClosedLoopResult, Plant, simulate
 from .solvers import Ipopt, SolverResult, SolveStatus
 from .sqp import SQP
@@ -35,7 +35,7 @@ __all__ = [
     "Equilibrium", "HoldInput", "Hpipm", "LastResort", "LocalLaw",
     "InfeasibleProblemError", "InvalidArgumentError", "Ipopt", "Model", "MultipleShooting", "NoPassivity", "OCPSolver",
     "PassiveMPC", "PassiveMPCError", "PassiveOCP", "Passivity", "PassivityConstraint", "Plant", "PointwisePassivity",
-    "QPStatus", "QuadraticCost", "Residuals", "SOLVER_NAMES", "SQP", "SolveStatus", "Solution", "SolverResult",
+    "QPStatus", "QuadraticCost", "Residuals", "SOLVER_NAMES", "SQP", "SoftBounds", "SolveStatus", "Solution", "SolverResult",
     "StageIPM", "TerminalCondition", "TerminalEquality", "TerminalSet", "TerminalSetReport", "Trajectory",
     "UnknownOptionError", "simulate", "solver_from_name", "terminal_set",
 ]

@@ -8,6 +8,13 @@
  *        s_0 = d0                                   (fixed; its bounds are not used)
  *        s_N[eidx[j]] = e[j]                        (j = 0..NE-1; their bounds are not used)
  *        lb <= v <= ub                              (entries with |bound| >= 1e20 are absent)
+ * where an entry with soft_linear[i] > 0 has soft bounds instead: lb - sl <= v <= ub + su with slacks
+ * sl, su >= 0 that cost soft_linear[i] (sl + su) + 1/2 soft_quadratic[i] (sl^2 + su^2).
+ *
+ * Soft bounds add no stage variables: a slack's Newton row involves only its own bound, so the
+ * slack step is eliminated entry by entry (sl = (c - D dt) / F with F = zq + D_t + D_s, as HPIPM
+ * does), which leaves the bound's barrier term D_t (1 - D_t / F) on the diagonal of the Riccati
+ * sweep and a correction of its right-hand side; the cost per iteration hardly changes.
  *
  * Every interior-point iteration solves one Newton system with a Riccati recursion over the
  * stages; the terminal equality is handled by its multiplier nu: the solution is affine in nu
@@ -109,8 +116,9 @@ void pmpc_ipm_default_settings(pmpc_ipm_settings *st)
 long pmpc_ipm_work_size(long N)
 {
     long nv = nv_of(N);
-    /* P, Pi for k = 1..N; K, L, G for k = 0..N-1; ten per-variable arrays, three per-state, the bound mask */
-    return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G) + 10 * nv + 3 * (N + 1) * NX + nv / 8 + NE * NE + 64;
+    /* P, Pi for k = 1..N; K, L, G for k = 0..N-1; ten per-variable arrays, six per soft bound (2 nv each),
+     * three per-state, the bound mask (one byte per variable) */
+    return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G) + 10 * nv + 12 * nv + 3 * (N + 1) * NX + nv / 8 + 1 + NE * NE + 64;
 }
 
 /* in-place lower Cholesky of an n x n column-major matrix; 0 on success */
@@ -193,14 +201,40 @@ typedef struct {
 
 /* the interior-point iterate and its per-variable arrays */
 typedef struct {
-    const unsigned char *bm;        /* bit 0: the lower bound exists, bit 1: the upper one */
+    const unsigned char *bm;        /* bit 0: the lower bound exists, bit 1: the upper one; bits 2, 3: they are soft */
     double *v, *tl, *tu, *ll, *lu;  /* primal, slacks, multipliers */
     double *rl, *ru;                /* bound residuals (times the scale factor rs) */
     double *itl, *itu;              /* 1 / slack, per iteration */
     double *al, *au;                /* affine products dt dlambda, for the corrector */
     double *q;                      /* right-hand side of the reduced Newton system */
     double *dv;                     /* the step */
+    /* soft bounds, 2 nv entries each (lower bounds at i, upper at nv + i; used where bit 2 or 3 is set):
+     * slack sg >= 0, its multiplier sm, 1 / sg, the affine product dsg dsm, 1 / F, and cz = -(zq sg + zl) */
+    long nv;
+    const double *zl, *zq;          /* weights per variable (linear, quadratic) */
+    double *sg, *sm, *isg, *sa, *ifs, *cz;
 } iter_t;
+
+/* A soft bound's share of the predictor (bound j = i or nv + i with barrier term r = lambda / t):
+ * the eliminated slack's terms; adds the diagonal entry to *d and the right-hand side (times sign:
+ * +1 lower, -1 upper; rres = rs times the bound residual) to *t. */
+static PMPC_INLINE void soft_prep(iter_t *s, long i, long j, double r, double rres, double sign, double *d, double *t)
+{
+    const double isg = 1.0 / s->sg[j], fs = s->zq[i] + r + s->sm[j] * isg, ifs = 1.0 / fs, rho = r * ifs;
+    s->isg[j] = isg;
+    s->ifs[j] = ifs;
+    s->cz[j] = -(s->zq[i] * s->sg[j] + s->zl[i]);
+    *d += r * (1.0 - rho);
+    *t += sign * ((1.0 - rho) * r * rres + rho * s->cz[j]);
+}
+
+/* The slack step of a soft bound from the step dt0 = (+-dv + rs residual) of its bound without the
+ * slack: dsg = (cz + a_t + a_s - r dt0) / F, with the corrector's targets a_t = (smu - al) / t and
+ * a_s = (smu - sa) / sg (zero for the predictor). */
+static PMPC_INLINE double soft_step(const iter_t *s, long j, double r, double dt0, double at, double as)
+{
+    return s->ifs[j] * (s->cz[j] + at + as - r * dt0);
+}
 
 /* out(:, j) += M(:, l) X(l, j) for j < cols, l < inner: a small product written column by column,
  * so that the inner loop runs over a contiguous column with independent accumulators (a dot-product
@@ -255,14 +289,20 @@ static PMPC_INLINE void prep_stage(iter_t *s, long i0, int ns, const double *Hk,
         if (b & 1) {
             const double it = 1.0 / s->tl[ii], r = s->ll[ii] * it;
             s->itl[ii] = it;
-            d += r;
-            t += r * rs * s->rl[ii];
+            if (b & 4) soft_prep(s, ii, ii, r, rs * s->rl[ii], 1.0, &d, &t);
+            else {
+                d += r;
+                t += r * rs * s->rl[ii];
+            }
         }
         if (b & 2) {
             const double it = 1.0 / s->tu[ii], r = s->lu[ii] * it;
             s->itu[ii] = it;
-            d += r;
-            t -= r * rs * s->ru[ii];
+            if (b & 8) soft_prep(s, ii, s->nv + ii, r, rs * s->ru[ii], -1.0, &d, &t);
+            else {
+                d += r;
+                t -= r * rs * s->ru[ii];
+            }
         }
         sg[i] = d;
         s->q[ii] = t;
@@ -425,8 +465,20 @@ static PMPC_INLINE void correct_q(iter_t *s, long i0, int n, double smu)
     for (int i = 0; i < n; ++i) {
         const long ii = i0 + i;
         const unsigned char b = s->bm[ii];
-        if (b & 1) s->q[ii] -= (smu - s->al[ii]) * s->itl[ii];
-        if (b & 2) s->q[ii] += (smu - s->au[ii]) * s->itu[ii];
+        if (b & 1) {
+            if (b & 4) {
+                const long j = ii;
+                const double rho = s->ll[ii] * s->itl[ii] * s->ifs[j];
+                s->q[ii] -= (1.0 - rho) * (smu - s->al[ii]) * s->itl[ii] - rho * (smu - s->sa[j]) * s->isg[j];
+            } else s->q[ii] -= (smu - s->al[ii]) * s->itl[ii];
+        }
+        if (b & 2) {
+            if (b & 8) {
+                const long j = s->nv + ii;
+                const double rho = s->lu[ii] * s->itu[ii] * s->ifs[j];
+                s->q[ii] += (1.0 - rho) * (smu - s->au[ii]) * s->itu[ii] - rho * (smu - s->sa[j]) * s->isg[j];
+            } else s->q[ii] += (smu - s->au[ii]) * s->itu[ii];
+        }
     }
 }
 
@@ -473,6 +525,29 @@ static PMPC_INLINE void bound_step(double t, double l, double it, double dt, dou
     if (l + r->ad * dl < 0) r->ad = -l / dl;
 }
 
+/* The steps of a variable with a soft bound: per bound, the eliminated slack's step first (the
+ * corrector's targets from the affine products), then the bound's and the slack's own ratio tests. */
+static void soft_ratio(iter_t *s, long ii, double rs, int corrector, double smu, ratio_t *r)
+{
+    const unsigned char b = s->bm[ii];
+    for (int side = 0; side < 2; ++side) {
+        if (!(b & (1 << side))) continue;
+        const long j = side ? s->nv + ii : ii;
+        double *t = side ? &s->tu[ii] : &s->tl[ii], *l = side ? &s->lu[ii] : &s->ll[ii];
+        double *a = side ? &s->au[ii] : &s->al[ii];
+        const double it = side ? s->itu[ii] : s->itl[ii];
+        const double dt0 = (side ? -s->dv[ii] : s->dv[ii]) + rs * (side ? s->ru[ii] : s->rl[ii]);
+        if (!(b & (4 << side))) {
+            bound_step(*t, *l, it, dt0, a, corrector, smu, r);
+            continue;
+        }
+        const double at = corrector ? (smu - *a) * it : 0.0, as = corrector ? (smu - s->sa[j]) * s->isg[j] : 0.0;
+        const double dsg = soft_step(s, j, *l * it, dt0, at, as);
+        bound_step(*t, *l, it, dt0 + dsg, a, corrector, smu, r);
+        bound_step(s->sg[j], s->sm[j], s->isg[j], dsg, &s->sa[j], corrector, smu, r);
+    }
+}
+
 /* The slack and multiplier steps of the variables i0 .. i0 + n - 1 from dv: the predictor's
  * (affine: the products dt dlambda are kept for the corrector) or the corrector's. The ratio test
  * divides only where the current length would cross the boundary: the same minimum, without a
@@ -482,6 +557,10 @@ static PMPC_INLINE void ratio_stage(iter_t *s, long i0, int n, double rs, int co
     for (int i = 0; i < n; ++i) {
         const long ii = i0 + i;
         const unsigned char b = s->bm[ii];
+        if (b & 12) {
+            soft_ratio(s, ii, rs, corrector, smu, r);
+            continue;
+        }
         if (b & 1) bound_step(s->tl[ii], s->ll[ii], s->itl[ii], s->dv[ii] + rs * s->rl[ii], &s->al[ii], corrector, smu, r);
         if (b & 2) bound_step(s->tu[ii], s->lu[ii], s->itu[ii], -s->dv[ii] + rs * s->ru[ii], &s->au[ii], corrector, smu, r);
     }
@@ -532,6 +611,30 @@ static PMPC_INLINE double bound_update(double *t, double *l, double it, double d
     return *t * *l;
 }
 
+/* The update of a variable's bounds when one is soft (v itself is updated by the caller); returns
+ * the new sum of t lambda, the slacks' sg sm included. */
+static double soft_update(iter_t *s, long ii, double ap, double ad, double rs, double smu)
+{
+    const unsigned char b = s->bm[ii];
+    const double d = s->dv[ii];
+    double m = 0.0;
+    for (int side = 0; side < 2; ++side) {
+        if (!(b & (1 << side))) continue;
+        const long j = side ? s->nv + ii : ii;
+        double *t = side ? &s->tu[ii] : &s->tl[ii], *l = side ? &s->lu[ii] : &s->ll[ii];
+        const double a = side ? s->au[ii] : s->al[ii], it = side ? s->itu[ii] : s->itl[ii];
+        const double dt0 = (side ? -d : d) + rs * (side ? s->ru[ii] : s->rl[ii]);
+        if (!(b & (4 << side))) {
+            m += bound_update(t, l, it, dt0, a, ap, ad, smu);
+            continue;
+        }
+        const double dsg = soft_step(s, j, *l * it, dt0, (smu - a) * it, (smu - s->sa[j]) * s->isg[j]);
+        m += bound_update(t, l, it, dt0 + dsg, a, ap, ad, smu);
+        m += bound_update(&s->sg[j], &s->sm[j], s->isg[j], dsg, s->sa[j], ap, ad, smu);
+    }
+    return m;
+}
+
 /* The step: v += ap dv, slacks by ap, multipliers by ad (the corrector's steps, recomputed from dv);
  * returns the new sum of t lambda. */
 static double update(iter_t *s, long nv, double ap, double ad, double rs, double smu)
@@ -541,6 +644,10 @@ static double update(iter_t *s, long nv, double ap, double ad, double rs, double
         const unsigned char b = s->bm[ii];
         const double d = s->dv[ii];
         s->v[ii] += ap * d;
+        if (b & 12) {
+            m += soft_update(s, ii, ap, ad, rs, smu);
+            continue;
+        }
         if (b & 1) m += bound_update(&s->tl[ii], &s->ll[ii], s->itl[ii], d + rs * s->rl[ii], s->al[ii], ap, ad, smu);
         if (b & 2) m += bound_update(&s->tu[ii], &s->lu[ii], s->itu[ii], -d + rs * s->ru[ii], s->au[ii], ap, ad, smu);
     }
@@ -556,8 +663,8 @@ static double residuals(long N, const double *A, const double *B, const double *
     double r = 0.0;
     for (long i = 0; i < nv; ++i) {
         const unsigned char b = s->bm[i];
-        s->rl[i] = (b & 1) ? v[i] - lb[i] - s->tl[i] : 0.0;
-        s->ru[i] = (b & 2) ? ub[i] - v[i] - s->tu[i] : 0.0;
+        s->rl[i] = (b & 1) ? v[i] - lb[i] - s->tl[i] + ((b & 4) ? s->sg[i] : 0.0) : 0.0;
+        s->ru[i] = (b & 2) ? ub[i] - v[i] - s->tu[i] + ((b & 8) ? s->sg[nv + i] : 0.0) : 0.0;
         r = dmax(r, dmax(fabs(s->rl[i]), fabs(s->ru[i])));
     }
     for (long k = 0; k < N; ++k) {
@@ -605,6 +712,35 @@ static double stationarity(long N, const double *H, const double *g, const doubl
     return r;
 }
 
+/* max over the soft bounds of |zq sg + zl - lambda - sm| / max(1, zl): the slacks' stationarity,
+ * relative to their weight */
+static double soft_stationarity(const iter_t *s)
+{
+    double r = 0.0;
+    for (long i = 0; i < s->nv; ++i) {
+        const unsigned char b = s->bm[i];
+        if (!(b & 12)) continue;
+        for (int side = 0; side < 2; ++side) {
+            if (!(b & (4 << side))) continue;
+            const long j = side ? s->nv + i : i;
+            const double l = side ? s->lu[i] : s->ll[i];
+            r = dmax(r, fabs(s->zq[i] * s->sg[j] + s->zl[i] - l - s->sm[j]) / dmax(1.0, s->zl[i]));
+        }
+    }
+    return r;
+}
+
+/* The start of a soft bound whose distance (v - lb or ub - v) is gap: the slack's multiplier from
+ * the slack's stationarity (zl - lambda, floored), the slack the violation plus a floor that gives
+ * sg sm = tfloor lam_min, the bound's slack from them. Returns sg sm. */
+static double soft_start(iter_t *s, long i, long j, double gap, double tfloor, double lam_min, double lambda, double *t)
+{
+    s->sm[j] = dmax(s->zl[i] - lambda, lam_min);
+    s->sg[j] = dmax(-gap, 0.0) + tfloor * lam_min / s->sm[j];
+    *t = dmax(gap + s->sg[j], tfloor);
+    return s->sg[j] * s->sm[j];
+}
+
 /* Solve the QP (the arrays and their sizes: _stage_ipm.h). In: H, g, A, B, c, lb, ub, d0, eidx/e, the
  * bound multipliers' warm start lam (2 nv: lower then upper, floored at multiplier_min); the primal
  * start is v on entry with s_0 = d0. Settings: tol for the residuals of the equalities and bounds,
@@ -621,7 +757,8 @@ static double stationarity(long N, const double *H, const double *g, const doubl
  * iterate shrink by exactly (1 - alpha_primal) per step, so they are tracked by one scale factor
  * and recomputed from scratch only before convergence is declared. */
 int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
-                   const double *lb, const double *ub, const double *d0, const int *eidx, const double *e,
+                   const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
+                   const double *d0, const int *eidx, const double *e,
                    double *v, double *lam, double *pi, double *nu,
                    const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work)
 {
@@ -659,6 +796,15 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     s.au = w; w += nv;
     s.q = w; w += nv;
     s.dv = w; w += nv;
+    s.nv = nv;
+    s.zl = soft_linear;
+    s.zq = soft_quadratic;
+    s.sg = w; w += 2 * nv;
+    s.sm = w; w += 2 * nv;
+    s.isg = w; w += 2 * nv;
+    s.sa = w; w += 2 * nv;
+    s.ifs = w; w += 2 * nv;
+    s.cz = w; w += 2 * nv;
     double *ct = w; w += (N + 1) * NX;
     double *pvec = w; w += (N + 1) * NX;
     double *pck = w; w += (N + 1) * NX;
@@ -669,6 +815,13 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
     for (long i = 0; i < nv; ++i) bm[i] = (unsigned char)((lb[i] > -big && i >= NX) | ((ub[i] < big && i >= NX) << 1));
     for (int j = 0; j < NE; ++j) bm[N * NS + eidx[j]] = 0;
+    int soft = 0; /* soft bounds: where a bound exists and the entry has a linear weight */
+    if (soft_linear && soft_quadratic)
+        for (long i = 0; i < nv; ++i)
+            if (bm[i] && soft_linear[i] > 0.0) {
+                bm[i] |= (unsigned char)(bm[i] << 2);
+                soft = 1;
+            }
     for (int i = 0; i < NX; ++i) v[i] = d0[i];
     double gscale = 1.0;
     for (long i = NX; i < nv; ++i) gscale = dmax(gscale, fabs(g[i]));
@@ -681,14 +834,20 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         double tfloor = t_min * width;
         if (b & 1) {
             ++ncon;
-            s.tl[i] = dmax(v[i] - lb[i], tfloor);
             s.ll[i] = dmax(s.ll[i], lam_min);
+            if (b & 4) {
+                tlsum += soft_start(&s, i, i, v[i] - lb[i], tfloor, lam_min, s.ll[i], &s.tl[i]);
+                ++ncon;
+            } else s.tl[i] = dmax(v[i] - lb[i], tfloor);
             tlsum += s.tl[i] * s.ll[i];
         } else { s.tl[i] = 1.0; s.ll[i] = 0.0; }
         if (b & 2) {
             ++ncon;
-            s.tu[i] = dmax(ub[i] - v[i], tfloor);
             s.lu[i] = dmax(s.lu[i], lam_min);
+            if (b & 8) {
+                tlsum += soft_start(&s, i, nv + i, ub[i] - v[i], tfloor, lam_min, s.lu[i], &s.tu[i]);
+                ++ncon;
+            } else s.tu[i] = dmax(ub[i] - v[i], tfloor);
             tlsum += s.tu[i] * s.lu[i];
         } else { s.tu[i] = 1.0; s.lu[i] = 0.0; }
     }
@@ -712,10 +871,12 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
             if (res_eq <= tol) {
                 costates(&f, pvec, s.dv, &cst, pi, nu);
                 res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu);
+                if (soft) res_stat = dmax(res_stat, soft_stationarity(&s) * gscale);
             }
         } else if (it >= max_iter) {
             costates(&f, pvec, s.dv, &cst, pi, nu);
             res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu);
+            if (soft) res_stat = dmax(res_stat, soft_stationarity(&s) * gscale);
         }
         if (verbose) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
         if (!(isfinite(mu) && isfinite(res_eq) && isfinite(res_stat))) { status = PMPC_IPM_NOT_FINITE; break; }

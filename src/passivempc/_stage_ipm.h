@@ -10,6 +10,10 @@
  *        s_N[eidx[j]] = e[j]                        (j = 0..ne-1; their bounds are not used)
  *        lb <= v <= ub                              (entries with |bound| >= infinity are absent)
  *
+ * Soft bounds: an entry i with soft_linear[i] > 0 has lb[i] - sl <= v[i] <= ub[i] + su instead, with
+ * slacks sl, su >= 0 costing soft_linear[i] (sl + su) + 1/2 soft_quadratic[i] (sl^2 + su^2); the
+ * slacks are eliminated inside the solver (pass NULL for both arrays: every bound is hard).
+ *
  * The sizes nx, nu and ne are fixed when the library is compiled (-DNX, -DNU, -DNE);
  * pmpc_ipm_dims reports them, and a caller must check them against its problem before the first
  * solve. N is a run-time size. All matrices are column-major, stacked stage after stage:
@@ -17,6 +21,7 @@
  *   H    N (nx+nu)^2 + nx^2   H_0 .. H_{N-1} ((nx+nu) x (nx+nu)), then H_N (nx x nx)
  *   g    nv                   A  N nx^2      B  N nx nu     c  N nx
  *   lb   nv                   ub nv          d0 nx          eidx, e  ne
+ *   soft_linear, soft_quadratic   nv each, or both NULL
  *   v    nv (out: the solution)
  *   lam  2 nv (in: the warm start, lower- then upper-bound multipliers, floored at
  *        settings->multiplier_min; out: the multipliers of the solution)
@@ -94,7 +99,8 @@ long pmpc_ipm_work_size(long N);
 /* Solve the QP (see above for the arrays and their sizes); settings must not be NULL, info may be.
  * Returns the pmpc_ipm_status, also stored in info->status. */
 int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
-                   const double *lb, const double *ub, const double *d0, const int *eidx, const double *e,
+                   const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
+                   const double *d0, const int *eidx, const double *e,
                    double *v, double *lam, double *pi, double *nu,
                    const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work);
 

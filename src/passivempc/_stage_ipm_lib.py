@@ -310,7 +310,8 @@ class StageIPMSolver:
         # the work and output arrays are the solver's own; an empty terminal equality still passes one entry
         self._ne1 = max(ne, 1)
         lib.pmpc_ipm_solve.argtypes = [
-            ctypes.c_long, *(arr(self._sizes[n]) for n in ("H", "g", "A", "B", "c", "lb", "ub", "d0")),
+            ctypes.c_long, *(arr(self._sizes[n]) for n in ("H", "g", "A", "B", "c", "lb", "ub")),
+            ctypes.c_void_p, ctypes.c_void_p, arr(self._sizes["d0"]),
             arr(self._ne1, np.intc), arr(self._ne1),
             arr(nv, out=True), arr(2 * nv, out=True), arr(N * nx, out=True), arr(self._ne1, out=True),
             ctypes.POINTER(_Settings), ctypes.POINTER(_Info), arr(work, out=True),
@@ -322,11 +323,15 @@ class StageIPMSolver:
         self._pi = np.zeros(N * nx)
         self._nu = np.zeros(self._ne1)
         self._c_settings: tuple[IPMSettings, _Settings] | None = None
+        self._soft_checked: tuple | None = None
 
-    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, settings: IPMSettings | None = None) -> StageQPResult:
+    def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, settings: IPMSettings | None = None,
+              soft_linear=None, soft_quadratic=None) -> StageQPResult:
         """Solve the QP (data as described in _stage_ipm.h, column-major blocks stacked), from the zero
         step and the bound multipliers ``multipliers0`` (2 nv, lower then upper; None: zeros, i.e.
-        the floor ``settings.multiplier_min``). ``settings``: None for :class:`IPMSettings`'s defaults."""
+        the floor ``settings.multiplier_min``). ``settings``: None for :class:`IPMSettings`'s defaults.
+        ``soft_linear``/``soft_quadratic`` (nv each, or None: every bound hard): the weights of the
+        entries whose bounds are soft (linear > 0)."""
         if settings is None:
             settings = IPMSettings()
         elif not isinstance(settings, IPMSettings):
@@ -339,6 +344,18 @@ class StageIPMSolver:
                 raise InvalidArgumentError(f"StageIPMSolver.solve({name}=...) has {a.size} entries; expected {self._sizes[name]}")
         if self.ne == 0:
             arrays[8] = np.zeros(1)
+        soft = None
+        if (soft_linear is None) != (soft_quadratic is None):
+            raise InvalidArgumentError("StageIPMSolver.solve(): give both soft_linear and soft_quadratic, or neither")
+        if soft_linear is not None:
+            soft = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (soft_linear, soft_quadratic)]
+            if self._soft_checked is None or any(a is not b for a, b in zip(soft, self._soft_checked)):
+                for name, a in zip(("soft_linear", "soft_quadratic"), soft):
+                    if a.size != nv or not np.all(np.isfinite(a)) or np.any(a < 0):
+                        raise InvalidArgumentError(
+                            f"StageIPMSolver.solve({name}=...) must have {nv} finite entries >= 0; got {a.size}"
+                        )
+                self._soft_checked = tuple(soft)  # the same arrays again (every QP of a loop) are not re-checked
         v = np.zeros(nv)  # the primal start: the zero step
         lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)
         if lam.size != 2 * nv:
@@ -347,7 +364,8 @@ class StageIPMSolver:
             self._c_settings = (settings, _Settings.of(settings))
         info = _Info()
         code = self._solve(
-            self.N, *arrays[:8], self._eidx1, arrays[8], v, lam, self._pi, self._nu,
+            self.N, *arrays[:7], *((None, None) if soft is None else (soft[0].ctypes.data, soft[1].ctypes.data)), arrays[7],
+            self._eidx1, arrays[8], v, lam, self._pi, self._nu,
             ctypes.byref(self._c_settings[1]), ctypes.byref(info), self._work,
         )
         status = QPStatus(code)

@@ -13,6 +13,7 @@ number of intervals for every N).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -29,6 +30,7 @@ from ._errors import InvalidArgumentError
 from ._codegen import cpu_model
 from ._threads import THREAD_VARIABLES, limit_threads
 from .registry import solver_from_name
+from .report import soft_bound_steps
 from .report import statistics as _stats
 
 __all__ = ["machine", "run_closed_loop", "compare", "scaling", "main", "format_table"]
@@ -112,14 +114,18 @@ class LoopRun:
 
 
 def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: float, plant: str = "real",
-                    horizon: float = 3.5, progress: bool = False, deadline: float | str | None = None) -> LoopRun:
-    """The paper's closed loop for ``steps`` sampling periods with solver ``name``."""
+                    horizon: float = 3.5, progress: bool = False, deadline: float | str | None = None,
+                    soft_state_bounds=None) -> LoopRun:
+    """The paper's closed loop for ``steps`` sampling periods with solver ``name`` (``soft_state_bounds``:
+    a SoftBounds for X, None: hard)."""
     from .controller import PassiveMPC
     from .models import NOMINAL_PARAMS, REAL_PARAMS, flexible_joint_robot
     from .models.robot import paper_problem
     from .simulate import simulate
 
     ocp = paper_problem(horizon=horizon, intervals=intervals)
+    if soft_state_bounds is not None:
+        ocp = dataclasses.replace(ocp, soft_state_bounds=soft_state_bounds)
     model = flexible_joint_robot(REAL_PARAMS if plant == "real" else NOMINAL_PARAMS)
     rec = _Recorder(solver_from_name(name))
     t0 = time.perf_counter()
@@ -165,6 +171,8 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         "failed_solves": int(sum(not r.status.ok and r.status.value != "deadline" for r in results)),
         "deadline_steps": int(sum(r.status.value == "deadline" for r in results)),
         "fallbacks": int(res.fallbacks),
+        "soft_bound_steps": soft_bound_steps(res, ocp),
+        "max_plan_state_violation": float(np.max(res.plan_state_violation, initial=0.0)),
         **info,
     }
     return LoopRun(name, int(res.steps), summary, costs, mpc.steps_per_sample)
@@ -272,11 +280,13 @@ def main(args) -> int:
         for name in solvers:
             steps = args.ipopt_steps if name == "ipopt" else args.steps
             runs.append(run_closed_loop(name, intervals=args.intervals, steps=steps, sampling_period=args.sampling_period,
-                                        plant=args.plant, progress=not args.no_progress, deadline=args.deadline))
+                                        plant=args.plant, progress=not args.no_progress, deadline=args.deadline,
+                                        soft_state_bounds=args.soft_state_bounds))
         compare(runs)
         out["closed_loop"] = [r.summary for r in runs]
         out["settings"] = {"intervals": args.intervals, "sampling_period": args.sampling_period, "plant": args.plant,
-                           "deadline": args.deadline,
+                           "deadline": args.deadline, "soft_state_bounds": None if args.soft_state_bounds is None else {
+                               "linear": args.soft_state_bounds.linear.tolist(), "quadratic": args.soft_state_bounds.quadratic.tolist()},
                            "steps": args.steps, "ipopt_steps": args.ipopt_steps}
         print(format_table(out["closed_loop"]))
     from .report import _jsonable

@@ -63,11 +63,31 @@ _deadline = _number_or_word("period", "period", float, lambda v: math.isfinite(v
 _recover_after = _number_or_word("none", None, int, lambda v: v >= 1, "a whole number of failed steps >= 1")
 
 
+def _soft_bounds(text: str):
+    """An argparse type: LINEAR or LINEAR,QUADRATIC, the weights of SoftBounds (checked by it)."""
+    from .sets import SoftBounds
+
+    try:
+        weights = [float(v) for v in text.split(",")]
+        if len(weights) not in (1, 2):
+            raise ValueError
+        return SoftBounds(*weights)
+    except (ValueError, InvalidArgumentError) as exc:
+        detail = f" ({exc})" if isinstance(exc, InvalidArgumentError) else ""
+        raise argparse.ArgumentTypeError(f"{text!r}: give LINEAR or LINEAR,QUADRATIC weights, such as 1e5 or 1e5,10{detail}") from None
+
+
+def _add_soft_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--soft-state-bounds", type=_soft_bounds, default=None, metavar="LINEAR[,QUADRATIC]",
+                   help="soften X by an exact penalty with these weights (default: hard X, as in the paper)")
+
+
 def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=None, horizon=None, sampling_period=None,
                      beta=None, gamma=None, out=None):
     """Options shared by ``robot`` and ``run``; a None default means "the example's own"."""
     p.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period",
                    help="a deadline per real-time step (default: none, so results do not depend on the machine's speed)")
+    _add_soft_option(p)
     p.add_argument("--recover-after", type=_recover_after, default=1, metavar="N|none",
                    help="re-try cold after N consecutive failed solves (default %(default)s; none: only once the plan has run out)")
     p.add_argument("--duration", type=float, default=duration, metavar="SECONDS", help="simulated time (default %(default)s)")
@@ -117,6 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--scaling", action="store_true", help="per-step time for N in 175, 350, 875, 1750, 3500 at T = 3.5 s (delta 0.02 s)")
     bench.add_argument("--out", type=Path, default=Path("bench.json"), metavar="FILE", help="JSON output (default %(default)s)")
     bench.add_argument("--no-progress", action="store_true", help="no progress output")
+    _add_soft_option(bench)
     bench.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period",
                        help="a deadline per real-time step (default: none); a step that reaches it applies the shifted plan")
     from .campaign import add_parser as add_campaign_parser
@@ -178,6 +199,10 @@ def run_example(args):
 
         default = Passivity()
     ocp = ex.problem(**sizes, passivity=passivity_from_args(args, default))
+    if args.soft_state_bounds is not None:
+        import dataclasses
+
+        ocp = dataclasses.replace(ocp, soft_state_bounds=args.soft_state_bounds)
     extra = {"example": name}
     if getattr(args, "terminal_set", False):
         import dataclasses

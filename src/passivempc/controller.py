@@ -31,6 +31,7 @@ that succeeds. The first problem P(x0, z0) has no plan to fall back on: its fail
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -64,6 +65,7 @@ class ControlStep:
     z: float = 0.0  # the passivity state the problem was solved with
     recovery: str = ""  # "" or how this solve re-tried cold: "from the shifted plan" or "from the measured state"
     last_resort: str = ""  # the law applied because no plan was left ("" if none)
+    plan_state_violation: float = 0.0  # how far the followed plan leaves X (soft state bounds only; 0 if hard)
 
 
 class PassiveMPC:
@@ -153,6 +155,7 @@ class PassiveMPC:
         self._local = False
         self._last: ControlStep | None = None
         self._failures = 0  # consecutive failed in-loop solves
+        self._warned_soft = False  # said once per run that a plan left the soft X
         self.z = 0.0
         self.problem.instance.reset()
 
@@ -227,6 +230,15 @@ class PassiveMPC:
             self._plan, self._offset = sol, 0
             self._guess = layout.shift(sol.w, d)
             self._lam = lam
+            if layout.soft and not self._warned_soft and (v := layout.soft_violation(sol.w)) > self.ocp.soft_state_bounds.tolerance:
+                self._warned_soft = True
+                warnings.warn(
+                    f"soft_state_bounds: a plan leaves X by {v:.3g} (first time in this run, at x = "
+                    f"{np.array2string(x, precision=4)}): either P(x, z) with hard X has no solution here or "
+                    "SoftBounds.linear is below one of its bound multipliers; ControlStep.plan_state_violation "
+                    "and the summary's soft_bound_steps count such steps",
+                    RuntimeWarning, stacklevel=2,
+                )
             self._last = self._from_plan(sol, z, fallback=False, recovery=recovery)
         else:
             self._offset += d
@@ -326,4 +338,5 @@ class PassiveMPC:
             inputs=plan.u[start:stop].copy(), solution=sol, fallback=fallback, plan_exhausted=False,
             z_predicted=float(plan.z[stop]), x_predicted=plan.x[stop].copy(),
             predicted_cost=float(np.sum(plan.stage_costs[start:stop])), z=z, recovery=recovery,
+            plan_state_violation=self.problem.layout.soft_violation(self._plan.w),
         )

@@ -58,6 +58,7 @@ class Hpipm:
     options: Mapping[str, object] = field(default_factory=dict)
     name: str = field(default="hpipm", init=False)
     label: ClassVar[str] = "HPIPM"
+    supports_soft_bounds: ClassVar[bool] = False  # CasADi's HPIPM interface takes no soft constraints
     uses_warm_start: bool = field(default=False, init=False)
 
     def __post_init__(self):
@@ -75,6 +76,11 @@ class Hpipm:
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
     def build(self, structure: QPStructure, compile: CompileOptions | None = None) -> HpipmInstance:
+        if structure.soft:
+            raise InvalidArgumentError(
+                "soft_state_bounds: SQP(qp=Hpipm(...)) cannot solve QPs with soft bounds (CasADi's HPIPM interface "
+                "takes none); use SQP(qp=StageIPM()) (slacks eliminated in its Riccati sweep) or Ipopt()"
+            )
         return HpipmInstance(self, structure)
 
 

@@ -3,7 +3,9 @@
 One object owns the compiled stage functions: ``qp(w, lz, p)`` linearises every interval at the
 plan w (the dynamics by the transcription's own RK4, :meth:`Layout.rk4`) into a
 :class:`~passivempc.qp.StageQP`, and ``post(w, dw, costates, p)`` takes a QP step, projects it onto
-the bounds, replaces z by the z the plan really accumulates and measures the plan.
+the bounds, replaces z by the z the plan really accumulates and measures the plan. With soft X the
+QP carries the soft bounds and their weights (the QP solver eliminates the slacks), the plan is
+projected on the hard bounds only, and the plan's cost includes the penalty of its violations.
 
 The Hessian is a Gauss-Newton Hessian of the RK4 cost quadrature: sum_i c_i J_i'(d^2 l)J_i over
 the RK4 evaluation points (a convex stage cost is assumed, as QuadraticCost checks), plus, with
@@ -68,8 +70,11 @@ class SQPLinearization:
     def __init__(self, layout: Layout, *, regularization: float, compile: CompileOptions | None):
         self.layout = layout
         self.regularization = float(regularization)
-        self.structure = QPStructure(layout.N, layout.nx, layout.m, np.arange(layout.n))
-        self._lbw, self._ubw = layout.nlp.lbw.copy(), layout.nlp.ubw.copy()
+        self.structure = QPStructure(layout.N, layout.nx, layout.m, np.arange(layout.n), soft=layout.soft)
+        self._lbw, self._ubw = layout.nlp.lbw.copy(), layout.nlp.ubw.copy()  # the hard bounds (the plan is projected on them)
+        self._qp_lower, self._qp_upper = layout.qp_bounds  # the QP's bounds, soft ones included
+        # the soft bounds' weights (None: X is hard), passed with every QP
+        self._soft = (layout.soft_linear.copy(), layout.soft_quadratic.copy()) if layout.soft else (None, None)
         self.xbar = np.asarray(layout.ocp.equilibrium.state, dtype=float)
         dense, post = self._build()
         self.compile_report: CompileReport | None = None
@@ -99,7 +104,7 @@ class SQPLinearization:
         H = ca.vertcat(ca.vec(Hs) + reg * np.tile(np.eye(ns).ravel(), N), reg * np.eye(nx).ravel())
         g = ca.vertcat(ca.vec(G), ca.DM.zeros(nx))
         c = ca.vec(F - S_next)
-        lb, ub = ca.DM(self._lbw) - w, ca.DM(self._ubw) - w
+        lb, ub = ca.DM(self._qp_lower) - w, ca.DM(self._qp_upper) - w
         dense = ca.Function(
             "sqp_prep_dense", [w, lz], [ca.densify(o) for o in (H, g, ca.vec(A), ca.vec(B), c, lb, ub, ca.sum2(L))],
             ["w", "lz"], ["h", "g", "a", "b", "c", "lb", "ub", "f"],
@@ -128,7 +133,8 @@ class SQPLinearization:
         z_excess = (ca.mmax(z_nl[1:]) - float(beta if np.isfinite(beta) else 1e300)) / scale
         step = ca.mmax(ca.fabs(w2 - w)) / (1 + ca.mmax(ca.fabs(w2)))
         lz_new = ca.reshape(lam, nx, N)[n, :]
-        stats = ca.vertcat(gap, ca.mmax(viol), z_excess, ca.sum2(L1), step)
+        cost = ca.sum2(L1) if not lay.soft else ca.sum2(L1) + ca.sum2(lay.soft_penalties(w2))
+        stats = ca.vertcat(gap, ca.mmax(viol), z_excess, cost, step)
         post = ca.Function("sqp_post", [w, dw, lam, p], [w2, lz_new, stats], ["w", "dw", "lam", "p"], ["w_next", "lz", "stats"])
         return dense, post
 
@@ -139,7 +145,8 @@ class SQPLinearization:
         H, g, A, B, c, lb, ub, _ = self._prep(w, lz)
         lay = self.layout
         d0 = None if p is None else p - w[lay.initial_index]
-        return StageQP(H=H, g=g, A=A, B=B, c=c, lb=lb, ub=ub, d0=d0, e=self.xbar - w[lay.terminal_index])
+        return StageQP(H=H, g=g, A=A, B=B, c=c, lb=lb, ub=ub, d0=d0, e=self.xbar - w[lay.terminal_index],
+                       soft_linear=self._soft[0], soft_quadratic=self._soft[1])
 
     def post(self, w, dw, costates, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(w + dw projected onto the bounds with z replaced by the nonlinear z~, the z-costates,

@@ -21,12 +21,12 @@ import numpy as np
 from ._errors import DimensionError, InvalidArgumentError
 from ._validation import positive, positive_int, vector
 from .model import Model
-from .sets import Box, Equilibrium
+from .sets import Box, Equilibrium, SoftBounds
 from .terminal import TerminalCondition, TerminalEquality, TerminalSet
 
 __all__ = [
     "Box", "Equilibrium", "NoPassivity", "PassiveOCP", "Passivity", "PassivityConstraint", "PointwisePassivity",
-    "QuadraticCost", "TerminalEquality", "TerminalSet",
+    "QuadraticCost", "SoftBounds", "TerminalEquality", "TerminalSet",
 ]
 
 
@@ -186,7 +186,9 @@ class PassiveOCP:
     but not bounded). ``last_resort``: the passive output feedback (e.g.
     :class:`~passivempc.fallback.DampingInjection`) a controller applies once P(x, z) has failed
     for longer than its last plan lasts (None: the terminal set's local law if there is one,
-    else u_bar).
+    else u_bar). ``soft_state_bounds``: a :class:`~passivempc.sets.SoftBounds` exact penalty that
+    softens X (None, the default: X is hard, as in the paper); z <= beta, U and the terminal
+    condition stay hard.
     """
 
     model: Model
@@ -200,6 +202,7 @@ class PassiveOCP:
     terminal: TerminalCondition = field(default_factory=TerminalEquality)
     equilibrium_tol: float = 1e-8
     last_resort: object | None = None  # a passivempc.fallback.LastResort the controller applies once no plan is left
+    soft_state_bounds: SoftBounds | None = None
 
     def __post_init__(self):
         model = self.model
@@ -246,6 +249,12 @@ class PassiveOCP:
                 raise InvalidArgumentError(
                     f"last_resort={self.last_resort!r}; pass a law such as passivempc.DampingInjection(gain=...) or None"
                 )
+        if self.soft_state_bounds is not None:
+            if not isinstance(self.soft_state_bounds, SoftBounds):
+                raise InvalidArgumentError(
+                    f"soft_state_bounds={self.soft_state_bounds!r}; pass pm.SoftBounds(linear=..., quadratic=...) or None"
+                )
+            self.soft_state_bounds.weights(n)  # one weight per state or a scalar
         l_bar = float(ca.Function("l", [], [self.stage_cost(ca.DM(eq.state), ca.DM(eq.input))])()["o0"])
         if abs(l_bar) > 1e-9:
             raise InvalidArgumentError(f"stage_cost(x_bar, u_bar) = {l_bar:.3g}; the stage cost must vanish at the target")
@@ -297,7 +306,10 @@ class PassiveOCP:
         return d
 
     def check_initial_state(self, x0, name: str = "x0") -> np.ndarray:
+        """x0 as a vector; raise if it is outside X (unless X is soft: then any finite x0 is allowed)."""
         x0 = vector(name, x0, self.model.n_states, names=self.model.states)
+        if self.soft_state_bounds is not None:
+            return x0
         viol = self.state_bounds.violation(x0)[0]
         if viol > 0:
             i = int(np.argmax(np.maximum(self.state_bounds.lower - x0, x0 - self.state_bounds.upper)))

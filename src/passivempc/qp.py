@@ -6,7 +6,9 @@ Every SQP iteration (:mod:`passivempc.sqp`) linearises P(x, z) at the current pl
     s.t. s_{k+1} = A_k s_k + B_k u_k + c_k   (k = 0..N-1),   s_0 = d0,
          s_N[i] = e_i for the terminal indices i,   lb <= v <= ub,
 
-in the step from the plan (s = [x; z] the augmented state of eq. 6). A QP solver is a frozen
+in the step from the plan (s = [x; z] the augmented state of eq. 6). Entries with a soft bound
+(soft X, :class:`~passivempc.sets.SoftBounds`) have lb - sl <= v <= ub + su instead, the slacks
+sl, su >= 0 costing soft_linear (sl + su) + 1/2 soft_quadratic (sl^2 + su^2). A QP solver is a frozen
 options object with ``build(structure, compile) -> instance``; the instance solves a
 :class:`StageQP` (``solve(qp, warm, converge=...) -> QPResult``). The two implementations are
 :class:`~passivempc.hpipm.Hpipm` (HPIPM through CasADi) and
@@ -27,12 +29,14 @@ __all__ = ["QPStructure", "StageQP", "QPWarmStart", "QPResult", "QPSolver", "QPS
 
 @dataclass(frozen=True)
 class QPStructure:
-    """The shape of the stage QP: N stages, nx states (z included), nu inputs, the terminal indices."""
+    """The shape of the stage QP: N stages, nx states (z included), nu inputs, the terminal indices,
+    and whether some bounds are soft (a QP solver that cannot solve such QPs refuses to build)."""
 
     N: int
     nx: int
     nu: int
     terminal_index: np.ndarray
+    soft: bool = False
 
     @property
     def nv(self) -> int:
@@ -45,7 +49,9 @@ class StageQP:
 
     ``H``: N blocks (nx+nu)^2 then the terminal nx^2 block; ``g``: nv; ``A``: N blocks nx^2;
     ``B``: N blocks nx*nu; ``c``: N*nx; ``lb``/``ub``: nv (the entries of s_0 and of the fixed
-    terminal states are not used); ``d0``: s_0; ``e``: the fixed terminal values.
+    terminal states are not used); ``d0``: s_0; ``e``: the fixed terminal values;
+    ``soft_linear``/``soft_quadratic``: nv weights of the soft bounds (entries with linear > 0;
+    None: every bound is hard).
     """
 
     H: np.ndarray
@@ -57,6 +63,8 @@ class StageQP:
     ub: np.ndarray
     d0: np.ndarray
     e: np.ndarray
+    soft_linear: np.ndarray | None = None
+    soft_quadratic: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -108,5 +116,6 @@ class QPSolver(Protocol):
     name: str  # for reports and registry names
     label: str  # for messages ("HPIPM", "StageIPM")
     uses_warm_start: bool  # whether it starts from the previous QP's multipliers
+    supports_soft_bounds: bool  # whether it solves QPs with soft_linear/soft_quadratic
 
     def build(self, structure: QPStructure, compile: CompileOptions | None) -> QPSolverInstance: ...

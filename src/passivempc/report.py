@@ -91,6 +91,9 @@ def summarize(
         "local_feedback_steps": int(sum(s == "local" for s in result.status)),
         "fallbacks": int(result.fallbacks),
         "plan_exhausted_steps": int(np.sum(result.plan_exhausted)),
+        # soft X: the instants whose followed plan leaves X, and by how much at most (0 with hard X)
+        "soft_bound_steps": soft_bound_steps(result, ocp),
+        "max_plan_state_violation": float(np.max(result.plan_state_violation, initial=0.0)),
         "events": list(result.events),
         "solver": solver_info,
         "settings": {k: _jsonable(v) for k, v in result.settings.items()},
@@ -101,6 +104,13 @@ def summarize(
     if extra:
         summary.update(extra)
     return summary
+
+
+def soft_bound_steps(result: ClosedLoopResult, ocp: PassiveOCP) -> int:
+    """The instants whose followed plan leaves a soft X by more than its tolerance (0 with hard X)."""
+    if ocp.soft_state_bounds is None:
+        return 0
+    return int(np.sum(result.plan_state_violation > ocp.soft_state_bounds.tolerance))
 
 
 def _jsonable(v):

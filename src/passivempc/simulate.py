@@ -91,6 +91,7 @@ class ClosedLoopResult:
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
     settings: dict = field(default_factory=dict)
+    plan_state_violation: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per instant: how far the followed plan leaves a soft X
     completed: bool = True  # False: the run stopped early (an interrupt, a plant or solver failure)
     stop_reason: str = ""  # why it stopped early: the time, the state and the cause
 
@@ -162,6 +163,7 @@ def simulate(
     stime = np.zeros(K)
     fb = np.zeros(K, dtype=bool)
     exhausted = np.zeros(K, dtype=bool)
+    plan_viol = np.zeros(K)
     zpred = np.empty(K)
     pcost = np.empty(K)
     cand_mismatch = np.full(K, np.nan)
@@ -193,7 +195,7 @@ def simulate(
                 V[k] = sol.value if sol.ok else np.nan
                 status.append(sol.status.value)
                 iters[k], stime[k] = sol.iterations, sol.solve_time
-            fb[k], exhausted[k] = step.fallback, step.plan_exhausted
+            fb[k], exhausted[k], plan_viol[k] = step.fallback, step.plan_exhausted, step.plan_state_violation
             zpred[k], pcost[k] = step.z_predicted, step.predicted_cost
             U[k] = step.inputs[0]
             if step.fallback:
@@ -225,6 +227,8 @@ def simulate(
         "duration": duration, "sampling_period": delta, "horizon": ocp.horizon, "intervals": ocp.intervals,
         "z_update": controller.z_update, "plant": plant.name, "plant_params": dict(plant.params),
         "model_params": dict(ocp.model.params), "beta": ocp.passivity.beta,
+        "soft_state_bounds": None if ocp.soft_state_bounds is None else {
+            "linear": ocp.soft_state_bounds.linear.tolist(), "quadratic": ocp.soft_state_bounds.quadratic.tolist()},
         "gamma": ocp.passivity.gamma, "passivity": ocp.passivity.settings(), "last_resort": controller.last_resort.name,
         "compile": controller.problem.compile_summary, "rtol": rtol, "atol": atol, "wall_time_s": time.perf_counter() - wall,
     }
@@ -239,7 +243,7 @@ def simulate(
         t=T[:done], x=X[:done], y=Y[:done], z=Z[:done], u=U[:done], V=V[:done], status=status[:done], iterations=iters[:done],
         solve_time=stime[:done], fallback=fb[:done], plan_exhausted=exhausted[:done], z_predicted=zpred[:done],
         predicted_cost=pcost[:done], candidate_mismatch=cand_mismatch[:done], candidate_residual=cand_res[:done],
-        candidate_worst=cand_worst[:done], x_final=x_done, z_final=z_done,
+        candidate_worst=cand_worst[:done], x_final=x_done, z_final=z_done, plan_state_violation=plan_viol[:done],
         t_fine=np.arange(n_fine + 1) * dt, x_fine=Xf[: n_fine + 1], u_fine=Uf[:n_fine], supply_fine=supply[:n_fine],
         output_sq_fine=wsq[:n_fine], z_rate_fine=zrate[:n_fine], applied_cost=cost_done, events=events,
         state_names=plant.states, input_names=plant.inputs, settings=settings, completed=stop is None, stop_reason=reason,

@@ -196,7 +196,17 @@ class IpoptInstance:
         self.options = options
         self.nlp = nlp
         self.warm_start_multipliers = options.warm_start_multipliers
-        prob = {"x": nlp.w, "p": nlp.p, "f": nlp.f, "g": nlp.g}
+        soft = nlp.soft
+        if soft is None:
+            prob = {"x": nlp.w, "p": nlp.p, "f": nlp.f, "g": nlp.g}
+            self._bounds = dict(lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg)
+        else:
+            # soft X: the slacks are ordinary variables after w, their rows after g
+            prob = {"x": ca.vertcat(nlp.w, soft.sigma), "p": nlp.p, "f": nlp.f + soft.penalty, "g": ca.vertcat(nlp.g, soft.g)}
+            self._bounds = dict(
+                lbx=np.concatenate([nlp.lbw, np.zeros(soft.size)]), ubx=np.concatenate([nlp.ubw, np.full(soft.size, np.inf)]),
+                lbg=np.concatenate([nlp.lbg, soft.lbg]), ubg=np.concatenate([nlp.ubg, soft.ubg]),
+            )
         base = {"ipopt": options.ipopt_options(), "print_time": False, "expand": options.expand, "error_on_fail": False}
         self._solver = ca.nlpsol("passive_mpc", "ipopt", prob, base)
         self.compile_report: CompileReport | None = None
@@ -217,10 +227,13 @@ class IpoptInstance:
     def solve(self, p, w0, *, lam_g0=None, lam_w0=None, deadline: float | None = None) -> SolverResult:
         if deadline is not None:
             raise InvalidArgumentError("Ipopt cannot stop on a step deadline; use Ipopt(max_wall_time=...) or a real-time SQP")
-        nlp = self.nlp
-        args = dict(x0=w0, p=p, lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg)
+        nlp, soft = self.nlp, self.nlp.soft
+        args = dict(x0=w0 if soft is None else np.concatenate([np.asarray(w0, dtype=float).reshape(-1), soft.guess(w0)]), p=p, **self._bounds)
         if self.options.warm_start_multipliers and lam_g0 is not None:
-            args.update(lam_g0=lam_g0, lam_x0=lam_w0)
+            if soft is None:
+                args.update(lam_g0=lam_g0, lam_x0=lam_w0)
+            else:  # the soft rows and slacks start at zero multipliers
+                args.update(lam_g0=np.concatenate([lam_g0, np.zeros(soft.size)]), lam_x0=np.concatenate([lam_w0, np.zeros(soft.size)]))
         t0 = time.perf_counter()
         with _interrupts_raise() as interrupted:
             sol = self._solver(**args)
@@ -230,11 +243,20 @@ class IpoptInstance:
         stats = self._solver.stats()
         msg = str(stats.get("return_status", "unknown"))
         status = _IPOPT_STATUS.get(msg, SolveStatus.FAILED)
+        x = np.asarray(sol["x"], dtype=float).reshape(-1)
+        lam_g = np.asarray(sol["lam_g"], dtype=float).reshape(-1)
+        lam_x = np.asarray(sol["lam_x"], dtype=float).reshape(-1)
+        cost = float(sol["f"])
+        if soft is not None:
+            # back to w: the soft rows' multipliers become those of their entries' bounds, and the cost
+            # prices w's own violations (the slacks an interior point ends with are mu / weight above them)
+            size, ng = nlp.lbw.size, nlp.lbg.size
+            cost += soft.penalty_of(soft.guess(x[:size])) - soft.penalty_of(x[size:])
+            x, lam_x, lam_g = x[:size], soft.bound_multipliers(lam_x[:size], lam_g[ng:]), lam_g[:ng]
         return SolverResult(
-            w=np.asarray(sol["x"], dtype=float).reshape(-1), cost=float(sol["f"]), status=status,
+            w=x, cost=cost, status=status,
             iterations=int(stats.get("iter_count", 0)), solve_time=elapsed, message=msg,
-            lam_g=np.asarray(sol["lam_g"], dtype=float).reshape(-1),
-            lam_w=np.asarray(sol["lam_x"], dtype=float).reshape(-1),
+            lam_g=lam_g, lam_w=lam_x,
         )
 
 

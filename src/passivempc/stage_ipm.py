@@ -86,6 +86,7 @@ class StageIPM:
     boundary_fraction_min: float = 0.9
     name: str = field(default="stage-ipm", init=False)
     label: ClassVar[str] = "StageIPM"
+    supports_soft_bounds: ClassVar[bool] = True  # the slacks are eliminated inside the solver
 
     def __post_init__(self):
         positive("tol", self.tol)
@@ -148,7 +149,8 @@ class StageIPMInstance:
         if time_limit is not None:
             # a limit already reached still lets the solver check once, then stop
             settings = settings.replace(time_limit=max(float(time_limit), 1e-9))
-        res = self._solver.solve(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.d0, qp.e, multipliers0=lam0, settings=settings)
+        res = self._solver.solve(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.d0, qp.e, multipliers0=lam0, settings=settings,
+                                 soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic)
         nv = self.structure.nv
         return QPResult(
             ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,

@@ -11,6 +11,13 @@ L_k ~= int_{t_k}^{t_k+dt} l(x(t), u_k) dt to RK4 accuracy. Because L_k depends o
 Decision vector, stage-wise: w = [s_0, u_0, s_1, u_1, ..., s_{N-1}, u_{N-1}, s_N].
 Constraints g = [s_0 - (x, z);  F(s_k, u_k) - s_{k+1} for k < N;  x_N - x_bar].
 Bounds: x_k in X and z_k <= beta for k >= 1, u_k in U. Nobody outside this module indexes w.
+
+Soft X (``PassiveOCP(soft_state_bounds=SoftBounds(...))``): the states' bounds leave lbw/ubw (the
+hard bounds) and become :class:`SoftRows`, lb - sigma_l <= x_k <= ub + sigma_u with slacks
+sigma >= 0 costing linear'sigma + 1/2 quadratic'sigma^2 (k = 1..N). A solver with ordinary
+variables (IPOPT) appends the slacks to w; the SQP's QP solvers eliminate them. The penalty of
+node k+1, min over sigma = linear'v + 1/2 quadratic'v^2 with v the violation, is part of
+interval k's stage cost, so the shift keeps Theorem 1's cost bookkeeping.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from ._codegen import CompileOptions, compile_functions
 from ._validation import positive_int
 from .ocp import PassiveOCP
 
-__all__ = ["MultipleShooting", "NLP", "Layout", "Trajectory", "Residuals", "rk4_substeps"]
+__all__ = ["MultipleShooting", "NLP", "Layout", "Trajectory", "Residuals", "SoftRows", "rk4_substeps"]
 
 
 def rk4_substeps(deriv, s, h: float, substeps: int):
@@ -93,8 +100,58 @@ class Trajectory:
 
 
 @dataclass(frozen=True)
+class SoftRows:
+    """The soft state bounds as rows on slack variables: for the entries ``lower_index`` of w,
+    w_i + sigma_l >= lower; for ``upper_index``, w_i - sigma_u <= upper; sigma = [sigma_l; sigma_u] >= 0
+    costs ``penalty``. A solver appends ``sigma`` to w and ``g`` to the constraints.
+
+    The variables are the slacks in units of cost, ``sigma`` = linear * (the violation): IPOPT
+    starts every slack a bound-push away from zero, which at a weight of 1e5 priced the arm's
+    interpolated start at 2.8e6 and took 54 iterations from rest (N = 175) against 27 scaled
+    (the hard problem: 23)."""
+
+    sigma: ca.MX
+    g: ca.MX
+    lbg: np.ndarray
+    ubg: np.ndarray
+    penalty: ca.MX
+    lower_index: np.ndarray
+    upper_index: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    linear: np.ndarray  # the weights of sigma = [sigma_l; sigma_u]
+    quadratic: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return self.lower_index.size + self.upper_index.size
+
+    def guess(self, w) -> np.ndarray:
+        """The slacks that make w's soft rows hold with the least penalty: the violations."""
+        w = np.asarray(w, dtype=float).reshape(-1)
+        v = np.concatenate([np.maximum(self.lower - w[self.lower_index], 0.0), np.maximum(w[self.upper_index] - self.upper, 0.0)])
+        return self.linear * v
+
+    def penalty_of(self, sigma) -> float:
+        """The penalty of slacks sigma (numbers, in units of cost)."""
+        v = np.asarray(sigma, dtype=float).reshape(-1) / self.linear
+        return float(self.linear @ v + 0.5 * self.quadratic @ (v * v))
+
+    def bound_multipliers(self, lam_w, lam_rows) -> np.ndarray:
+        """The multipliers of the soft rows added onto w's entries (CasADi's sign: negative at a lower bound)."""
+        out = np.array(lam_w, dtype=float, copy=True).reshape(-1)
+        nl = self.lower_index.size
+        np.add.at(out, self.lower_index, lam_rows[:nl])
+        np.add.at(out, self.upper_index, lam_rows[nl:])
+        return out
+
+
+@dataclass(frozen=True)
 class NLP:
-    """min f(w, p) s.t. lbg <= g(w, p) <= ubg, lbw <= w <= ubw; p = [x0; z0]."""
+    """min f(w, p) s.t. lbg <= g(w, p) <= ubg, lbw <= w <= ubw; p = [x0; z0].
+
+    ``soft``: the soft state bounds as rows on slack variables (None: X is hard); f then excludes
+    their penalty, which :class:`SoftRows` carries."""
 
     w: ca.MX
     p: ca.MX
@@ -104,6 +161,7 @@ class NLP:
     ubw: np.ndarray
     lbg: np.ndarray
     ubg: np.ndarray
+    soft: SoftRows | None = None
 
 
 @dataclass(frozen=True)
@@ -186,28 +244,99 @@ class Layout:
         ubw = np.full(self.size, np.inf)
         Xb, Ub = ocp.state_bounds, ocp.input_bounds
         beta = self.beta
+        soft = ocp.soft_state_bounds
+        # the soft bounds of X and their weights (zero weight: the entry's bounds are hard)
+        self.soft_lower, self.soft_upper = np.full(self.size, -np.inf), np.full(self.size, np.inf)
+        self.soft_linear, self.soft_quadratic = np.zeros(self.size), np.zeros(self.size)
+        if soft is not None:
+            lin, quad = soft.weights(n)
+            has_bound = np.isfinite(Xb.lower) | np.isfinite(Xb.upper)
         for k in range(N + 1):
             o = k * self.stage
             if k >= 1:
-                lbw[o : o + n], ubw[o : o + n] = Xb.lower, Xb.upper
+                if soft is None:
+                    lbw[o : o + n], ubw[o : o + n] = Xb.lower, Xb.upper
+                else:
+                    self.soft_lower[o : o + n], self.soft_upper[o : o + n] = Xb.lower, Xb.upper
+                    self.soft_linear[o : o + n] = np.where(has_bound, lin, 0.0)
+                    self.soft_quadratic[o : o + n] = np.where(has_bound, quad, 0.0)
                 ubw[o + n] = beta
             if k < N:
                 lbw[o + nx : o + nx + m], ubw[o + nx : o + nx + m] = Ub.lower, Ub.upper
+        soft_rows, penalties = self._soft_rows(w) if soft is not None else (None, None)
         ng = nx + nx * N + self.n_terminal + self.n_node
         lbg, ubg = np.zeros(ng), np.zeros(ng)
         t0 = nx + nx * N
         lbg[t0 : t0 + self.n_terminal], ubg[t0 : t0 + self.n_terminal] = t_lower, t_upper
         lbg[ng - self.n_node :] = -np.inf  # node constraints <= 0
-        self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=lbg, ubg=ubg)
+        self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=lbg, ubg=ubg, soft=soft_rows)
         self.ng = ng
         fg = ca.Function("layout_fg", [w, p], [f, g], ["w", "p"], ["f", "g"])
-        costs = ca.Function("layout_L", [w], [L])
+        costs = ca.Function("layout_L", [w], [L if penalties is None else L + penalties])
         Xs = ca.MX.sym("X", n, N + 1)
         outputs = ca.Function("layout_y", [Xs], [self.ocp.model.output_map.map(N + 1)(Xs)])
         # Evaluated after every solve (residuals, decoding): compiled once, cached (see _codegen).
         (self._fg, self._stage_costs, self._outputs), self.compile_report = compile_functions(
             [fg, costs, outputs], self.method.compile, prefix="layout"
         ) if self.method.compile is not None else ((fg, costs, outputs), None)
+
+    def _soft_rows(self, w) -> tuple[SoftRows, ca.MX]:
+        """The soft bounds' rows on slacks, and the penalty of each interval as a function of w alone
+        (node k+1's violations, priced by the weights, belong to interval k)."""
+        N = self.N
+        lo = np.flatnonzero((self.soft_linear > 0) & np.isfinite(self.soft_lower))
+        up = np.flatnonzero((self.soft_linear > 0) & np.isfinite(self.soft_upper))
+        nl, nu = lo.size, up.size
+        sigma = ca.MX.sym("sigma", nl + nu)
+        sl, su = sigma[:nl] / ca.DM(self.soft_linear[lo]), sigma[nl:] / ca.DM(self.soft_linear[up])  # the violations
+        lin_l, lin_u = self.soft_linear[lo], self.soft_linear[up]
+        quad_l, quad_u = self.soft_quadratic[lo], self.soft_quadratic[up]
+        penalty = ca.dot(ca.DM(lin_l), sl) + ca.dot(ca.DM(lin_u), su)
+        penalty = penalty + 0.5 * (ca.dot(ca.DM(quad_l), sl * sl) + ca.dot(ca.DM(quad_u), su * su))
+        g = ca.vertcat(w[lo.tolist()] + sl, w[up.tolist()] - su)
+        rows = SoftRows(
+            sigma=sigma, g=g, lbg=np.concatenate([self.soft_lower[lo], np.full(nu, -np.inf)]),
+            ubg=np.concatenate([np.full(nl, np.inf), self.soft_upper[up]]), penalty=penalty,
+            lower_index=lo, upper_index=up, lower=self.soft_lower[lo], upper=self.soft_upper[up],
+            linear=np.concatenate([lin_l, lin_u]), quadratic=np.concatenate([quad_l, quad_u]),
+        )
+        return rows, self.soft_penalties(w)
+
+    def soft_penalties(self, w):
+        """The soft bounds' penalty of each interval (1 x N, CasADi) for a symbolic w: node k+1's
+        violations v, priced linear'v + 1/2 quadratic'v^2, belong to interval k (zero if X is hard)."""
+        N = self.N
+        per_interval = ca.MX.zeros(N, 1) if isinstance(w, ca.MX) else ca.SX.zeros(N, 1)
+        for bound, sign in ((self.soft_lower, 1.0), (self.soft_upper, -1.0)):
+            idx = np.flatnonzero((self.soft_linear > 0) & np.isfinite(bound))
+            if not idx.size:
+                continue
+            v = ca.fmax(sign * (ca.DM(bound[idx]) - w[idx.tolist()]), 0)
+            cost = ca.DM(self.soft_linear[idx]) * v + 0.5 * ca.DM(self.soft_quadratic[idx]) * v * v
+            # entry i of w sits at node i // stage, whose penalty belongs to interval node - 1
+            M = ca.DM.triplet(list(idx // self.stage - 1), list(range(idx.size)), ca.DM.ones(idx.size), N, idx.size)
+            per_interval = per_interval + ca.mtimes(M, cost)
+        return per_interval.T
+
+    @property
+    def soft(self) -> bool:
+        """Whether X is soft (some state bound is priced instead of imposed)."""
+        return bool(np.any(self.soft_linear > 0))
+
+    @property
+    def qp_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) of every entry of w, hard or soft (the soft ones where ``soft_linear`` > 0)."""
+        s = self.soft_linear > 0
+        return np.where(s, self.soft_lower, self.nlp.lbw), np.where(s, self.soft_upper, self.nlp.ubw)
+
+    def soft_violation(self, w) -> float:
+        """The plan's largest violation of a soft state bound (0: inside X)."""
+        if not self.soft:
+            return 0.0
+        w = np.asarray(w, dtype=float).reshape(-1)
+        s = self.soft_linear > 0
+        v = np.maximum(np.maximum(self.soft_lower - w, w - self.soft_upper), 0.0)
+        return float(v[s].max(initial=0.0))
 
     # ---------------------------------------------------------------- encode / decode
     def split(self, w) -> tuple[np.ndarray, np.ndarray]:
