@@ -80,6 +80,7 @@ nav:
       - Reading a certificate: tutorials/certificates.md
       - Real-time solvers: tutorials/solvers.md
       - Driving hardware (step API): tutorials/hardware.md
+      - Robustness campaigns (Dask): tutorials/campaign.md
   - Gallery:
       - gallery/index.md
       - Flexible-joint arm: gallery/robot.md

@@ -144,6 +144,7 @@ def test_an_interrupted_campaign_resumes_without_losing_or_repeating(serial, clu
         cp.run_campaign(SPEC, out, client=cluster, progress=interrupt)
     first = stored_files(out)
     assert 2 <= len([f for f in first if f.startswith("samples/")]) < SPEC.samples * len(VARIANTS)
+    (out / "samples" / "passive").mkdir(parents=True, exist_ok=True)  # absent if the first runs back were all 'standard'
     (out / "samples" / "passive" / ".000002.parquet.123.tmp").write_text("half a file")  # killed mid-write
     with pytest.raises(pm.InvalidArgumentError, match="resume"):
         cp.run_campaign(SPEC, out, workers=0, progress=False)
@@ -213,3 +214,81 @@ def test_a_driver_killed_mid_campaign_resumes_to_the_same_results(serial, tmp_pa
     assert len(stored_files(out)) == 3 * (len(VARIANTS) + 1)
     assert res.timings["tasks"] == 3 * (len(VARIANTS) + 1) - len(written)
     pd.testing.assert_frame_equal(outcome(res.samples), outcome(serial.samples))
+
+
+def _start(cmd, log):
+    """A child process of this test in its own process group (so that it and its children can be stopped together)."""
+    import subprocess
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+def _stop(proc):
+    import subprocess
+
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)  # the group this test started: the process and its own children
+        proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    except ProcessLookupError:  # it ended on its own meanwhile
+        proc.wait()
+
+
+def test_a_separate_dask_cluster_gives_exactly_the_serial_results(serial, tmp_path, capsys):
+    """`dask scheduler` + `dask worker --nthreads 1` as their own processes; the campaign only knows the address."""
+    import socket
+    import sys
+    import time
+
+    from distributed import Client
+
+    sched_file = tmp_path / "scheduler.json"
+    procs = []
+    log = (tmp_path / "cluster.log").open("w")
+    try:
+        procs.append(_start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                             "--no-dashboard", "--scheduler-file", str(sched_file)], log))  # port 0: a free port
+        address, deadline = None, time.monotonic() + 60
+        while address is None and procs[0].poll() is None and time.monotonic() < deadline:
+            try:
+                address = json.loads(sched_file.read_text())["address"]
+            except (OSError, ValueError, KeyError):  # not written yet, or half written
+                time.sleep(0.05)
+        assert address is not None, (tmp_path / "cluster.log").read_text()
+        assert address.startswith("tcp://127.0.0.1:")
+        procs.append(_start([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--nworkers", "1",
+                             "--host", "127.0.0.1", "--no-dashboard", "--death-timeout", "60",
+                             "--local-directory", str(tmp_path / "worker")], log))
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(1, timeout=60)
+            worker_pids = set(client.run(os.getpid).values())
+        assert os.getpid() not in worker_pids
+
+        # the Python API: scheduler="tcp://..."
+        dist = cp.run_campaign(SPEC, tmp_path / "external", scheduler=address, progress=False)
+        pd.testing.assert_frame_equal(outcome(dist.samples), outcome(serial.samples), check_exact=True)  # to the last bit
+        pd.testing.assert_frame_equal(plant_outcome(dist.plants), plant_outcome(serial.plants), check_exact=True)
+        host = socket.gethostname()
+        assert set(dist.samples["worker"]) | set(dist.plants["worker"]) <= {f"{host}:{pid}" for pid in worker_pids}  # ran on that worker
+        assert len(stored_files(tmp_path / "external")) == SPEC.samples * (len(VARIANTS) + 1)
+        run = json.loads((tmp_path / "external" / "runs.jsonl").read_text().splitlines()[-1])
+        assert run["scheduler"] == address and run["tasks"] == SPEC.samples * (len(VARIANTS) + 1)
+
+        # the command line: --scheduler (the cluster outlived the first campaign's client)
+        out = tmp_path / "cli"
+        argv = ["campaign", "dc-motor", "--samples", "3", "--seed", "7", "--variants", "passive,standard", "--duration", "1.0",
+                "--scheduler", address, "--out", str(out), "--no-progress"]
+        assert cli.main(argv) == 0
+        assert "Proposition 1 (passive)" in capsys.readouterr().out
+        samples, _ = cp.load_records(out)
+        pd.testing.assert_frame_equal(outcome(samples), outcome(serial.samples), check_exact=True)
+        assert all(p.poll() is None for p in procs)  # neither campaign stopped the cluster it was given
+    finally:
+        for proc in reversed(procs):
+            _stop(proc)
+        log.close()

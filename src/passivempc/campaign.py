@@ -769,8 +769,10 @@ class CampaignResult:
 def _local_cluster(workers: int):
     from distributed import LocalCluster
 
+    # no dashboard; the scheduler's HTTP server (health, metrics) still starts, on a free loopback port:
+    # its default, 8787, is taken whenever another Dask cluster or campaign runs on the machine
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        dashboard_address=None, silence_logs=40)
+                        dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, silence_logs=40)
 
 
 def run_campaign(
