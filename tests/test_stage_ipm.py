@@ -173,3 +173,52 @@ def test_replaying_the_closed_loops_qps_gives_the_same_iterations(tmp_path):
     for r in rows:
         assert r["status"] == "converged" and r["iterations"] == r["loop_iterations"] >= 1
         assert 0 < r["per_iteration_s"] <= r["best_s"]
+
+
+def test_zero_width_input_box_converges(tmp_path):
+    """An input fixed by lb = ub is an equality: the interior point converges (it used to run to the
+    iteration limit while the two multipliers drifted apart), agrees with qpOASES, and reports the
+    fixed entries' multipliers from their stationarity rows (one of the pair zero)."""
+    rng = np.random.default_rng(1)
+    N, nx, nu, ne = 12, 2, 2, 2
+    data, dense = _random_qp(rng, N, nx, nu, ne, box=0.3)
+    ns = nx + nu
+    fixed = np.array([k * ns + nx for k in range(N)])
+    for d in (data, dense):
+        d["lb"][fixed] = d["ub"][fixed] = 0.1
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), compile=pm.CompileOptions(cache_dir=tmp_path))
+    res = solver.solve(**data, settings=IPMSettings(tol=1e-9, optimality_tol=1e-9, max_iter=100))
+    assert res.ok and res.iterations < 40, res.message
+    ref, _ = _reference(dense)
+    assert np.max(np.abs(res.step - ref)) < 1e-6
+    nv = N * ns + nx
+    ll, lu = res.multipliers[:nv], res.multipliers[nv:]
+    assert np.all(np.minimum(ll[fixed], lu[fixed]) == 0.0)
+    qp = ca.conic("ref_lam", "qpoases", {"h": ca.DM(dense["H"]).sparsity(), "a": ca.DM(dense["Aeq"]).sparsity()},
+                  {"printLevel": "none", "error_on_fail": True})
+    sol = qp(h=dense["H"], g=dense["g"], a=dense["Aeq"], lba=dense["beq"], uba=dense["beq"], lbx=dense["lb"], ubx=dense["ub"])
+    lam_ref = np.asarray(sol["lam_x"]).reshape(-1)
+    assert np.max(np.abs((lu - ll)[fixed] - lam_ref[fixed])) < 1e-5 * max(1.0, np.abs(lam_ref[fixed]).max())
+
+
+def test_a_fixed_input_in_the_ocp_converged_sqp_matches_ipopt():
+    """Two damped masses, the second one's force fixed by U = [-1, 1] x [0, 0] (and at rest): the
+    converged SQP on StageIPM and IPOPT give the same value, with the fixed input exactly 0."""
+
+    def rhs(x, u, p):
+        return ca.vertcat(x[2], x[3], u[0] - 0.5 * x[2], u[1] - 0.5 * x[3])
+
+    model = pm.Model.from_functions(rhs, lambda x, p: x[2:], states=["p1", "p2", "v1", "v2"], inputs=["f1", "f2"],
+                                    outputs=["v1", "v2"], storage=lambda x, p: 0.5 * (x[2] ** 2 + x[3] ** 2))
+    ocp = pm.PassiveOCP(
+        model=model, stage_cost=pm.QuadraticCost(np.ones(4), np.full(2, 0.1), np.zeros(4), np.zeros(2)),
+        horizon=4.0, intervals=40, state_bounds=pm.Box.symmetric([2.0] * 4), input_bounds=pm.Box([-1.0, 0.0], [1.0, 0.0]),
+        equilibrium=pm.Equilibrium(np.zeros(4), np.zeros(2)), passivity=pm.Passivity(beta=10.0, gamma=0.01),
+    )
+    x0 = np.array([0.5, 0.0, 0.0, 0.0])
+    a = pm.OCPSolver(ocp).solve(x0)
+    b = pm.OCPSolver(ocp, solver=pm.SQP(mode="converged", qp=pm.StageIPM())).solve(x0)
+    assert a.ok and b.ok, b.message
+    # to the QPs' tolerance (StageIPM(tol=1e-6)): with the second force free the values differ as much
+    assert abs(a.value - b.value) <= 2e-6 * abs(a.value)
+    assert np.all(b.trajectory.u[:, 1] == 0.0)

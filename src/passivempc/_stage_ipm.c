@@ -7,7 +7,8 @@
  *   s.t. s_{k+1} = A_k s_k + B_k u_k + c_k          (k = 0..N-1)
  *        s_0 = d0                                   (fixed; its bounds are not used)
  *        s_N[eidx[j]] = e[j]                        (j = 0..NE-1; their bounds are not used)
- *        lb <= v <= ub                              (entries with |bound| >= 1e20 are absent)
+ *        lb <= v <= ub                              (entries with |bound| >= 1e20 are absent;
+ *                                                    lb = ub fixes the entry)
  * where an entry with soft_linear[i] > 0 has soft bounds instead: lb - sl <= v <= ub + su with slacks
  * sl, su >= 0 that cost soft_linear[i] (sl + su) + 1/2 soft_quadratic[i] (sl^2 + su^2).
  *
@@ -685,9 +686,13 @@ static double residuals(long N, const double *A, const double *B, const double *
     return r;
 }
 
-/* max |H v + g - ll + lu + C' pi| over the free variables (s_0 excluded) */
+/* max |H v + g - ll + lu + C' pi| over the free variables (s_0 excluded). A fixed variable (lb = ub,
+ * bit 4 of the mask) is an equality: its row holds for the multiplier difference lu - ll alone, which
+ * the interior point leaves to drift (both multipliers grow while their slacks vanish), so it is not
+ * counted; with fix nonzero its multipliers are set from its row instead (ll, lu >= 0, one of them 0). */
 static double stationarity(long N, const double *H, const double *g, const double *v, const double *A, const double *B,
-                           const int *eidx, const double *ll, const double *lu, const double *pi, const double *nu)
+                           const int *eidx, double *ll, double *lu, const double *pi, const double *nu,
+                           const unsigned char *bm, int fix)
 {
     double r = 0.0;
     for (long k = 0; k <= N; ++k) {
@@ -706,6 +711,14 @@ static double stationarity(long N, const double *H, const double *g, const doubl
             }
             if (k > 0 && i < NX) t -= pi[(k - 1) * NX + i];
             if (k == N) for (int j = 0; j < NE; ++j) if (eidx[j] == i) t += nu[j];
+            if (bm[ii] & 16) {
+                if (fix) {
+                    const double rest = t + ll[ii] - lu[ii]; /* the row without the multipliers */
+                    ll[ii] = dmax(rest, 0.0);
+                    lu[ii] = dmax(-rest, 0.0);
+                }
+                continue;
+            }
             if (k > 0 || i >= NX) r = dmax(r, fabs(t));
         }
     }
@@ -815,11 +828,17 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
     for (long i = 0; i < nv; ++i) bm[i] = (unsigned char)((lb[i] > -big && i >= NX) | ((ub[i] < big && i >= NX) << 1));
     for (int j = 0; j < NE; ++j) bm[N * NS + eidx[j]] = 0;
+    int fixed = 0; /* zero-width boxes (lb = ub): equalities, see stationarity */
+    for (long i = NX; i < nv; ++i)
+        if (bm[i] == 3 && ub[i] == lb[i]) {
+            bm[i] |= 16;
+            fixed = 1;
+        }
     int soft = 0; /* soft bounds: where a bound exists and the entry has a linear weight */
     if (soft_linear && soft_quadratic)
         for (long i = 0; i < nv; ++i)
-            if (bm[i] && soft_linear[i] > 0.0) {
-                bm[i] |= (unsigned char)(bm[i] << 2);
+            if ((bm[i] & 3) && !(bm[i] & 16) && soft_linear[i] > 0.0) {
+                bm[i] |= (unsigned char)((bm[i] & 3) << 2);
                 soft = 1;
             }
     for (int i = 0; i < NX; ++i) v[i] = d0[i];
@@ -870,12 +889,12 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
             }
             if (res_eq <= tol) {
                 costates(&f, pvec, s.dv, &cst, pi, nu);
-                res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu);
+                res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 0);
                 if (soft) res_stat = dmax(res_stat, soft_stationarity(&s) * gscale);
             }
         } else if (it >= max_iter) {
             costates(&f, pvec, s.dv, &cst, pi, nu);
-            res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu);
+            res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 0);
             if (soft) res_stat = dmax(res_stat, soft_stationarity(&s) * gscale);
         }
         if (verbose) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
@@ -940,6 +959,8 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     }
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
     if (status != 2 && status != 3) costates(&f, pvec, s.dv, &cst, pi, nu);
+    /* the multipliers of fixed variables from their rows, not the drifted pair */
+    if (fixed && status != 2 && status != 3) stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 1);
     if (info) {
         info->iterations = it;
         info->status = status;
