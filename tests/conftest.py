@@ -32,6 +32,48 @@ def arm_first(arm_mpc):
     return arm_mpc.solve(np.zeros(8), 0.0)
 
 
+class FailingSolver:
+    """A solver strategy around ``inner`` (IPOPT by default) whose solves numbered in ``fail_on``
+    (0-based, counted over the instance's life) report failure with the guess as their plan; the
+    rest of the solver-instance protocol is forwarded, and ``resets`` counts the controller's
+    cold re-tries."""
+
+    name = "failing-ipopt"
+
+    def __init__(self, fail_on, inner=None):
+        self.fail_on = frozenset(fail_on)
+        self.inner = pm.Ipopt() if inner is None else inner
+        self.resets = 0
+
+    def build(self, nlp, layout):
+        import dataclasses
+
+        inner, outer = self.inner.build(nlp, layout), self
+
+        class Instance:
+            calls = 0
+            warm_start_multipliers = inner.warm_start_multipliers
+            compile_report = inner.compile_report
+            supports_deadline = False
+            memory = None
+
+            def reset(self):
+                outer.resets += 1
+                inner.reset()
+
+            def prepare(self, w0):
+                inner.prepare(w0)
+
+            def solve(self, p, w0, **kw):
+                r = inner.solve(p, w0, **kw)
+                Instance.calls += 1
+                if Instance.calls - 1 in outer.fail_on:
+                    return dataclasses.replace(r, status=pm.SolveStatus.FAILED, message="injected failure", w=w0)
+                return r
+
+        return Instance()
+
+
 def msd_problem(model=None, *, beta=2.0, gamma=0.05, intervals=40, horizon=4.0, target=1.0, passivity="default"):
     """A mass-spring-damper regulated to position ``target`` (held by the spring: u_bar = k target)."""
     from passivempc.models import mass_spring_damper

@@ -1,6 +1,5 @@
 """Closed loops: failure fallbacks, z bookkeeping, a user model through the public API."""
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -8,43 +7,7 @@ import pytest
 import passivempc as pm
 from passivempc.models import mass_spring_damper
 
-from conftest import msd_problem
-
-
-@dataclasses.dataclass(frozen=True)
-class FailingSolver:
-    """A solver strategy that wraps IPOPT and reports failure on chosen solve calls."""
-
-    fail_on: frozenset
-    inner: pm.Ipopt = pm.Ipopt()
-    name: str = "failing-ipopt"
-
-    def build(self, nlp, layout):
-        inner = self.inner.build(nlp, layout)
-        fail_on = self.fail_on
-
-        class Instance:
-            """The solver-instance protocol: results altered, the rest forwarded."""
-
-            calls = 0
-            warm_start_multipliers = inner.warm_start_multipliers
-            compile_report = inner.compile_report
-            memory = None
-
-            def reset(self):
-                inner.reset()
-
-            def prepare(self, w0):
-                inner.prepare(w0)
-
-            def solve(self, p, w0, **kw):
-                r = inner.solve(p, w0, **kw)
-                Instance.calls += 1
-                if Instance.calls - 1 in fail_on:
-                    return dataclasses.replace(r, status=pm.SolveStatus.FAILED, message="injected failure", w=w0)
-                return r
-
-        return Instance()
+from conftest import FailingSolver, msd_problem
 
 
 def test_injected_failures_fall_back_to_the_shifted_plan_and_are_counted():
@@ -52,7 +15,7 @@ def test_injected_failures_fall_back_to_the_shifted_plan_and_are_counted():
     d = 2
     healthy = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.Ipopt())
     # recover_after=None: no cold re-try after a failure (that path, and its event, are tested in test_recovery.py)
-    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=FailingSolver(frozenset({3, 4})), recover_after=None)
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=FailingSolver({3, 4}), recover_after=None)
     ref = pm.simulate(healthy, ocp.model, [0.0, 0.0], 2.0)
     res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 2.0)
     assert res.fallbacks == 2 and list(np.flatnonzero(res.fallback)) == [3, 4]
@@ -75,7 +38,7 @@ def mpc_plan_inputs(mpc, ocp, ref):
 
 def test_plan_runs_out_then_u_bar_is_applied_and_reported():
     ocp = msd_problem(intervals=10, horizon=1.0)
-    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=FailingSolver(frozenset(range(1, 100))))
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=FailingSolver(range(1, 100)))
     res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 2.0)
     assert res.fallbacks == 9
     assert res.plan_exhausted.sum() == 5  # the 10-interval plan covers 5 sampling periods

@@ -14,7 +14,7 @@ import pytest
 import passivempc as pm
 from passivempc import cli
 
-from conftest import msd_problem
+from conftest import FailingSolver, msd_problem
 
 
 class ExplodingPlant(pm.Plant):
@@ -105,40 +105,6 @@ def test_ctrl_c_during_ipopt_stops_the_run_and_writes_the_partial_results(tmp_pa
     assert (out / "results.csv").read_text().count("\n") == summary["steps"] + 1
 
 
-class _Failing:
-    """A solver strategy around IPOPT whose solves number ``first`` to ``last`` (0-based) fail."""
-
-    def __init__(self, first: int, last: int):
-        self.inner, self.first, self.last, self.name = pm.Ipopt(), first, last, "failing-ipopt"
-        self.resets = 0
-
-    def build(self, nlp, layout):
-        inner, outer = self.inner.build(nlp, layout), self
-
-        class Instance:
-            calls = 0
-            warm_start_multipliers = False
-            compile_report = None
-            memory = None
-
-            def reset(self):
-                outer.resets += 1
-
-            def prepare(self, w0):
-                pass
-
-            def solve(self, p, w0, **kw):
-                r = inner.solve(p, w0, **kw)
-                Instance.calls += 1
-                if outer.first <= Instance.calls - 1 <= outer.last:
-                    import dataclasses
-
-                    return dataclasses.replace(r, status=pm.SolveStatus.FAILED, message="injected failure", w=w0)
-                return r
-
-        return Instance()
-
-
 def _shifted_storage(ocp, x):
     k, m = ocp.model.params["k1"], ocp.model.params["m1"]
     xbar = ocp.equilibrium.state
@@ -153,7 +119,7 @@ def test_the_passive_last_resort_takes_over_when_no_plan_is_left_and_hands_back(
     runs = {}
     for name, law in (("damping", pm.DampingInjection(gain=2.0)), ("hold", None)):
         ocp = dataclasses.replace(base, last_resort=law)
-        solver = _Failing(3, 14)
+        solver = FailingSolver(range(3, 15))
         mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=solver)
         runs[name] = (pm.simulate(mpc, ocp.model, [0.0, 0.0], 4.0), solver, mpc)
     res, solver, mpc = runs["damping"]

@@ -36,6 +36,7 @@ PAGES = {
     "tutorials/own-model/index.html": (5, 3),
     "getting-started/index.html": (0, 6),
     "gallery/dc-motor/index.html": (2, 4),
+    "tutorials/campaign/index.html": (5, 3),
 }
 
 PROBE = """
