@@ -1,6 +1,5 @@
 """Closed loops: failure fallbacks, z bookkeeping, a user model through the public API."""
 
-
 import numpy as np
 import pytest
 
