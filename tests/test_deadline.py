@@ -60,3 +60,29 @@ def test_a_deadline_needs_a_solver_that_stops_on_time():
     with pytest.raises(pm.InvalidArgumentError, match="deadline=-1"):
         pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=-1)
     assert pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="period").deadline == 0.2
+
+
+def test_a_second_qp_without_time_leaves_the_first_qps_plan(monkeypatch):
+    """With two QPs per step, a deadline that leaves no time for the second returns the plan of the
+    first (a valid real-time iteration, z <= beta held), not the shifted plan: equal to the one-QP
+    step. The SQP's clock is replaced by one that advances 1 s per reading, so that the first QP
+    fits (its C time limit is the seconds left, read on the real clock) and the second does not."""
+    import passivempc.sqp as sqp_module
+
+    ocp = msd_problem()
+    x, z = np.array([0.2, 0.1]), 0.0
+    results = {}
+    for name, iterations in (("one", 1), ("two", 2)):
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(), rti_iterations=iterations))
+        mpc.start(np.zeros(2))
+        mpc.step(np.zeros(2))  # the cold first solve
+        mpc.update_z(supply=0.0)
+        inst = mpc.problem.instance
+        guess = mpc.warm_start
+        clock = iter(np.arange(0.0, 1e4, 1.0))
+        monkeypatch.setattr(sqp_module.time, "perf_counter", lambda: float(next(clock)))
+        results[name] = inst.solve(mpc.problem.layout.parameters(x, z), guess, deadline=5.0)
+        monkeypatch.undo()
+    one, two = results["one"], results["two"]
+    assert two.status is pm.SolveStatus.SUCCESS and "no time for QP 2" in two.message
+    np.testing.assert_array_equal(two.w, one.w)

@@ -308,3 +308,86 @@ def test_measuring_a_plan_gives_the_same_report_compiled_and_in_the_virtual_mach
     for w_next, stats in reports[1:]:
         assert np.max(np.abs(w_next - w0)) <= 1e-12 * max(1.0, np.max(np.abs(w0)))
         assert np.allclose(stats, s0, rtol=1e-12, atol=1e-14)
+
+
+# ---------------------------------------------------------------- adaptive real-time iteration (rti_gap_tol)
+def _recorded_loop(arm_ocp, solver, duration):
+    """A closed loop on the real arm (N = 175) recording, per SQP call, the largest dynamics gap the
+    plan has after each of its QPs and the call's result."""
+    mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=solver)
+    inst = mpc.problem.instance
+    post, calls, current = inst.linearization.post, [], []
+
+    def recording_post(*args):
+        out = post(*args)
+        current.append(out[2].copy())  # [max gap, max bound violation, z excess, cost, step]
+        return out
+
+    inst.linearization.post = recording_post
+    solve = inst.solve
+
+    def recording_solve(*args, **kwargs):
+        current.clear()
+        r = solve(*args, **kwargs)
+        calls.append((r, list(current)))
+        return r
+
+    inst.solve = recording_solve
+    res = pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), duration)
+    return res, calls
+
+
+def test_adaptive_real_time_iteration_takes_a_second_qp_exactly_when_the_gap_says(arm_ocp):
+    """rti_gap_tol: a call stops after the first QP whose plan's largest dynamics gap is below the
+    tolerance (with z <= beta held), and takes at most rti_iterations QPs."""
+    tol = 3e-4  # about the median gap after one QP in this loop's first second (N = 175, delta = 0.02 s)
+    res, calls = _recorded_loop(arm_ocp, SQP(qp=StageIPM(), rti_iterations=2, rti_gap_tol=tol), 1.0)
+    assert res.fallbacks == 0
+    counts = {1: 0, 2: 0}
+    for r, stats in calls[1:]:  # the first call converges from scratch
+        assert r.status.ok and r.iterations == len(stats) in counts, r.message
+        gap1, z_excess1 = stats[0][0], stats[0][2]
+        one_is_enough = gap1 < tol and z_excess1 <= 1e-6
+        assert r.iterations == (1 if one_is_enough else 2)
+        counts[r.iterations] += 1
+    # the criterion is exercised both ways in the transient
+    assert counts[1] >= 5 and counts[2] >= 5, counts
+
+
+def test_adaptive_real_time_iteration_at_its_limits_is_the_fixed_mode(arm_ocp, rti_loops):
+    """rti_gap_tol = inf: one QP per call, the loop of rti_iterations = 1 to the bit; rti_gap_tol = 0:
+    the loop of rti_iterations = 2 to the bit."""
+    for tol, ref in ((float("inf"), "ipm_rti"), (0.0, "ipm_rti2")):
+        res, calls = _recorded_loop(arm_ocp, SQP(qp=StageIPM(), rti_iterations=2, rti_gap_tol=tol), 1.0)
+        expected = rti_loops[ref][0]
+        assert np.array_equal(res.u_fine, expected.u_fine) and np.array_equal(res.x_fine, expected.x_fine)
+        assert res.applied_cost == expected.applied_cost
+        assert {r.iterations for r, _ in calls[1:]} == ({1} if tol == float("inf") else {2})
+
+
+def test_adaptive_real_time_iteration_still_corrects_z_le_beta(arm_ocp):
+    """A small gap does not end a call whose plan breaks z <= beta with the nonlinear z: the
+    corrections of max_corrections still follow (rti_gap_tol = inf, from the poor interpolated guess)."""
+    nlp, layout = pm.MultipleShooting().transcribe(arm_ocp)
+    x0 = np.zeros(8)
+    p, guess = layout.parameters(x0, 0.0), layout.initial_guess(x0, 0.0)
+    out = {}
+    for corrections in (0, 8):
+        inst = SQP(max_corrections=corrections, rti_gap_tol=float("inf"), qp=StageIPM()).build(nlp, layout)
+        inst.memory = SQPMemory(w=guess.copy(), lz=np.zeros(layout.N), lower=None, upper=None)
+        out[corrections] = inst.solve(p, guess)
+    assert not out[0].status.ok and "z <= beta" in out[0].message
+    assert out[8].status.ok and out[8].iterations > 1, out[8].message
+    assert layout.split(out[8].w)[0][:, -1].max() <= arm_ocp.passivity.beta * (1 + 1e-6)
+
+
+def test_adaptive_real_time_iteration_options_are_checked_and_named():
+    for bad in (-1e-6, float("nan"), "5e-6", True):
+        with pytest.raises(pm.InvalidArgumentError, match="rti_gap_tol"):
+            SQP(rti_gap_tol=bad)
+    assert SQP(rti_gap_tol=0).rti_gap_tol == 0.0 and SQP().rti_gap_tol is None
+    assert SQP(rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM()).name == "sqp-ipm-rti-adaptive"
+    assert pm.solver_from_name("sqp-ipm-rti-adaptive") == SQP(rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM())
+    # other settings are not that name, and say so
+    assert SQP(rti_iterations=3, rti_gap_tol=1e-5, qp=StageIPM()).name == "sqp[stage-ipm]-rti3-gap1e-05"
+    assert SQP(rti_iterations=2, qp=StageIPM()).name == "sqp-ipm-rti2"

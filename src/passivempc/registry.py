@@ -3,15 +3,17 @@ campaign) stands for, and the name a solver strategy reports.
 
 Every name builds a public strategy object that can also be written out in Python:
 
-======================  ==================================================================
-``ipopt``               ``Ipopt()``: IPOPT, exact Hessian (the paper's solver)
-``sqp-rti``             ``SQP(mode="rti", qp=Hpipm())``: one SQP iteration per step, HPIPM
-``sqp-rti2``            ``SQP(mode="rti", rti_iterations=2, qp=Hpipm())``
-``sqp``                 ``SQP(mode="converged", qp=Hpipm())``: SQP to convergence
-``sqp-ipm-rti``         ``SQP(mode="rti", qp=StageIPM())``: one iteration, the compiled Riccati IPM
-``sqp-ipm-rti2``        ``SQP(mode="rti", rti_iterations=2, qp=StageIPM())``
-``sqp-ipm``             ``SQP(mode="converged", qp=StageIPM())``
-======================  ==================================================================
+==========================  ===================================================================================
+``ipopt``                   ``Ipopt()``: IPOPT, exact Hessian (the paper's solver)
+``sqp-rti``                 ``SQP(mode="rti", qp=Hpipm())``: one SQP iteration per step, HPIPM
+``sqp-rti2``                ``SQP(mode="rti", rti_iterations=2, qp=Hpipm())``
+``sqp``                     ``SQP(mode="converged", qp=Hpipm())``: SQP to convergence
+``sqp-ipm-rti``             ``SQP(mode="rti", qp=StageIPM())``: one iteration, the compiled Riccati IPM
+``sqp-ipm-rti2``            ``SQP(mode="rti", rti_iterations=2, qp=StageIPM())``
+``sqp-ipm-rti-adaptive``    ``SQP(mode="rti", rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM())``: a second QP
+                            only where the first leaves a dynamics gap >= 5e-6 (in the transient)
+``sqp-ipm``                 ``SQP(mode="converged", qp=StageIPM())``
+==========================  ===================================================================================
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ SOLVER_NAMES: dict[str, str] = {
     "sqp": "SQP iterated to convergence, HPIPM",
     "sqp-ipm-rti": "real-time SQP, one QP per step, the compiled Riccati interior point (StageIPM)",
     "sqp-ipm-rti2": "real-time SQP, two QPs per step, StageIPM",
+    "sqp-ipm-rti-adaptive": "real-time SQP, a second QP only where the first leaves a dynamics gap >= 5e-6, StageIPM",
     "sqp-ipm": "SQP iterated to convergence, StageIPM",
 }
 
@@ -47,6 +50,7 @@ def _factories() -> dict[str, Callable[[], object]]:
         "sqp": lambda: SQP(mode="converged", qp=Hpipm()),
         "sqp-ipm-rti": lambda: SQP(mode="rti", qp=StageIPM()),
         "sqp-ipm-rti2": lambda: SQP(mode="rti", rti_iterations=2, qp=StageIPM()),
+        "sqp-ipm-rti-adaptive": lambda: SQP(mode="rti", rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM()),
         "sqp-ipm": lambda: SQP(mode="converged", qp=StageIPM()),
     }
 
@@ -68,6 +72,8 @@ def name_of(solver) -> str:
     qp = getattr(getattr(solver, "qp", None), "name", None)
     if mode is not None and qp is not None:
         tail = "converged" if mode == "converged" else f"rti{solver.rti_iterations}"
+        if mode != "converged" and getattr(solver, "rti_gap_tol", None) is not None:
+            tail += f"-gap{solver.rti_gap_tol:g}"  # adaptive: at most rti_iterations QPs
         return f"sqp[{qp}]-{tail}"
     return type(solver).__name__.lower()
 

@@ -31,6 +31,18 @@ Modes: ``"rti"`` (real-time iteration: ``rti_iterations`` QPs per call, linearis
 start; the linearisation is the *preparation*, independent of the measured state, and the QP
 with the step the *feedback*, both timed in the result; the first call, with no previous plan,
 iterates to convergence) and ``"converged"`` (iterate to tolerance).
+
+Adaptive real-time iteration (``rti_gap_tol``): a call stops after the first QP whose plan has
+its largest nonlinear dynamics gap, max_k |F(s_k, u_k) - s_{k+1}| over the intervals (with the
+initial and terminal rows), below ``rti_gap_tol``, and after ``rti_iterations`` QPs at most. A
+QP step satisfies the *linearised* dynamics (to the QP's tolerance), so the gap it leaves is the
+linearisation's error along the step: small where one Gauss-Newton step from the shifted plan
+is as good as two (the plan is near the new problem's solution), large in the transient, where
+the next QP still changes the applied input. On the arm at N = 1750 (the first 500 steps of two
+QPs each) the gap after the first QP ranks the second QP's change of the applied input with
+Spearman correlation 0.81; the relative step max|dw|/(1 + max|w|) ranks it with 0.38 (it is
+dominated by the terminal tail's inputs and z: above 0.9 on 70 % of those steps), the first
+input's step |du_0| with 0.51. BENCHMARKS.md ("Accuracy at real-time cost") has the closed loop.
 """
 
 from __future__ import annotations
@@ -66,7 +78,17 @@ class SQP:
     7x faster, 6.5 ms against 49 ms median on the arm at N = 1750, BENCHMARKS.md; it needs a C
     compiler). Each owns its options (tolerances, iteration limits).
     ``rti_iterations``: QPs per call in rti mode (1: classic real-time iteration; 2 holds the
-    closed-loop cost within 0.4 % of IPOPT's on the arm, see BENCHMARKS.md).
+    closed-loop cost within 0.4 % of IPOPT's on the arm, see BENCHMARKS.md); with
+    ``rti_gap_tol``, the most QPs per call.
+    ``rti_gap_tol``: adaptive real-time iteration (None, the default: off, every call takes
+    ``rti_iterations`` QPs). A call stops after the first QP that leaves the plan's largest
+    nonlinear dynamics gap (absolute, in the states' units) below it, once z <= beta holds; 0 gives
+    the fixed ``rti_iterations``, ``inf`` one QP per call. ``sqp-ipm-rti-adaptive`` is
+    ``rti_iterations=2, rti_gap_tol=5e-6``: two QPs in the transient, one after it; measured on
+    the arm's 25 s scenario at N = 1750: 13 % of the steps take the second QP, the cost is 0.18 %
+    above IPOPT's (one QP 0.58 %, two 0.17 %; first second 0.42 %, 1.39 %, 0.43 %), the median
+    step that of one QP, no fallbacks. The gap is per interval, so the tolerance depends on the
+    grid: at N = 175 (delta = 0.02 s) the same 5e-6 takes the second QP on 28 % of the steps.
     ``max_iter``/``tol``: converged mode stops when the step (relative to 1 + |w|) and the
     constraint residual are below ``tol``, or after ``max_iter`` iterations. ``max_corrections``:
     extra SQP iterations in rti mode when the plan violates z <= beta with the nonlinear
@@ -87,6 +109,7 @@ class SQP:
     regularization: float = 1e-9
     compile: CompileOptions | None = field(default_factory=CompileOptions)
     qp: QPSolver = field(default_factory=Hpipm)
+    rti_gap_tol: float | None = None
 
     def __post_init__(self):
         if not (hasattr(self.qp, "build") and hasattr(self.qp, "uses_warm_start")):
@@ -99,6 +122,14 @@ class SQP:
         positive("tol", self.tol)
         positive("z_tol", self.z_tol, strict=False)
         positive("regularization", self.regularization, strict=False)
+        if self.rti_gap_tol is not None:
+            if isinstance(self.rti_gap_tol, bool) or not isinstance(self.rti_gap_tol, (int, float, np.integer, np.floating)) \
+                    or not self.rti_gap_tol >= 0:
+                raise InvalidArgumentError(
+                    f"SQP(rti_gap_tol={self.rti_gap_tol!r}) must be a number >= 0 (the largest dynamics gap after which a "
+                    "real-time call stops; inf: one QP per call) or None (off: rti_iterations QPs per call)"
+                )
+            object.__setattr__(self, "rti_gap_tol", float(self.rti_gap_tol))
 
     @property
     def name(self) -> str:
@@ -243,6 +274,11 @@ class SQPInstance:
         for k in range(1, max_sqp + 1):
             t0 = time.perf_counter()
             if deadline is not None and k > 1 and t0 + last_iteration > deadline:
+                if not converge and stats is not None and stats[2] <= opts.z_tol:
+                    # the real-time plan of the QPs so far holds z <= beta: better than the shifted plan
+                    status, message = SolveStatus.SUCCESS, (
+                        f"real-time iteration ({k - 1} QP{'s' if k > 2 else ''}; the deadline left no time for QP {k})")
+                    break
                 status, message = SolveStatus.DEADLINE, f"deadline: no time for SQP iteration {k} (the last took {last_iteration * 1e3:.2f} ms)"
                 res = None
                 break
@@ -278,7 +314,9 @@ class SQPInstance:
                 status, message = SolveStatus.FAILED, f"SQP iteration {k} produced NaN"
                 break
             if not converge:
-                if k >= opts.rti_iterations and z_excess <= opts.z_tol:
+                # enough QPs: rti_iterations of them, or (adaptive) a plan whose linearisation error is small
+                enough = k >= opts.rti_iterations or (opts.rti_gap_tol is not None and gap < opts.rti_gap_tol)
+                if enough and z_excess <= opts.z_tol:
                     status, message = SolveStatus.SUCCESS, f"real-time iteration ({k} QP{'s' if k > 1 else ''})"
                     break
                 message = f"plan violates z <= beta by {z_excess:.3g} beta with the nonlinear z-dynamics after {k} QPs"
