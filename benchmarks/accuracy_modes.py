@@ -33,6 +33,8 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
+from passivempc.bench import _RecordingInstance as _BenchRecordingInstance  # noqa: E402
+
 #: IPOPT's applied cost over the 25 s paper scenario at N = 1750, delta = 0.01 s (BENCHMARKS.md, command B)
 IPOPT_TOTAL_1750_25S = 104734.85
 
@@ -98,12 +100,12 @@ class _Recorder:
         return _RecordingInstance(self.solver.build(nlp, layout), self.calls)
 
 
-class _RecordingInstance:
+class _RecordingInstance(_BenchRecordingInstance):
+    """The bench's forwarding instance, recording per-call numbers (and CPU times) instead of results."""
+
     def __init__(self, inner, calls: list):
-        self.inner, self.calls = inner, calls
-        self.warm_start_multipliers = inner.warm_start_multipliers
-        self.compile_report = inner.compile_report
-        self.supports_deadline = inner.supports_deadline
+        super().__init__(inner, calls)
+        self.calls = calls
         self._prepare_cpu = 0.0
 
     def solve(self, p, w0, **kw):
@@ -118,21 +120,10 @@ class _RecordingInstance:
         self._prepare_cpu = 0.0
         return r
 
-    def reset(self) -> None:
-        self.inner.reset()
-
     def prepare(self, w0) -> None:
         c0 = time.thread_time()
         self.inner.prepare(w0)
         self._prepare_cpu = time.thread_time() - c0
-
-    @property
-    def memory(self):
-        return self.inner.memory
-
-    @memory.setter
-    def memory(self, value) -> None:
-        self.inner.memory = value
 
 
 def run_mode(label: str, solver, *, intervals: int, sampling_period: float, steps: int, recover_after: int | None = 1) -> dict:
