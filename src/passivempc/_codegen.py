@@ -1,17 +1,17 @@
 """C code generation of CasADi functions, compiled once and cached on disk.
 
 The generated source is hashed (with the compiler, flags, CasADi version and the CPU, since the
-default flags build for this CPU: ``-O3 -march=native``); a library with
+default flags build for this CPU: `-O3 -march=native`); a library with
 that hash in the cache folder is loaded instead of compiling again, so a second construction of
 the same problem is instant and a changed problem compiles anew. Where no C compiler exists or
-compilation fails (or exceeds ``CompileOptions.timeout``), the CasADi functions are used as they
-are (its virtual machine, slower) and the report says why (``CompileReport.warning()``).
+compilation fails (or exceeds `CompileOptions.timeout`), the CasADi functions are used as they
+are (its virtual machine, slower) and the report says why (`CompileReport.warning()`).
 
 The cache trusts only what it verified: a build compiles in a temporary folder of the cache,
-renames the library into place (atomic), then writes ``<library>.sha256`` (size and SHA-256);
+renames the library into place (atomic), then writes `<library>.sha256` (size and SHA-256);
 a library is loaded only when it matches that file, and is rebuilt otherwise. Builds of one
 entry by several processes take a lock file; leftovers of killed builds are removed after
-``STALE_SECONDS``. The compiler is ``$CC`` (else ``cc``) unless ``CompileOptions.compiler`` names one.
+`STALE_SECONDS`. The compiler is `$CC` (else `cc`) unless `CompileOptions.compiler` names one.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ __all__ = [
 
 
 def default_cache_dir() -> Path:
-    """``$PASSIVEMPC_CACHE`` if set, else ``~/.cache/passivempc``."""
+    """`$PASSIVEMPC_CACHE` if set, else `~/.cache/passivempc`."""
     env = os.environ.get("PASSIVEMPC_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "passivempc"
 
@@ -82,7 +82,7 @@ def cpu_model() -> str:
 @functools.lru_cache(maxsize=None)
 def cpu_signature() -> str:
     """The CPU's model and instruction-set flags: part of every cache key, as code built with
-    ``-march=native`` must not be loaded on another CPU (a shared cache, a cluster's workers)."""
+    `-march=native` must not be loaded on another CPU (a shared cache, a cluster's workers)."""
     found = _cpuinfo()
     return " | ".join(found.values()) or f"{platform.processor()} {platform.machine()}"
 
@@ -94,17 +94,31 @@ _LOCKING = fcntl is not None  # builds of one cache entry take a lock file (safe
 
 @dataclass(frozen=True)
 class CompileOptions:
-    """How to compile: the C compiler command, its flags, the cache folder (None: the default) and
-    the compiler's time limit in seconds.
+    """How to compile generated C code: the compiler command, its flags, the cache folder and the time limit.
 
-    ``compiler=None`` (the default) uses ``$CC`` where it is set, else ``cc``; an explicit
-    command (which may carry arguments, e.g. ``"ccache gcc"``) wins over ``$CC``. A compiler
-    that runs longer than ``timeout`` is killed and the build falls back as when compilation fails.
+    Taken by `Ipopt(compile=...)`, `MultipleShooting(compile=...)` and the SQP; where no compiler
+    works, the functions run in CasADi's virtual machine and the `CompileReport` says why. The
+    library is cached on disk under a hash of the source, compiler, flags, CasADi version and CPU.
 
-    The default flags build for this CPU (``-march=native``): measured on the arm at N = 1750,
-    the linearisation of all 1750 intervals takes 1.27 ms instead of 1.84 ms with ``-O2``;
-    compiling takes the same time (about 1.5 s). Pass ``flags=("-O2",)`` for a library that
+    The default flags build for this CPU (`-march=native`): measured on the arm at N = 1750,
+    the linearisation of all 1750 intervals takes 1.27 ms instead of 1.84 ms with `-O2`;
+    compiling takes the same time (about 1.5 s). Pass `flags=("-O2",)` for a library that
     other CPUs of the same architecture can load.
+
+    **Parameters**
+
+    - `compiler`: the C compiler command; None (the default) uses `$CC` where it is set, else `cc`;
+      an explicit command (which may carry arguments, e.g. `"ccache gcc"`) wins over `$CC`.
+    - `flags`: the compiler flags; default ("-O3", "-march=native").
+    - `cache_dir`: the cache folder; None (the default): `$PASSIVEMPC_CACHE` if set, else
+      `~/.cache/passivempc`.
+    - `timeout`: the compiler's time limit in seconds, finite and > 0; default 300. A compiler that
+      runs longer is killed and the build falls back as when compilation fails.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `compiler` is an empty or non-string command, or `timeout` is not a
+      finite number > 0.
     """
 
     compiler: str | None = None
@@ -127,7 +141,7 @@ class CompileOptions:
         object.__setattr__(self, "timeout", float(t))
 
     def compiler_command(self) -> tuple[str, str]:
-        """The compiler command in use and where it came from: ``compiler=``, ``$CC`` or the default ``cc``."""
+        """The compiler command in use and where it came from: `compiler=`, `$CC` or the default `cc`."""
         if self.compiler is not None:
             return self.compiler.strip(), "compiler="
         env = os.environ.get("CC", "").strip()
@@ -136,11 +150,23 @@ class CompileOptions:
 
 @dataclass(frozen=True)
 class CompileReport:
-    """What happened: ``compiled`` (native code in use), ``cache_hit``, the library path, seconds, a message.
+    """What one compilation did: whether native code is in use, from the cache or built, and if not, why.
 
-    Where no compiled code is in use, ``reason`` says why in a few words and ``fallback`` is
-    ``"casadi-vm"`` if the functions run in CasADi's virtual machine instead; ``warning()`` is the
-    one-line message to show the user (None when compiled).
+    Where no compiled code is in use, `reason` says why in a few words and `fallback` is
+    `"casadi-vm"` if the functions run in CasADi's virtual machine instead; `warning()` is the
+    one-line message to show the user (None when compiled). `OCPSolver.compile_reports` lists a
+    problem's reports; summary.json holds their `compile_summary`.
+
+    **Parameters**
+
+    - `compiled`: native code is in use.
+    - `cache_hit`: the library came from the cache (not compiled now).
+    - `library`: the path of the shared library, or None.
+    - `seconds`: the time the compilation (or the cache look-up) took.
+    - `message`: one line saying what happened.
+    - `functions`: the names of the compiled functions.
+    - `reason`, `fallback`: see above (None when compiled).
+    - `rebuilt`: a damaged cache entry was rebuilt.
     """
 
     compiled: bool
@@ -167,9 +193,9 @@ class CompileReport:
 
 
 def compile_summary(reports: Iterable[CompileReport | None]) -> dict:
-    """For summary.json: ``{"compiled": bool, "message": str, "libraries": [...], "cache_hits": int,
-    "seconds": float}``; ``compiled`` is True when every report (None entries are skipped) compiled,
-    and ``message`` is the warning (each distinct one once) or a line saying what was compiled."""
+    """For summary.json: `{"compiled": bool, "message": str, "libraries": [...], "cache_hits": int,
+    "seconds": float}`; `compiled` is True when every report (None entries are skipped) compiled,
+    and `message` is the warning (each distinct one once) or a line saying what was compiled."""
     given = [r for r in reports if r is not None]
     libraries = [str(r.library) for r in given if r.compiled and r.library is not None]
     hits = sum(1 for r in given if r.compiled and r.cache_hit)
@@ -231,7 +257,7 @@ def _verify(library: Path) -> tuple[str, str]:
 @contextlib.contextmanager
 def _entry_lock(library: Path, wait: float):
     """A lock file per cache entry, so concurrent builds of one entry compile it once. Where
-    locking is unavailable or the holder takes longer than ``wait`` seconds, the build proceeds
+    locking is unavailable or the holder takes longer than `wait` seconds, the build proceeds
     without it: correctness rests on the atomic renames and the checksums, not on the lock."""
     if not _LOCKING:
         yield False
@@ -263,7 +289,7 @@ def _entry_lock(library: Path, wait: float):
 
 
 def _lock_is_free(lock: Path) -> bool:
-    """True where nobody holds ``lock`` (or it does not exist, or locking is unavailable)."""
+    """True where nobody holds `lock` (or it does not exist, or locking is unavailable)."""
     if not _LOCKING or not lock.exists():
         return True
     try:
@@ -276,9 +302,9 @@ def _lock_is_free(lock: Path) -> bool:
 
 
 def clean_stale_temporaries(cache: Path, *, older_than: float = STALE_SECONDS) -> list[Path]:
-    """Remove the leftovers of interrupted builds in ``cache``: temporary folders and files
-    (``.pmpc-tmp-*``, and the ``tmp*`` folders of older versions holding only .c/.so files) not
-    modified for ``older_than`` seconds and whose entry no running build holds. Returns what was removed."""
+    """Remove the leftovers of interrupted builds in `cache`: temporary folders and files
+    (`.pmpc-tmp-*`, and the `tmp*` folders of older versions holding only .c/.so files) not
+    modified for `older_than` seconds and whose entry no running build holds. Returns what was removed."""
     removed = []
     now = time.time()
     try:
@@ -308,7 +334,7 @@ def clean_stale_temporaries(cache: Path, *, older_than: float = STALE_SECONDS) -
 
 
 def _run_compiler(argv: list[str], timeout: float) -> tuple[int | None, str]:
-    """(return code, stderr); None for a compiler killed after ``timeout`` seconds. The compiler runs
+    """(return code, stderr); None for a compiler killed after `timeout` seconds. The compiler runs
     in its own process group, so its children (cc1, as, ld, or a wrapper's) are killed with it."""
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -328,7 +354,7 @@ def _run_compiler(argv: list[str], timeout: float) -> tuple[int | None, str]:
 
 
 def compile_library(source: str, options: CompileOptions, *, prefix: str, extra_flags: Sequence[str] = (), names: tuple[str, ...] = ()) -> CompileReport:
-    """Compile C ``source`` into a shared library in the cache (keyed by source, compiler, flags, CPU).
+    """Compile C `source` into a shared library in the cache (keyed by source, compiler, flags, CPU).
 
     A cached library is used only after its size and SHA-256 match its checksum file; a damaged
     or unverifiable entry is rebuilt. A build compiles in a temporary folder of the cache, renames
@@ -404,10 +430,10 @@ def compile_library(source: str, options: CompileOptions, *, prefix: str, extra_
 
 
 def compile_functions(functions: Sequence[ca.Function], options: CompileOptions, *, prefix: str = "pmpc") -> tuple[list[ca.Function], CompileReport]:
-    """Compile ``functions`` into one shared library (cached) and return them loaded from it.
+    """Compile `functions` into one shared library (cached) and return them loaded from it.
 
     Where compilation is impossible the functions come back as they are (CasADi's virtual
-    machine, slower) and the report says why (``report.warning()`` is the line for the user).
+    machine, slower) and the report says why (`report.warning()` is the line for the user).
     """
     names = tuple(f.name() for f in functions)
     gen = ca.CodeGenerator(f"{prefix}.c", {"with_header": False})

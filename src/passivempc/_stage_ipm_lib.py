@@ -1,12 +1,12 @@
-"""ctypes binding of ``_stage_ipm.c``: the compiled stage-structured interior point for one problem shape.
+"""ctypes binding of `_stage_ipm.c`: the compiled stage-structured interior point for one problem shape.
 
-:mod:`passivempc.stage_ipm` is the QP-solver strategy users configure; this module only builds
-the library, loads it and calls it. The C interface is ``_stage_ipm.h``: a settings struct
-(:class:`IPMSettings` here, with the same defaults, checked against the library's on load), an
-info struct and a status enum (:class:`QPStatus`). Every array crosses into C through a typed
-``numpy.ctypeslib.ndpointer`` (dtype, one dimension, the exact length for this solver's shape,
-C-contiguous, writeable for outputs), so a wrong array raises ``ctypes.ArgumentError`` instead
-of being read or written out of bounds; :meth:`StageIPMSolver.solve` checks the sizes first and
+`passivempc.stage_ipm` is the QP-solver strategy users configure; this module only builds
+the library, loads it and calls it. The C interface is `_stage_ipm.h`: a settings struct
+(`IPMSettings` here, with the same defaults, checked against the library's on load), an
+info struct and a status enum (`QPStatus`). Every array crosses into C through a typed
+`numpy.ctypeslib.ndpointer` (dtype, one dimension, the exact length for this solver's shape,
+C-contiguous, writeable for outputs), so a wrong array raises `ctypes.ArgumentError` instead
+of being read or written out of bounds; `StageIPMSolver.solve` checks the sizes first and
 names the argument.
 """
 
@@ -33,7 +33,10 @@ DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-march=native")
 
 
 class QPStatus(enum.IntEnum):
-    """The outcome of one QP (``pmpc_ipm_status`` of ``_stage_ipm.h``, same codes)."""
+    """The outcome of one QP of `StageIPM` (`pmpc_ipm_status` of `_stage_ipm.h`, same codes).
+
+    `message` says it in words. `CONVERGED` is the only success; `TIME_LIMIT` is a QP stopped by a step deadline.
+    """
 
     CONVERGED = 0
     MAX_ITER = 1
@@ -46,6 +49,7 @@ class QPStatus(enum.IntEnum):
 
     @property
     def message(self) -> str:
+        """The status in words (e.g. "iteration limit")."""
         return _MESSAGES[self]
 
 
@@ -65,24 +69,24 @@ _STATUS = {int(s): s.message for s in QPStatus}
 
 @dataclass(frozen=True)
 class IPMSettings:
-    """The settings of one solve (``pmpc_ipm_settings`` of ``_stage_ipm.h``; the defaults are
-    ``pmpc_ipm_default_settings``'s, checked when a library is loaded).
+    """The settings of one solve (`pmpc_ipm_settings` of `_stage_ipm.h`; the defaults are
+    `pmpc_ipm_default_settings`'s, checked when a library is loaded).
 
-    ``tol``: the equality and bound residuals (absolute, max norm). ``optimality_tol``:
+    `tol`: the equality and bound residuals (absolute, max norm). `optimality_tol`:
     complementarity (mean t lambda) and stationarity (relative to max(1, max |g|)).
-    ``max_iter``: interior-point iterations. ``slack_min``, ``multiplier_min``: floors of the
-    starting slacks (relative to the box width clamped to [``slack_width_min``,
-    ``slack_width_max``], 1 for a one-sided bound) and of the starting bound multipliers (the
+    `max_iter`: interior-point iterations. `slack_min`, `multiplier_min`: floors of the
+    starting slacks (relative to the box width clamped to [`slack_width_min`,
+    `slack_width_max`], 1 for a one-sided bound) and of the starting bound multipliers (the
     caller chooses them per QP: a real-time step warm-started from the previous multipliers may
-    use smaller ones). ``verbose``: one line per iteration on stderr. ``split_steps``: separate
-    primal and dual step lengths. ``infinity``: bounds at or beyond it are absent.
-    ``divergence_factor``: INFEASIBLE when complementarity exceeds it times max(mu_0,
-    ``mu_start_min``) with the residuals above ``tol``. ``stall_step``, ``stall_iterations``:
-    STALLED after so many primal steps below ``stall_step`` in a row with the residuals above
-    ``tol``. ``boundary_fraction_min``: the fraction to the boundary is max(it, 1 - mu).
-    ``centering_exponent``, ``centering_max``: sigma = min(centering_max, (mu_aff /
-    mu)^centering_exponent). ``mu_target_fraction``: the centring target is at least min(mu,
-    mu_target_fraction * optimality_tol). ``time_limit``: seconds for the solve (0: none);
+    use smaller ones). `verbose`: one line per iteration on stderr. `split_steps`: separate
+    primal and dual step lengths. `infinity`: bounds at or beyond it are absent.
+    `divergence_factor`: INFEASIBLE when complementarity exceeds it times max(mu_0,
+    `mu_start_min`) with the residuals above `tol`. `stall_step`, `stall_iterations`:
+    STALLED after so many primal steps below `stall_step` in a row with the residuals above
+    `tol`. `boundary_fraction_min`: the fraction to the boundary is max(it, 1 - mu).
+    `centering_exponent`, `centering_max`: sigma = min(centering_max, (mu_aff /
+    mu)^centering_exponent). `mu_target_fraction`: the centring target is at least min(mu,
+    mu_target_fraction * optimality_tol). `time_limit`: seconds for the solve (0: none);
     before each iteration the solver stops (TIME_LIMIT) if the time so far plus the mean
     iteration time would pass it.
     """
@@ -139,7 +143,7 @@ class IPMSettings:
                 raise InvalidArgumentError(f"IPMSettings({name}={getattr(self, name)!r}) must be < 1")
 
     def replace(self, **changes) -> IPMSettings:
-        """A copy with some fields changed (``dataclasses.replace``)."""
+        """A copy with some fields changed (`dataclasses.replace`)."""
         return dataclasses.replace(self, **changes)
 
 
@@ -148,7 +152,7 @@ def _ctype(f: dataclasses.Field):
 
 
 class _Settings(ctypes.Structure):
-    """Mirror of ``pmpc_ipm_settings`` (field for field, in the header's order)."""
+    """Mirror of `pmpc_ipm_settings` (field for field, in the header's order)."""
 
     _fields_ = [(f.name, _ctype(f)) for f in dataclasses.fields(IPMSettings)]
 
@@ -161,7 +165,7 @@ class _Settings(ctypes.Structure):
 
 
 class _Info(ctypes.Structure):
-    """Mirror of ``pmpc_ipm_info``."""
+    """Mirror of `pmpc_ipm_info`."""
 
     _fields_ = [
         ("iterations", ctypes.c_int), ("status", ctypes.c_int), ("mu", ctypes.c_double), ("stationarity", ctypes.c_double),
@@ -189,7 +193,7 @@ class StageQPResult:
 
 
 def stage_ipm_source() -> str:
-    """The solver's C source with ``_stage_ipm.h`` inlined: one translation unit (its hash keys the cache)."""
+    """The solver's C source with `_stage_ipm.h` inlined: one translation unit (its hash keys the cache)."""
     pkg = resources.files("passivempc")
     header = pkg.joinpath("_stage_ipm.h").read_text()
     source = pkg.joinpath("_stage_ipm.c").read_text()
@@ -244,7 +248,7 @@ def _load(library: Path | str, nx: int, nu: int, ne: int) -> ctypes.CDLL:
 
 
 def library_default_settings(lib: ctypes.CDLL) -> IPMSettings:
-    """``pmpc_ipm_default_settings`` of a loaded library, as IPMSettings."""
+    """`pmpc_ipm_default_settings` of a loaded library, as IPMSettings."""
     st = _Settings()
     lib.pmpc_ipm_default_settings(ctypes.byref(st))
     return st.to_settings()
@@ -253,8 +257,8 @@ def library_default_settings(lib: ctypes.CDLL) -> IPMSettings:
 class StageIPMSolver:
     """The compiled solver for one problem shape: N intervals, nx states (with z), nu inputs, terminal indices.
 
-    ``flags``: the compiler flags of the solver's C code (with -DNX/-DNU/-DNE added);
-    ``compile``: the compiler and cache folder (its flags are not used; None: the defaults).
+    `flags`: the compiler flags of the solver's C code (with -DNX/-DNU/-DNE added);
+    `compile`: the compiler and cache folder (its flags are not used; None: the defaults).
     """
 
     def __init__(self, N: int, nx: int, nu: int, terminal_index, *, flags: Sequence[str] = DEFAULT_FLAGS,
@@ -328,9 +332,9 @@ class StageIPMSolver:
     def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, settings: IPMSettings | None = None,
               soft_linear=None, soft_quadratic=None) -> StageQPResult:
         """Solve the QP (data as described in _stage_ipm.h, column-major blocks stacked), from the zero
-        step and the bound multipliers ``multipliers0`` (2 nv, lower then upper; None: zeros, i.e.
-        the floor ``settings.multiplier_min``). ``settings``: None for :class:`IPMSettings`'s defaults.
-        ``soft_linear``/``soft_quadratic`` (nv each, or None: every bound hard): the weights of the
+        step and the bound multipliers `multipliers0` (2 nv, lower then upper; None: zeros, i.e.
+        the floor `settings.multiplier_min`). `settings`: None for `IPMSettings`'s defaults.
+        `soft_linear`/`soft_quadratic` (nv each, or None: every bound hard): the weights of the
         entries whose bounds are soft (linear > 0)."""
         if settings is None:
             settings = IPMSettings()

@@ -14,7 +14,7 @@ THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"
 
 
 def limit_threads(n: int = 1) -> dict[str, str]:
-    """Set the thread-count variables to ``n`` where the user has not set them; return the values in force."""
+    """Set the thread-count variables to `n` where the user has not set them; return the values in force."""
     for var in THREAD_VARIABLES:
         os.environ.setdefault(var, str(n))
     return {var: os.environ[var] for var in THREAD_VARIABLES}

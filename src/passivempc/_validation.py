@@ -11,7 +11,7 @@ from ._errors import DimensionError, InvalidArgumentError
 
 
 def vector(name: str, value, size: int | None = None, *, allow_inf: bool = False, names: Sequence[str] | None = None) -> np.ndarray:
-    """Return ``value`` as a 1-D float array of length ``size``, or raise naming ``name``."""
+    """Return `value` as a 1-D float array of length `size`, or raise naming `name`."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -35,7 +35,7 @@ def vector(name: str, value, size: int | None = None, *, allow_inf: bool = False
 
 
 def positive(name: str, value, *, strict: bool = True, fix: str = "") -> float:
-    """Return ``value`` as a finite float that is > 0 (or >= 0 when ``strict`` is False)."""
+    """Return `value` as a finite float that is > 0 (or >= 0 when `strict` is False)."""
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:

@@ -1,12 +1,12 @@
-"""``passivempc bench``: the paper's closed loop, solver against solver, in one process.
+"""`passivempc bench`: the paper's closed loop, solver against solver, in one process.
 
 Every solver runs the same scenario (the nominal controller on the mismatched arm from rest,
 N intervals over T = 3.5 s, one solve per sampling period); IPOPT runs fewer steps, and the
 closed-loop cost of every solver is also compared with IPOPT's over IPOPT's steps. Per solver
-the table and ``bench.json`` give the per-step solve time (median, p95, p99, max, and the
+the table and `bench.json` give the per-step solve time (median, p95, p99, max, and the
 preparation/feedback split where the solver reports one), iterations, the accumulated
 closed-loop cost and its ratio to IPOPT's, the worst bound violation on the plant and in the
-plans, max z/beta with the measured output, failed solves and fallbacks. ``--scaling`` gives
+plans, max z/beta with the measured output, failed solves and fallbacks. `--scaling` gives
 the per-step time of each solver for N in {175, 350, 875, 1750, 3500} (delta = 0.02 s, a whole
 number of intervals for every N).
 """
@@ -116,7 +116,7 @@ class LoopRun:
 def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: float, plant: str = "real",
                     horizon: float = 3.5, progress: bool = False, deadline: float | str | None = None,
                     soft_state_bounds=None) -> LoopRun:
-    """The paper's closed loop for ``steps`` sampling periods with solver ``name`` (``soft_state_bounds``:
+    """The paper's closed loop for `steps` sampling periods with solver `name` (`soft_state_bounds`:
     a SoftBounds for X, None: hard)."""
     from .controller import PassiveMPC
     from .models import NOMINAL_PARAMS, REAL_PARAMS, flexible_joint_robot
@@ -257,7 +257,7 @@ def format_scaling(rows: list[dict]) -> str:
 
 
 def main(args) -> int:
-    """Entry point of ``passivempc bench`` (arguments parsed by the CLI)."""
+    """Entry point of `passivempc bench` (arguments parsed by the CLI)."""
     limit_threads()
     solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
     if not solvers:

@@ -1,39 +1,39 @@
 """Robustness campaigns: the passive MPC (and its rivals) on thousands of mismatched plants, on Dask.
 
 A campaign draws plants around a gallery example's nominal parameters, runs every *variant* of
-the controller (the passive MPC with measured z, eq. 12; the standard MPC, ``passivity=None``;
+the controller (the passive MPC with measured z, eq. 12; the standard MPC, `passivity=None`;
 the pointwise-passivity MPC; any other settings named) on each of them, and checks Proposition 1
 empirically: every drawn plant also gets the numeric passivity analysis
-(:func:`passivempc.passivity.check_passivity`).
+(`passivempc.passivity.check_passivity`).
 
-The distribution (:class:`ParameterDistribution`), documented and configurable:
+The distribution (`ParameterDistribution`), documented and configurable:
 
-- ``spread``: parameter name -> relative spread s. ``kind="uniform"``: p = p0 (1 + s U(-1, 1))
-  (s < 1, so no parameter changes sign); ``kind="lognormal"``: p = p0 exp(s N(0, 1)).
+- `spread`: parameter name -> relative spread s. `kind="uniform"`: p = p0 (1 + s U(-1, 1))
+  (s < 1, so no parameter changes sign); `kind="lognormal"`: p = p0 exp(s N(0, 1)).
   Parameters not named keep their nominal value p0. Default: the parameters the example's own
   mismatched plant changes (robot: me, de, lce, k1, k2, b1, b2), each with s = 0.3.
-- Sample 0 is the example's own mismatched plant (the paper's "real" arm for ``robot``) unless
-  ``include_reference=False``; it also keeps the example's initial state.
-- ``parameter_sets``: explicit parameter sets (``load_parameter_sets`` reads a CSV or JSON
+- Sample 0 is the example's own mismatched plant (the paper's "real" arm for `robot`) unless
+  `include_reference=False`; it also keeps the example's initial state.
+- `parameter_sets`: explicit parameter sets (`load_parameter_sets` reads a CSV or JSON
   file) instead of random draws; each set overrides the nominal values it names.
-- ``CampaignSpec.initial_state``: a :class:`Box` the initial state is drawn from (uniformly).
+- `CampaignSpec.initial_state`: a `Box` the initial state is drawn from (uniformly).
 
-Every random draw of sample i comes from its own ``numpy.random.SeedSequence(seed, spawn_key=(i, 0))``
-(the parameters, then x0; ``spawn_key=(i, 1)`` seeds its passivity analysis), so a sample is the
+Every random draw of sample i comes from its own `numpy.random.SeedSequence(seed, spawn_key=(i, 0))`
+(the parameters, then x0; `spawn_key=(i, 1)` seeds its passivity analysis), so a sample is the
 same whatever the campaign's size, the number of workers or the order in which they run.
 
-Storage (``out_dir``): ``campaign.json`` (the settings, the seed, the versions),
-``samples/<variant>/<index>.parquet`` (one row per sample and variant) and
-``plants/<index>.parquet`` (the plant's passivity analysis), each written atomically (a temporary
+Storage (`out_dir`): `campaign.json` (the settings, the seed, the versions),
+`samples/<variant>/<index>.parquet` (one row per sample and variant) and
+`plants/<index>.parquet` (the plant's passivity analysis), each written atomically (a temporary
 file, then a rename) as soon as it arrives, so a campaign stopped at any point continues with
-``resume=True`` and neither loses nor repeats a sample. ``runs.jsonl`` logs each invocation.
-:func:`build_report` writes ``report.md``, ``summary.json``, ``samples.csv`` and the figures from
+`resume=True` and neither loses nor repeats a sample. `runs.jsonl` logs each invocation.
+`build_report` writes `report.md`, `summary.json`, `samples.csv` and the figures from
 the stored samples alone.
 
-Execution: :func:`run_campaign` starts a Dask ``LocalCluster`` (one single-threaded worker
-process per core, the scheduler on 127.0.0.1) unless a ``client`` or ``scheduler`` address is
-given; ``workers=0`` runs serially in this process (no Dask). Each worker process builds each
-variant's controller once and reuses it (:data:`_CONTROLLERS`).
+Execution: `run_campaign` starts a Dask `LocalCluster` (one single-threaded worker
+process per core, the scheduler on 127.0.0.1) unless a `client` or `scheduler` address is
+given; `workers=0` runs serially in this process (no Dask). Each worker process builds each
+variant's controller once and reuses it (`_CONTROLLERS`).
 """
 
 from __future__ import annotations
@@ -89,12 +89,22 @@ PLANT_COLUMNS = (
 
 @dataclass(frozen=True)
 class ParameterDistribution:
-    """The plants of a campaign around the nominal parameters (see the module docstring).
+    """The plants of a campaign around the nominal parameters: the mismatched systems (14) of Proposition 1.
 
-    ``spread``: name -> relative spread (None: the parameters the example's mismatched plant
-    changes, each :data:`DEFAULT_SPREAD`); ``kind``: "uniform" or "lognormal";
-    ``parameter_sets``: explicit sets instead of draws; ``include_reference``: sample 0 is the
-    example's own mismatched plant.
+    See the module docstring for the draws.
+
+    **Parameters**
+
+    - `spread`: name -> relative spread s, finite and >= 0 (< 1 for "uniform"); None (the default):
+      the parameters the example's mismatched plant changes, each `DEFAULT_SPREAD` (0.3).
+    - `kind`: "uniform" (the default: p = p0 (1 + s U(-1, 1))) or "lognormal" (p = p0 exp(s N(0, 1))).
+    - `parameter_sets`: explicit sets (name -> value) instead of draws; None (the default): draws.
+    - `include_reference`: sample 0 is the example's own mismatched plant (default True).
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `kind` is unknown, a spread is not a finite number >= 0 (or is at
+      least 1 with "uniform"), or `parameter_sets` is empty.
     """
 
     spread: Mapping[str, float] | None = None
@@ -135,12 +145,20 @@ class ParameterDistribution:
 
 @dataclass(frozen=True)
 class Variant:
-    """One controller of the comparison: a name, the passivity constraint and the solver.
+    """One controller of a campaign's comparison: a name, the passivity constraint and the solver.
 
-    ``passivity``: "default" (the example's own constraint), None (the standard MPC) or a
-    constraint object (``pm.Passivity(beta=..., gamma=...)``, ``pm.PointwisePassivity(rho)``);
-    ``solver``: a registered name (``pm.SOLVER_NAMES``); ``z_update``: "measured" (eq. 12) or
-    "predicted".
+    **Parameters**
+
+    - `name`: letters, digits, "_", "." and "-", starting with a letter or digit (it names a
+      folder); not "_plant".
+    - `passivity`: "default" (the example's own constraint), None (the standard MPC) or a
+      constraint object (`pm.Passivity(beta=..., gamma=...)`, `pm.PointwisePassivity(rho)`).
+    - `solver`: a registered name (`pm.SOLVER_NAMES`); default "ipopt".
+    - `z_update`: "measured" (the default; eq. (12)) or "predicted".
+
+    **Raises**
+
+    - `InvalidArgumentError`: if any of them is not of these forms.
     """
 
     name: str
@@ -185,17 +203,32 @@ DEFAULT_VARIANTS: tuple[Variant, ...] = _default_variants()
 
 @dataclass(frozen=True)
 class CampaignSpec:
-    """Everything a campaign's result depends on.
+    """Everything a campaign's result depends on (stored in campaign.json; a resumed campaign must match).
 
-    ``example``: a gallery name (``passivempc.examples.EXAMPLES``); ``samples``: the number of
-    plants including sample 0 (None: 100, or the number of explicit parameter sets); ``seed``;
-    ``distribution``; ``variants`` (names unique); ``initial_state``: a Box to draw x0 from
-    (None: the example's x0); ``duration``, ``intervals``, ``horizon``, ``sampling_period``:
-    None for the example's own; ``tolerance``: the max abs state error counted as converged;
-    ``passivity_samples``/``passivity_trajectories``: the plant analysis's effort;
-    ``strict_rho_min``: the estimated output-passivity index rho a plant needs to count as
-    strictly output passive (a plant with no dissipation on the output side has a sampled
-    estimate that tends to 0, far below this).
+    **Parameters**
+
+    - `example`: a gallery name (`passivempc.examples.EXAMPLES`).
+    - `samples`: the number of plants including sample 0, an integer >= 1 (None: 100, or the number
+      of explicit parameter sets, which it must then equal).
+    - `seed`: the campaign's seed, an integer >= 0; default 0.
+    - `distribution`: the `ParameterDistribution`; default `ParameterDistribution()`.
+    - `variants`: the `Variant`s, names unique; default `DEFAULT_VARIANTS` (passive, standard,
+      pointwise).
+    - `initial_state`: a bounded `Box` to draw x0 from, uniformly (None: the example's x0); sample 0
+      of a campaign with the reference plant keeps the example's x0.
+    - `duration`, `intervals`, `horizon`, `sampling_period`: > 0 (`intervals` an integer >= 1), or
+      None for the example's own.
+    - `tolerance`: the max abs state error counted as converged, > 0; default 1e-2.
+    - `passivity_samples`, `passivity_trajectories`: the plant analysis's effort (`check_passivity`'s
+      `samples` and `trajectories`); default 2000 and 10.
+    - `strict_rho_min`: the estimated output-passivity index rho a plant needs to count as
+      strictly output passive, > 0; default 1e-3 (a plant with no dissipation on the output side
+      has a sampled estimate that tends to 0, far below this).
+
+    **Raises**
+
+    - `InvalidArgumentError`: if the example is not in the gallery, or an entry is out of range
+      or of the wrong type.
     """
 
     example: str
@@ -267,6 +300,7 @@ class CampaignSpec:
         return EXAMPLES[self.example]
 
     def problem_sizes(self) -> dict:
+        """The builder's keywords: `intervals` (the spec's or the example's) and `horizon` if given."""
         ex = self.example_
         sizes = {"intervals": ex.intervals if self.intervals is None else int(self.intervals)}
         if self.horizon is not None:
@@ -275,13 +309,21 @@ class CampaignSpec:
 
     @property
     def run_duration(self) -> float:
+        """The length of each run in seconds (the spec's or the example's)."""
         return float(self.example_.duration if self.duration is None else self.duration)
 
     @property
     def run_sampling_period(self) -> float:
+        """delta in seconds (the spec's or the example's)."""
         return float(self.example_.sampling_period if self.sampling_period is None else self.sampling_period)
 
     def variant(self, name) -> Variant:
+        """The `Variant` called `name` (a `Variant` is returned as it is).
+
+        **Raises**
+
+        - `InvalidArgumentError`: if the campaign has no such variant.
+        """
         if isinstance(name, Variant):
             return name
         for v in self.variants:
@@ -319,11 +361,12 @@ def _problem(spec: CampaignSpec, passivity="default"):
 
 
 def nominal_params(spec: CampaignSpec) -> dict[str, float]:
+    """The nominal parameters of the campaign's controller model (the drawn plants vary around them)."""
     return dict(_problem(spec).model.params)
 
 
 def default_spread(example: str) -> dict[str, float]:
-    """The parameters the example's own mismatched plant changes, each with :data:`DEFAULT_SPREAD`."""
+    """The parameters the example's own mismatched plant changes, each with `DEFAULT_SPREAD`."""
     from .examples import EXAMPLES
 
     ex = EXAMPLES[example]
@@ -340,7 +383,18 @@ def _robot_nominal():
 
 @dataclass(frozen=True)
 class PlantSample:
-    """One drawn plant: every parameter, the initial state and the duration of its runs."""
+    """One drawn plant of a campaign: every parameter, the initial state and the duration of its runs.
+
+    **Parameters**
+
+    - `index`: the sample's index (0: the reference plant where the distribution includes it).
+    - `params`: every parameter of the plant.
+    - `x0`: the initial state.
+    - `duration`: the length of its runs in seconds.
+    - `reference`: whether it is the example's own mismatched plant.
+    - `mismatch`: max over parameters of |p / p_nominal - 1|.
+    - `passivity_seed`: the seed of its passivity analysis.
+    """
 
     index: int
     params: dict
@@ -352,6 +406,7 @@ class PlantSample:
 
     @property
     def digest(self) -> str:
+        """16 hex digits of SHA-256 over the parameters, x0 and the duration (identifies the plant)."""
         text = json.dumps([sorted(self.params.items()), list(self.x0), self.duration], default=float)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -361,7 +416,17 @@ def _seed_sequence(spec: CampaignSpec, index: int, stream: int = 0) -> np.random
 
 
 def draw_sample(spec: CampaignSpec, index: int) -> PlantSample:
-    """Sample ``index`` of the campaign (its own seed: the same whoever draws it, whenever)."""
+    """Sample `index` of the campaign (its own seed: the same whoever draws it, whenever).
+
+    **Returns**
+
+    - The `PlantSample`.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `index` is not in 0..samples-1, a parameter set or the spread names
+      an unknown parameter, or `initial_state` does not have one entry per state.
+    """
     if not 0 <= int(index) < spec.samples:
         raise InvalidArgumentError(f"index={index} is outside the campaign's samples 0..{spec.samples - 1}")
     index = int(index)
@@ -411,7 +476,19 @@ def draw_samples(spec: CampaignSpec) -> list[PlantSample]:
 
 def load_parameter_sets(path: str | Path) -> tuple[dict[str, float], ...]:
     """Explicit parameter sets from a CSV file (a header of parameter names, one set a row) or a JSON
-    file (a list of {name: value} objects, or {"parameter_sets": [...]})."""
+    file (a list of {name: value} objects, or {"parameter_sets": [...]}), for `ParameterDistribution`.
+
+    Empty CSV cells leave the parameter at its nominal value.
+
+    **Returns**
+
+    - A tuple of dicts name -> float, one per set.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if the file does not exist, is neither .csv nor .json, has the wrong
+      structure or a value that is not a number, or holds no set.
+    """
     path = Path(path)
     if not path.is_file():
         raise InvalidArgumentError(f"parameter file {str(path)!r} does not exist; give a CSV or JSON file of parameter sets")
@@ -441,8 +518,23 @@ def load_parameter_sets(path: str | Path) -> tuple[dict[str, float], ...]:
 
 
 def parse_variant(text: str, example: str, default_solver: str = "ipopt") -> Variant:
-    """``NAME:key=value,...`` (the command line's ``--variant``); keys: kind (passive, standard,
-    pointwise), beta, gamma, rho, solver, z_update. E.g. ``beta500:beta=500``, ``rti:solver=sqp-ipm-rti``."""
+    """A `Variant` from `NAME:key=value,...` (the command line's `--variant`).
+
+    Keys: kind (passive, standard, pointwise; default pointwise where rho is given, else passive),
+    beta, gamma (beta or gamma not given: the example's), rho, solver, z_update. E.g.
+    `beta500:beta=500`, `rti:solver=sqp-ipm-rti`.
+
+    **Parameters**
+
+    - `text`: the specification.
+    - `example`: the gallery example (for its default beta and gamma).
+    - `default_solver`: the solver where `solver` is not given; default "ipopt".
+
+    **Raises**
+
+    - `InvalidArgumentError`: if an item is not key=value, a key or kind is unknown, a number does
+      not parse, or the `Variant` is invalid.
+    """
     from .examples import EXAMPLES
     from .ocp import Passivity, PointwisePassivity
 
@@ -484,7 +576,7 @@ def parse_variant(text: str, example: str, default_solver: str = "ipopt") -> Var
 
 
 def _controller(spec: CampaignSpec, variant: Variant):
-    """This process's controller for ``variant`` (built once, reused across samples)."""
+    """This process's controller for `variant` (built once, reused across samples)."""
     from .controller import PassiveMPC
     from .registry import solver_from_name
 
@@ -525,11 +617,11 @@ def _base_record(spec: CampaignSpec, sample: PlantSample) -> dict:
 
 
 def run_sample(spec: CampaignSpec, index: int, variant) -> dict:
-    """Run one variant on sample ``index``: a flat record of scalars (see :data:`RESULT_COLUMNS`).
+    """Run one variant (a `Variant` or its name) on sample `index`: a flat record of scalars (see `RESULT_COLUMNS`).
 
     Never raises for a failure of the run itself: a run that raises is recorded with
-    ``status="stopped"`` and the summary of its completed steps (``exc.partial_result``), or
-    ``status="error"`` if nothing ran; ``error`` holds the exception's text.
+    `status="stopped"` and the summary of its completed steps (`exc.partial_result`), or
+    `status="error"` if nothing ran; `error` holds the exception's text.
     """
     from ._threads import limit_threads
     from .simulate import simulate
@@ -604,9 +696,16 @@ def _outcome(result, ocp, plant, tolerance) -> dict:
 
 
 def analyse_plant(spec: CampaignSpec, index: int) -> dict:
-    """Proposition 1's hypothesis for sample ``index``: :func:`check_passivity` on the drawn plant
-    (rho = 0), its rho estimate and counter-example; strictly output passive if also
-    rho_estimate >= ``spec.strict_rho_min``."""
+    """Proposition 1's hypothesis for sample `index`: `check_passivity` on the drawn plant.
+
+    With rho = 0 on the problem's X and U: its verdict, rho estimate and counter-example; strictly
+    output passive if also rho_estimate >= `spec.strict_rho_min`. Never raises for a failure of the
+    analysis: `error` holds the exception's text.
+
+    **Returns**
+
+    - A flat record (the columns of the plants table).
+    """
     from .passivity import check_passivity
 
     wall = time.perf_counter()
@@ -670,7 +769,11 @@ def _stored(out: Path, spec: CampaignSpec) -> set[tuple[int, str]]:
 
 
 def load_records(out_dir: str | Path):
-    """(samples, plants): every stored record of a campaign as two pandas DataFrames, sorted."""
+    """(samples, plants): every stored record of a campaign in `out_dir` as two pandas DataFrames, sorted.
+
+    `samples` has one row per sample and variant (by index, then variant), `plants` one per plant
+    (by index); empty frames with the columns where nothing is stored.
+    """
     import pandas as pd
 
     out = Path(out_dir)
@@ -690,7 +793,7 @@ def _versions() -> dict:
 
 
 def _prepare(out: Path, spec: CampaignSpec, resume: bool, *, write: bool = True) -> None:
-    """Check that ``out`` can take (or continue) this campaign; with ``write``, write campaign.json."""
+    """Check that `out` can take (or continue) this campaign; with `write`, write campaign.json."""
     if out.exists() and not out.is_dir():
         raise InvalidArgumentError(f"out_dir={str(out)!r} is a file; name a folder (it is created if missing)")
     meta = out / "campaign.json"
@@ -728,7 +831,14 @@ def _prepare(out: Path, spec: CampaignSpec, resume: bool, *, write: bool = True)
 
 
 class CampaignProgress:
-    """A live progress line: done, failed, rate, ETA (a line every 5 % when not on a terminal)."""
+    """A live progress line for `run_campaign`: done, failed, rate, ETA (a line every 5 % when not on a terminal).
+
+    **Parameters**
+
+    - `total`: the number of runs.
+    - `already`: runs already stored (not counted in the rate); default 0.
+    - `stream`: where to write; None (the default): stderr.
+    """
 
     def __init__(self, total: int, already: int = 0, stream=None):
         self.total, self.already = total, already
@@ -759,6 +869,17 @@ class CampaignProgress:
 
 @dataclass(frozen=True)
 class CampaignResult:
+    """What `run_campaign` returns: the folder, the stored records, the report's summary and this invocation's timings.
+
+    **Parameters**
+
+    - `out_dir`: the campaign's folder.
+    - `samples`: a pandas DataFrame, one row per sample and variant (`load_records`).
+    - `plants`: a pandas DataFrame, one row per plant (passivity analysis).
+    - `summary`: `build_report`'s summary ({} with `report=False`).
+    - `timings`: this invocation: elapsed, cluster start, writing, tasks run.
+    """
+
     out_dir: Path
     samples: object  # pandas DataFrame, one row per sample and variant
     plants: object  # pandas DataFrame, one row per plant (passivity analysis)
@@ -788,19 +909,42 @@ def run_campaign(
     report: bool = True,
     preflight: bool = True,
 ) -> CampaignResult:
-    """Run every (sample, variant) of ``spec`` not yet stored in ``out_dir``; write each as it arrives.
+    """Run every (sample, variant) of `spec` not yet stored in `out_dir`; write each as it arrives.
 
-    ``client``: a ``distributed.Client`` to submit to; ``scheduler``: the address of an existing
-    cluster (``tcp://HOST:PORT``); otherwise a LocalCluster of ``workers`` single-threaded
-    processes (default: one per core) on 127.0.0.1, closed at the end. ``workers=0``: serially in
-    this process. ``resume``: continue a campaign stored in ``out_dir`` (with the same spec).
-    ``progress``: True for the progress line, or ``progress(done, total, failed, record)``.
-    ``retries``: Dask's retries of a task that raised on the cluster; a task whose worker died is
-    re-run elsewhere by the scheduler (up to ``distributed.scheduler.allowed-failures`` times, then
-    it is recorded as failed with the error). With ``report`` the report is built at the end
-    (:func:`build_report`). With ``preflight`` every variant's controller is built here first, so a
-    variant that cannot be built (a solver that does not take its constraint, ...) fails at once
-    with the reason instead of once per sample; it also fills the compiled-code cache the workers load.
+    Every plant also gets its passivity analysis (`analyse_plant`), so that the report can check
+    Proposition 1 empirically. Every draw and the folder are checked before any work is sent out.
+
+    **Parameters**
+
+    - `spec`: the `CampaignSpec`.
+    - `out_dir`: the campaign's folder (created if missing; it must not hold another campaign).
+    - `client`: a `distributed.Client` to submit to; None (the default): see `scheduler`.
+    - `scheduler`: the address of an existing cluster (`tcp://HOST:PORT`); otherwise a LocalCluster
+      of `workers` single-threaded processes on 127.0.0.1, closed at the end.
+    - `workers`: the LocalCluster's processes, an integer >= 0 (None, the default: one per core);
+      `workers=0`: serially in this process (no Dask).
+    - `resume`: continue a campaign stored in `out_dir` (with the same spec); default False.
+    - `progress`: True (the default) for the progress line, False for none, or
+      `progress(done, total, failed, record)`.
+    - `retries`: Dask's retries of a task that raised on the cluster; default 2. A task whose worker
+      died is re-run elsewhere by the scheduler (up to `distributed.scheduler.allowed-failures`
+      times, then it is recorded as failed with the error).
+    - `report`: build the report at the end (`build_report`); default True.
+    - `preflight`: build every variant's controller here first (default True), so a variant that
+      cannot be built (a solver that does not take its constraint, ...) fails at once with the
+      reason instead of once per sample; it also fills the compiled-code cache the workers load.
+
+    **Returns**
+
+    - A `CampaignResult`.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `spec` is not a `CampaignSpec`; `workers` is not an integer >= 0 or
+      is combined with `client`/`scheduler`; both `client` and `scheduler` are given; a draw fails;
+      `out_dir` is a file, already holds a campaign without `resume`, holds one with other settings,
+      or cannot be created; or a variant cannot be built (`preflight`).
+    - `KeyboardInterrupt`: re-raised after the stored records and runs.jsonl are written.
     """
     from ._threads import limit_threads
 
@@ -945,7 +1089,20 @@ def _fmt(v, spec=".3g") -> str:
 
 
 def build_report(out_dir: str | Path) -> dict:
-    """report.md, summary.json, samples.csv and the figures, from the stored records alone; returns the summary."""
+    """Write report.md, summary.json, samples.csv and the figures of the campaign in `out_dir`, from its records alone.
+
+    Per variant: convergence, settle time, cost, violations, max z/beta, fallbacks and the
+    certificates' verdicts; each variant against the first on the same plants; Proposition 1
+    (which plants were passive, and how the variants did on them).
+
+    **Returns**
+
+    - The summary (as written to summary.json).
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `out_dir` holds no campaign (no campaign.json).
+    """
     out = Path(out_dir)
     meta_path = out / "campaign.json"
     if not meta_path.is_file():
@@ -1238,7 +1395,7 @@ def _distribution_text(s: dict) -> str:
 
 
 def add_parser(sub) -> None:
-    """The ``passivempc campaign`` sub-command."""
+    """The `passivempc campaign` sub-command."""
     import argparse
 
     p = sub.add_parser(
@@ -1319,7 +1476,7 @@ def spec_from_args(args) -> CampaignSpec:
 
 
 def main_from_args(args) -> int:
-    """Run ``passivempc campaign`` (or rebuild a report); print where the results are."""
+    """Run `passivempc campaign` (or rebuild a report); print where the results are."""
     if args.report is not None:
         summary = build_report(args.report)
         print(_headline(summary, args.report))

@@ -12,7 +12,7 @@
 - The plant's dissipation inequality int (u'y - rho y'y) >= S(x(t)) - S(x(0)) on the measured
   data, where the plant model has a storage function.
 
-Everything is computed from per-sampling-instant numbers that ``results.csv`` also holds, so the
+Everything is computed from per-sampling-instant numbers that `results.csv` also holds, so the
 certificate can be recomputed independently from the file.
 """
 
@@ -30,7 +30,17 @@ __all__ = ["Certificate", "certify", "per_step"]
 
 
 def per_step(result: ClosedLoopResult) -> dict[str, np.ndarray]:
-    """Integrals over each sampling period: int u'w, int w'w, int u'u, and the measured z increment."""
+    """The integrals over each sampling period of a run: int u'w, int w'w, int u'u, and the measured z increment.
+
+    **Parameters**
+
+    - `result`: a `ClosedLoopResult` with at least one step.
+
+    **Returns**
+
+    - `{"supply", "output_sq", "input_sq", "z_increment"}`, each an array with one entry per
+      sampling instant (the z increment is the controller's z rate of eq. (12) with the measured w).
+    """
     K = result.steps
     d = len(result.u_fine) // K
     dt = float(result.t_fine[1] - result.t_fine[0])
@@ -44,15 +54,38 @@ def per_step(result: ClosedLoopResult) -> dict[str, np.ndarray]:
 
 @dataclass(frozen=True)
 class Certificate:
+    """The evidence of one run that the theorems' promises held (module docstring), returned by `certify`.
+
+    `lines()` gives one line per check; `as_dict()` the JSON form summary.json holds.
+
+    **Parameters**
+
+    - `recursive_feasibility`: Theorem 1: `checked_steps`, `feasible_steps` (residual and initial
+      mismatch within `tolerance`), `constraints_held_steps` (residual alone), `nominal_plant`
+      (None: no plant given), `tolerance`, `worst_residual`, `worst_entry`,
+      `worst_initial_mismatch`, `worst_initial_mismatch_time`.
+    - `lyapunov`: the decrease V(next) - V + int l <= `tolerance`: `checked_steps`, `violations`,
+      `tolerance`, `worst`, `worst_time`.
+    - `controller_passivity`: Theorem 2: `beta` (None without the integral constraint), `gamma`,
+      `max_integral` of z0 + int (u'w + gamma u'u), `max_integral_time`, `margin` (beta - max),
+      `holds`, `max_controller_z`.
+    - `plant_dissipation`: int (u'y - rho y'y) >= S(x(t)) - S(x(0)): `rho`, `min_slack`,
+      `min_slack_time`, `tolerance`, `holds`, `storage_start`, `storage_end`; None where no plant
+      with a storage function was given.
+    """
+
     recursive_feasibility: dict
     lyapunov: dict
     controller_passivity: dict
     plant_dissipation: dict | None
 
     def as_dict(self) -> dict:
+        """The four checks as one dict (JSON-ready but for NaN/inf)."""
         return asdict(self)
 
     def lines(self) -> list[str]:
+        """One line per check, for a terminal or a report (on a mismatched plant Theorem 1's line says
+        that only the plan's own constraints are expected to hold)."""
         f, ly, cp, pd = self.recursive_feasibility, self.lyapunov, self.controller_passivity, self.plant_dissipation
         if f.get("nominal_plant") is False:
             # Theorem 1 is a statement about the nominal model: on another plant the measured state
@@ -102,7 +135,27 @@ def certify(
     decrease_tol: float | None = None,
     dissipation_tol: float = 1e-6,
 ) -> Certificate:
-    """The certificate of a run; ``decrease_tol`` defaults to 1e-6 |V(x0, z0)| (solver accuracy)."""
+    """The certificate of a run: Theorem 1, the Lyapunov decrease, Theorem 2 and the plant's dissipation (eq. (2)).
+
+    Computed from the per-instant numbers that results.csv also holds (see the module docstring).
+
+    **Parameters**
+
+    - `result`: the `ClosedLoopResult` of `simulate`, with at least one step.
+    - `ocp`: the controller's `PassiveOCP` (its beta and gamma).
+    - `plant`: the plant `Model` the run used; None (the default): the dissipation is not checked and
+      Theorem 1 is not told whether the plant is nominal.
+    - `rho`: the plant's output-passivity index in the dissipation inequality; default 0.
+    - `feasibility_tol`: the tolerance on the candidate's residuals and initial mismatch; default 1e-6.
+    - `decrease_tol`: the tolerance on the Lyapunov decrease; None (the default): 1e-6 |V(x0, z0)|
+      (solver accuracy).
+    - `dissipation_tol`: the tolerance on the dissipation slack, relative to max(1, max |S|);
+      default 1e-6.
+
+    **Returns**
+
+    - A `Certificate`.
+    """
     steps = per_step(result)
     # Theorem 1
     res, mis = result.candidate_residual, result.candidate_mismatch

@@ -1,4 +1,4 @@
-"""Command line: ``passivempc robot`` runs the paper's example and writes results and figures."""
+"""Command line: `passivempc robot` runs the paper's example and writes results and figures."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ class Progress:
 
 
 def _number_or_word(word: str, word_value, convert, valid, hint: str):
-    """An argparse type: ``word`` (giving ``word_value``) or a number that ``convert`` reads and ``valid`` accepts."""
+    """An argparse type: `word` (giving `word_value`) or a number that `convert` reads and `valid` accepts."""
 
     def parse(text: str):
         if text == word:
@@ -84,7 +84,7 @@ def _add_soft_option(p: argparse.ArgumentParser) -> None:
 
 def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=None, horizon=None, sampling_period=None,
                      beta=None, gamma=None, out=None):
-    """Options shared by ``robot`` and ``run``; a None default means "the example's own"."""
+    """Options shared by `robot` and `run`; a None default means "the example's own"."""
     p.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period",
                    help="a deadline per real-time step (default: none, so results do not depend on the machine's speed)")
     _add_soft_option(p)
@@ -147,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def passivity_from_args(args, default):
-    """The passivity constraint the options ask for; ``default`` supplies beta/gamma not given."""
+    """The passivity constraint the options ask for; `default` supplies beta/gamma not given."""
     from .ocp import Passivity, PointwisePassivity
 
     if args.no_passivity:
@@ -162,7 +162,7 @@ def passivity_from_args(args, default):
 
 def tuned(ocp, x0, args):
     """P0 (an offline step, solved with IPOPT): the problem with beta chosen by
-    :func:`passivempc.tuning.tune_passivity`, and a report."""
+    `passivempc.tuning.tune_passivity`, and a report."""
     import dataclasses
 
     from .tuning import tune_passivity
@@ -177,7 +177,7 @@ def tuned(ocp, x0, args):
 
 
 def run_example(args):
-    """Run ``args.example`` (or the arm for ``robot``) as ``args`` say; write the files; return (summary, certificate)."""
+    """Run `args.example` (or the arm for `robot`) as `args` say; write the files; return (summary, certificate)."""
     import numpy as np
 
     from .certificates import certify

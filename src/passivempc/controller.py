@@ -3,7 +3,7 @@
 At each sampling instant it solves P(x, z) from the measured plant state, applies the first
 delta seconds of the optimal input (every interval inside delta, not just the first) and keeps
 the shifted plan of eqs. (9)-(10) as the next warm start. After the period it carries z to the
-next instant itself (:meth:`PassiveMPC.update_z`): by eq. (12) from the measured output (the
+next instant itself (`PassiveMPC.update_z`): by eq. (12) from the measured output (the
 supply u'w + gamma u'u integrated over the period, Theorem 2) or from the plan's prediction
 z0(delta). This object is the one place where the loop's mutable state lives: z, the current
 plan and the warm-start memory.
@@ -20,12 +20,12 @@ A loop on real hardware::
 Failure handling: if a solve fails in the loop, the controller applies the next delta of the
 last successful plan, shifted (feasible for the nominal model by Theorem 1), and records it.
 Once that plan has run out it applies its last resort, a passive output feedback
-(:mod:`passivempc.fallback`: the problem's own, such as the damping injection
+(`passivempc.fallback`: the problem's own, such as the damping injection
 u = u_bar - K (y - y_bar), or the terminal set's local law; u_bar where the problem names
 none), and from then on every step re-tries P(x, z) cold from the measured state (the solver's
 warm-start memory forgotten, an SQP iterating to convergence), handing back to the MPC as soon as
 that succeeds. The first problem P(x0, z0) has no plan to fall back on: its failure raises
-:class:`InfeasibleProblemError`.
+`InfeasibleProblemError`.
 """
 
 from __future__ import annotations
@@ -52,12 +52,31 @@ ZUpdate = Literal["measured", "predicted"]
 
 @dataclass(frozen=True)
 class ControlStep:
-    """What the controller applies over one sampling period."""
+    """What the controller applies over one sampling period delta: the inputs of kappa(x, z), eq. (7).
+
+    Returned by `PassiveMPC.step`; built by the controller, not by users.
+
+    **Parameters**
+
+    - `inputs`: shape (d, m): one input per interval inside delta, to apply in order.
+    - `solution`: this instant's solve of P(x, z) (also when it failed); None under the local feedback.
+    - `fallback`: True if the inputs come from an earlier plan (or the last resort), not this solve.
+    - `plan_exhausted`: True if the earlier plan ran out and the last resort was applied.
+    - `z_predicted`: z0(delta) of the plan the inputs come from (the next z in "predicted" mode).
+    - `x_predicted`: x0(delta) of that plan.
+    - `predicted_cost`: the sum of the applied intervals' stage costs in that plan.
+    - `local`: True if the local feedback of the terminal set was applied (no solve).
+    - `z`: the passivity state the problem was solved with.
+    - `recovery`: "" or how this solve re-tried cold: "from the shifted plan" or "from the measured
+      state".
+    - `last_resort`: the name of the law applied because no plan was left ("" if none).
+    - `plan_state_violation`: how far the followed plan leaves X (soft state bounds only; 0 if hard).
+    """
 
     inputs: np.ndarray  # (d, m): one input per interval inside delta
     solution: Solution | None  # this instant's solve (also when it failed); None under the local feedback
     fallback: bool  # True if the inputs come from an earlier plan, not this solve
-    plan_exhausted: bool  # True if the earlier plan ran out and u_bar was applied
+    plan_exhausted: bool  # True if the earlier plan ran out and the last resort was applied
     z_predicted: float  # z0(delta) of the plan the inputs come from
     x_predicted: np.ndarray  # x0(delta) of that plan
     predicted_cost: float  # sum of the applied intervals' stage costs in that plan
@@ -69,22 +88,48 @@ class ControlStep:
 
 
 class PassiveMPC:
-    """Passive MPC for ``ocp``, re-solved every ``sampling_period`` seconds.
+    """The receding-horizon passive controller kappa(x, z) of eq. (7), with the passivity state z of eq. (12).
 
-    ``solver`` is a strategy object (default :class:`~passivempc.solvers.Ipopt`);
-    ``z_update`` chooses how :meth:`update_z` carries z from one solve to the next:
-    ``"measured"`` (eq. 12, Theorem 2: z grows by the integral of u'w + gamma u'u with w the
-    plant's measured output) or ``"predicted"`` (z0(delta) of the plan, as in section 3's text).
-    With a terminal set and ``local_feedback=True`` the controller switches for good to the
-    set's local feedback once the measured state is in X_f (dual mode); otherwise it keeps the MPC.
-    ``last_resort``: the law applied once the last plan has run out (None: the problem's own, see
-    :func:`passivempc.fallback.default_last_resort`). ``deadline``: seconds from the call of
-    :meth:`step` by which every in-loop solve returns ("period": the sampling period; None, the
-    default: no deadline, so that results do not depend on the machine's speed); a solve stopped
-    by it has status ``deadline`` and the shifted plan is applied, as after a failure. The first,
-    cold solve has none. ``recover_after``: after so many consecutive failed solves, re-try cold
-    (the solver's memory forgotten, so a real-time SQP iterates to convergence) from the shifted
-    plan; None (the default): only once the last plan has run out, from the measured state.
+    At each sampling instant `step` solves P(x, z) (eq. (6)) from the measured state, warm-started
+    from the shifted plan of eqs. (9)-(10), and returns the inputs of the first delta seconds;
+    `update_z` then carries z over the period. The controller owns z, the current plan and the
+    warm-start memory; `simulate` drives it against a plant model, or a loop on hardware drives it
+    by hand (`start`, `step`, `prepare`, `update_z`). A failed solve in the loop applies the shifted
+    last plan (feasible for the nominal model by Theorem 1), then the last resort once that plan has
+    run out; only the first problem P(x0, z0) raises.
+
+    **Parameters**
+
+    - `ocp`: the problem P(x, z), a `PassiveOCP`.
+    - `sampling_period`: delta in seconds, > 0, a whole number d of intervals T/N with d <= N.
+    - `solver`: a solver strategy (`Ipopt()`, `SQP(...)` or `solver_from_name(name)`); None (the
+      default): `Ipopt()`.
+    - `transcription`: the transcription, None (the default): `MultipleShooting()`.
+    - `z_update`: how `update_z` carries z from one solve to the next: `"measured"` (the default;
+      eq. (12), Theorem 2: z grows by the integral of u'w + gamma u'u with w the plant's measured
+      output) or `"predicted"` (z0(delta) of the plan, as in section 3's text).
+    - `local_feedback`: with a terminal set and `local_feedback=True` the controller switches for
+      good to the set's local feedback once the measured state is in X_f (dual mode); otherwise (the
+      default, False) it keeps the MPC.
+    - `last_resort`: the law applied once the last plan has run out (a `LastResort`; None, the
+      default: the problem's own, see `passivempc.fallback.default_last_resort`).
+    - `deadline`: seconds from the call of `step` by which every in-loop solve returns, > 0
+      (`"period"`: the sampling period; None, the default: no deadline, so that results do not
+      depend on the machine's speed); a solve stopped by it has status `deadline` and the shifted
+      plan is applied, as after a failure. The first, cold solve has none. Needs a solver that stops
+      on time (`SQP(mode="rti", qp=StageIPM())`).
+    - `recover_after`: after so many consecutive failed solves (an integer >= 1; default 1), re-try
+      cold (the solver's memory forgotten, so a real-time SQP iterates to convergence) from the
+      shifted plan; None: only once the last plan has run out, from the measured state.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `ocp` is not a `PassiveOCP`; `sampling_period` is not a whole
+      number of intervals within the horizon; `z_update` is unknown; `local_feedback=True` without a
+      terminal set; `last_resort` is not a `LastResort` or cannot be built for the problem (e.g.
+      `LocalLaw()` without a terminal set); `solver` is not a solver strategy; `deadline` is not > 0
+      or the solver cannot stop on time; `recover_after` is not an integer >= 1.
+    - `DimensionError`: if a `DampingInjection` gain does not match the number of inputs.
     """
 
     def __init__(
@@ -143,6 +188,7 @@ class PassiveMPC:
 
     @property
     def nlp(self):
+        """The transcribed NLP (for analysis; the loop does not need it)."""
         return self.problem.nlp
 
     # ---------------------------------------------------------------- memory
@@ -160,10 +206,19 @@ class PassiveMPC:
         self.problem.instance.reset()
 
     def start(self, x0, z0: float = 0.0) -> None:
-        """Begin a new run from (x0, z0): everything of an earlier run is forgotten.
+        """Begin a new run from (x0, z0): everything of an earlier run is forgotten (`reset`), z = z0.
 
-        Raises if x0 is outside X or z0 is above the passivity bound beta (P(x0, z0) would be
-        infeasible for every input)."""
+        **Parameters**
+
+        - `x0`: the initial state, inside X (any finite state if X is soft).
+        - `z0`: the initial passivity state, <= beta; default 0 (as in Theorem 1's P(x, 0)).
+
+        **Raises**
+
+        - `InvalidArgumentError`: if `x0` is outside a hard X or not finite, or `z0` is above the
+          passivity bound beta (P(x0, z0) would be infeasible for every input).
+        - `DimensionError`: if `x0` does not have one entry per state.
+        """
         self.reset()
         self.ocp.check_initial_state(x0)
         z0 = float(vector("z0", z0, 1)[0])
@@ -184,15 +239,53 @@ class PassiveMPC:
 
     # ---------------------------------------------------------------- solving
     def solve(self, x, z: float = 0.0, *, initial_guess: np.ndarray | None = None) -> Solution:
-        """Solve P(x, z) once, without touching the controller's plan, z or warm start (see
-        :meth:`OCPSolver.solve`)."""
+        """Solve P(x, z) (eq. (6)) once, cold, without touching the controller's plan, z or warm start.
+
+        The same as `OCPSolver.solve` on the controller's problem.
+
+        **Parameters**
+
+        - `x`: the state, one finite number per state.
+        - `z`: the passivity state; default 0.
+        - `initial_guess`: a raw NLP vector (e.g. a previous `Solution.w`); None (the default): the
+          states interpolated from x to x_bar.
+
+        **Returns**
+
+        - The `Solution` (check `Solution.ok`: a failed solve does not raise).
+
+        **Raises**
+
+        - `DimensionError`: if `x` or `initial_guess` has the wrong length (or is not finite).
+        - `InvalidArgumentError`: if `x` or `z` is not finite.
+        """
         return self.problem.solve(x, z, initial_guess=initial_guess)
 
     def step(self, x, z: float | None = None) -> ControlStep:
-        """Solve P(x, z) warm-started from the shifted plan and return the inputs to apply.
+        """Solve P(x, z) warm-started from the shifted plan (eqs. (9)-(10)) and return the inputs of eq. (7).
 
-        ``z`` defaults to the controller's own passivity state (carried by :meth:`update_z`);
-        passing it sets that state first."""
+        The feedback phase of a real-time step. The first step of a run solves cold; a failed solve
+        in the loop applies the next delta of the last plan (`ControlStep.fallback`), then the last
+        resort once that plan has run out, and re-tries cold as `recover_after` says.
+
+        **Parameters**
+
+        - `x`: the measured plant state, one finite number per state (inside X at the first step,
+          unless X is soft).
+        - `z`: the passivity state to solve with; None (the default): the controller's own (carried
+          by `update_z`); passing it sets that state first.
+
+        **Returns**
+
+        - The `ControlStep` to apply over the sampling period.
+
+        **Raises**
+
+        - `InfeasibleProblemError`: if the first problem P(x0, z0) of a run cannot be solved (the
+          message and `residuals` name the worst constraint residuals).
+        - `DimensionError`: if `x` does not have one entry per state.
+        - `InvalidArgumentError`: if `x` or `z` is not finite, or the first state is outside a hard X.
+        """
         t_call = time.perf_counter()
         x, z = self.problem.check_point(x, self.z if z is None else z)
         self.z = z
@@ -258,7 +351,7 @@ class PassiveMPC:
         )
 
     def _rollout(self, x, z, law) -> tuple[np.ndarray, np.ndarray, float]:
-        """Inputs of ``law`` over one period along the model's prediction, the end state [x; z], the cost."""
+        """Inputs of `law` over one period along the model's prediction, the end state [x; z], the cost."""
         layout = self.problem.layout
         s = np.append(x, z)
         inputs, cost = [], 0.0
@@ -271,22 +364,43 @@ class PassiveMPC:
         return np.array(inputs), s, cost
 
     def prepare(self) -> None:
-        """The preparation phase of the next real-time step: call it after applying a step's inputs,
-        while the plant runs. A real-time SQP linearises at the shifted plan now, so that the next
-        :meth:`step` (the feedback phase) only solves the QP once the measurement arrives; results
-        are the same as without it. Solvers with nothing to prepare (IPOPT) ignore it."""
+        """The preparation phase of the next real-time step, at the shifted plan of eqs. (9)-(10).
+
+        Call it after applying a step's inputs, while the plant runs. A real-time SQP linearises at
+        the shifted plan now, so that the next `step` (the feedback phase) only solves the QP once
+        the measurement arrives; results are the same as without it. Solvers with nothing to
+        prepare (IPOPT) ignore it, and so does a controller with no plan to follow (before the first
+        step, under the local feedback or the last resort). Takes no arguments.
+        """
         if self._plan is None or self._local or (self._last is not None and self._last.plan_exhausted):
             return
         self.problem.instance.prepare(self._guess)
 
     def update_z(self, *, supply: float | None = None, outputs=None) -> float:
-        """Carry z over the sampling period just applied (eq. 12) and return the new z.
+        """Carry z over the sampling period just applied (eq. (12), Theorem 2) and return the new z.
 
-        In ``"measured"`` mode give either ``supply``, the integral over the period of the supply
-        rate (u'w + gamma u'u for the paper's arm, in deviations from the target pair) as a plant
-        model integrates it, or ``outputs``, the measured outputs w at the d + 1 boundaries of the
-        period's intervals (integrated by the trapezoidal rule under each interval's constant
-        input). In ``"predicted"`` mode z becomes the plan's z0(delta) and both are ignored.
+        In `"measured"` mode give exactly one of `supply` or `outputs`; z grows by the supply. In
+        `"predicted"` mode z becomes the plan's z0(delta) and both are ignored.
+
+        **Parameters**
+
+        - `supply`: the integral over the period of the supply rate (u'w + gamma u'u for the paper's
+          arm, in deviations from the target pair) as a plant model integrates it (e.g. the sum of
+          the last value of `Plant.advance` over the period's intervals); finite.
+        - `outputs`: the measured outputs w at the d + 1 boundaries of the period's intervals, shape
+          (d + 1, m), finite (integrated by the trapezoidal rule under each interval's constant
+          input).
+
+        **Returns**
+
+        - The new z (also stored as `PassiveMPC.z`).
+
+        **Raises**
+
+        - `PassiveMPCError`: if no `step` was taken yet.
+        - `InvalidArgumentError`: in "measured" mode, if neither or both of `supply` and `outputs`
+          are given, or `supply` is not finite.
+        - `DimensionError`: if `outputs` does not have shape (d + 1, m) or is not finite.
         """
         step = self._last
         if step is None:
@@ -316,7 +430,14 @@ class PassiveMPC:
         return self.z
 
     def candidate_check(self, x, z) -> tuple[float, float, str] | None:
-        """Theorem 1's check of the shifted plan for the new problem P(x, z) (None: no candidate)."""
+        """Theorem 1's check of the shifted plan (eqs. (9)-(10)) for the new problem P(x, z).
+
+        **Returns**
+
+        - (relative initial mismatch, worst other constraint residual, its name), as
+          `ClosedLoopResult.candidate_mismatch`, `candidate_residual` and `candidate_worst` log it;
+          None where there is no candidate (before the first step, or under the local feedback).
+        """
         if self._guess is None or (self._last is not None and self._last.local):
             return None
         return self.problem.layout.candidate_check(self._guess, x, z)
@@ -331,7 +452,7 @@ class PassiveMPC:
 
     def _from_plan(self, sol: Solution, z: float, *, fallback: bool, recovery: str = "") -> ControlStep:
         """The next period of the current plan (its offset + d <= N: a plan that has run out gives way to
-        the last resort in :meth:`step`)."""
+        the last resort in `step`)."""
         plan = self._plan.trajectory
         start, stop = self._offset, self._offset + self.steps_per_sample
         return ControlStep(

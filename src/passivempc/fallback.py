@@ -4,7 +4,7 @@ The receding-horizon controller falls back first on the shifted plan of eqs. (9)
 candidate). Once that plan has run out, applying the constant u_bar would stop controlling: on a
 strongly mismatched arm the arm keeps spinning. A passive output-feedback law keeps the
 interconnection with a passive plant passive, hence stable (the argument of Remark 1 and of
-Proposition 1): :class:`DampingInjection` u = u_bar - K (y - y_bar) with K positive definite, or
+Proposition 1): `DampingInjection` u = u_bar - K (y - y_bar) with K positive definite, or
 the local law of a terminal set (Remark 1's u = u_bar - g(y - y_bar)). The law is saturated to U
 (a saturated static passive feedback is still passive: its graph stays in the sector [0, inf) of
 y - y_bar against u_bar - u), and the saturation is reported in the step.
@@ -27,17 +27,26 @@ __all__ = ["DampingInjection", "HoldInput", "LastResort", "LocalLaw", "default_l
 
 
 class LastResort:
-    """A law u = law(x) applied while no plan is left; ``build(ocp)`` gives the function of x."""
+    """The protocol of a last resort: a law u = law(x) applied while no plan of P(x, z) (eq. (6)) is left.
+
+    `build(ocp)` gives the function of x; `name` is what a `ControlStep` and the run's events record.
+    Implemented by `DampingInjection`, `LocalLaw` and `HoldInput`; pass one as
+    `PassiveOCP(last_resort=...)` or `PassiveMPC(last_resort=...)`.
+    """
 
     name: str = ""
 
     def build(self, ocp: PassiveOCP):
+        """The law for `ocp`: a function of the state x (a numpy vector) returning u (a numpy vector)."""
         raise NotImplementedError
 
 
 @dataclass(frozen=True)
 class HoldInput(LastResort):
-    """Apply u_bar (no control): the behaviour of a plain MPC whose plan has run out."""
+    """The last resort u = u_bar (no control): the behaviour of a plain MPC whose plan has run out.
+
+    The default where the problem names no law and has no terminal set. Takes no arguments.
+    """
 
     name = "u_bar"
 
@@ -48,9 +57,21 @@ class HoldInput(LastResort):
 
 @dataclass(frozen=True, eq=False)
 class DampingInjection(LastResort):
-    """u = sat_U(u_bar - K (h(x) - y_bar)): damping injected at the passive output.
+    """The last resort u = sat_U(u_bar - K (h(x) - y_bar)): damping injected at the passive output.
 
-    ``gain``: a positive number, m positive diagonal entries, or an m x m positive definite matrix.
+    A passive static output feedback for K > 0, so its interconnection with a passive plant stays
+    passive (Proposition 1's argument); saturating it to U keeps it passive (module docstring).
+
+    **Parameters**
+
+    - `gain`: K: a positive number (K = gain I), m positive diagonal entries, or an m x m positive
+      definite matrix (its symmetric part is tested); default 1.0.
+
+    **Raises**
+
+    - `DimensionError`: if `gain` is not a number, a vector or a square matrix of finite entries;
+      when built for a problem, if its size is not the number of inputs.
+    - `InvalidArgumentError`: if `gain` is not positive definite.
     """
 
     gain: object = 1.0
@@ -88,7 +109,14 @@ class DampingInjection(LastResort):
 
 @dataclass(frozen=True, eq=False)
 class LocalLaw(LastResort):
-    """The local feedback of the problem's terminal set (Remark 1), saturated to U."""
+    """The last resort u = sat_U(kappa(x)): the local feedback of the problem's terminal set (Remark 1).
+
+    The default where the problem has a `TerminalSet` and names no other law. Takes no arguments.
+
+    **Raises**
+
+    - `InvalidArgumentError`: when built for a problem without a terminal set.
+    """
 
     name = "the terminal set's local feedback"
 
@@ -101,8 +129,8 @@ class LocalLaw(LastResort):
 
 
 def default_last_resort(ocp: PassiveOCP) -> LastResort:
-    """The problem's own passive law where it provides one: the terminal set's local feedback,
-    else the damping injection the problem names (``PassiveOCP.last_resort``), else u_bar."""
+    """The problem's own last resort: the law it names (`PassiveOCP.last_resort`, e.g. a
+    `DampingInjection`), else its terminal set's local feedback (`LocalLaw`), else u_bar (`HoldInput`)."""
     if ocp.last_resort is not None:
         return ocp.last_resort
     if ocp.terminal_set is not None:

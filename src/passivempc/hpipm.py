@@ -1,4 +1,4 @@
-"""The stage QP of P(x, z)'s SQP (eq. 6 linearised) by HPIPM, through CasADi's ``conic`` interface.
+"""The stage QP of P(x, z)'s SQP (eq. 6 linearised) by HPIPM, through CasADi's `conic` interface.
 
 HPIPM (a Riccati-based interior point) is told the OCP structure (N, nx, nu per stage). The
 stage QP's dense blocks are placed into the sparsity its interface is built for: the Hessian is
@@ -30,25 +30,40 @@ _MODES = ("speed_abs", "speed", "balance", "robust")
 
 @dataclass(frozen=True)
 class Hpipm:
-    """HPIPM's options as the SQP's QP solver (``SQP(qp=Hpipm(...))``, the SQP's default).
+    """HPIPM's options as the QP solver of the SQP on P(x, z) (eq. (6) linearised): `SQP(qp=Hpipm(...))`.
 
-    ``tol``: HPIPM's residual tolerances (its default 1e-8 makes real-time QPs run to the
-    iteration limit, and at N = 1750 even the robust preset does not reach it); it also caps the
-    accuracy of a converged SQP (measured: 1e-7 relative in value on the mass-spring-damper,
-    2e-13 on the arm at N = 1750). ``max_iter``: iterations per QP.
-    ``mode``: HPIPM's preset for real-time QPs; a QP it fails on is retried once in "robust"
-    mode, and QPs of a converging SQP (mode "converged", and the first, cold solve) always use
-    "robust" (measured on the arm at N = 1750: "speed_abs" 12 iterations and about 50 ms per
-    real-time QP, "balance" 16 and 100 ms; but "speed_abs" fails on the cold problem, and its less
-    accurate QP solutions let a converged SQP stop 4e-5 (relative) off the optimum).
-    ``mu0``: the initial barrier parameter of the real-time QPs (None: the preset's, 10 for
-    "speed_abs"); the robust retry and the converging QPs keep the robust preset's. Measured on the
-    arm (BENCHMARKS.md): 100 cuts the iterations per step by a quarter at N = 175 but adds
-    iterations and robust retries at N = 1750, where 10 was the best value tried.
-    HPIPM's ``warm_start`` is not offered: CasADi 3.8.2's interface hands HPIPM only the primal
-    guess (``lam_a0``/``lam_x0`` are ignored), and with it ``warm_start=1`` saved no iterations on
-    the arm while ``warm_start=2`` (duals not passed) fails every QP.
-    ``options``: further raw HPIPM options by name.
+    The SQP's default QP solver, through CasADi's `conic` interface. HPIPM's `warm_start` is not
+    offered: CasADi 3.8.2's interface hands HPIPM only the primal guess (`lam_a0`/`lam_x0` are
+    ignored), and with it `warm_start=1` saved no iterations on the arm while `warm_start=2` (duals
+    not passed) fails every QP. It takes no soft state bounds (use `StageIPM`) and cannot stop on a
+    clock.
+
+    **Parameters**
+
+    - `tol`: HPIPM's residual tolerances, > 0; default 1e-6 (its own default 1e-8 makes real-time
+      QPs run to the iteration limit, and at N = 1750 even the robust preset does not reach it); it
+      also caps the accuracy of a converged SQP (measured: 1e-7 relative in value on the
+      mass-spring-damper, 2e-13 on the arm at N = 1750).
+    - `max_iter`: iterations per QP, an integer >= 1; default 100.
+    - `mode`: HPIPM's preset for real-time QPs: "speed_abs" (the default), "speed", "balance" or
+      "robust"; a QP it fails on is retried once in "robust" mode, and QPs of a converging SQP
+      (mode "converged", and the first, cold solve) always use "robust" (measured on the arm at
+      N = 1750: "speed_abs" 12 iterations and about 50 ms per real-time QP, "balance" 16 and
+      100 ms; but "speed_abs" fails on the cold problem, and its less accurate QP solutions let a
+      converged SQP stop 4e-5 (relative) off the optimum).
+    - `mu0`: the initial barrier parameter of the real-time QPs, > 0 (None, the default: the
+      preset's, 10 for "speed_abs"); the robust retry and the converging QPs keep the robust
+      preset's. Measured on the arm (BENCHMARKS.md): 100 cuts the iterations per step by a quarter
+      at N = 175 but adds iterations and robust retries at N = 1750, where 10 was the best value
+      tried.
+    - `options`: further raw HPIPM options by name; not those set by the fields above.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `mode` is unknown, `tol` or `mu0` is not > 0, or `max_iter` is not
+      an integer >= 1; when built, if the problem has soft state bounds.
+    - `UnknownOptionError`: if `options` sets an option of the fields above, or CasADi's HPIPM
+      interface refuses a name in it (when built).
     """
 
     tol: float = 1e-6
@@ -76,6 +91,7 @@ class Hpipm:
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
     def build(self, structure: QPStructure, compile: CompileOptions | None = None) -> HpipmInstance:
+        """The QP solver for one stage-QP shape (the SQP calls it; `compile` is not used by HPIPM)."""
         if structure.soft:
             raise InvalidArgumentError(
                 "soft_state_bounds: SQP(qp=Hpipm(...)) cannot solve QPs with soft bounds (CasADi's HPIPM interface "
@@ -85,7 +101,7 @@ class Hpipm:
 
 
 class HpipmInstance:
-    """Two CasADi ``conic`` objects (the real-time preset and the robust one) for one QP shape."""
+    """Two CasADi `conic` objects (the real-time preset and the robust one) for one QP shape."""
 
     compile_report = None
     supports_time_limit = False  # CasADi's HPIPM interface cannot stop on a clock

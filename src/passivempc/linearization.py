@@ -1,16 +1,16 @@
 """The SQP's linearisation of the multiple-shooting NLP of P(x, z) (eq. 6) into a stage QP.
 
-One object owns the compiled stage functions: ``qp(w, lz, p)`` linearises every interval at the
-plan w (the dynamics by the transcription's own RK4, :meth:`Layout.rk4`) into a
-:class:`~passivempc.qp.StageQP`, and ``post(w, dw, costates, p)`` takes a QP step, projects it onto
+One object owns the compiled stage functions: `qp(w, lz, p)` linearises every interval at the
+plan w (the dynamics by the transcription's own RK4, `Layout.rk4`) into a
+`StageQP`, and `post(w, dw, costates, p)` takes a QP step, projects it onto
 the bounds, replaces z by the z the plan really accumulates and measures the plan. With soft X the
 QP carries the soft bounds and their weights (the QP solver eliminates the slacks), the plan is
 projected on the hard bounds only, and the plan's cost includes the penalty of its violations.
 
 The Hessian is a Gauss-Newton Hessian of the RK4 cost quadrature: sum_i c_i J_i'(d^2 l)J_i over
 the RK4 evaluation points (a convex stage cost is assumed, as QuadraticCost checks), plus, with
-``lz > 0``, the convex part lz d^2(dz)/du^2 of the passivity dynamics' curvature (see
-:mod:`passivempc.sqp`), plus ``regularization`` on the diagonal.
+`lz > 0`, the convex part lz d^2(dz)/du^2 of the passivity dynamics' curvature (see
+`passivempc.sqp`), plus `regularization` on the diagonal.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ __all__ = ["SQPLinearization"]
 
 
 def _stage_functions(layout: Layout) -> tuple[ca.Function, ca.Function]:
-    """``lin(s, u, lz) -> (F, L, A, B, H, g)`` of one interval and ``ev(s, u) -> (F, L)``, as SX functions.
+    """`lin(s, u, lz) -> (F, L, A, B, H, g)` of one interval and `ev(s, u) -> (F, L)`, as SX functions.
 
     A = dF/ds, B = dF/du, g = dL/d(s, u), H the Gauss-Newton Hessian of L (plus lz d^2 dz/du^2).
     """
@@ -65,7 +65,7 @@ def _stage_functions(layout: Layout) -> tuple[ca.Function, ca.Function]:
 
 
 class SQPLinearization:
-    """The compiled linearisation and step of one transcription (``compile=None``: CasADi's VM)."""
+    """The compiled linearisation and step of one transcription (`compile=None`: CasADi's VM)."""
 
     def __init__(self, layout: Layout, *, regularization: float, compile: CompileOptions | None):
         self.layout = layout
@@ -155,6 +155,6 @@ class SQPLinearization:
         return np.array(w_next, dtype=float).reshape(-1), np.array(lz, dtype=float), np.array(stats, dtype=float).reshape(-1)
 
     def measure(self, w, p) -> tuple[np.ndarray, np.ndarray]:
-        """The report of ``post`` on plan w itself (no step)."""
+        """The report of `post` on plan w itself (no step)."""
         w_next, _, stats = self.post(w, np.zeros_like(w), np.zeros(self.layout.nx * self.layout.N), p)
         return w_next, stats

@@ -1,7 +1,7 @@
 """The plant of eq. (1): continuous-time models x' = f(x, u; p), y = h(x; p) with named signals and parameters.
 
-A nominal model and a mismatched "real" plant are the same :class:`Model` with other parameter
-values (:meth:`Model.with_params`). The output has as many entries as the input, so that the
+A nominal model and a mismatched "real" plant are the same `Model` with other parameter
+values (`Model.with_params`). The output has as many entries as the input, so that the
 supply rate u'y of the passivity constraint is defined.
 """
 
@@ -37,12 +37,31 @@ def _check_params(params: Mapping[str, float], where: str) -> dict[str, float]:
 
 @dataclass(frozen=True, eq=False)
 class Model:
-    """A continuous-time input-output model.
+    """A continuous-time input-output model x' = f(x, u; p), y = h(x; p): the system (1) of the paper.
 
-    Build one with :meth:`from_functions` (Python functions of CasADi symbols) or
-    :meth:`from_expressions` (CasADi expressions). ``f``, ``h`` and ``storage`` are CasADi
-    functions of ``(x, u, p)``, ``(x, p)`` and ``(x, p)``; the parameter vector ``p`` follows
-    the order of ``params``.
+    Build one with `Model.from_functions` (Python functions of CasADi symbols) or
+    `Model.from_expressions` (CasADi expressions); the constructor takes the CasADi functions
+    themselves. The output has as many entries as the input (the supply rate u'y of eq. (5) needs
+    it). A mismatched plant (eq. (14)) is the same model with other parameter values
+    (`Model.with_params`).
+
+    **Parameters**
+
+    - `name`: the model's name, used in messages and reports.
+    - `states`, `inputs`, `outputs`: the signal names, unique within each; as many outputs as inputs.
+    - `params`: parameter name -> finite value; the parameter vector `p` follows this order.
+    - `f`: a CasADi function `(x, u, p) -> x'` of sizes (n, m, len(params)) -> n.
+    - `h`: a CasADi function `(x, p) -> y` of sizes (n, len(params)) -> m.
+    - `storage_function`: a CasADi function `(x, p) -> S(x)` (scalar), the storage function of
+      Definition 1, or None (the default) where the model has none.
+    - `description`: one line for reports; default "".
+
+    **Raises**
+
+    - `DimensionError`: if the number of outputs differs from the number of inputs, or `f`, `h` or
+      `storage_function` has other sizes than above.
+    - `InvalidArgumentError`: if a name list is a single string or repeats a name, or a parameter
+      value is not a finite number.
     """
 
     name: str
@@ -101,9 +120,27 @@ class Model:
     ) -> Model:
         """Build a model from Python functions of CasADi symbols.
 
-        ``rhs(x, u, p)`` returns x', ``output(x, p)`` returns y and the optional
-        ``storage(x, p)`` returns the storage function S(x) (for passivity checks). ``x`` and
-        ``u`` are CasADi column vectors; ``p`` maps each parameter name to its symbol.
+        **Parameters**
+
+        - `rhs`: `rhs(x, u, p)` returns x' (a CasADi expression or a list of them); `x` and `u` are
+          CasADi column vectors, `p` maps each parameter name to its symbol.
+        - `output`: `output(x, p)` returns y (as many entries as inputs).
+        - `states`, `inputs`, `outputs`: the signal names (sequences of unique strings).
+        - `params`: parameter name -> nominal value; None (the default): no parameters.
+        - `storage`: `storage(x, p)` returns the storage function S(x) (for passivity checks:
+          `check_passivity`, `certify`); None (the default): none.
+        - `name`: the model's name; default "model".
+        - `description`: one line for reports; default "".
+
+        **Returns**
+
+        - The `Model`.
+
+        **Raises**
+
+        - `InvalidArgumentError`: if a function returns something other than CasADi expressions (or
+          numbers), a name list is a single string or repeats a name, or a parameter is not finite.
+        - `DimensionError`: if the sizes do not fit (see `Model`).
         """
         states = names_tuple("states", states)
         inputs = names_tuple("inputs", inputs)
@@ -145,7 +182,30 @@ class Model:
         name: str = "model",
         description: str = "",
     ) -> Model:
-        """Build a model from CasADi expressions in the symbols ``x``, ``u`` and ``p``."""
+        """Build a model from CasADi expressions in the symbols `x`, `u` and `p`.
+
+        **Parameters**
+
+        - `x`, `u`: the CasADi symbols (column vectors) of the state and the input.
+        - `rhs`: x' as an expression in `x`, `u`, `p`.
+        - `output`: y as an expression in `x`, `p`.
+        - `states`, `inputs`, `outputs`: the signal names.
+        - `p`: the parameter symbols, one per entry of `params` in its order; None (the default): no
+          parameters.
+        - `params`: parameter name -> nominal value; None (the default): none.
+        - `storage`: the storage function S(x) as an expression in `x`, `p`; None (the default): none.
+        - `name`: the model's name; default "model".
+        - `description`: one line for reports; default "".
+
+        **Returns**
+
+        - The `Model`.
+
+        **Raises**
+
+        - `DimensionError`: if `p` and `params` differ in length, or the sizes do not fit (see `Model`).
+        - `InvalidArgumentError`: as for `Model`.
+        """
         params = dict(params or {})
         if p is None:
             p = ca.SX.sym("p", 0)
@@ -165,7 +225,21 @@ class Model:
         )
 
     def with_params(self, params: Mapping[str, float] | None = None, /, **changes: float) -> Model:
-        """The same model with some parameter values changed (e.g. the mismatched real plant)."""
+        """The same model with some parameter values changed (e.g. the mismatched real plant, eq. (14)).
+
+        **Parameters**
+
+        - `params`: a mapping name -> new value (positional only); None: none.
+        - `**changes`: further name=value pairs (they win over `params`).
+
+        **Returns**
+
+        - A new `Model`; `self` is unchanged.
+
+        **Raises**
+
+        - `InvalidArgumentError`: if a name is not a parameter of the model, or a value is not finite.
+        """
         changes = {**(params or {}), **changes}
         unknown = sorted(set(changes) - set(self.params))
         if unknown:
@@ -181,18 +255,22 @@ class Model:
     # ---------------------------------------------------------------- sizes
     @property
     def n_states(self) -> int:
+        """The number n of states."""
         return len(self.states)
 
     @property
     def n_inputs(self) -> int:
+        """The number m of inputs (and outputs)."""
         return len(self.inputs)
 
     @property
     def param_values(self) -> np.ndarray:
+        """The parameter vector p in the order of `params` (a copy)."""
         return self._param_values.copy()
 
     @property
     def has_storage(self) -> bool:
+        """Whether the model has a storage function."""
         return self.storage_function is not None
 
     # ---------------------------------------------------------------- symbolic, parameters bound
@@ -211,6 +289,12 @@ class Model:
 
     @cached_property
     def storage_map(self) -> ca.Function:
+        """CasADi function x -> S(x) with this model's parameter values.
+
+        **Raises**
+
+        - `InvalidArgumentError`: if the model has no storage function.
+        """
         if self.storage_function is None:
             raise InvalidArgumentError(f"model {self.name!r} has no storage function; pass storage= when building it")
         x = ca.SX.sym("x", self.n_states)
@@ -218,26 +302,39 @@ class Model:
 
     # ---------------------------------------------------------------- numeric
     def rhs(self, x, u) -> np.ndarray:
-        """x' = f(x, u) as a numpy array."""
+        """x' = f(x, u) as a numpy array.
+
+        **Raises**
+
+        - `DimensionError`: if `x` or `u` has the wrong length.
+        - `InvalidArgumentError`: if an entry is not finite.
+        """
         x = vector("x", x, self.n_states, names=self.states)
         u = vector("u", u, self.n_inputs, names=self.inputs)
         return np.asarray(self.dynamics(x, u), dtype=float).reshape(-1)
 
     def output(self, x) -> np.ndarray:
-        """y = h(x) as a numpy array."""
+        """y = h(x) as a numpy array (raises as `Model.rhs` does)."""
         x = vector("x", x, self.n_states, names=self.states)
         return np.asarray(self.output_map(x), dtype=float).reshape(-1)
 
     def storage(self, x) -> float:
-        """The storage function S(x) (energy), where the model provides one."""
+        """The storage function S(x) (energy), where the model provides one.
+
+        **Raises**
+
+        - `InvalidArgumentError`: if the model has no storage function, or `x` is not finite.
+        - `DimensionError`: if `x` has the wrong length.
+        """
         x = vector("x", x, self.n_states, names=self.states)
         return float(self.storage_map(x))
 
     def supply(self, x, u) -> float:
-        """The supply rate u'y at (x, u)."""
+        """The supply rate u'y of eq. (2) at (x, u) (raw, not in deviations from a target)."""
         return float(np.dot(vector("u", u, self.n_inputs, names=self.inputs), self.output(x)))
 
     def same_signals(self, other: Model) -> bool:
+        """Whether `other` has as many states and inputs (the names are not compared)."""
         return (self.n_states, self.n_inputs) == (other.n_states, other.n_inputs)
 
 

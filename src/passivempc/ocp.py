@@ -6,8 +6,8 @@
                    u in U, x in X, z <= beta on [0, T]
                    x(T) = x_bar
 
-Nothing here is discretised or solved: see :mod:`passivempc.transcription` and
-:mod:`passivempc.solvers`.
+Nothing here is discretised or solved: see `passivempc.transcription` and
+`passivempc.solvers`.
 """
 
 from __future__ import annotations
@@ -31,11 +31,12 @@ __all__ = [
 
 
 class PassivityConstraint:
-    """What every kind of passivity constraint answers for itself (no module dispatches on the kind).
+    """The protocol of a passivity constraint of P(x, z) (eqs. (4)-(6)): each kind answers for itself.
 
-    ``rate(u, y, u_bar, y_bar)``: z' (CasADi); ``z_bound``: the bound on z along the horizon (inf:
-    none); ``node_constraint``: a constraint <= 0 at every node, or None; ``check(ocp)``: the kind's
-    own conditions on the problem; ``settings()``: what a report records.
+    No module dispatches on the kind. `rate(u, y, u_bar, y_bar)`: z' (CasADi); `z_bound`: the bound
+    on z along the horizon (inf: none); `node_constraint`: a constraint <= 0 at every node, or None;
+    `check(ocp)`: the kind's own conditions on the problem; `settings()`: what a report records.
+    Implemented by `Passivity`, `PointwisePassivity` and `NoPassivity`.
     """
 
     beta: float | None = None
@@ -44,24 +45,38 @@ class PassivityConstraint:
 
     @property
     def z_bound(self) -> float:
+        """The bound on z along the horizon: beta, or inf where the kind bounds nothing."""
         return np.inf if self.beta is None else float(self.beta)
 
     def rate(self, u, y, u_bar=0.0, y_bar=0.0):
+        """z' at input u and output y, in deviations from the target pair (u_bar, y_bar) (CasADi expressions)."""
         raise NotImplementedError
 
     def node_constraint(self, u, y, u_bar, y_bar):
+        """A CasADi expression that must be <= 0 at every node, or None (the default: none)."""
         return None
 
     def check(self, ocp: PassiveOCP) -> None:
+        """The kind's own conditions on `ocp`, checked when the problem is built (default: none).
+
+        **Raises**
+
+        - `InvalidArgumentError`: if the problem does not meet them.
+        """
         return None
 
     def settings(self) -> dict:
+        """What a report records of the constraint: `{"kind", "beta", "gamma"}` (and the kind's own)."""
         return {"kind": self.kind, "beta": self.beta, "gamma": self.gamma}
 
 
 @dataclass(frozen=True)
 class NoPassivity(PassivityConstraint):
-    """The standard MPC (``passivity=None``): z is logged with z' = du'dy but not bounded."""
+    """The standard MPC without the constraint of eq. (4) (`passivity=None`): z is logged, not bounded.
+
+    z' = du'dy (in deviations from the target pair) is integrated along the horizon, so that runs can
+    be compared, but no bound applies (`beta` is None).
+    """
 
     kind = "none"
 
@@ -73,16 +88,34 @@ class NoPassivity(PassivityConstraint):
 class Passivity(PassivityConstraint):
     """The passivity constraint of eqs. (4)-(5): z' = u'y + gamma u'u, z <= beta along the horizon.
 
-    ``beta > 0`` bounds the energy the controller may deliver; ``gamma >= 0`` weights u'u
+    `beta > 0` bounds the energy the controller may deliver; `gamma >= 0` weights u'u
     (gamma > 0 makes the controller strictly passive). The supply is written in deviations from
     the target pair (Remark 2): with du = u - u_bar, dy = y - y_bar, y_bar = h(x_bar) and the
     controller's output v = -du,
 
         z' = du'dy + v'psi(v) + dy'phi(dy)
 
-    where psi(v) = gamma v by default and phi = 0 (eq. 3's strict input and output passivity
+    where psi(v) = gamma v by default and phi = 0 (eq. (3)'s strict input and output passivity
     terms; user functions of CasADi symbols with v'psi(v) > 0, y'phi(y) > 0, checked by sampling
     when the problem is built). For the paper's arm u_bar = 0, y_bar = 0, so this is eq. (5).
+
+    **Parameters**
+
+    - `beta`: the bound on z, the energy budget of eq. (4), finite and > 0; default 1000 (the paper's
+      arm, section 5).
+    - `gamma`: the weight of u'u (of v'v in deviations), finite and >= 0; default 0.01 (the paper's).
+      Ignored where `psi` is given.
+    - `phi`: the output term phi(dy) of eq. (3), a function of a CasADi vector with y'phi(y) > 0 for
+      y != 0; None (the default): 0.
+    - `psi`: the input term psi(v), a function of a CasADi vector with v'psi(v) > 0 for v != 0;
+      None (the default): gamma v.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `beta` is not > 0, `gamma` is negative, either is not finite, or
+      `phi`/`psi` is neither None nor callable; when a `PassiveOCP` is built with it, if `phi` or
+      `psi` fails on a CasADi vector or violates its sign condition at a sampled point (of U - u_bar
+      for psi, of h(X) - y_bar for phi; 500 samples, infinite bounds sampled within +-10).
     """
 
     beta: float = 1000.0
@@ -118,9 +151,18 @@ class Passivity(PassivityConstraint):
 class PointwisePassivity(PassivityConstraint):
     """The pointwise constraint du'dy <= -rho dy'dy at every node (MATLAB nlmpc; Raff et al. 2007).
 
-    Offered for comparison with the integral constraint of the paper; z is still logged
+    Offered for comparison with the integral constraint of the paper (eq. (4)); z is still logged
     (z' = du'dy) but not bounded. Imposed at the nodes (y_k at the start of interval k), so energy
     can still flow within an interval whose start has y_k = 0 (e.g. from rest).
+
+    **Parameters**
+
+    - `rho`: the output-passivity index demanded at every node (as in eq. (2)), finite and >= 0;
+      default 0 (du'dy <= 0).
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `rho` is negative or not finite.
     """
 
     rho: float = 0.0
@@ -136,14 +178,32 @@ class PointwisePassivity(PassivityConstraint):
         return ca.dot(u - u_bar, y - y_bar)
 
     def node_constraint(self, u, y, u_bar, y_bar):
-        """<= 0 at every node."""
+        """du'dy + rho dy'dy, a CasADi expression required <= 0 at every node."""
         dy = y - y_bar
         return ca.dot(u - u_bar, dy) + self.rho * ca.dot(dy, dy)
 
 
 @dataclass(frozen=True, eq=False)
 class QuadraticCost:
-    """l(x, u) = (x - x_ref)'Q(x - x_ref) + (u - u_ref)'R(u - u_ref); Q, R diagonal vectors or matrices."""
+    """The quadratic stage cost l(x, u) = (x - x_ref)'Q(x - x_ref) + (u - u_ref)'R(u - u_ref) of eq. (6).
+
+    Called with CasADi symbols `(x, u)` it returns l(x, u); pass it as `PassiveOCP(stage_cost=...)`.
+    A `PassiveOCP` needs l(x_bar, u_bar) = 0, so the references are normally the target pair.
+
+    **Parameters**
+
+    - `state_weight`: Q, positive semidefinite: n diagonal entries, one number for every state, or an
+      n x n matrix.
+    - `input_weight`: R, positive semidefinite: m diagonal entries, one number, or an m x m matrix.
+    - `state_ref`: x_ref, n finite numbers (n is taken from its length).
+    - `input_ref`: u_ref, m finite numbers (m is taken from its length).
+
+    **Raises**
+
+    - `DimensionError`: if a weight has the wrong shape, or a weight matrix is not finite.
+    - `InvalidArgumentError`: if a weight is not positive semidefinite, or a reference or diagonal
+      weight is not finite.
+    """
 
     state_weight: np.ndarray
     input_weight: np.ndarray
@@ -177,18 +237,45 @@ def _weight(name: str, w, size: int) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class PassiveOCP:
-    """P(x, z) of eq. (6).
+    """P(x, z) of eq. (6): the optimal control problem solved at every sampling instant, as a description.
 
-    ``terminal`` is :class:`TerminalEquality` (x(T) = x_bar) or a
-    :class:`~passivempc.terminal.TerminalSet` (Remark 1). ``passivity`` is the paper's integral
-    constraint (:class:`Passivity`), the pointwise form (:class:`PointwisePassivity`) or None for
-    the standard MPC, stored as :class:`NoPassivity` (z is then still logged, with z' = du'dy,
-    but not bounded). ``last_resort``: the passive output feedback (e.g.
-    :class:`~passivempc.fallback.DampingInjection`) a controller applies once P(x, z) has failed
-    for longer than its last plan lasts (None: the terminal set's local law if there is one,
-    else u_bar). ``soft_state_bounds``: a :class:`~passivempc.sets.SoftBounds` exact penalty that
-    softens X (None, the default: X is hard, as in the paper); z <= beta, U and the terminal
-    condition stay hard.
+    Nothing is discretised or solved here (`MultipleShooting` transcribes it, `OCPSolver` solves
+    it, `PassiveMPC` solves it in closed loop). The paper's x(T) = 0 and l(0, 0) = 0 are written
+    about a target pair: x(T) = x_bar and l(x_bar, u_bar) = 0. The constructor checks the problem and
+    stores `passivity=None` as `NoPassivity`.
+
+    **Parameters**
+
+    - `model`: the plant model of eq. (1), a `Model`.
+    - `stage_cost`: l(x, u), a function of CasADi symbols `(x, u)` returning a scalar expression
+      that is >= 0 and 0 at (x_bar, u_bar) (e.g. `QuadraticCost`).
+    - `horizon`: the prediction horizon T in seconds, finite and > 0.
+    - `intervals`: the number N of shooting intervals (each T/N long), an integer >= 1.
+    - `state_bounds`: X, a `Box` with one entry per state (hard, unless `soft_state_bounds`).
+    - `input_bounds`: U, a `Box` with one entry per input.
+    - `equilibrium`: the target pair (x_bar, u_bar), an `Equilibrium` in X x U with
+      f(x_bar, u_bar) = 0 (to `equilibrium_tol`).
+    - `passivity`: the paper's integral constraint (`Passivity`, the default `Passivity()`: beta =
+      1000, gamma = 0.01), the pointwise form (`PointwisePassivity`) or None for the standard MPC,
+      stored as `NoPassivity` (z is then still logged, with z' = du'dy, but not bounded).
+    - `terminal`: `TerminalEquality()` (x(T) = x_bar, the default) or a `TerminalSet` (Remark 1).
+    - `equilibrium_tol`: the tolerance on max |f(x_bar, u_bar)|, > 0; default 1e-8.
+    - `last_resort`: the passive output feedback (a `LastResort`, e.g. `DampingInjection`) a
+      controller applies once P(x, z) has failed for longer than its last plan lasts (None: the
+      terminal set's local law if there is one, else u_bar).
+    - `soft_state_bounds`: a `SoftBounds` exact penalty that softens X (None, the default: X is
+      hard, as in the paper); z <= beta, U and the terminal condition stay hard.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `model` is not a `Model`; `horizon` or `equilibrium_tol` is not a
+      finite number > 0; `intervals` is not an integer >= 1; x_bar is outside X or u_bar outside U;
+      |f(x_bar, u_bar)| > `equilibrium_tol`; `stage_cost` fails on CasADi symbols or
+      l(x_bar, u_bar) != 0 (beyond 1e-9); `terminal`, `passivity`, `last_resort` or
+      `soft_state_bounds` has the wrong type; the passivity constraint's own check fails (see
+      `Passivity`); `soft_state_bounds` has neither one weight nor one per state.
+    - `DimensionError`: if `state_bounds`/`input_bounds` is not a `Box` of the model's size, the
+      equilibrium has the wrong length, or `stage_cost` does not return a scalar.
     """
 
     model: Model
@@ -261,11 +348,16 @@ class PassiveOCP:
 
     @property
     def output_target(self) -> np.ndarray:
-        """y_bar = h(x_bar)."""
+        """y_bar = h(x_bar), the output at the target (Remark 2's equilibrium output)."""
         return self.model.output(self.equilibrium.state)
 
     def supply_rate(self) -> ca.Function:
-        """z' as a CasADi function of (u, y), in deviations from (u_bar, y_bar)."""
+        """The supply rate z' of eq. (5) as a CasADi function of (u, y), in deviations from (u_bar, y_bar).
+
+        **Returns**
+
+        - A `casadi.Function` `supply_rate(u, y) -> zdot` of the passivity constraint in use.
+        """
         m = self.model.n_inputs
         u, y = ca.SX.sym("u", m), ca.SX.sym("y", m)
         rate = self.passivity.rate(u, y, ca.DM(self.equilibrium.input), ca.DM(self.output_target))
@@ -283,7 +375,8 @@ class PassiveOCP:
         return self.terminal.local_set
 
     def tail_input(self, x) -> np.ndarray:
-        """The input appended by the shift (eqs. 9-10): u_bar, or the local feedback with a terminal set."""
+        """The input appended by the shift of eqs. (9)-(10) at state x: u_bar, or the local feedback with a
+        terminal set (Remark 1)."""
         return self.terminal.tail_input(x, self.equilibrium.input)
 
     @property
@@ -292,7 +385,21 @@ class PassiveOCP:
         return self.horizon / self.intervals
 
     def steps_per_sample(self, sampling_period: float) -> int:
-        """How many intervals one sampling period delta spans; raise if not a whole number."""
+        """How many intervals d one sampling period delta of eq. (7) spans.
+
+        **Parameters**
+
+        - `sampling_period`: delta in seconds, > 0, a whole number d of intervals T/N with d <= N.
+
+        **Returns**
+
+        - d, an integer in 1..N.
+
+        **Raises**
+
+        - `InvalidArgumentError`: if `sampling_period` is not > 0, not a whole number of intervals
+          (to 1e-9 relative), or longer than the horizon.
+        """
         delta = positive("sampling_period", sampling_period, fix="delta in seconds")
         ratio = delta / self.interval
         d = round(ratio)
@@ -306,7 +413,22 @@ class PassiveOCP:
         return d
 
     def check_initial_state(self, x0, name: str = "x0") -> np.ndarray:
-        """x0 as a vector; raise if it is outside X (unless X is soft: then any finite x0 is allowed)."""
+        """x0 as a state vector, checked against X (unless X is soft: then any finite x0 is allowed).
+
+        **Parameters**
+
+        - `x0`: the initial state, one finite number per state.
+        - `name`: the argument's name in error messages; default "x0".
+
+        **Returns**
+
+        - x0 as a 1-D float array.
+
+        **Raises**
+
+        - `DimensionError`: if `x0` does not have one entry per state.
+        - `InvalidArgumentError`: if `x0` is not finite, or lies outside a hard X.
+        """
         x0 = vector(name, x0, self.model.n_states, names=self.model.states)
         if self.soft_state_bounds is not None:
             return x0

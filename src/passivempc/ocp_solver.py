@@ -1,8 +1,8 @@
 """One solve of P(x, z) (eq. 6): the problem transcribed and its solver built once, no sampling period.
 
-:class:`OCPSolver` is what P0 (eq. 8, :mod:`passivempc.tuning`), the analysis and the receding-
-horizon controller (:mod:`passivempc.controller`, which composes one) call. A standalone
-``solve`` is cold and leaves the solver's warm-start memory as it was; ``iterate`` is the
+`OCPSolver` is what P0 (eq. 8, `passivempc.tuning`), the analysis and the receding-
+horizon controller (`passivempc.controller`, which composes one) call. A standalone
+`solve` is cold and leaves the solver's warm-start memory as it was; `iterate` is the
 controller's warm-started solve inside the loop.
 """
 
@@ -25,10 +25,24 @@ __all__ = ["OCPSolver", "Solution"]
 
 @dataclass(frozen=True)
 class Solution:
-    """One solve of P(x, z): the value V(x, z), the trajectories and the solver's report.
+    """One solve of P(x, z) (eq. (6)): the value V(x, z), the trajectories and the solver's report.
 
-    ``residuals`` (constraint residuals by name) is computed when first asked for, so that the
-    receding-horizon step does not pay for it.
+    Returned by `OCPSolver.solve`, `PassiveMPC.solve` and in `ControlStep.solution`. `residuals`
+    (constraint residuals by name) is computed when first asked for, so that the receding-horizon
+    step does not pay for it.
+
+    **Parameters**
+
+    - `x0`, `z0`: the point (x, z) the problem was solved for.
+    - `value`: V(x, z), the NLP's cost (the discretised integral of l; with soft X, the penalty
+      included). Meaningful only where `ok`.
+    - `trajectory`: the optimal plan x0(.), u0(.), z0(.), y0(.) on the shooting grid (`Trajectory`).
+    - `status`: the `SolveStatus`.
+    - `iterations`: the solver's iterations.
+    - `solve_time`: wall-clock seconds of the solve.
+    - `message`: the solver's own status text.
+    - `w`: the raw NLP vector (a warm start for another solve).
+    - `layout`: the transcription's layout that decodes `w`.
     """
 
     x0: np.ndarray
@@ -44,15 +58,35 @@ class Solution:
 
     @property
     def ok(self) -> bool:
+        """Whether the solve converged (`SolveStatus.SUCCESS` or `ACCEPTABLE`)."""
         return self.status.ok
 
     @cached_property
     def residuals(self) -> Residuals:
+        """The constraint residuals of `w` for P(x0, z0), worst entries named (`Residuals`)."""
         return self.layout.residuals(self.w, self.layout.parameters(self.x0, self.z0))
 
 
 class OCPSolver:
-    """P(x, z) for ``ocp``, transcribed by ``transcription`` and solved by ``solver`` (default IPOPT)."""
+    """P(x, z) of eq. (6) transcribed and its solver built once: one-shot solves without a sampling period.
+
+    What P0 (eq. (8), `passivempc.tuning.tune_passivity`), the analysis and the receding-horizon
+    controller (`PassiveMPC`, which composes one) call. `solve` is cold and leaves the solver's
+    warm-start memory as it was; `iterate` is the controller's warm-started solve inside the loop.
+
+    **Parameters**
+
+    - `ocp`: the problem, a `PassiveOCP`.
+    - `solver`: a solver strategy (`Ipopt()`, `SQP(...)`, `solver_from_name(name)`); None (the
+      default): `Ipopt()`.
+    - `transcription`: None (the default): `MultipleShooting()`.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `ocp` is not a `PassiveOCP`, `solver` is not a strategy (an object
+      whose type has `build`; a name such as "ipopt" is not), or the solver cannot take the problem
+      (e.g. `Hpipm` with soft state bounds).
+    """
 
     def __init__(self, ocp: PassiveOCP, *, solver=None, transcription: MultipleShooting | None = None):
         if not isinstance(ocp, PassiveOCP):
@@ -78,20 +112,27 @@ class OCPSolver:
 
     @property
     def compile_summary(self) -> dict:
-        """``compile_summary`` of the reports: whether compiled code is in use and, if not, why and what it costs."""
+        """`compile_summary` of the reports: whether compiled code is in use and, if not, why and what it costs."""
         return compile_summary(self.compile_reports)
 
     def check_point(self, x, z) -> tuple[np.ndarray, float]:
+        """(x, z) as a state vector and a float.
+
+        **Raises**
+
+        - `DimensionError`: if `x` does not have one entry per state.
+        - `InvalidArgumentError`: if an entry is not finite.
+        """
         model = self.ocp.model
         x = vector("x", x, model.n_states, names=model.states)
         z = vector("z", z, 1)[0]
         return x, float(z)
 
     def iterate(self, x, z, guess, multipliers: tuple | None = None, *, deadline: float | None = None) -> tuple[Solution, tuple | None]:
-        """A solve warm-started from ``guess`` (and the solver's own memory): the controller's step.
+        """A solve warm-started from `guess` (and the solver's own memory): the controller's step.
 
-        ``deadline``: an absolute ``time.perf_counter()`` time the solver must return by (solvers
-        with ``supports_deadline``). Returns the solution and the NLP multipliers (lam_g, lam_w)
+        `deadline`: an absolute `time.perf_counter()` time the solver must return by (solvers
+        with `supports_deadline`). Returns the solution and the NLP multipliers (lam_g, lam_w)
         for the next warm start."""
         p = self.layout.parameters(x, z)
         kw = {} if multipliers is None else {"lam_g0": multipliers[0], "lam_w0": multipliers[1]}
@@ -107,8 +148,23 @@ class OCPSolver:
     def solve(self, x, z: float = 0.0, *, initial_guess: np.ndarray | None = None) -> Solution:
         """Solve P(x, z) once, cold; the solver's warm-start memory is neither used nor changed.
 
-        ``initial_guess`` is a raw NLP vector (e.g. ``layout.shift(previous.w, d)``); by default
-        the states are interpolated from x to x_bar.
+        **Parameters**
+
+        - `x`: the state, one finite number per state (not checked against X).
+        - `z`: the passivity state; default 0.
+        - `initial_guess`: a raw NLP vector of `layout.size` finite entries (e.g. a previous
+          `Solution.w`, or `layout.shift(previous.w, d)`); None (the default): the states
+          interpolated from x to x_bar, z constant, u = u_bar.
+
+        **Returns**
+
+        - The `Solution`; a failed solve does not raise (check `Solution.ok`).
+
+        **Raises**
+
+        - `DimensionError`: if `x` or `initial_guess` has the wrong length, or `initial_guess` is not
+          finite.
+        - `InvalidArgumentError`: if `x` or `z` is not finite.
         """
         x, z = self.check_point(x, z)
         if initial_guess is None:

@@ -1,11 +1,11 @@
 """Numeric passivity analysis of a model (eqs. 2-3, Proposition 1's hypothesis): is dS/dt <= u'y - rho y'y on X x U?
 
-``check_passivity`` tests the dissipation inequality pointwise at sampled (x, u) and along
+`check_passivity` tests the dissipation inequality pointwise at sampled (x, u) and along
 simulated trajectories with random piecewise-constant inputs, reports the worst point found
 (a counter-example when the verdict is "not passive") and estimates the largest rho for which
 the inequality holds at the samples (the output-feedback passivity index). Sampling can find a
 counter-example but never prove passivity: a "passive" verdict means "no violation found".
-For linear models ``lti_cross_check`` asks python-control (optional extra ``control``).
+For linear models `lti_cross_check` asks python-control (optional extra `control`).
 """
 
 from __future__ import annotations
@@ -25,14 +25,16 @@ __all__ = ["PassivityReport", "check_passivity", "linearize", "lti_cross_check"]
 
 @dataclass(frozen=True)
 class PassivityReport:
-    """The verdict of :func:`check_passivity`.
+    """The verdict of `check_passivity` on the dissipation inequality dS/dt <= u'y - rho y'y (eqs. (2)-(3)).
 
-    ``passive``: no violation of dS/dt <= u'y - rho y'y (beyond ``tolerance``) was found.
-    ``worst_state``/``worst_input``/``worst_value``: where dS/dt - u'y + rho y'y was largest.
-    ``rho_estimate``: the largest rho satisfying the inequality at every sample (-inf if even
+    `passive`: no violation of dS/dt <= u'y - rho y'y (beyond `tolerance`) was found.
+    `worst_state`/`worst_input`/`worst_value`: where dS/dt - u'y + rho y'y was largest.
+    `rho_estimate`: the largest rho satisfying the inequality at every sample (-inf if even
     rho = -inf fails, i.e. energy is created where y = 0); an upper estimate of the true index for
-    this storage function, which is the infimum over all of X x U. ``trajectory_worst``: the most
-    negative slack of the integral inequality along the simulations.
+    this storage function, which is the infimum over all of X x U. `trajectory_worst`: the most
+    negative slack of the integral inequality along the simulations (inf without simulations).
+    `rho`, `tolerance`, `samples`, `trajectories`: the settings checked; `message`: the
+    verdict in one line, with the counter-example when not passive.
     """
 
     passive: bool
@@ -69,10 +71,38 @@ def check_passivity(
     tolerance: float = 1e-9,
     scale: float = 10.0,
 ) -> PassivityReport:
-    """Test the dissipation inequality dS/dt <= u'y - rho y'y of ``model`` on X x U.
+    """Test the dissipation inequality dS/dt <= u'y - rho y'y of `model` on X x U (eq. (2), Proposition 1's hypothesis).
 
-    ``storage(x)`` is a function of CasADi symbols (the model's own storage function by default).
-    Infinite bounds are sampled within +-``scale``. Every draw comes from ``seed``.
+    Pointwise at `samples` uniform draws of (x, u), and along `trajectories` CVODES simulations
+    with random piecewise-constant inputs (int (u'y - rho y'y) >= S(x(t)) - S(x(0)); a simulation
+    stops once it leaves X). Sampling finds counter-examples but never proves passivity.
+
+    **Parameters**
+
+    - `model`: the `Model` to test (raw u'y, not in deviations from a target).
+    - `storage`: S(x), a function of a CasADi symbol x; None (the default): the model's own storage
+      function.
+    - `state_bounds`, `input_bounds`: X and U (`Box`) to sample from; infinite bounds are sampled
+      within +-`scale`.
+    - `rho`: the output-passivity index tested, finite; default 0 (passivity).
+    - `samples`: pointwise samples, an integer >= 1; default 2000.
+    - `trajectories`: simulations, an integer >= 0; default 10.
+    - `duration`: the length of each simulation in seconds, > 0; default 2.0.
+    - `intervals`: constant-input intervals per simulation, an integer >= 1; default 20.
+    - `seed`: every draw comes from it; default 0.
+    - `tolerance`: the violation tolerated pointwise (and, at least 1e-7, on the integral slack);
+      default 1e-9.
+    - `scale`: the half-width used for infinite bounds, > 0; default 10.
+
+    **Returns**
+
+    - A `PassivityReport`.
+
+    **Raises**
+
+    - `DimensionError`: if the boxes do not match the model's numbers of states and inputs.
+    - `InvalidArgumentError`: if an option is out of range or `rho` is not finite, or `storage` is
+      None and the model has no storage function.
     """
     n, m = model.n_states, model.n_inputs
     if state_bounds.size != n or input_bounds.size != m:
@@ -147,7 +177,22 @@ def check_passivity(
 
 
 def linearize(model: Model, x=None, u=None, *, check_linear: bool = True) -> tuple[np.ndarray, ...]:
-    """(A, B, C, D) of ``model`` at (x, u) (default 0); with ``check_linear`` raise if the model is not linear."""
+    """The state-space matrices (A, B, C, D) of `model` linearised at (x, u).
+
+    **Parameters**
+
+    - `model`: the `Model`.
+    - `x`, `u`: the point; None (the default): 0.
+    - `check_linear`: raise if the Jacobians differ at a random second point (default True).
+
+    **Returns**
+
+    - (A, B, C, D) as numpy arrays.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `check_linear` and the model is not linear.
+    """
     n, m = model.n_states, model.n_inputs
     xs, us = ca.SX.sym("x", n), ca.SX.sym("u", m)
     f, h = model.dynamics(xs, us), model.output_map(xs)
@@ -164,7 +209,19 @@ def linearize(model: Model, x=None, u=None, *, check_linear: bool = True) -> tup
 
 
 def lti_cross_check(model: Model) -> dict:
-    """python-control's verdicts for a linear model: ``ispassive`` and the output-feedback index."""
+    """python-control's verdicts for a linear model (a cross-check of `check_passivity`): passive, and its index.
+
+    `control.ispassive` and `control.get_output_fb_index` of the model's (A, B, C, D).
+
+    **Returns**
+
+    - `{"passive": bool, "output_fb_index": float}`.
+
+    **Raises**
+
+    - `ImportError`: if python-control is not installed (`pip install 'passivempc[control]'`).
+    - `InvalidArgumentError`: if the model is not linear.
+    """
     try:
         import control
     except ImportError as exc:  # pragma: no cover - depends on the environment

@@ -1,6 +1,6 @@
 """Figures of a closed-loop run (eq. 7) in the style of the paper's Figs. 3-8.
 
-Each function returns a matplotlib Figure and never calls ``show()``. Index 1 of a pair is
+Each function returns a matplotlib Figure and never calls `show()`. Index 1 of a pair is
 dashed and index 2 solid, as in the paper; bounds are drawn where they apply.
 """
 
@@ -36,9 +36,28 @@ def plot_signals(
     labels: Sequence[str] | None = None,
     zoom: float | None = None,
 ):
-    """States or inputs named ``names`` against time; the state/input bounds of ``ocp`` as grey lines.
+    """States or inputs named `names` against time on the interval grid (the paper's Figs. 3-6 and 8).
 
-    ``zoom`` adds an inset with the first ``zoom`` seconds (for fast transients such as the inputs).
+    States are drawn as lines, inputs as steps; with `ocp` its bounds are grey lines and the target a
+    dotted blue line. Index 1 of a pair is dashed and index 2 solid, as in the paper.
+
+    **Parameters**
+
+    - `result`: the `ClosedLoopResult`.
+    - `names`: state or input names of the run (states and inputs may be mixed).
+    - `ocp`: the problem whose bounds and target to draw; None (the default): none.
+    - `title`, `ylabel`: the axes' title and y label; default "".
+    - `labels`: the legend's labels, one per name; None (the default): the names.
+    - `zoom`: adds an inset with the first `zoom` seconds (for fast transients such as the inputs);
+      None (the default), or a run not longer: no inset.
+
+    **Returns**
+
+    - A `matplotlib.figure.Figure` (not shown).
+
+    **Raises**
+
+    - `ValueError`: if a name is neither a state nor an input of the run.
     """
     fig, ax = _figure()
     axes = [ax]
@@ -77,7 +96,18 @@ def plot_signals(
 
 
 def plot_z_over_beta(result: ClosedLoopResult, beta: float, *, title: str = "z(t)/beta"):
-    """The passivity state relative to its bound (Fig. 7), with the bound z/beta = 1."""
+    """The passivity state relative to its bound, z(t)/beta (Fig. 7), with the bound z/beta = 1.
+
+    **Parameters**
+
+    - `result`: the `ClosedLoopResult` (z at every instant and at the end).
+    - `beta`: the bound of the integral constraint, > 0 (`ocp.passivity.beta`).
+    - `title`: the axes' title; default "z(t)/beta".
+
+    **Returns**
+
+    - A `matplotlib.figure.Figure`.
+    """
     fig, ax = _figure()
     t = np.append(result.t, result.t[-1] + result.settings.get("sampling_period", 0.0))
     ax.plot(t, np.append(result.z, result.z_final) / beta, "-", color="k", label="z/beta")
@@ -91,7 +121,12 @@ def plot_z_over_beta(result: ClosedLoopResult, beta: float, *, title: str = "z(t
 
 
 def save_figures(figures: dict, out_dir: str | Path, *, dpi: int = 120) -> list[Path]:
-    """Write ``{filename: Figure}`` as PNG files into ``out_dir``."""
+    """Write `{filename: Figure}` as PNG files into `out_dir` (which must exist) at `dpi` (default 120).
+
+    **Returns**
+
+    - The paths written, in the order of `figures`.
+    """
     out = Path(out_dir)
     paths = []
     for name, fig in figures.items():
@@ -102,7 +137,13 @@ def save_figures(figures: dict, out_dir: str | Path, *, dpi: int = 120) -> list[
 
 
 def standard_figures(result: ClosedLoopResult, ocp: PassiveOCP) -> dict:
-    """One figure per state, the inputs, and z/beta where the integral constraint applies."""
+    """The standard figures of a run: one per state, the inputs, and z/beta where the integral constraint applies.
+
+    **Returns**
+
+    - `{"state_<name>.png": ..., "inputs.png": ..., "z_over_beta.png": ...}` (`Figure` values), for
+      `save_figures`.
+    """
     figs = {
         f"state_{name}.png": plot_signals(result, [name], ocp=ocp, title=name) for name in result.state_names
     }

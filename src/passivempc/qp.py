@@ -1,18 +1,18 @@
 """The QP-solver strategy of the SQP: the stage QP of P(x, z) (eq. 6) linearised at a plan, and its solution.
 
-Every SQP iteration (:mod:`passivempc.sqp`) linearises P(x, z) at the current plan into
+Every SQP iteration (`passivempc.sqp`) linearises P(x, z) at the current plan into
 
     min  sum_k 1/2 v_k'H_k v_k + g_k'v_k + 1/2 s_N'H_N s_N + g_N's_N,   v_k = (s_k, u_k)
     s.t. s_{k+1} = A_k s_k + B_k u_k + c_k   (k = 0..N-1),   s_0 = d0,
          s_N[i] = e_i for the terminal indices i,   lb <= v <= ub,
 
 in the step from the plan (s = [x; z] the augmented state of eq. 6). Entries with a soft bound
-(soft X, :class:`~passivempc.sets.SoftBounds`) have lb - sl <= v <= ub + su instead, the slacks
+(soft X, `SoftBounds`) have lb - sl <= v <= ub + su instead, the slacks
 sl, su >= 0 costing soft_linear (sl + su) + 1/2 soft_quadratic (sl^2 + su^2). A QP solver is a frozen
-options object with ``build(structure, compile) -> instance``; the instance solves a
-:class:`StageQP` (``solve(qp, warm, converge=...) -> QPResult``). The two implementations are
-:class:`~passivempc.hpipm.Hpipm` (HPIPM through CasADi) and
-:class:`~passivempc.stage_ipm.StageIPM` (the project's compiled Riccati interior point).
+options object with `build(structure, compile) -> instance`; the instance solves a
+`StageQP` (`solve(qp, warm, converge=...) -> QPResult`). The two implementations are
+`Hpipm` (HPIPM through CasADi) and
+`StageIPM` (the project's compiled Riccati interior point).
 """
 
 from __future__ import annotations
@@ -47,10 +47,10 @@ class QPStructure:
 class StageQP:
     """One QP's data: dense blocks, column-major, stacked stage after stage.
 
-    ``H``: N blocks (nx+nu)^2 then the terminal nx^2 block; ``g``: nv; ``A``: N blocks nx^2;
-    ``B``: N blocks nx*nu; ``c``: N*nx; ``lb``/``ub``: nv (the entries of s_0 and of the fixed
-    terminal states are not used); ``d0``: s_0; ``e``: the fixed terminal values;
-    ``soft_linear``/``soft_quadratic``: nv weights of the soft bounds (entries with linear > 0;
+    `H`: N blocks (nx+nu)^2 then the terminal nx^2 block; `g`: nv; `A`: N blocks nx^2;
+    `B`: N blocks nx*nu; `c`: N*nx; `lb`/`ub`: nv (the entries of s_0 and of the fixed
+    terminal states are not used); `d0`: s_0; `e`: the fixed terminal values;
+    `soft_linear`/`soft_quadratic`: nv weights of the soft bounds (entries with linear > 0;
     None: every bound is hard).
     """
 
@@ -79,8 +79,8 @@ class QPWarmStart:
 class QPResult:
     """A QP's solution: the step, the multipliers of every constraint, and how it ended.
 
-    ``costates``: the N*nx multipliers of the dynamics rows; ``initial``: of s_0 = d0;
-    ``terminal``: of the fixed terminal states; ``lower``/``upper``: of the bounds (>= 0).
+    `costates`: the N*nx multipliers of the dynamics rows; `initial`: of s_0 = d0;
+    `terminal`: of the fixed terminal states; `lower`/`upper`: of the bounds (>= 0).
     """
 
     ok: bool
@@ -96,7 +96,7 @@ class QPResult:
 
     @property
     def bound_multipliers(self) -> np.ndarray:
-        """Signed bound multipliers, upper minus lower (CasADi's ``lam_x`` convention)."""
+        """Signed bound multipliers, upper minus lower (CasADi's `lam_x` convention)."""
         return self.upper - self.lower
 
 
@@ -105,10 +105,10 @@ class QPSolverInstance(Protocol):
     supports_time_limit: bool
 
     def solve(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool, time_limit: float | None = None) -> QPResult:
-        """Solve ``qp``; ``converge``: the QP of a converging SQP (tight tolerances) rather than a
-        real-time step; ``warm``: the previous QP's multipliers, shifted (solvers may ignore it);
-        ``time_limit``: seconds the QP may take (``QPResult.timed_out`` if it stopped on it; a
-        solver that cannot stop on time says so with ``supports_time_limit = False``)."""
+        """Solve `qp`; `converge`: the QP of a converging SQP (tight tolerances) rather than a
+        real-time step; `warm`: the previous QP's multipliers, shifted (solvers may ignore it);
+        `time_limit`: seconds the QP may take (`QPResult.timed_out` if it stopped on it; a
+        solver that cannot stop on time says so with `supports_time_limit = False`)."""
         ...
 
 

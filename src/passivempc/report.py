@@ -19,7 +19,13 @@ __all__ = ["summarize", "write_csv", "write_summary", "versions", "settle_time"]
 
 
 def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
-    """Versions of Python and the packages that made a result (and of the ``extra`` packages)."""
+    """The versions of Python, the platform and the packages that made a result, as summary.json records them.
+
+    **Parameters**
+
+    - `extra`: further package names to report (default none); a package not installed is
+      "not installed".
+    """
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
     for pkg in ("passivempc", "casadi", "numpy", "scipy", "matplotlib", *extra):
         try:
@@ -30,7 +36,14 @@ def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
 
 
 def settle_time(result: ClosedLoopResult, target: np.ndarray, tolerance: float) -> float | None:
-    """First time after which the plant stays within ``tolerance`` (max abs) of ``target``; None if never."""
+    """The first time after which the plant stays within `tolerance` (max abs) of `target`.
+
+    Measured on the interval grid (`x_fine`).
+
+    **Returns**
+
+    - The time in seconds (0.0 if the run never leaves the band); None if it is outside at the end.
+    """
     err = np.max(np.abs(result.x_fine - target), axis=1)
     outside = np.flatnonzero(err > tolerance)
     if outside.size == 0:
@@ -41,7 +54,10 @@ def settle_time(result: ClosedLoopResult, target: np.ndarray, tolerance: float) 
 
 
 def statistics(values, percentiles: tuple[int, ...] = (95, 99)) -> dict[str, float | None]:
-    """Median, the ``percentiles`` (keys p95, p99, ...), max and mean of the finite values (None each where there are none)."""
+    """The median, the `percentiles` (keys p95, p99, ...), max and mean of the finite values.
+
+    Each is None where there are no finite values.
+    """
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     if v.size == 0:
@@ -55,10 +71,28 @@ def statistics(values, percentiles: tuple[int, ...] = (95, 99)) -> dict[str, flo
 def summarize(
     result: ClosedLoopResult, ocp: PassiveOCP, *, solver=None, tolerance: float = 1e-2, certificate=None, extra: dict | None = None
 ) -> dict:
-    """The headline numbers of a run, as written to summary.json.
+    """The headline numbers of a closed-loop run of eq. (7), as written to summary.json.
 
-    ``converged`` means the final state is within ``tolerance`` (max abs) of the target.
-    Solve-time statistics exclude the first (cold) solve, reported on its own.
+    `converged` means the final state is within `tolerance` (max abs) of the target.
+    Solve-time statistics exclude the first (cold) solve, reported on its own. Also: the settle
+    time, the first and the applied cost, max z/beta (None without the integral constraint), the
+    largest state and input violations on the interval grid, failed solves, deadline steps,
+    fallbacks, exhausted plans, soft-bound steps, the events, the solver's options, the run's
+    settings and the versions.
+
+    **Parameters**
+
+    - `result`: the `ClosedLoopResult`, with at least one step.
+    - `ocp`: the controller's `PassiveOCP` (target, X, U, beta).
+    - `solver`: the solver strategy, recorded by name and (a dataclass) options; None (the default):
+      not recorded.
+    - `tolerance`: the max abs distance to the target counted as converged; default 1e-2.
+    - `certificate`: a `Certificate` to include (`certify`); None (the default): none.
+    - `extra`: further entries, merged in last; None (the default): none.
+
+    **Returns**
+
+    - A dict of JSON-ready numbers, strings, lists and dicts (`write_summary` writes it).
     """
     target = ocp.equilibrium.state
     final_error = float(np.max(np.abs(result.x_final - target)))
@@ -107,7 +141,7 @@ def summarize(
 
 
 def soft_bound_steps(result: ClosedLoopResult, ocp: PassiveOCP) -> int:
-    """The instants whose followed plan leaves a soft X by more than its tolerance (0 with hard X)."""
+    """The number of instants whose followed plan leaves a soft X by more than its tolerance (0 with hard X)."""
     if ocp.soft_state_bounds is None:
         return 0
     return int(np.sum(result.plan_state_violation > ocp.soft_state_bounds.tolerance))
@@ -130,14 +164,24 @@ def _jsonable(v):
 
 
 def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
-    """results.csv: one row per sampling instant.
+    """Write results.csv: one row per sampling instant of a closed-loop run (eq. (7)); returns the path.
 
     Besides the state, the first applied input, z, V and the solver's report, each row holds what
     the certificate needs over the period that starts there: the plan's cost of the applied
-    intervals (``stage_cost_applied``), the measured integrals ``supply`` = int u'w,
-    ``output_sq`` = int w'w, ``input_sq`` = int u'u and ``z_increment`` (the z rate integrated
+    intervals (`stage_cost_applied`), the measured integrals `supply` = int u'w,
+    `output_sq` = int w'w, `input_sq` = int u'u and `z_increment` (the z rate integrated
     with the measured output w), and the residual of the shifted candidate
-    for the next problem (``candidate_mismatch``, ``candidate_residual``).
+    for the next problem (`candidate_mismatch`, `candidate_residual`). Floats are written with
+    `repr` (exact), so `certify`'s numbers can be recomputed from the file.
+
+    **Parameters**
+
+    - `result`: the `ClosedLoopResult`, with at least one step.
+    - `path`: the file to write (overwritten).
+
+    **Returns**
+
+    - `path` as a `Path`.
     """
     from .certificates import per_step
 
@@ -163,6 +207,7 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
 
 
 def write_summary(summary: dict, path: str | Path) -> Path:
+    """Write `summary` (e.g. of `summarize`) as JSON to `path` (non-finite floats as strings); returns the path."""
     path = Path(path)
     path.write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
     return path

@@ -1,9 +1,9 @@
 """The closed loop of eq. (7) and Proposition 1: the passive controller driving a (mismatched) plant model.
 
-The plant (any :class:`Model` with the controller's dimensions, e.g. the mismatched arm) is
+The plant (any `Model` with the controller's dimensions, e.g. the mismatched arm) is
 integrated by CVODES with tight tolerances under the piecewise-constant inputs the controller
 applies. Along with the state, the integrator accumulates the measured supply int u'w and
-int w'w, with w the plant's output, which give z in the ``measured`` mode (eq. 12) and the
+int w'w, with w the plant's output, which give z in the `measured` mode (eq. 12) and the
 dissipation check.
 """
 
@@ -26,7 +26,23 @@ __all__ = ["Plant", "ClosedLoopResult", "simulate"]
 
 
 class Plant:
-    """A model integrated over one shooting interval with a constant input (CVODES)."""
+    """A plant model (eq. (14)) integrated over one shooting interval with a constant input (CVODES).
+
+    Along with the state it integrates the measured supply int u'w, int w'w and the controller's z
+    rate with the plant's output w in place of y (the increment of z in eq. (12)).
+
+    **Parameters**
+
+    - `model`: the plant, a `Model` (e.g. the nominal model `with_params(...)` changed).
+    - `interval`: the integration time in seconds (the problem's T/N), > 0.
+    - `supply_rate`: the controller's z rate as a CasADi function of (u, w) (`PassiveMPC.supply_rate`);
+      None (the default): u'w.
+    - `rtol`, `atol`: CVODES' relative and absolute tolerances, > 0; default 1e-10 each.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `interval`, `rtol` or `atol` is not finite and > 0.
+    """
 
     def __init__(self, model: Model, interval: float, *, supply_rate: ca.Function | None = None, rtol: float = 1e-10, atol: float = 1e-10):
         self.model = model
@@ -41,7 +57,13 @@ class Plant:
         self._F = ca.integrator("plant", "cvodes", dae, 0.0, self.interval, {"reltol": rtol, "abstol": atol})
 
     def advance(self, x, u) -> tuple[np.ndarray, float, float, float]:
-        """State after one interval, and the integrals of u'w, w'w and the controller's z rate over it."""
+        """Integrate one interval from state `x` under the constant input `u`.
+
+        **Returns**
+
+        - (x at the end of the interval, int u'w, int w'w, int of the controller's z rate), the
+          integrals over the interval.
+        """
         r = self._F(x0=x, p=u)
         q = np.asarray(r["qf"], dtype=float).reshape(-1)
         return np.asarray(r["xf"], dtype=float).reshape(-1), float(q[0]), float(q[1]), float(q[2])
@@ -49,17 +71,28 @@ class Plant:
 
 @dataclass(frozen=True)
 class ClosedLoopResult:
-    """The log of a closed-loop run: one entry per sampling instant, plus the interval grid.
+    """The log of a closed-loop run of eq. (7) (Proposition 1's loop on a plant model), returned by `simulate`.
 
-    Per sampling instant k (K of them): ``t, x, y, z`` at the instant, the first applied input
-    ``u``, the value ``V`` of P(x, z), solver ``status``/``iterations``/``solve_time`` and
-    whether a ``fallback`` was applied, the plan's ``z_predicted`` = z0(delta), the plan's cost of
-    the applied intervals ``predicted_cost`` and Theorem 1's check of the shifted candidate for the next
-    problem: ``candidate_mismatch`` (relative distance of its initial state from the measured one)
-    and ``candidate_residual`` (worst other constraint, named in ``candidate_worst``). ``x_final``, ``z_final`` close the run. The interval
-    grid (``t_fine``, ``x_fine``, ``u_fine``) holds every applied input, with the measured
-    integrals over each interval of u'w (``supply_fine``), w'w (``output_sq_fine``) and the
-    controller's z rate with w in place of y (``z_rate_fine``).
+    Per sampling instant k (K of them): `t, x, y, z` at the instant, the first applied input
+    `u`, the value `V` of P(x, z), solver `status`/`iterations`/`solve_time` and
+    whether a `fallback` was applied, the plan's `z_predicted` = z0(delta), the plan's cost of
+    the applied intervals `predicted_cost` and Theorem 1's check of the shifted candidate for the
+    next problem: `candidate_mismatch` (relative distance of its initial state from the measured
+    one) and `candidate_residual` (worst other constraint, named in `candidate_worst`).
+    `x_final`, `z_final` close the run. The interval grid (`t_fine`, `x_fine`, `u_fine`)
+    holds every applied input, with the measured integrals over each interval of u'w
+    (`supply_fine`), w'w (`output_sq_fine`) and the controller's z rate with w in place of y
+    (`z_rate_fine`).
+
+    The other fields: `plan_exhausted` (per instant: the last resort was applied),
+    `applied_cost` (the stage cost integrated on the plant trajectory by the trapezoidal rule),
+    `events` (one line per fallback, recovery, switch to the local feedback or early stop),
+    `state_names`/`input_names`, `settings` (the run's settings, as summary.json records them),
+    `plan_state_violation` (per instant: how far the followed plan leaves a soft X),
+    `completed` (False: the run stopped early, an interrupt or a plant or solver failure) and
+    `stop_reason` (why it stopped early: the time, the state and the cause). Shapes: K instants,
+    d intervals per period, n states, m inputs; `x` (K, n), `u` (K, m), `x_fine` (K d + 1, n),
+    `u_fine` and the `*_fine` integrals K d entries.
     """
 
     t: np.ndarray
@@ -97,10 +130,12 @@ class ClosedLoopResult:
 
     @property
     def steps(self) -> int:
+        """The number K of completed sampling instants."""
         return len(self.t)
 
     @property
     def fallbacks(self) -> int:
+        """The number of instants whose inputs came from an earlier plan or the last resort."""
         return int(np.sum(self.fallback))
 
 
@@ -116,18 +151,47 @@ def simulate(
     progress: Callable[[int, int, float, ControlStep], None] | None = None,
     check_candidates: bool = True,
 ) -> ClosedLoopResult:
-    """Run the receding-horizon loop for ``duration`` seconds from (x0, z0) on ``plant``.
+    """Run the closed loop of eq. (7) and Proposition 1 for `duration` seconds from (x0, z0) on `plant`.
 
-    ``progress(k, K, t, step)`` is called after every sampling instant. With
-    ``check_candidates`` the shifted plan (Theorem 1's candidate) is checked against each new
-    problem P(x(t+delta), z(t+delta)) and its worst residual logged (``candidate_residual``). A failed solve inside
-    the loop falls back (see :class:`PassiveMPC`) and is logged in ``status``, ``fallback`` and
-    ``events``; only the first problem may raise (:class:`InfeasibleProblemError`).
+    The controller is started afresh (`PassiveMPC.start`); at every sampling instant it solves
+    P(x, z) (`PassiveMPC.step`), the plant (CVODES, `Plant`) receives the inputs of the period, the
+    controller prepares the next step and carries z (`PassiveMPC.update_z`: eq. (12) with the
+    measured supply, or the prediction). With `check_candidates` the shifted plan (Theorem 1's
+    candidate) is checked against each new problem P(x(t+delta), z(t+delta)) and its worst residual
+    logged (`candidate_residual`). A failed solve inside the loop falls back (see `PassiveMPC`) and
+    is logged in `status`, `fallback` and `events`; only the first problem may raise
+    (`InfeasibleProblemError`).
 
     Nothing is lost when a run stops early (an interrupt, a plant whose integration fails, a
-    solver that raises, ...): the exception is re-raised with ``exc.partial_result``, a
-    :class:`ClosedLoopResult` of every completed step with ``completed=False`` and
-    ``stop_reason`` naming the time, the state and the cause.
+    solver that raises, ...): the exception is re-raised with `exc.partial_result`, a
+    `ClosedLoopResult` of every completed step with `completed=False` and `stop_reason` naming the
+    time, the state and the cause.
+
+    **Parameters**
+
+    - `controller`: the `PassiveMPC` to run (its earlier run, if any, is forgotten).
+    - `plant`: the plant `Model`, with the controller model's numbers of states and inputs (e.g. the
+      nominal model `with_params(...)` changed).
+    - `x0`: the initial state, inside X unless X is soft.
+    - `duration`: the simulated time in seconds, > 0, a whole number K of sampling periods.
+    - `z0`: the initial passivity state, <= beta; default 0.
+    - `rtol`, `atol`: CVODES' tolerances for the plant, > 0; default 1e-10 each.
+    - `progress`: `progress(k, K, t, step)`, called after every sampling instant k (t: the time at
+      its end, `step`: its `ControlStep`); None (the default): nothing.
+    - `check_candidates`: check Theorem 1's candidate at every instant (default True).
+
+    **Returns**
+
+    - The `ClosedLoopResult`.
+
+    **Raises**
+
+    - `InfeasibleProblemError`: if the first problem P(x0, z0) cannot be solved.
+    - `InvalidArgumentError`: if `plant` is not a `Model`, `duration` is not a positive whole number
+      of sampling periods, `x0` is outside a hard X, `z0` is above beta, or a tolerance is not > 0.
+    - `DimensionError`: if `plant` does not match the controller's model, or `x0` has the wrong
+      length.
+    - Any exception of the run itself (e.g. `KeyboardInterrupt`), with `exc.partial_result`.
     """
     ocp = controller.ocp
     if not isinstance(plant, Model):

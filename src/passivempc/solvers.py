@@ -1,8 +1,8 @@
 """Solver strategies for the transcribed NLP of P(x, z) (eq. 6): the protocol, and IPOPT (the paper's solver).
 
-A strategy is a small frozen options object with ``build(nlp, layout) -> instance``; the
+A strategy is a small frozen options object with `build(nlp, layout) -> instance`; the
 instance solves the NLP for given parameters and warm start and returns a
-:class:`SolverResult`. IPOPT through CasADi is the paper's solver; faster strategies plug in
+`SolverResult`. IPOPT through CasADi is the paper's solver; faster strategies plug in
 through the same two methods.
 """
 
@@ -30,7 +30,12 @@ __all__ = ["SolveStatus", "SolverResult", "Solver", "SolverInstance", "Ipopt"]
 
 
 class SolveStatus(enum.Enum):
-    """Outcome of one solve; ``hint`` says what to try next."""
+    """The outcome of one solve of P(x, z) (eq. (6)); `ok` says whether it converged, `hint` what to try next.
+
+    `SUCCESS` and `ACCEPTABLE` are `ok`; `MAX_ITERATIONS` (an iteration or time limit),
+    `INFEASIBLE`, `FAILED` and `DEADLINE` (stopped by `PassiveMPC(deadline=...)`) are not. The value
+    is the string logged in `ClosedLoopResult.status`.
+    """
 
     SUCCESS = "success"
     ACCEPTABLE = "acceptable"
@@ -41,10 +46,12 @@ class SolveStatus(enum.Enum):
 
     @property
     def ok(self) -> bool:
+        """Whether the solve converged (`SUCCESS` or `ACCEPTABLE`)."""
         return self in (SolveStatus.SUCCESS, SolveStatus.ACCEPTABLE)
 
     @property
     def hint(self) -> str:
+        """One line saying what the status means and what to try next."""
         return {
             SolveStatus.SUCCESS: "converged to the requested tolerance",
             SolveStatus.ACCEPTABLE: "converged to the acceptable tolerance only; tighten tol or raise max_iter",
@@ -57,6 +64,24 @@ class SolveStatus(enum.Enum):
 
 @dataclass(frozen=True)
 class SolverResult:
+    """What a built solver returns for one solve of the transcribed NLP (the solver protocol's result).
+
+    `OCPSolver` turns it into a `Solution`; users meet it only when writing a solver strategy.
+
+    **Parameters**
+
+    - `w`: the NLP vector found.
+    - `cost`: its cost.
+    - `status`: the `SolveStatus`.
+    - `iterations`: the solver's (outer) iterations.
+    - `solve_time`: wall-clock seconds.
+    - `message`: the solver's own status text.
+    - `lam_g`, `lam_w`: the multipliers of the constraints and of the bounds on w, or None.
+    - `preparation_time`, `feedback_time`: a real-time SQP's seconds before and after the
+      measurement (None for other solvers).
+    - `qp_iterations`: inner (QP) iterations of an SQP solve, summed (None for other solvers).
+    """
+
     w: np.ndarray
     cost: float
     status: SolveStatus
@@ -73,12 +98,12 @@ class SolverResult:
 class SolverInstance(Protocol):
     """A built solver. Its state is declared, never probed for:
 
-    ``solve(p, w0, lam_g0=, lam_w0=)``: one solve for parameters p = (x, z) from the guess w0;
-    ``reset()``: forget the solver's own warm-start memory (the next solve is a first one);
-    ``memory``: that memory, to save and restore around a standalone solve (None if it keeps none);
-    ``warm_start_multipliers``: whether the controller should pass the previous NLP multipliers;
-    ``compile_report``: what was compiled (None: nothing); ``supports_deadline``: whether
-    ``solve(..., deadline=t)`` (an absolute ``time.perf_counter()`` time) is honoured.
+    `solve(p, w0, lam_g0=, lam_w0=)`: one solve for parameters p = (x, z) from the guess w0;
+    `reset()`: forget the solver's own warm-start memory (the next solve is a first one);
+    `memory`: that memory, to save and restore around a standalone solve (None if it keeps none);
+    `warm_start_multipliers`: whether the controller should pass the previous NLP multipliers;
+    `compile_report`: what was compiled (None: nothing); `supports_deadline`: whether
+    `solve(..., deadline=t)` (an absolute `time.perf_counter()` time) is honoured.
     """
 
     warm_start_multipliers: bool
@@ -122,14 +147,44 @@ _OWN = {"bound_relax_factor", "tol", "acceptable_tol", "max_iter", "max_wall_tim
 
 @dataclass(frozen=True)
 class Ipopt:
-    """IPOPT (interior point, exact Hessian) through CasADi's ``nlpsol``.
+    """IPOPT (interior point, exact Hessian) through CasADi's `nlpsol`: the paper's solver for P(x, z) of eq. (6).
 
-    Warm starts take the primal guess (the shifted plan); ``warm_start_multipliers`` also passes
-    the previous multipliers with ``mu_init`` (measured to be slower on the arm, so off by
-    default). ``compile`` generates C for the derivative functions IPOPT calls (gradient, constraint
-    Jacobian, Lagrangian Hessian), compiles them once and caches them on disk (``None``: CasADi's
-    virtual machine; about 3x slower per iteration on the arm). ``bound_relax_factor`` is IPOPT's bound relaxation, 0 here (IPOPT's default 1e-8 lets
-    inputs leave U by 1e-5 at |u| = 1000, which the plant would then receive). ``options`` passes further raw IPOPT options by name (checked against IPOPT's list).
+    A solver strategy: pass it as `PassiveMPC(solver=Ipopt(...))` or `OCPSolver(solver=...)`.
+    Warm starts take the primal guess (the shifted plan of eqs. (9)-(10)). It cannot stop on a step
+    deadline (bound its time with `max_wall_time`).
+
+    **Parameters**
+
+    - `tol`: IPOPT's convergence tolerance, > 0; default 1e-8.
+    - `acceptable_tol`: IPOPT's acceptable tolerance, > 0; default 1e-6 (a solve that reaches only
+      this is `SolveStatus.ACCEPTABLE`, still `ok`).
+    - `max_iter`: iterations per solve, an integer >= 1; default 500.
+    - `max_wall_time`: seconds per solve, > 0; None (the default): no limit. A solve that reaches it
+      is `SolveStatus.MAX_ITERATIONS`.
+    - `bound_relax_factor`: IPOPT's bound relaxation, >= 0; 0 here (IPOPT's default 1e-8 lets
+      inputs leave U by 1e-5 at |u| = 1000, which the plant would then receive).
+    - `linear_solver`: "mumps" (the default, bundled) or an HSL solver ("ma27", "ma57", "ma86",
+      "ma97").
+    - `expand`: CasADi's `expand` (SX instead of MX graphs); default False.
+    - `warm_start_multipliers`: also pass the previous multipliers, with `mu_init` (measured to be
+      slower on the arm, so off by default).
+    - `mu_init`: IPOPT's initial barrier parameter; None (the default): IPOPT's, or 1e-4 with
+      `warm_start_multipliers`.
+    - `print_level`: IPOPT's output, an integer from 0 (silent, the default) to 12.
+    - `compile`: `CompileOptions` to generate C for the derivative functions IPOPT calls (gradient,
+      constraint Jacobian, Lagrangian Hessian), compile them once and cache them on disk (`None`:
+      CasADi's virtual machine; about 3x slower per iteration on the arm). Default
+      `CompileOptions()`.
+    - `options`: further raw IPOPT options by name (checked against IPOPT's list); not those set by
+      the fields above.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `tol`, `acceptable_tol` or `max_wall_time` is not > 0,
+      `bound_relax_factor` is negative, `max_iter` is not an integer >= 1, `print_level` is not an
+      integer in 0..12, or `linear_solver` is unknown.
+    - `UnknownOptionError`: if `options` sets an option of the fields above, or IPOPT refuses a name
+      or value in it.
     """
 
     tol: float = 1e-8
@@ -165,6 +220,7 @@ class Ipopt:
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
     def ipopt_options(self) -> dict:
+        """The options passed to IPOPT: the fields above, then `options`."""
         opts = {
             "tol": self.tol, "bound_relax_factor": self.bound_relax_factor, "acceptable_tol": self.acceptable_tol, "max_iter": self.max_iter,
             "linear_solver": self.linear_solver, "print_level": self.print_level, "sb": "yes",
@@ -180,6 +236,7 @@ class Ipopt:
         return opts
 
     def build(self, nlp: NLP, layout: Layout) -> IpoptInstance:
+        """The solver for one transcribed NLP (the strategy protocol; `OCPSolver` calls it)."""
         return IpoptInstance(self, nlp)
 
 

@@ -2,7 +2,7 @@
 
 The QP of one SQP iteration on the multiple-shooting NLP has stage structure (dynamics
 couple neighbouring stages only), box bounds on every variable, a fixed initial state and a
-terminal equality on some states. ``_stage_ipm.c`` solves it with Mehrotra's predictor-
+terminal equality on some states. `_stage_ipm.c` solves it with Mehrotra's predictor-
 corrector interior point; each iteration is four sweeps over the stages (the backward Riccati
 factorisation, with the terminal equality through its Schur complement, fused with the
 predictor's backward substitution; the forward substitutions with the step lengths; the
@@ -34,37 +34,56 @@ __all__ = ["StageIPM", "StageIPMInstance", "QPStatus"]
 
 @dataclass(frozen=True)
 class StageIPM:
-    """Options of the stage-structured interior-point QP solver (``SQP(qp=StageIPM())``).
+    """Options of the project's stage-structured interior-point QP solver for the SQP on P(x, z): `SQP(qp=StageIPM())`.
 
-    ``tol``: stopping tolerance on complementarity (mean t*lambda), the equality and bound
-    residuals (absolute) and stationarity (relative to the largest gradient entry) of QPs in a
-    converging SQP (and of the first, cold solve). ``rti_tol``: the same for the real-time steps
-    (None: ``tol``); 1e-4 by default, measured on the arm at N = 1750 over 3 s of closed loop:
-    2 interior-point iterations per step instead of 3, closed-loop cost changed by -3e-5
-    (relative), same fallbacks. ``rti_optimality_tol``: the real-time steps' tolerance on
-    complementarity and stationarity alone (None: ``rti_tol``), while the equality and bound
-    residuals (the plan's gaps) keep ``rti_tol``; 1e-3 by default, measured on the arm at
-    N = 1750 over the 25 s scenario against 1e-4: the transient's QPs about one iteration shorter
-    (p99 step 14.5-14.7 instead of 16.1-16.8 ms), closed-loop cost -7e-5 (relative), the same
-    fallbacks, final error and largest plan gap.
-    ``split_steps``: separate primal and dual step lengths
-    (measured: the transient's hard QPs take 8 instead of 12 iterations, median). ``max_iter``:
-    interior-point iterations per QP. ``warm_start``: start
-    the bound multipliers from the previous QP's, shifted like the plan (the primal start is
-    always the zero step at the shifted plan). ``slack_min``/``multiplier_min``: floors for the
-    starting slacks (relative to the width of the box) and multipliers of a cold QP or one inside
-    a converging SQP (an interior point must start inside; too small a floor stalls it at the
-    boundary: on the arm's first problem 1e-5 and below fail, 1e-2 converges).
-    ``rti_slack_min``/``rti_multiplier_min``: the same for a real-time step warm-started from the
-    previous step's multipliers (measured at N = 1750 once the transient is over: 4 iterations per
-    QP with 1e-2, 3 with 1e-4). ``flags``: compiler flags for the solver's C code (it is compiled for this CPU).
-    ``verbose``: print one line per iteration (complementarity, residuals) to stderr.
-    ``infinity``: bounds at or beyond it are absent; ``divergence_factor``: a QP whose barrier
-    parameter grows by this factor over its start while the equality residual stays above the
-    tolerance is declared infeasible; ``stall_step``/``stall_iterations``: a QP whose primal step
-    length stays below ``stall_step`` that many iterations in a row (residuals above the
-    tolerance) is declared stalled; ``boundary_fraction_min``: the fraction to the boundary is
-    max(boundary_fraction_min, 1 - mu).
+    The QP of one SQP iteration (eq. (6) linearised) solved by Mehrotra's predictor-corrector with
+    Riccati sweeps, linear in N (1.6 ms per iteration at N = 1750, see the module docstring); the
+    only QP solver here that takes soft state bounds (`SoftBounds`, slacks eliminated in the sweep)
+    and stops on a step deadline. Compiled per problem shape with the system C compiler.
+
+    **Parameters**
+
+    - `tol`: stopping tolerance on complementarity (mean t*lambda), the equality and bound
+      residuals (absolute) and stationarity (relative to the largest gradient entry) of QPs in a
+      converging SQP (and of the first, cold solve), > 0; default 1e-6.
+    - `rti_tol`: the same for the real-time steps, > 0 (None: `tol`); 1e-4 by default, measured on
+      the arm at N = 1750 over 3 s of closed loop: 2 interior-point iterations per step instead of
+      3, closed-loop cost changed by -3e-5 (relative), same fallbacks.
+    - `max_iter`: interior-point iterations per QP, an integer >= 1; default 100.
+    - `warm_start`: start the bound multipliers from the previous QP's, shifted like the plan (the
+      primal start is always the zero step at the shifted plan); default True.
+    - `slack_min`, `multiplier_min`: floors (> 0; default 1e-2 each) for the starting slacks
+      (relative to the width of the box) and multipliers of a cold QP or one inside a converging
+      SQP (an interior point must start inside; too small a floor stalls it at the boundary: on the
+      arm's first problem 1e-5 and below fail, 1e-2 converges).
+    - `flags`: compiler flags for the solver's C code (it is compiled for this CPU); default
+      ("-O3", "-march=native").
+    - `rti_slack_min`, `rti_multiplier_min`: the same floors (> 0; default 1e-4 each) for a
+      real-time step warm-started from the previous step's multipliers (measured at N = 1750 once
+      the transient is over: 4 iterations per QP with 1e-2, 3 with 1e-4).
+    - `verbose`: print one line per iteration (complementarity, residuals) to stderr; default False.
+    - `split_steps`: separate primal and dual step lengths (measured: the transient's hard QPs take
+      8 instead of 12 iterations, median); default True.
+    - `rti_optimality_tol`: the real-time steps' tolerance on complementarity and stationarity alone
+      (> 0; None: `rti_tol`), while the equality and bound residuals (the plan's gaps) keep
+      `rti_tol`; 1e-3 by default, measured on the arm at N = 1750 over the 25 s scenario against
+      1e-4: the transient's QPs about one iteration shorter (p99 step 14.5-14.7 instead of
+      16.1-16.8 ms), closed-loop cost -7e-5 (relative), the same fallbacks, final error and largest
+      plan gap.
+    - `infinity`: bounds at or beyond it are absent, > 0; default 1e20.
+    - `divergence_factor`: a QP whose barrier parameter grows by this factor over its start while
+      the equality residual stays above the tolerance is declared infeasible, > 0; default 1e12.
+    - `stall_step`, `stall_iterations`: a QP whose primal step length stays below `stall_step`
+      (> 0; default 1e-3) `stall_iterations` (an integer >= 1; default 5) iterations in a row
+      (residuals above the tolerance) is declared stalled.
+    - `boundary_fraction_min`: the fraction to the boundary is max(boundary_fraction_min, 1 - mu),
+      in (0, 1); default 0.9.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if a tolerance, floor, `infinity`, `divergence_factor` or
+      `stall_step` is not > 0, `max_iter` or `stall_iterations` is not an integer >= 1, or
+      `boundary_fraction_min` is not in (0, 1).
     """
 
     tol: float = 1e-6
@@ -106,6 +125,7 @@ class StageIPM:
 
     @property
     def uses_warm_start(self) -> bool:
+        """Whether the SQP should pass the previous QP's multipliers (`warm_start`)."""
         return self.warm_start
 
     def settings(self, *, converge: bool, warm: bool) -> IPMSettings:
@@ -121,6 +141,7 @@ class StageIPM:
         )
 
     def build(self, structure: QPStructure, compile: CompileOptions | None = None) -> StageIPMInstance:
+        """The compiled solver for one stage-QP shape (the SQP calls it), compiled with `compile`."""
         return StageIPMInstance(self, structure, compile)
 
 
@@ -130,7 +151,7 @@ _PASSED = {"max_iter", "verbose", "split_steps", "infinity", "divergence_factor"
 
 
 class StageIPMInstance:
-    """The compiled solver for one QP shape, behind the QP-solver protocol of :mod:`passivempc.qp`."""
+    """The compiled solver for one QP shape, behind the QP-solver protocol of `passivempc.qp`."""
 
     def __init__(self, options: StageIPM, structure: QPStructure, compile: CompileOptions | None):
         self.options = options

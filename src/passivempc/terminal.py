@@ -2,11 +2,11 @@
 
 Instead of x(T) = x_bar, P(x, z) may end in a set X_f in which a passivity-based feedback
 u = u_bar - g(y) (for the arm a motor-side PD law) keeps the state, with its input in U. X_f is a
-sublevel set of a Lyapunov (storage-like) function W with W(x_bar) = 0. :func:`terminal_set`
+sublevel set of a Lyapunov (storage-like) function W with W(x_bar) = 0. `terminal_set`
 computes the level c and checks, numerically, what the remark needs:
 
 - the level: the largest c such that every sampled x with W(x) <= c lies in X and has its
-  feedback input in U (so c is set by the nearest sampled violation, times ``1 - margin``);
+  feedback input in U (so c is set by the nearest sampled violation, times `1 - margin`);
 - invariance: dW/dt <= 0 under the feedback at sampled points of X_f, and short CVODES
   simulations from sampled boundary points {W = c} stay in X_f (W <= c + tolerance).
 
@@ -30,14 +30,14 @@ __all__ = ["TerminalCondition", "TerminalEquality", "TerminalSet", "TerminalSetR
 
 
 class TerminalCondition:
-    """What every terminal condition answers for itself (no module dispatches on the kind).
+    """The protocol of the terminal condition of P(x, z) (eq. (6), Remark 1): each kind answers for itself.
 
-    ``constraint(x_N, x_bar) -> (g, lower, upper)``: the NLP rows (CasADi) and their bounds;
-    ``tail_input(x, u_bar)``: the input the shift of eqs. (9)-(10) appends at state x;
-    ``fixed_states``: the state indices fixed at x_bar by an equality (for solvers that take
-    only that form), None if the condition is not of that form; ``local_set``: the terminal set
-    whose local law a dual-mode controller may switch to, or None; ``label(i, states)``: the
-    name of the i-th row.
+    No module dispatches on the kind. `constraint(x_N, x_bar) -> (g, lower, upper)`: the NLP rows
+    (CasADi) and their bounds; `tail_input(x, u_bar)`: the input the shift of eqs. (9)-(10) appends
+    at state x; `fixed_states`: whether the condition fixes the states at x_bar by an equality (for
+    solvers that take only that form); `local_set`: the terminal set whose local law a dual-mode
+    controller may switch to, or None; `label(i, states)`: the name of the i-th row. Implemented by
+    `TerminalEquality` and `TerminalSet`.
     """
 
     fixed_states: bool = False
@@ -55,7 +55,11 @@ class TerminalCondition:
 
 @dataclass(frozen=True)
 class TerminalEquality(TerminalCondition):
-    """Terminal constraint x(T) = x_bar of eq. (6)."""
+    """The terminal constraint x(T) = x_bar of eq. (6) (the paper's x(T) = 0, about the target).
+
+    The default `PassiveOCP(terminal=...)`; takes no arguments. The shift of eqs. (9)-(10) appends
+    u_bar, which keeps the state at x_bar.
+    """
 
     fixed_states = True
 
@@ -72,6 +76,22 @@ class TerminalEquality(TerminalCondition):
 
 @dataclass(frozen=True)
 class TerminalSetReport:
+    """What `terminal_set` checked for a terminal set X_f of Remark 1 (sampling finds counter-examples, not proofs).
+
+    **Parameters**
+
+    - `level`: the level c of X_f = {W(x) <= c}.
+    - `samples`: the number of points sampled.
+    - `limiting`: what set the level (the nearest violated state or input bound, with its W).
+    - `max_lyapunov_rate`: the largest dW/dt under the feedback at the samples inside X_f.
+    - `boundary_simulations`: the number of simulations from {W = c}.
+    - `simulation_time`: the length in seconds of each simulation.
+    - `max_level_reached`: the largest W along them.
+    - `invariant`: whether dW/dt <= tolerance inside and the simulations stayed in X_f.
+    - `inputs_within_bounds`: whether the feedback's inputs at the samples inside X_f were in U.
+    - `message`: one line saying all of the above.
+    """
+
     level: float
     samples: int
     limiting: str
@@ -86,7 +106,22 @@ class TerminalSetReport:
 
 @dataclass(frozen=True, eq=False)
 class TerminalSet(TerminalCondition):
-    """X_f = {x : lyapunov(x) <= level} with the local law ``feedback(x)``; both CasADi functions of x."""
+    """The terminal set X_f = {x : W(x) <= level} of Remark 1, with its local law u = feedback(x).
+
+    P(x, z) then ends with W(x_N) <= level instead of x(T) = x_bar, and the shift of eqs. (9)-(10)
+    appends the local feedback. Build one with `terminal_set`, which computes and checks the level.
+
+    **Parameters**
+
+    - `lyapunov`: W, a CasADi function of x with W(x_bar) = 0.
+    - `feedback`: the local law, a CasADi function x -> u (e.g. u = u_bar - g(y)).
+    - `level`: the level c, finite and > 0.
+    - `report`: what `terminal_set` checked, or None (the default: unchecked).
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `level` is not finite and > 0.
+    """
 
     lyapunov: ca.Function
     feedback: ca.Function
@@ -97,10 +132,12 @@ class TerminalSet(TerminalCondition):
         positive("level", self.level, fix="the sublevel of W that defines X_f")
 
     def contains(self, x) -> bool:
+        """Whether W(x) <= level."""
         return float(self.lyapunov(np.asarray(x, dtype=float))) <= self.level
 
     @property
     def local_set(self) -> TerminalSet:
+        """The set itself (a dual-mode controller may switch to its local law)."""
         return self
 
     def constraint(self, x_N, x_bar=None):
@@ -108,6 +145,7 @@ class TerminalSet(TerminalCondition):
         return self.lyapunov(x_N) - self.level, np.array([-np.inf]), np.zeros(1)
 
     def tail_input(self, x, u_bar=None) -> np.ndarray:
+        """The local feedback at x, which the shift of eqs. (9)-(10) appends (`u_bar` is ignored)."""
         return np.asarray(self.feedback(x), dtype=float).reshape(-1)
 
     def label(self, i: int, states) -> str:
@@ -131,10 +169,44 @@ def terminal_set(
     seed: int = 0,
     require_invariance: bool = True,
 ) -> TerminalSet:
-    """Compute and check X_f for ``feedback(x)`` and ``lyapunov(x)`` (functions of CasADi symbols).
+    """Compute and check a terminal set X_f = {W(x) <= c} of Remark 1 for a local feedback and a W.
 
-    Points are sampled uniformly in the box target +- ``spread`` (clipped to X's finite bounds);
-    raise if invariance fails and ``require_invariance``.
+    Points are sampled uniformly in the box target +- `spread` (clipped to X's finite bounds, widened
+    by 10 % of `spread`). The level c is (1 - `margin`) times the smallest W of a sample whose state
+    leaves X or whose feedback input leaves U (without such a sample: of the largest sampled W).
+    Invariance is checked as in the module docstring: dW/dt <= `tolerance` at the samples inside
+    X_f, and `boundary_simulations` CVODES runs of `simulation_time` seconds from points on {W = c}
+    stay below c (1 + 1e-6) + `tolerance`.
+
+    **Parameters**
+
+    - `model`: the model the feedback is checked on.
+    - `feedback`: the local law u = kappa(x), a function of a CasADi symbol x; it must hold the model
+      at the target (f(x_bar, kappa(x_bar)) = 0).
+    - `lyapunov`: W(x), a function of a CasADi symbol x, with W(target) = 0.
+    - `state_bounds`, `input_bounds`: X and U (`Box`).
+    - `target`: x_bar, one number per state.
+    - `samples`: the number of sampled points, an integer >= 1; default 20000.
+    - `spread`: the half-width of the sampled box around the target, > 0; default 1.0.
+    - `margin`: the fraction the level keeps below the nearest violation, in [0, 1); default 0.05.
+    - `boundary_simulations`: the number of simulations from the boundary, an integer >= 0;
+      default 20.
+    - `simulation_time`: the length of each simulation in seconds, > 0; default 2.0.
+    - `tolerance`: the slack allowed on dW/dt and on W along the simulations, >= 0; default 1e-6.
+    - `seed`: the seed of every random draw; default 0.
+    - `require_invariance`: raise when invariance fails (default True); False returns the set with
+      `report.invariant = False`.
+
+    **Returns**
+
+    - A `TerminalSet` with its `TerminalSetReport`.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if an option is out of range; W(target) != 0 (beyond 1e-9); the
+      feedback does not hold the model at the target (|f| > 1e-8); no positive level keeps X_f in X
+      with the feedback in U; or invariance fails and `require_invariance`.
+    - `DimensionError`: if `target` does not have one entry per state.
     """
     n = model.n_states
     xbar = vector("target", target, n, names=model.states)

@@ -1,19 +1,19 @@
-"""Direct multiple shooting of P(x, z) (eq. 6) and the shift of eqs. (9)-(10): ``transcribe(ocp) -> (NLP, Layout)``.
+"""Direct multiple shooting of P(x, z) (eq. 6) and the shift of eqs. (9)-(10): `transcribe(ocp) -> (NLP, Layout)`.
 
-Each of the N intervals of length dt = T/N carries a piecewise-constant input u_k and is
-integrated by RK4 with ``substeps`` sub-steps on the augmented state s = [x; z] with
-z' the supply rate of :meth:`PassiveOCP.supply_rate` (u'h(x) + gamma u'u for the paper's arm). The stage cost integral over an interval is integrated by the same
-RK4 steps (as a quadrature state), so the discrete cost is sum_k L_k(x_k, u_k) with
-L_k ~= int_{t_k}^{t_k+dt} l(x(t), u_k) dt to RK4 accuracy. Because L_k depends only on
-(x_k, u_k), the cost of a shifted plan is exactly the old cost minus the first intervals'
-(Theorem 1 holds for the discrete problem, not only in the limit).
+Each of the N intervals of length dt = T/N carries a piecewise-constant input u_k and is integrated
+by RK4 with `substeps` sub-steps on the augmented state s = [x; z] with z' the supply rate of
+`PassiveOCP.supply_rate` (u'h(x) + gamma u'u for the paper's arm). The stage cost integral
+over an interval is integrated by the same RK4 steps (as a quadrature state), so the discrete cost
+is sum_k L_k(x_k, u_k) with L_k ~= int_{t_k}^{t_k+dt} l(x(t), u_k) dt to RK4 accuracy. Because L_k
+depends only on (x_k, u_k), the cost of a shifted plan is exactly the old cost minus the first
+intervals' (Theorem 1 holds for the discrete problem, not only in the limit).
 
 Decision vector, stage-wise: w = [s_0, u_0, s_1, u_1, ..., s_{N-1}, u_{N-1}, s_N].
 Constraints g = [s_0 - (x, z);  F(s_k, u_k) - s_{k+1} for k < N;  x_N - x_bar].
 Bounds: x_k in X and z_k <= beta for k >= 1, u_k in U. Nobody outside this module indexes w.
 
-Soft X (``PassiveOCP(soft_state_bounds=SoftBounds(...))``): the states' bounds leave lbw/ubw (the
-hard bounds) and become :class:`SoftRows`, lb - sigma_l <= x_k <= ub + sigma_u with slacks
+Soft X (`PassiveOCP(soft_state_bounds=SoftBounds(...))`): the states' bounds leave lbw/ubw (the
+hard bounds) and become `SoftRows`, lb - sigma_l <= x_k <= ub + sigma_u with slacks
 sigma >= 0 costing linear'sigma + 1/2 quadratic'sigma^2 (k = 1..N). A solver with ordinary
 variables (IPOPT) appends the slacks to w; the SQP's QP solvers eliminate them. The penalty of
 node k+1, min over sigma = linear'v + 1/2 quadratic'v^2 with v the violation, is part of
@@ -35,7 +35,7 @@ __all__ = ["MultipleShooting", "NLP", "Layout", "Trajectory", "Residuals", "Soft
 
 
 def rk4_substeps(deriv, s, h: float, substeps: int):
-    """The classic RK4 scheme on s' = deriv(s) with ``substeps`` steps of length h (CasADi).
+    """The classic RK4 scheme on s' = deriv(s) with `substeps` steps of length h (CasADi).
 
     Returns the end state and, per step, its four evaluation points (s_j, s_j + h/2 k1,
     s_j + h/2 k2, s_j + h k3), whose Simpson weights h/6 (1, 2, 2, 1) give the quadrature of a
@@ -58,10 +58,22 @@ def rk4_substeps(deriv, s, h: float, substeps: int):
 
 @dataclass(frozen=True)
 class MultipleShooting:
-    """Direct multiple shooting with RK4; ``substeps`` RK4 steps per interval.
+    """Direct multiple shooting of P(x, z) (eq. (6)) with RK4, and the shift of eqs. (9)-(10).
 
-    ``compile`` compiles the functions the layout evaluates after every solve (constraint
-    residuals, stage costs, outputs); None keeps them in CasADi's virtual machine.
+    Each of the N intervals carries a constant input and is integrated by RK4 on s = [x; z]; the
+    stage cost is integrated by the same steps, so the cost of a shifted plan is exactly the old
+    cost minus the first intervals' (Theorem 1 holds for the discrete problem).
+
+    **Parameters**
+
+    - `substeps`: RK4 steps per interval, an integer >= 1; default 1.
+    - `compile`: `CompileOptions` for the functions the layout evaluates after every solve
+      (constraint residuals, stage costs, outputs); None keeps them in CasADi's virtual machine.
+      Default `CompileOptions()`.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `substeps` is not an integer >= 1.
     """
 
     substeps: int = 1
@@ -71,13 +83,25 @@ class MultipleShooting:
         positive_int("substeps", self.substeps)
 
     def transcribe(self, ocp: PassiveOCP) -> tuple[NLP, Layout]:
+        """The NLP of `ocp` and the `Layout` that encodes and decodes its decision vector."""
         layout = Layout(ocp, self)
         return layout.nlp, layout
 
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Named trajectories on the shooting grid: x, y, z at N+1 nodes, u on N intervals."""
+    """A plan of P(x, z) (eq. (6)) on the shooting grid: x, y, z at N+1 nodes, u on N intervals.
+
+    The `trajectory` of a `Solution` (x0(.; x, z), u0(.; x, z), z0(.; x, z), y0(.; x, z) of section 3).
+
+    **Parameters**
+
+    - `t`: the N+1 node times, 0 to T (relative to the solve).
+    - `x`: shape (N+1, n); `u`: shape (N, m), piecewise constant; `y`: shape (N+1, m), y = h(x);
+      `z`: shape (N+1,), the passivity state of eq. (5).
+    - `stage_costs`: the N intervals' integrated stage costs (their sum is the plan's cost).
+    - `state_names`, `input_names`: the model's signal names.
+    """
 
     t: np.ndarray
     x: np.ndarray
@@ -90,22 +114,25 @@ class Trajectory:
 
     @property
     def cost(self) -> float:
+        """The sum of the stage costs."""
         return float(np.sum(self.stage_costs))
 
     def state(self, name: str) -> np.ndarray:
+        """The state `name` at the N+1 nodes (raises `ValueError` for an unknown name)."""
         return self.x[:, self.state_names.index(name)]
 
     def input(self, name: str) -> np.ndarray:
+        """The input `name` on the N intervals (raises `ValueError` for an unknown name)."""
         return self.u[:, self.input_names.index(name)]
 
 
 @dataclass(frozen=True)
 class SoftRows:
-    """The soft state bounds as rows on slack variables: for the entries ``lower_index`` of w,
-    w_i + sigma_l >= lower; for ``upper_index``, w_i - sigma_u <= upper; sigma = [sigma_l; sigma_u] >= 0
-    costs ``penalty``. A solver appends ``sigma`` to w and ``g`` to the constraints.
+    """The soft state bounds as rows on slack variables: for the entries `lower_index` of w,
+    w_i + sigma_l >= lower; for `upper_index`, w_i - sigma_u <= upper; sigma = [sigma_l; sigma_u] >= 0
+    costs `penalty`. A solver appends `sigma` to w and `g` to the constraints.
 
-    The variables are the slacks in units of cost, ``sigma`` = linear * (the violation): IPOPT
+    The variables are the slacks in units of cost, `sigma` = linear * (the violation): IPOPT
     starts every slack a bound-push away from zero, which at a weight of 1e5 priced the arm's
     interpolated start at 2.8e6 and took 54 iterations from rest (N = 175) against 27 scaled
     (the hard problem: 23)."""
@@ -150,8 +177,8 @@ class SoftRows:
 class NLP:
     """min f(w, p) s.t. lbg <= g(w, p) <= ubg, lbw <= w <= ubw; p = [x0; z0].
 
-    ``soft``: the soft state bounds as rows on slack variables (None: X is hard); f then excludes
-    their penalty, which :class:`SoftRows` carries."""
+    `soft`: the soft state bounds as rows on slack variables (None: X is hard); f then excludes
+    their penalty, which `SoftRows` carries."""
 
     w: ca.MX
     p: ca.MX
@@ -166,7 +193,18 @@ class NLP:
 
 @dataclass(frozen=True)
 class Residuals:
-    """Constraint residuals of a point: the worst value and the worst entries by name."""
+    """The constraint residuals of a point of P(x, z)'s NLP: the worst value and the worst entries by name.
+
+    `Solution.residuals`; also in the message of `InfeasibleProblemError`.
+
+    **Parameters**
+
+    - `max_violation`: the largest violation of any constraint row or bound (0: feasible).
+    - `worst`: (name, violation) of the worst entries, largest first (at most 5 by default).
+    - `max_gap`: the largest violation of a constraint row (initial state, shooting gaps, terminal
+      condition, node constraints).
+    - `max_bound`: the largest violation of a bound on w (X, U, z <= beta).
+    """
 
     max_violation: float
     worst: list[tuple[str, float]]
@@ -174,6 +212,7 @@ class Residuals:
     max_bound: float
 
     def describe(self, k: int = 5) -> str:
+        """The `k` worst entries as one line, "name: value; ..." ("none" if feasible)."""
         return "; ".join(f"{name}: {val:.3g}" for name, val in self.worst[:k]) or "none"
 
 
@@ -325,7 +364,7 @@ class Layout:
 
     @property
     def qp_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(lower, upper) of every entry of w, hard or soft (the soft ones where ``soft_linear`` > 0)."""
+        """(lower, upper) of every entry of w, hard or soft (the soft ones where `soft_linear` > 0)."""
         s = self.soft_linear > 0
         return np.where(s, self.soft_lower, self.nlp.lbw), np.where(s, self.soft_upper, self.nlp.ubw)
 
@@ -377,8 +416,8 @@ class Layout:
         return np.asarray(w, dtype=float).reshape(-1)[: self.stage * self.N].reshape(self.N, self.stage)[:, : self.nx]
 
     def nearest_shift(self, previous, w) -> int:
-        """The number of intervals d by which plan ``w`` starts later than plan ``previous``: the
-        node of ``previous`` nearest to w's initial state."""
+        """The number of intervals d by which plan `w` starts later than plan `previous`: the
+        node of `previous` nearest to w's initial state."""
         s0 = np.asarray(w, dtype=float).reshape(-1)[: self.nx]
         return int(np.argmin(np.max(np.abs(self.node_states(previous) - s0), axis=1)))
 
@@ -442,7 +481,7 @@ class Layout:
         return float(f), np.asarray(g, dtype=float).reshape(-1)
 
     def residuals(self, w, p, k: int = 5) -> Residuals:
-        """Constraint violation of ``w`` for the problem with parameters ``p``, worst entries named."""
+        """Constraint violation of `w` for the problem with parameters `p`, worst entries named."""
         w = np.asarray(w, dtype=float)
         _, g = self.evaluate(w, p)
         gv = np.maximum(np.maximum(self.nlp.lbg - g, g - self.nlp.ubg), 0.0)
@@ -458,7 +497,7 @@ class Layout:
         )
 
     def candidate_check(self, w, x, z) -> tuple[float, float, str]:
-        """Theorem 1's check of a candidate plan ``w`` for P(x, z).
+        """Theorem 1's check of a candidate plan `w` for P(x, z).
 
         Returns the relative initial mismatch max |s_0 - (x, z)| / (1 + |(x, z)|) (the plant's
         deviation from the prediction: RK4 error on a nominal plant, model error otherwise),

@@ -6,8 +6,8 @@ problem is not well posed. Here it is made well posed this way:
 1. V* = the optimal cost without the passivity bound: the infimum of eq. (8) over beta, reached
    by any beta above the unconstrained plan's largest z.
 2. For the given gamma (default: the problem's), the smallest beta for which P(x0, z0) still
-   reaches a cost within ``cost_tolerance`` of V*: V(x0, z0; beta) <= (1 + cost_tolerance) V*.
-   V is nonincreasing in beta, so beta is found by bisection (to ``beta_rtol`` relative) between
+   reaches a cost within `cost_tolerance` of V*: V(x0, z0; beta) <= (1 + cost_tolerance) V*.
+   V is nonincreasing in beta, so beta is found by bisection (to `beta_rtol` relative) between
    max(z0, 0) and the unconstrained plan's largest z, each trial an ordinary solve of P.
    (A direct "minimise beta subject to cost <= bound" NLP stalled in IPOPT on small examples.)
 
@@ -33,7 +33,19 @@ _UNBOUNDED = 1e30  # above IPOPT's infinity (1e19): no bound
 
 @dataclass(frozen=True)
 class PassivityTuning:
-    """The chosen beta and gamma, what they cost, and the check solve."""
+    """The result of P0 (eq. (8)) by `tune_passivity`: the chosen beta and gamma, what they cost, and the check solve.
+
+    **Parameters**
+
+    - `beta`: the smallest beta found within `cost_tolerance` of V* (to the bisection's accuracy).
+    - `gamma`: the gamma it was found for.
+    - `cost`: V(x0, z0) with that beta (the check solve's value).
+    - `best_cost`: V*, the optimal cost without the passivity bound.
+    - `cost_tolerance`: the relative cost increase allowed.
+    - `unconstrained_max_z`: the largest z of the plan without the bound (the bisection's upper end).
+    - `solution`: the check solve of P(x0, z0) with the chosen beta.
+    - `trials`: the number of bisection solves.
+    """
 
     beta: float
     gamma: float
@@ -46,10 +58,12 @@ class PassivityTuning:
 
     @property
     def passivity(self) -> Passivity:
+        """`Passivity(beta=beta, gamma=gamma)`, to put into the problem (`dataclasses.replace(ocp, passivity=...)`)."""
         return Passivity(beta=self.beta, gamma=self.gamma)
 
     @property
     def relative_cost(self) -> float:
+        """cost / best_cost - 1, the performance given up for the energy budget (<= `cost_tolerance`)."""
         return self.cost / self.best_cost - 1.0
 
 
@@ -64,7 +78,36 @@ def tune_passivity(
     beta_rtol: float = 1e-3,
     max_trials: int = 40,
 ) -> PassivityTuning:
-    """Solve P0 for ``ocp`` from (x0, z0): the smallest beta within ``cost_tolerance`` of V*."""
+    """Solve P0 (eq. (8)) for `ocp` from (x0, z0): the smallest beta within `cost_tolerance` of V*.
+
+    Made well posed as the module docstring says: V* without the bound, then a bisection on beta
+    (each trial an ordinary solve of P, warm-started from the last accepted plan) between
+    max(z0, 0) and the unconstrained plan's largest z; the returned beta is checked by a solve.
+    Only the integral constraint is tuned: a problem with `PointwisePassivity` or no passivity
+    constraint is tuned as with `Passivity()` (its gamma unless `gamma` is given).
+
+    **Parameters**
+
+    - `ocp`: the problem, a `PassiveOCP`.
+    - `x0`: the initial state, inside X unless X is soft.
+    - `z0`: the initial passivity state; default 0.
+    - `cost_tolerance`: the relative cost increase allowed, > 0; default 0.01 (1 %).
+    - `gamma`: the gamma to tune beta for, >= 0; None (the default): the problem's.
+    - `solver`: the solver strategy of every solve; None (the default): `Ipopt()`.
+    - `beta_rtol`: the relative accuracy of the bisection on beta, > 0; default 1e-3.
+    - `max_trials`: the most bisection solves, an integer >= 1; default 40.
+
+    **Returns**
+
+    - A `PassivityTuning`.
+
+    **Raises**
+
+    - `InfeasibleProblemError`: if P(x0, z0) cannot be solved even without the bound, or with the
+      chosen beta.
+    - `InvalidArgumentError`: if an option is out of range, or `x0` is outside a hard X.
+    - `DimensionError`: if `x0` does not have one entry per state.
+    """
     cost_tolerance = positive("cost_tolerance", cost_tolerance, fix="a relative cost increase such as 0.01")
     beta_rtol = positive("beta_rtol", beta_rtol, fix="the relative accuracy of the bisection on beta, such as 1e-3")
     max_trials = positive_int("max_trials", max_trials)

@@ -24,7 +24,16 @@ DC_MOTOR_PARAMS: Mapping[str, float] = {"L": 0.5, "R": 1.0, "k": 0.5, "J": 0.02,
 
 
 def dc_motor(params: Mapping[str, float] | None = None) -> Model:
-    """The DC motor; ``params`` overrides entries of :data:`DC_MOTOR_PARAMS`."""
+    """The DC motor as a `Model`, with S = L i^2/2 + J w^2/2 as the storage function.
+
+    **Parameters**
+
+    - `params`: overrides entries of `DC_MOTOR_PARAMS`; None (the default): the nominal motor.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `params` names an unknown parameter or a value is not finite.
+    """
     model = Model.from_functions(
         lambda x, u, p: [(u[0] - p["R"] * x[0] - p["k"] * x[1]) / p["L"], (p["k"] * x[0] - p["b"] * x[1]) / p["J"], x[1]],
         lambda x, p: x[0],

@@ -17,7 +17,20 @@ __all__ = ["mass_spring_damper"]
 
 
 def mass_spring_damper(masses: int = 1, params: Mapping[str, float] | None = None) -> Model:
-    """A chain of ``masses`` masses; state [p1..pn, v1..vn], input force on mass 1, output v1."""
+    """A chain of `masses` masses as a `Model`; state [p1..pn, v1..vn], input force on mass 1, output v1.
+
+    The total energy is the storage function; parameters m{i} = 1, k{i} = 1, c{i} = 0.2 by default.
+
+    **Parameters**
+
+    - `masses`: the number n of masses, an integer >= 1; default 1.
+    - `params`: overrides of the defaults; None (the default): none.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `masses` is not an integer >= 1, or `params` names an unknown
+      parameter or a value is not finite.
+    """
     n = positive_int("masses", masses)
     defaults = {}
     for i in range(1, n + 1):

@@ -45,7 +45,17 @@ STATES = ("theta1", "theta2", "dtheta1", "dtheta2", "q1", "q2", "dq1", "dq2")
 
 
 def robot_matrices(q, dq, p):
-    """M(q), C(q, dq) and F(dq) as printed in section 5; ``p`` maps parameter names to values or symbols."""
+    """M(q), C(q, dq) and F(dq) of eq. (18), as printed in section 5.
+
+    **Parameters**
+
+    - `q`, `dq`: the link angles and velocities (CasADi or numbers, 2 entries each).
+    - `p`: parameter names (as in `NOMINAL_PARAMS`) -> values or symbols.
+
+    **Returns**
+
+    - (M, C, F) as CasADi expressions.
+    """
     a1 = p["I1"] + p["m1"] * p["lc1"] ** 2 + p["Ie"] + p["me"] * p["lce"] ** 2 + p["me"] * p["l1"] ** 2
     a2 = p["Ie"] + p["me"] * p["lce"] ** 2
     a3 = p["me"] * p["l1"] * p["lce"] * ca.cos(p["de"])
@@ -86,9 +96,16 @@ def _energy(x, p):
 
 
 def flexible_joint_robot(params: Mapping[str, float] | None = None) -> Model:
-    """The paper's flexible-joint arm; ``params`` overrides entries of :data:`NOMINAL_PARAMS`.
+    """The paper's flexible-joint arm of eq. (18) as a `Model`, with its energy as the storage function.
 
-    Pass ``REAL_PARAMS`` for the paper's mismatched plant.
+    **Parameters**
+
+    - `params`: overrides entries of `NOMINAL_PARAMS`; pass `REAL_PARAMS` for the paper's
+      mismatched plant. None (the default): the nominal arm.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `params` names an unknown parameter or a value is not finite.
     """
     base = Model.from_functions(
         _rhs,
@@ -125,9 +142,22 @@ def paper_problem(
     intervals: int = int(PAPER_SETTINGS["intervals"]),
     passivity: Passivity | None | str = "paper",
 ) -> PassiveOCP:
-    """P(x, z) for the arm with the paper's cost, sets, target and beta = 1000, gamma = 0.01.
+    """P(x, z) of eq. (6) for the arm with the paper's cost, sets, target and beta = 1000, gamma = 0.01 (section 5).
 
-    ``passivity=None`` drops the passivity constraint (standard MPC).
+    l = 5000 |q - q_bar|^2 + 5000 |theta - theta_bar|^2 + 0.01 |u|^2; |theta_i|, |q_i| <= 5 pi/6,
+    rates <= 50, |u_i| <= 1000; x(T) = `robot_target()`; last resort `DampingInjection(gain=20.0)`.
+
+    **Parameters**
+
+    - `model`: the controller's model; None (the default): the nominal `flexible_joint_robot()`.
+    - `horizon`: T in seconds; default 3.5 (the paper's).
+    - `intervals`: N; default 1750 (the paper's, 2 ms per interval).
+    - `passivity`: "paper" (the default: `Passivity(beta=1000, gamma=0.01)`), None (drops the
+      passivity constraint: standard MPC) or a constraint object.
+
+    **Returns**
+
+    - The `PassiveOCP`.
     """
     model = flexible_joint_robot() if model is None else model
     s = PAPER_SETTINGS
@@ -149,7 +179,7 @@ def paper_problem(
 
 
 def paper_figures(result, ocp: PassiveOCP) -> dict:
-    """The paper's Figs. 3-8 for a run of the arm, keyed by file name."""
+    """The paper's Figs. 3-8 for a run of the arm, keyed by file name ("fig3_q.png", ...; Fig. 7 only with beta)."""
     from ..plots import plot_signals, plot_z_over_beta
 
     figs = {
@@ -165,11 +195,25 @@ def paper_figures(result, ocp: PassiveOCP) -> dict:
 
 
 def robot_terminal_set(model: Model | None = None, *, kp: float = 50.0, kd: float = 20.0, **options):
-    """X_f for the arm (Remark 1): the motor-side PD law u = -kp (theta - theta_bar) - kd theta'.
+    """A terminal set X_f for the arm (Remark 1): the motor-side PD law u = -kp (theta - theta_bar) - kd theta'.
 
     W = H(x) + kp |theta - theta_bar|^2 / 2 with H the arm's energy written about the target; along
     the closed loop dW/dt = -kd |theta'|^2 - q'F(q') <= 0 (no gravity: the arm moves in the
-    horizontal plane). The level is computed and checked by :func:`passivempc.terminal.terminal_set`.
+    horizontal plane). The level is computed and checked by `passivempc.terminal_set`.
+
+    **Parameters**
+
+    - `model`: the arm; None (the default): the nominal `flexible_joint_robot()`.
+    - `kp`, `kd`: the PD gains, default 50 and 20.
+    - `**options`: passed to `terminal_set` (`samples`, `spread`, `margin`, ...).
+
+    **Returns**
+
+    - The `TerminalSet`.
+
+    **Raises**
+
+    - `InvalidArgumentError`: as `terminal_set` (e.g. if invariance fails).
     """
     from ..terminal import terminal_set
 
