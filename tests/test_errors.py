@@ -166,3 +166,31 @@ def test_problem_and_analysis_arguments_are_named():
     with pytest.raises(pm.InvalidArgumentError, match="spread=nan"):
         pm.terminal_set(ocp.model, feedback=lambda x: [0.0], lyapunov=lambda x: x[0] ** 2, state_bounds=ocp.state_bounds,
                         input_bounds=ocp.input_bounds, target=[1.0, 0.0], spread=float("nan"))
+
+
+def test_small_argument_checks_name_the_argument(arm_ocp):
+    """Non-numeric or unknown arguments raise the library's errors, naming the argument."""
+    from passivempc.passivity import check_passivity
+
+    with pytest.raises(pm.InvalidArgumentError, match="sampling_period"):
+        pm.PassiveMPC(arm_ocp, sampling_period="fast")
+    with pytest.raises(pm.InvalidArgumentError, match="rho="):
+        check_passivity(arm_ocp.model, state_bounds=arm_ocp.state_bounds, input_bounds=arm_ocp.input_bounds, rho="x")
+    with pytest.raises(pm.InvalidArgumentError, match="mu_init"):
+        pm.Ipopt(mu_init=-1.0)
+
+
+def test_trajectory_names_and_empty_runs_raise_clearly(arm_first):
+    from passivempc.report import summarize
+    from passivempc.simulate import ClosedLoopResult
+
+    with pytest.raises(pm.InvalidArgumentError, match="'q9' is not one of the model's states"):
+        arm_first.trajectory.state("q9")
+    np.testing.assert_array_equal(arm_first.trajectory.state("q2"), arm_first.trajectory.x[:, 5])
+    # a run stopped during its first step (exc.partial_result with no step): a clear error, not an IndexError
+    fields = {f.name: None for f in dataclasses.fields(ClosedLoopResult)}
+    empty = ClosedLoopResult(**{**fields, "t": np.zeros(0), "x": np.zeros((0, 8)), "u": np.zeros((0, 2)), "V": np.zeros(0),
+                                "z": np.zeros(0), "x_final": np.zeros(8), "z_final": 0.0, "u_fine": np.zeros((0, 2)),
+                                "plan_state_violation": np.zeros(0), "completed": False, "stop_reason": "stopped at t=0"})
+    with pytest.raises(pm.InvalidArgumentError, match="no completed step.*stopped at t=0"):
+        summarize(empty, arm_first.layout.ocp)

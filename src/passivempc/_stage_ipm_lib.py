@@ -60,7 +60,8 @@ _MESSAGES = {
     QPStatus.TERMINAL_UNREACHABLE: "terminal equality not reachable (Schur complement not positive definite)",
     QPStatus.NOT_FINITE: "not finite",
     QPStatus.INFEASIBLE: "the QP looks infeasible (bound multipliers diverge while the residuals stay)",
-    QPStatus.STALLED: "stalled: five primal steps below 1e-3 in a row with the residuals above the tolerance (infeasible or nearly so)",
+    QPStatus.STALLED: "stalled: stall_iterations primal steps below stall_step in a row (5 and 1e-3 by default) with the residuals "
+                      "above the tolerance (infeasible or nearly so)",
     QPStatus.TIME_LIMIT: "time limit: stopped before an iteration that would end after it",
 }
 # the messages by code (the binding's former table)

@@ -22,11 +22,21 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ._errors import InvalidArgumentError
 from .model import Model
 from .ocp import PassiveOCP
 from .simulate import ClosedLoopResult
 
 __all__ = ["Certificate", "certify", "per_step"]
+
+
+def _require_steps(result: ClosedLoopResult) -> None:
+    """Raise if the run has no completed step (nothing to summarise or certify)."""
+    if result.steps == 0:
+        raise InvalidArgumentError(
+            "the run has no completed step (it stopped during its first step"
+            f"{': ' + result.stop_reason if result.stop_reason else ''}); there is nothing to summarise or certify"
+        )
 
 
 def per_step(result: ClosedLoopResult) -> dict[str, np.ndarray]:
@@ -42,6 +52,7 @@ def per_step(result: ClosedLoopResult) -> dict[str, np.ndarray]:
       sampling instant (the z increment is the controller's z rate of eq. (12) with the measured w).
     """
     K = result.steps
+    _require_steps(result)
     d = len(result.u_fine) // K
     dt = float(result.t_fine[1] - result.t_fine[0])
     return {

@@ -150,8 +150,8 @@ class PassiveMPC:
         if z_update not in ("measured", "predicted"):
             raise InvalidArgumentError(f"z_update={z_update!r}; use 'measured' or 'predicted'")
         self.ocp = ocp
+        self.steps_per_sample = ocp.steps_per_sample(sampling_period)  # checks it (a positive number of intervals)
         self.sampling_period = float(sampling_period)
-        self.steps_per_sample = ocp.steps_per_sample(sampling_period)
         self.z_update: ZUpdate = z_update
         if local_feedback and ocp.terminal_set is None:
             raise InvalidArgumentError("local_feedback=True needs a terminal set (ocp.terminal = TerminalSet); the problem has x(T) = x_bar")

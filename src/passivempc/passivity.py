@@ -112,7 +112,10 @@ def check_passivity(
     intervals = positive_int("intervals", intervals)
     trajectories = positive_int("trajectories", trajectories, minimum=0)
     positive("scale", scale)
-    rho = float(rho)
+    try:
+        rho = float(rho)
+    except (TypeError, ValueError):
+        raise InvalidArgumentError(f"rho={rho!r} is not a number; give the output-passivity index to test, such as 0.0") from None
     if not np.isfinite(rho):
         raise InvalidArgumentError(f"rho={rho} must be finite")
     x = ca.SX.sym("x", n)

@@ -94,6 +94,9 @@ def summarize(
 
     - A dict of JSON-ready numbers, strings, lists and dicts (`write_summary` writes it).
     """
+    from .certificates import _require_steps
+
+    _require_steps(result)
     target = ocp.equilibrium.state
     final_error = float(np.max(np.abs(result.x_final - target)))
     beta = ocp.passivity.beta

@@ -210,6 +210,8 @@ class Ipopt:
             raise InvalidArgumentError(f"Ipopt(print_level={self.print_level!r}); use an integer from 0 (silent) to 12")
         if self.max_wall_time is not None:
             positive("max_wall_time", self.max_wall_time)
+        if self.mu_init is not None:
+            positive("mu_init", self.mu_init, fix="IPOPT's initial barrier parameter, such as 1e-4")
         if self.linear_solver not in ("mumps", "ma27", "ma57", "ma86", "ma97"):
             raise InvalidArgumentError(f"linear_solver={self.linear_solver!r}; use 'mumps' (bundled) or an HSL solver name")
         clash = sorted(set(self.options) & _OWN)

@@ -28,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from ._codegen import CompileOptions, compile_functions
+from ._errors import InvalidArgumentError
 from ._validation import positive_int
 from .ocp import PassiveOCP
 
@@ -118,12 +119,12 @@ class Trajectory:
         return float(np.sum(self.stage_costs))
 
     def state(self, name: str) -> np.ndarray:
-        """The state `name` at the N+1 nodes (raises `ValueError` for an unknown name)."""
-        return self.x[:, self.state_names.index(name)]
+        """The state `name` at the N+1 nodes (raises `InvalidArgumentError` for an unknown name)."""
+        return self.x[:, _index_of("state", name, self.state_names)]
 
     def input(self, name: str) -> np.ndarray:
-        """The input `name` on the N intervals (raises `ValueError` for an unknown name)."""
-        return self.u[:, self.input_names.index(name)]
+        """The input `name` on the N intervals (raises `InvalidArgumentError` for an unknown name)."""
+        return self.u[:, _index_of("input", name, self.input_names)]
 
 
 @dataclass(frozen=True)
@@ -529,6 +530,12 @@ class Layout:
         if i < self.n_terminal:
             return self.ocp.terminal.label(i, self.ocp.model.states)
         return f"pointwise passivity [k={i - self.n_terminal}]"
+
+
+def _index_of(kind: str, name: str, names: tuple[str, ...]) -> int:
+    if name not in names:
+        raise InvalidArgumentError(f"{kind} {name!r} is not one of the model's {kind}s: {', '.join(names)}")
+    return names.index(name)
 
 
 def _top(values: np.ndarray, k: int) -> np.ndarray:
