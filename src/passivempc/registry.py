@@ -1,18 +1,18 @@
-"""The one registry of solver names: what ``--solver NAME`` (the command line, the benchmark, a
+"""The one registry of solver names: what `--solver NAME` (the command line, the benchmark, a
 campaign) stands for, and the name a solver strategy reports.
 
 Every name builds a public strategy object that can also be written out in Python:
 
 ==========================  ===================================================================================
-``ipopt``                   ``Ipopt()``: IPOPT, exact Hessian (the paper's solver)
-``sqp-rti``                 ``SQP(mode="rti", qp=Hpipm())``: one SQP iteration per step, HPIPM
-``sqp-rti2``                ``SQP(mode="rti", rti_iterations=2, qp=Hpipm())``
-``sqp``                     ``SQP(mode="converged", qp=Hpipm())``: SQP to convergence
-``sqp-ipm-rti``             ``SQP(mode="rti", qp=StageIPM())``: one iteration, the compiled Riccati IPM
-``sqp-ipm-rti2``            ``SQP(mode="rti", rti_iterations=2, qp=StageIPM())``
-``sqp-ipm-rti-adaptive``    ``SQP(mode="rti", rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM())``: a second QP
+`ipopt`                   `Ipopt()`: IPOPT, exact Hessian (the paper's solver)
+`sqp-rti`                 `SQP(mode="rti", qp=Hpipm())`: one SQP iteration per step, HPIPM
+`sqp-rti2`                `SQP(mode="rti", rti_iterations=2, qp=Hpipm())`
+`sqp`                     `SQP(mode="converged", qp=Hpipm())`: SQP to convergence
+`sqp-ipm-rti`             `SQP(mode="rti", qp=StageIPM())`: one iteration, the compiled Riccati IPM
+`sqp-ipm-rti2`            `SQP(mode="rti", rti_iterations=2, qp=StageIPM())`
+`sqp-ipm-rti-adaptive`    `SQP(mode="rti", rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM())`: a second QP
                             only where the first leaves a dynamics gap >= 5e-6 (in the transient)
-``sqp-ipm``                 ``SQP(mode="converged", qp=StageIPM())``
+`sqp-ipm`                 `SQP(mode="converged", qp=StageIPM())`
 ==========================  ===================================================================================
 """
 
@@ -56,14 +56,28 @@ def _factories() -> dict[str, Callable[[], object]]:
 
 
 def solver_from_name(name: str):
-    """The solver strategy a registered name stands for (a new object each call)."""
+    """The solver strategy a registered name stands for (a new object each call).
+
+    **Parameters**
+
+    - `name`: one of `SOLVER_NAMES` (`ipopt`, `sqp-ipm-rti`, `sqp-ipm-rti-adaptive`, ...), as given to
+      `--solver`.
+
+    **Returns**
+
+    - A frozen strategy object (`Ipopt(...)` or `SQP(...)`) for `PassiveMPC(solver=...)` or `OCPSolver`.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `name` is not registered (the message lists the names).
+    """
     if name not in SOLVER_NAMES:
         raise InvalidArgumentError(f"solver {name!r} is not known; use one of {', '.join(SOLVER_NAMES)}")
     return _factories()[name]()
 
 
 def name_of(solver) -> str:
-    """The registered name of a strategy equal to ``solver``, else a name that says what it is."""
+    """The registered name of a strategy equal to `solver`, else a name that says what it is."""
     for name, make in _factories().items():
         candidate = make()
         if type(candidate) is type(solver) and candidate == solver:

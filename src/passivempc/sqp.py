@@ -7,8 +7,8 @@ stage-structured QP in the step dw
     s.t. A_k ds_k + B_k du_k - ds_{k+1} = -(F(s_k, u_k) - s_{k+1})
          lbw - w <= dw <= ubw - w,   ds_0 = p - s_0,   dx_N = x_bar - x_N
 
-with a QP-solver strategy (:mod:`passivempc.qp`: HPIPM, or the project's StageIPM), the
-linearisation being one object (:mod:`passivempc.linearization`). H is a
+with a QP-solver strategy (`passivempc.qp`: HPIPM, or the project's StageIPM), the
+linearisation being one object (`passivempc.linearization`). H is a
 Gauss-Newton Hessian of the RK4 cost quadrature: sum_i c_i J_i' (d^2 l) J_i over the RK4
 evaluation points (a convex stage cost is assumed, as QuadraticCost checks), exact for a
 quadratic stage cost up to the dynamics' curvature (the
@@ -70,33 +70,50 @@ SQPMode = Literal["rti", "converged"]
 
 @dataclass(frozen=True)
 class SQP:
-    """SQP with a Gauss-Newton Hessian; ``mode`` "rti" (real-time iteration) or "converged".
+    """The SQP solver strategy for the NLP of P(x, z) (eq. 6): Gauss-Newton SQP on a stage QP solver, real-time or converged.
 
-    ``qp``: the QP solver, :class:`~passivempc.hpipm.Hpipm` (HPIPM through CasADi, the default)
-    or :class:`~passivempc.stage_ipm.StageIPM` (the project's compiled Riccati interior point:
-    the same QPs with no set-up cost, 0.4 s instead of 15 s at N = 1750, and a real-time step
-    7x faster, 6.5 ms against 49 ms median on the arm at N = 1750, BENCHMARKS.md; it needs a C
-    compiler). Each owns its options (tolerances, iteration limits).
-    ``rti_iterations``: QPs per call in rti mode (1: classic real-time iteration; 2 holds the
-    closed-loop cost within 0.4 % of IPOPT's on the arm, see BENCHMARKS.md); with
-    ``rti_gap_tol``, the most QPs per call.
-    ``rti_gap_tol``: adaptive real-time iteration (None, the default: off, every call takes
-    ``rti_iterations`` QPs). A call stops after the first QP that leaves the plan's largest
-    nonlinear dynamics gap (absolute, in the states' units) below it, once z <= beta holds; 0 gives
-    the fixed ``rti_iterations``, ``inf`` one QP per call. ``sqp-ipm-rti-adaptive`` is
-    ``rti_iterations=2, rti_gap_tol=5e-6``: two QPs in the transient, one after it; measured on
-    the arm's 25 s scenario at N = 1750: 13 % of the steps take the second QP, the cost is 0.18 %
-    above IPOPT's (one QP 0.58 %, two 0.17 %; first second 0.42 %, 1.39 %, 0.43 %), the median
-    step that of one QP, no fallbacks. The gap is per interval, so the tolerance depends on the
-    grid: at N = 175 (delta = 0.02 s) the same 5e-6 takes the second QP on 28 % of the steps.
-    ``max_iter``/``tol``: converged mode stops when the step (relative to 1 + |w|) and the
-    constraint residual are below ``tol``, or after ``max_iter`` iterations. ``max_corrections``:
-    extra SQP iterations in rti mode when the plan violates z <= beta with the nonlinear
-    dynamics. ``z_tol``: how far above beta (relative to beta) the nonlinear z of the plan may go
-    and still count as held. ``passivity_curvature``: add the convex part of the z-dynamics'
-    curvature with the previous QP's z-multipliers. ``regularization``: added to H's diagonal
-    (z and unweighted states have no curvature). ``compile``: C code generation of the
-    linearisation (None: CasADi's virtual machine); the QP solver's own code uses it too.
+    Every iteration linearises the multiple-shooting NLP at the plan into a stage QP (the
+    dynamics by the transcription's RK4) and solves it with `qp`; the plan's z is recomputed from
+    its inputs after every QP and z <= beta is required of it (see the module docstring).
+
+    **Parameters**
+
+    - `mode`: "rti" (real-time iteration: `rti_iterations` QPs per call, linearised at the warm
+      start; the first call, with no previous plan, iterates to convergence) or "converged"
+      (iterate to `tol`).
+    - `max_iter`, `tol`: converged mode stops when the step (relative to 1 + |w|) and the
+      constraint residual are below `tol` (default 1e-8), or after `max_iter` (100) iterations.
+    - `rti_iterations`: QPs per call in rti mode (1, the default: classic real-time iteration; 2 holds
+      the closed-loop cost within 0.4 % of IPOPT's on the arm, BENCHMARKS.md); with `rti_gap_tol`, the
+      most QPs per call.
+    - `max_corrections`: extra SQP iterations in rti mode when the plan violates z <= beta with the
+      nonlinear dynamics (default 2); then the call fails and the controller's fallback applies.
+    - `z_tol`: how far above beta (relative to beta) the plan's nonlinear z may go and still count
+      as held (default 1e-6).
+    - `passivity_curvature`: add the convex part of the z-dynamics' curvature with the previous QP's
+      z-multipliers (default True).
+    - `regularization`: added to H's diagonal (z and unweighted states have no curvature); default 1e-9.
+    - `compile`: C code generation of the linearisation (a `CompileOptions`; None: CasADi's virtual
+      machine); the QP solver's own code uses it too.
+    - `qp`: the QP solver, `Hpipm()` (HPIPM through CasADi, the default) or `StageIPM()` (the
+      project's compiled Riccati interior point: no set-up cost, 0.4 s instead of 15 s at N = 1750, and
+      a real-time step 7x faster, 6.5 ms against 49 ms median on the arm at N = 1750, BENCHMARKS.md;
+      it needs a C compiler and is the one that takes soft state bounds and deadlines).
+    - `rti_gap_tol`: adaptive real-time iteration (None, the default: off, every call takes
+      `rti_iterations` QPs). A call stops after the first QP that leaves the plan's largest
+      nonlinear dynamics gap (absolute, in the states' units) below it, once z <= beta holds; 0 gives
+      the fixed `rti_iterations`, inf one QP per call. `sqp-ipm-rti-adaptive` is
+      `rti_iterations=2, rti_gap_tol=5e-6`: two QPs in the transient, one after it; measured on the
+      arm's 25 s scenario at N = 1750: 13 % of the steps take the second QP, the cost is 0.18 % above
+      IPOPT's (one QP 0.58 %, two 0.17 %; first second 0.42 %, 1.39 %, 0.43 %), the median step that
+      of one QP, no fallbacks. The gap is per interval, so the tolerance depends on the grid: at
+      N = 175 (delta = 0.02 s) the same 5e-6 takes the second QP on 28 % of the steps.
+
+    **Raises**
+
+    - `InvalidArgumentError`: if an option is out of its range, `qp` is not a QP solver, or (at
+      `build`) the problem has a terminal set, the pointwise passivity constraint or, with `Hpipm`,
+      soft state bounds.
     """
 
     mode: SQPMode = "rti"
@@ -166,7 +183,7 @@ class SQPMemory:
 class SQPInstance:
     """The built solver: the linearisation, the QP solver and the warm-start memory.
 
-    The memory is explicit: ``memory`` reads or replaces it (an :class:`SQPMemory` or None),
+    The memory is explicit: ``memory`` reads or replaces it (an `SQPMemory` or None),
     ``reset()`` empties it (the next solve is a first, converging one).
     """
 
