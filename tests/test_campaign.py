@@ -292,3 +292,20 @@ def test_a_separate_dask_cluster_gives_exactly_the_serial_results(serial, tmp_pa
         for proc in reversed(procs):
             _stop(proc)
         log.close()
+
+
+def test_a_soft_state_bounds_variant_is_parsed_recorded_and_applied():
+    """`--variant soft:soft=1e5` softens X for that variant only; its settings record the weights."""
+    from passivempc.campaign import CampaignSpec, _controller, parse_variant
+
+    v = parse_variant("soft:solver=sqp-ipm-rti,soft=1e5,soft_quadratic=2", "dc-motor")
+    assert v.soft_state_bounds.linear == 1e5 and v.soft_state_bounds.quadratic == 2
+    assert v.settings()["soft_state_bounds"]["linear"] == 1e5
+    assert "soft_state_bounds" not in parse_variant("hard:solver=sqp-ipm-rti", "dc-motor").settings()
+    with pytest.raises(pm.InvalidArgumentError, match="soft_quadratic needs soft"):
+        parse_variant("x:soft_quadratic=1", "dc-motor")
+    with pytest.raises(pm.InvalidArgumentError, match="linear"):
+        parse_variant("x:soft=0", "dc-motor")
+    spec = CampaignSpec("dc-motor", samples=1, variants=(v,))
+    ocp, _, _ = _controller(spec, v)
+    assert ocp.soft_state_bounds is v.soft_state_bounds

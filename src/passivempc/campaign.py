@@ -38,6 +38,7 @@ variant's controller once and reuses it (`_CONTROLLERS`).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -155,6 +156,8 @@ class Variant:
       constraint object (`pm.Passivity(beta=..., gamma=...)`, `pm.PointwisePassivity(rho)`).
     - `solver`: a registered name (`pm.SOLVER_NAMES`); default "ipopt".
     - `z_update`: "measured" (the default; eq. (12)) or "predicted".
+    - `soft_state_bounds`: a `pm.SoftBounds` that softens X for this variant; None (the default):
+      the example's hard X.
 
     **Raises**
 
@@ -165,9 +168,11 @@ class Variant:
     passivity: object = "default"
     solver: str = "ipopt"
     z_update: str = "measured"
+    soft_state_bounds: object | None = None
 
     def __post_init__(self):
         from .ocp import PassivityConstraint
+        from .sets import SoftBounds
 
         if not isinstance(self.name, str) or not _NAME.match(self.name):
             raise InvalidArgumentError(
@@ -185,11 +190,19 @@ class Variant:
             raise InvalidArgumentError(f"Variant {self.name!r}: solver={self.solver!r}; use one of {', '.join(SOLVER_NAMES)}")
         if self.z_update not in ("measured", "predicted"):
             raise InvalidArgumentError(f"Variant {self.name!r}: z_update={self.z_update!r}; use 'measured' or 'predicted'")
+        if self.soft_state_bounds is not None and not isinstance(self.soft_state_bounds, SoftBounds):
+            raise InvalidArgumentError(
+                f"Variant {self.name!r}: soft_state_bounds={self.soft_state_bounds!r}; use pm.SoftBounds(linear=...) or None"
+            )
 
     def settings(self) -> dict:
         p = self.passivity
         kind = "default" if isinstance(p, str) else ({"kind": "none"} if p is None else p.settings())
-        return {"name": self.name, "passivity": kind, "solver": self.solver, "z_update": self.z_update}
+        out = {"name": self.name, "passivity": kind, "solver": self.solver, "z_update": self.z_update}
+        if self.soft_state_bounds is not None:  # absent for hard X, so that existing records keep their keys
+            sb = self.soft_state_bounds
+            out["soft_state_bounds"] = {"linear": sb.linear.tolist(), "quadratic": sb.quadratic.tolist(), "tolerance": sb.tolerance}
+        return out
 
 
 def _default_variants() -> tuple[Variant, ...]:
@@ -521,8 +534,9 @@ def parse_variant(text: str, example: str, default_solver: str = "ipopt") -> Var
     """A `Variant` from `NAME:key=value,...` (the command line's `--variant`).
 
     Keys: kind (passive, standard, pointwise; default pointwise where rho is given, else passive),
-    beta, gamma (beta or gamma not given: the example's), rho, solver, z_update. E.g.
-    `beta500:beta=500`, `rti:solver=sqp-ipm-rti`.
+    beta, gamma (beta or gamma not given: the example's), rho, solver, z_update, soft (the linear
+    weight of `SoftBounds` on X) and soft_quadratic. E.g. `beta500:beta=500`,
+    `rti:solver=sqp-ipm-rti`, `soft:solver=sqp-ipm-rti,soft=1e5`.
 
     **Parameters**
 
@@ -545,9 +559,10 @@ def parse_variant(text: str, example: str, default_solver: str = "ipopt") -> Var
         if not eq:
             raise InvalidArgumentError(f"--variant {text!r}: {item!r} is not key=value; e.g. 'beta500:beta=500,solver=ipopt'")
         opts[key.strip()] = value.strip()
-    unknown = sorted(set(opts) - {"kind", "beta", "gamma", "rho", "solver", "z_update"})
+    keys = ("kind", "beta", "gamma", "rho", "solver", "z_update", "soft", "soft_quadratic")
+    unknown = sorted(set(opts) - set(keys))
     if unknown:
-        raise InvalidArgumentError(f"--variant {text!r}: unknown key(s) {unknown}; use kind, beta, gamma, rho, solver, z_update")
+        raise InvalidArgumentError(f"--variant {text!r}: unknown key(s) {unknown}; use {', '.join(keys)}")
     kind = opts.pop("kind", "pointwise" if "rho" in opts else "passive")
 
     def num(key):
@@ -569,7 +584,15 @@ def parse_variant(text: str, example: str, default_solver: str = "ipopt") -> Var
             passivity = "default"
     else:
         raise InvalidArgumentError(f"--variant {text!r}: kind={kind!r}; use passive, standard or pointwise")
-    return Variant(name, passivity=passivity, solver=opts.get("solver", default_solver), z_update=opts.get("z_update", "measured"))
+    soft = None
+    if "soft" in opts:
+        from .sets import SoftBounds
+
+        soft = SoftBounds(num("soft"), num("soft_quadratic") if "soft_quadratic" in opts else 0.0)
+    elif "soft_quadratic" in opts:
+        raise InvalidArgumentError(f"--variant {text!r}: soft_quadratic needs soft=<linear weight> too")
+    return Variant(name, passivity=passivity, solver=opts.get("solver", default_solver), z_update=opts.get("z_update", "measured"),
+                   soft_state_bounds=soft)
 
 
 # ------------------------------------------------------------------ one sample
@@ -588,6 +611,8 @@ def _controller(spec: CampaignSpec, variant: Variant):
         return ocp, mpc, 0.0
     t0 = time.perf_counter()
     ocp = _problem(spec, variant.passivity)
+    if variant.soft_state_bounds is not None:
+        ocp = dataclasses.replace(ocp, soft_state_bounds=variant.soft_state_bounds)
     mpc = PassiveMPC(ocp, sampling_period=spec.run_sampling_period, solver=solver_from_name(variant.solver), z_update=variant.z_update)
     build = time.perf_counter() - t0
     _CONTROLLERS[key] = (ocp, mpc, build)
@@ -1264,13 +1289,18 @@ def _figures(out: Path, samples, variants, tolerance: float) -> list[str]:
     hist("max_input_violation", "input_violation.png", "max input violation (1e-16 = none)", log=True)
     fig, ax = plt.subplots(figsize=(6, 4))
     markers = "os^vD<>p*h"
+    # each variant its colour and marker: filled where converged, hollow (same colour, black rim) where not;
+    # the colours skip red so that no variant reads as a failure
+    colours = [c for c in plt.rcParams["axes.prop_cycle"].by_key()["color"] if c not in ("#d62728",)]
     for j, (v, r) in enumerate(by.items()):
         c = r["converged"].astype(bool)
         err = np.maximum(np.asarray(r["final_error"], dtype=float), 1e-16)
         err = np.where(np.isfinite(err), err, 1e3)
-        ax.scatter(r["mismatch"][c], err[c.to_numpy()], marker=markers[j % len(markers)], s=18, label=f"{v} converged", alpha=0.7)
-        ax.scatter(r["mismatch"][~c], err[~c.to_numpy()], marker=markers[j % len(markers)], s=30, facecolors="none",
-                   edgecolors="tab:red", label=f"{v} not converged")
+        colour, marker = colours[j % len(colours)], markers[j % len(markers)]
+        ax.scatter(r["mismatch"][c], err[c.to_numpy()], marker=marker, s=18, color=colour, label=f"{v} converged", alpha=0.7)
+        if (~c).any():  # only variants with failures get a legend entry for them
+            ax.scatter(r["mismatch"][~c], err[~c.to_numpy()], marker=marker, s=36, facecolors="none", edgecolors=colour,
+                       linewidths=1.5, label=f"{v} not converged (hollow)")
     ax.axhline(tolerance, color="0.5", linestyle="--", linewidth=0.8, label=f"tolerance {tolerance:g}")
     ax.set_yscale("log")
     ax.set_xlabel("mismatch: max |p / p_nominal - 1|")
@@ -1421,7 +1451,7 @@ def add_parser(sub) -> None:
     p.add_argument("--x0-box", default=None, metavar="LO:HI,...", help="draw the initial state from this box (one LO:HI per state)")
     p.add_argument("--variants", default="passive,standard,pointwise", help="the built-in variants to run (default %(default)s)")
     p.add_argument("--variant", action="append", default=[], metavar="NAME:key=value,...",
-                   help="another variant: keys kind (passive|standard|pointwise), beta, gamma, rho, solver, z_update")
+                   help="another variant: keys kind (passive|standard|pointwise), beta, gamma, rho, solver, z_update, soft, soft_quadratic")
     p.add_argument("--solver", choices=list(SOLVER_NAMES), default="ipopt", help="solver of the built-in variants (default %(default)s)")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS")
     p.add_argument("--intervals", type=int, default=None, metavar="N")
