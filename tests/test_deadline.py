@@ -46,6 +46,9 @@ def test_steps_that_reach_the_deadline_apply_the_shifted_plan_and_are_counted_ap
     s = summarize(res, ocp)
     assert s["deadline_steps"] == res.steps - 1 and s["failed_solves"] == 0
     assert all("deadline: the QP of SQP iteration 1 stopped after 0 iterations" in e for e in res.events)
+    # a deadline is no failure of the problem: it does not start the cold re-tries of recover_after=1
+    # (a converging SQP would not fit the next deadline either)
+    assert mpc.recover_after == 1 and not any("cold re-try" in e for e in res.events)
     # the applied inputs are the first plan's, shifted: the same as a run whose solves all fail
     first = mpc.plan
     np.testing.assert_array_equal(res.u_fine, first.trajectory.u[: res.u_fine.shape[0]])

@@ -43,6 +43,7 @@ from ._validation import positive, positive_int, vector
 from .fallback import LastResort, default_last_resort
 from .ocp import PassiveOCP
 from .ocp_solver import OCPSolver, Solution
+from .solvers import SolveStatus
 from .transcription import Layout, MultipleShooting
 
 __all__ = ["PassiveMPC", "Solution", "ControlStep", "ZUpdate"]
@@ -318,7 +319,12 @@ class PassiveMPC:
         else:
             lam = self._lam if self.problem.instance.warm_start_multipliers else None
             sol, lam = self.problem.iterate(x, z, self._guess, lam, deadline=deadline)
-        self._failures = 0 if sol.ok else self._failures + 1
+        # consecutive failures trigger the cold re-try; a step stopped by its deadline is no failure of the
+        # problem (and a converging re-try would not fit the next deadline either), so it is not counted
+        if sol.ok:
+            self._failures = 0
+        elif sol.status is not SolveStatus.DEADLINE:
+            self._failures += 1
         if sol.ok:
             self._plan, self._offset = sol, 0
             self._guess = layout.shift(sol.w, d)
