@@ -70,6 +70,7 @@ extra_css:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - What the library does: features.md
   - Concepts: concepts.md
   - Tutorials:
       - Your own model: tutorials/own-model.md
@@ -89,5 +90,6 @@ nav:
   - API reference:
       - passivempc: api/index.md
       - Public modules: api/modules.md
+  - Performance: performance.md
   - Benchmarks: benchmarks.md
   - Architecture: architecture.md
