@@ -196,6 +196,7 @@ class PassiveMPC:
     def reset(self) -> None:
         """Forget z, the plan and every warm start (the next step is a first solve, with z = 0)."""
         self._plan: Solution | None = None
+        self._plan_violation = 0.0  # how far the plan leaves a soft X
         self._offset = 0
         self._guess: np.ndarray | None = None
         self._lam: tuple | None = None
@@ -329,7 +330,8 @@ class PassiveMPC:
             self._plan, self._offset = sol, 0
             self._guess = layout.shift(sol.w, d)
             self._lam = lam
-            if layout.soft and not self._warned_soft and (v := layout.soft_violation(sol.w)) > self.ocp.soft_state_bounds.tolerance:
+            self._plan_violation = v = layout.soft_violation(sol.w)  # once per plan (0 with hard X)
+            if v > 0 and not self._warned_soft and v > self.ocp.soft_state_bounds.tolerance:
                 self._warned_soft = True
                 warnings.warn(
                     f"soft_state_bounds: a plan leaves X by {v:.3g} (first time in this run, at x = "
@@ -465,5 +467,5 @@ class PassiveMPC:
             inputs=plan.u[start:stop].copy(), solution=sol, fallback=fallback, plan_exhausted=False,
             z_predicted=float(plan.z[stop]), x_predicted=plan.x[stop].copy(),
             predicted_cost=float(np.sum(plan.stage_costs[start:stop])), z=z, recovery=recovery,
-            plan_state_violation=self.problem.layout.soft_violation(self._plan.w),
+            plan_state_violation=self._plan_violation,
         )

@@ -154,11 +154,14 @@ class SoftRows:
     def size(self) -> int:
         return self.lower_index.size + self.upper_index.size
 
+    def violations(self, w) -> np.ndarray:
+        """How far w's soft entries leave their bounds (0 inside), in the order of sigma."""
+        w = np.asarray(w, dtype=float).reshape(-1)
+        return np.concatenate([np.maximum(self.lower - w[self.lower_index], 0.0), np.maximum(w[self.upper_index] - self.upper, 0.0)])
+
     def guess(self, w) -> np.ndarray:
         """The slacks that make w's soft rows hold with the least penalty: the violations."""
-        w = np.asarray(w, dtype=float).reshape(-1)
-        v = np.concatenate([np.maximum(self.lower - w[self.lower_index], 0.0), np.maximum(w[self.upper_index] - self.upper, 0.0)])
-        return self.linear * v
+        return self.linear * self.violations(w)
 
     def penalty_of(self, sigma) -> float:
         """The penalty of slacks sigma (numbers, in units of cost)."""
@@ -303,7 +306,10 @@ class Layout:
                 ubw[o + n] = beta
             if k < N:
                 lbw[o + nx : o + nx + m], ubw[o + nx : o + nx + m] = Ub.lower, Ub.upper
-        soft_rows, penalties = self._soft_rows(w) if soft is not None else (None, None)
+        # the entries with a soft lower / upper bound (every soft quantity below is indexed by these)
+        self._soft_index = tuple(np.flatnonzero((self.soft_linear > 0) & np.isfinite(b)) for b in (self.soft_lower, self.soft_upper))
+        self.soft = bool(self._soft_index[0].size or self._soft_index[1].size)  # whether X is soft
+        soft_rows, penalties = self._soft_rows(w) if self.soft else (None, None)
         ng = nx + nx * N + self.n_terminal + self.n_node
         lbg, ubg = np.zeros(ng), np.zeros(ng)
         t0 = nx + nx * N
@@ -323,14 +329,12 @@ class Layout:
     def _soft_rows(self, w) -> tuple[SoftRows, ca.MX]:
         """The soft bounds' rows on slacks, and the penalty of each interval as a function of w alone
         (node k+1's violations, priced by the weights, belong to interval k)."""
-        N = self.N
-        lo = np.flatnonzero((self.soft_linear > 0) & np.isfinite(self.soft_lower))
-        up = np.flatnonzero((self.soft_linear > 0) & np.isfinite(self.soft_upper))
+        lo, up = self._soft_index
         nl, nu = lo.size, up.size
-        sigma = ca.MX.sym("sigma", nl + nu)
-        sl, su = sigma[:nl] / ca.DM(self.soft_linear[lo]), sigma[nl:] / ca.DM(self.soft_linear[up])  # the violations
         lin_l, lin_u = self.soft_linear[lo], self.soft_linear[up]
         quad_l, quad_u = self.soft_quadratic[lo], self.soft_quadratic[up]
+        sigma = ca.MX.sym("sigma", nl + nu)
+        sl, su = sigma[:nl] / ca.DM(lin_l), sigma[nl:] / ca.DM(lin_u)  # the violations
         penalty = ca.dot(ca.DM(lin_l), sl) + ca.dot(ca.DM(lin_u), su)
         penalty = penalty + 0.5 * (ca.dot(ca.DM(quad_l), sl * sl) + ca.dot(ca.DM(quad_u), su * su))
         g = ca.vertcat(w[lo.tolist()] + sl, w[up.tolist()] - su)
@@ -347,8 +351,7 @@ class Layout:
         violations v, priced linear'v + 1/2 quadratic'v^2, belong to interval k (zero if X is hard)."""
         N = self.N
         per_interval = ca.MX.zeros(N, 1) if isinstance(w, ca.MX) else ca.SX.zeros(N, 1)
-        for bound, sign in ((self.soft_lower, 1.0), (self.soft_upper, -1.0)):
-            idx = np.flatnonzero((self.soft_linear > 0) & np.isfinite(bound))
+        for bound, sign, idx in ((self.soft_lower, 1.0, self._soft_index[0]), (self.soft_upper, -1.0, self._soft_index[1])):
             if not idx.size:
                 continue
             v = ca.fmax(sign * (ca.DM(bound[idx]) - w[idx.tolist()]), 0)
@@ -359,11 +362,6 @@ class Layout:
         return per_interval.T
 
     @property
-    def soft(self) -> bool:
-        """Whether X is soft (some state bound is priced instead of imposed)."""
-        return bool(np.any(self.soft_linear > 0))
-
-    @property
     def qp_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) of every entry of w, hard or soft (the soft ones where `soft_linear` > 0)."""
         s = self.soft_linear > 0
@@ -371,12 +369,7 @@ class Layout:
 
     def soft_violation(self, w) -> float:
         """The plan's largest violation of a soft state bound (0: inside X)."""
-        if not self.soft:
-            return 0.0
-        w = np.asarray(w, dtype=float).reshape(-1)
-        s = self.soft_linear > 0
-        v = np.maximum(np.maximum(self.soft_lower - w, w - self.soft_upper), 0.0)
-        return float(v[s].max(initial=0.0))
+        return float(self.nlp.soft.violations(w).max(initial=0.0)) if self.soft else 0.0
 
     # ---------------------------------------------------------------- encode / decode
     def split(self, w) -> tuple[np.ndarray, np.ndarray]:
