@@ -195,3 +195,21 @@ def test_cli_soft_state_bounds_option():
     for bad in ("x", "0", "1,2,3", "1e5,-1"):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["robot", "--soft-state-bounds", bad])
+
+
+def test_soft_weights_are_checked_once_per_array(tmp_path, monkeypatch):
+    """The real-time loop passes the same weight arrays with every QP: they are converted and checked
+    on the first call only (not on the MPC step's path every time); other arrays are checked again."""
+    rng = np.random.default_rng(0)
+    data, _ = _random_qp(rng, 4, 2, 1, 0, box=0.3)
+    nv = 4 * 3 + 2
+    solver = StageIPMSolver(4, 2, 1, np.arange(0), compile=pm.CompileOptions(cache_dir=tmp_path))
+    zl, zq = np.full(nv, 5.0), np.zeros(nv)
+    calls = []
+    real = np.isfinite
+    monkeypatch.setattr(np, "isfinite", lambda a: calls.append(1) or real(a))
+    for _ in range(3):
+        solver.solve(**data, settings=IPMSettings(), soft_linear=zl, soft_quadratic=zq)
+    assert len(calls) == 2  # one check per array, on the first solve
+    solver.solve(**data, settings=IPMSettings(), soft_linear=zl.copy(), soft_quadratic=zq)
+    assert len(calls) == 4

@@ -353,14 +353,18 @@ class StageIPMSolver:
         if (soft_linear is None) != (soft_quadratic is None):
             raise InvalidArgumentError("StageIPMSolver.solve(): give both soft_linear and soft_quadratic, or neither")
         if soft_linear is not None:
-            soft = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (soft_linear, soft_quadratic)]
-            if self._soft_checked is None or any(a is not b for a, b in zip(soft, self._soft_checked)):
+            checked = self._soft_checked
+            if checked is None or checked[0] is not soft_linear or checked[1] is not soft_quadratic:
+                soft = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (soft_linear, soft_quadratic)]
                 for name, a in zip(("soft_linear", "soft_quadratic"), soft):
                     if a.size != nv or not np.all(np.isfinite(a)) or np.any(a < 0):
                         raise InvalidArgumentError(
                             f"StageIPMSolver.solve({name}=...) must have {nv} finite entries >= 0; got {a.size}"
                         )
-                self._soft_checked = tuple(soft)  # the same arrays again (every QP of a loop) are not re-checked
+                # the caller's arrays and their checked copies: the same arrays again (every QP of a loop)
+                # are neither converted nor checked again
+                self._soft_checked = checked = (soft_linear, soft_quadratic, soft)
+            soft = checked[2]
         v = np.zeros(nv)  # the primal start: the zero step
         lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)
         if lam.size != 2 * nv:
