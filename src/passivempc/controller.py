@@ -331,7 +331,7 @@ class PassiveMPC:
             self._guess = layout.shift(sol.w, d)
             self._lam = lam
             self._plan_violation = v = layout.soft_violation(sol.w)  # once per plan (0 with hard X)
-            if v > 0 and not self._warned_soft and v > self.ocp.soft_state_bounds.tolerance:
+            if layout.soft and not self._warned_soft and v > self.ocp.soft_state_bounds.tolerance:
                 self._warned_soft = True
                 warnings.warn(
                     f"soft_state_bounds: a plan leaves X by {v:.3g} (first time in this run, at x = "

@@ -17,24 +17,24 @@ convergence is affected). The bilinear passivity dynamics z' = u'y + gamma u'u (
 indefinite Hessian [[0, dy/dx'], [dy/dx, 2 gamma I]] that would make the QP non-convex; only its
 convex part, the input block lambda_z d^2(dz)/du^2 (about 2 gamma dt lambda_z I, PSD because the
 z-multiplier of an upper bound is >= 0), is added, with the previous QP's z-multipliers
-(``passivity_curvature``). On the arm it changed neither the optimum nor the iteration count.
+(`passivity_curvature`). On the arm it changed neither the optimum nor the iteration count.
 
 The bilinear dynamics also make a single linearisation unreliable for z <= beta: a QP step can
 satisfy the linearised bound while the plan's true z overshoots beta (by 94 % of beta from the
 interpolated guess on the arm). Every step therefore replaces the plan's z by the z it really
 accumulates, z~ = z0 + cumsum dz(x_k, u_k) (z enters neither the cost nor the x-dynamics, so
 this is exact and leaves zero z-gaps), and z~ <= beta (1 + z_tol) is required of the returned
-plan; where it fails, up to ``max_corrections`` further SQP iterations are taken, and then the
+plan; where it fails, up to `max_corrections` further SQP iterations are taken, and then the
 status is FAILED so that the controller's fallback takes over.
 
-Modes: ``"rti"`` (real-time iteration: ``rti_iterations`` QPs per call, linearised at the warm
+Modes: `"rti"` (real-time iteration: `rti_iterations` QPs per call, linearised at the warm
 start; the linearisation is the *preparation*, independent of the measured state, and the QP
 with the step the *feedback*, both timed in the result; the first call, with no previous plan,
-iterates to convergence) and ``"converged"`` (iterate to tolerance).
+iterates to convergence) and `"converged"` (iterate to tolerance).
 
-Adaptive real-time iteration (``rti_gap_tol``): a call stops after the first QP whose plan has
+Adaptive real-time iteration (`rti_gap_tol`): a call stops after the first QP whose plan has
 its largest nonlinear dynamics gap, max_k |F(s_k, u_k) - s_{k+1}| over the intervals (with the
-initial and terminal rows), below ``rti_gap_tol``, and after ``rti_iterations`` QPs at most. A
+initial and terminal rows), below `rti_gap_tol`, and after `rti_iterations` QPs at most. A
 QP step satisfies the *linearised* dynamics (to the QP's tolerance), so the gap it leaves is the
 linearisation's error along the step: small where one Gauss-Newton step from the shifted plan
 is as good as two (the plan is near the new problem's solution), large in the transient, where
@@ -183,8 +183,8 @@ class SQPMemory:
 class SQPInstance:
     """The built solver: the linearisation, the QP solver and the warm-start memory.
 
-    The memory is explicit: ``memory`` reads or replaces it (an `SQPMemory` or None),
-    ``reset()`` empties it (the next solve is a first, converging one).
+    The memory is explicit: `memory` reads or replaces it (an `SQPMemory` or None),
+    `reset()` empties it (the next solve is a first, converging one).
     """
 
     warm_start_multipliers = False  # the controller's NLP multipliers are not used: the memory is the SQP's own
@@ -219,7 +219,7 @@ class SQPInstance:
 
     def prepare(self, w0) -> None:
         """The preparation phase of a real-time step, before the measurement arrives: the linearisation
-        at the warm start w0 (it does not depend on the measured state). The next ``solve`` from the
+        at the warm start w0 (it does not depend on the measured state). The next `solve` from the
         same w0 and memory then only solves the QP (its feedback phase); any other call discards it."""
         self._prepared = None
         if self._memory is None or self.options.mode == "converged":
@@ -251,7 +251,7 @@ class SQPInstance:
     def solve(self, p, w0, *, lam_g0=None, lam_w0=None, deadline: float | None = None) -> SolverResult:
         """One call: a real-time step (or, with no memory, a converging first solve).
 
-        ``deadline``: an absolute ``time.perf_counter()`` time by which the call must return. No
+        `deadline`: an absolute `time.perf_counter()` time by which the call must return. No
         SQP iteration is begun that the last one's duration says would end after it, and the QP
         gets the time left minus the measured post-processing time; a call stopped that way has
         status DEADLINE (the controller then applies the shifted plan). It returns at most about
