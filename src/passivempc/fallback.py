@@ -7,7 +7,7 @@ interconnection with a passive plant passive, hence stable (the argument of Rema
 Proposition 1): `DampingInjection` u = u_bar - K (y - y_bar) with K positive definite, or
 the local law of a terminal set (Remark 1's u = u_bar - g(y - y_bar)). The law is saturated to U
 (a saturated static passive feedback is still passive: its graph stays in the sector [0, inf) of
-y - y_bar against u_bar - u), and the saturation is reported in the step.
+y - y_bar against u_bar - u). The applied inputs are in the step's `inputs` and the run's log.
 """
 
 from __future__ import annotations
