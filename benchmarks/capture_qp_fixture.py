@@ -142,7 +142,7 @@ def main(argv=None) -> int:
     solve = ipm.solve
     clock = {"t": 0.0}
 
-    def recording(qp, warm=None, *, converge, time_limit=None):
+    def recording(qp, warm=None, *, converge, time_limit=None, prepared=None):
         settings = ipm.options.settings(converge=converge, warm=warm is not None)
         q = {n: np.array(getattr(qp, n), dtype=float, copy=True).reshape(-1) for n in "H g A B c lb ub d0 e".split()}
         q["eidx"] = np.array(structure.terminal_index, dtype=np.int32)
@@ -155,7 +155,7 @@ def main(argv=None) -> int:
         q["slack_min"], q["multiplier_min"] = float(settings.slack_min), float(settings.multiplier_min)
         q["real_time"] = not converge
         q["time"] = clock["t"]
-        res = solve(qp, warm, converge=converge, time_limit=time_limit)
+        res = solve(qp, warm, converge=converge, time_limit=time_limit, prepared=prepared)
         q["loop_status"], q["loop_iterations"] = int(status_of[res.message]), int(res.iterations)
         q["loop_step"] = np.array(res.step, dtype=float, copy=True)
         q["loop_multipliers"] = np.concatenate([np.asarray(res.lower, dtype=float), np.asarray(res.upper, dtype=float)])

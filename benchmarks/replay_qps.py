@@ -50,10 +50,10 @@ def main(argv=None) -> int:
     captured, count = {}, [0]
     solve = ipm.solve
 
-    def capturing(qp, warm, *, converge, time_limit=None):
+    def capturing(qp, warm, *, converge, time_limit=None, prepared=None):
         count[0] += 0 if converge else 1
         keep = not converge and count[0] in steps
-        res = solve(qp, warm, converge=converge, time_limit=time_limit)
+        res = solve(qp, warm, converge=converge, time_limit=time_limit, prepared=prepared)
         if keep:
             copy = lambda obj: dataclasses.replace(obj, **{f.name: np.array(getattr(obj, f.name), copy=True)
                                                           for f in dataclasses.fields(obj) if getattr(obj, f.name) is not None})

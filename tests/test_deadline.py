@@ -89,3 +89,95 @@ def test_a_second_qp_without_time_leaves_the_first_qps_plan(monkeypatch):
     one, two = results["one"], results["two"]
     assert two.status is pm.SolveStatus.SUCCESS and "no time for QP 2" in two.message
     np.testing.assert_array_equal(two.w, one.w)
+
+
+def _capped(mpc, monkeypatch, cap):
+    """Make every real-time QP of `mpc` stop after `cap` interior-point iterations as if its deadline
+    had come (the C time limit reads the real clock; this is the same stop, made deterministic)."""
+    import dataclasses
+
+    inst = mpc.problem.instance.qp_solver
+    for key in [(False, False), (False, True)]:
+        inst._settings[key] = inst._settings[key].replace(max_iter=cap)
+    solve = inst.solve
+
+    def stopped(qp, warm=None, *, converge, time_limit=None, prepared=None):
+        res = solve(qp, warm, converge=converge, time_limit=time_limit, prepared=prepared)
+        if not converge and not res.ok and res.iterations == cap:
+            res = dataclasses.replace(res, timed_out=True)
+        return res
+
+    monkeypatch.setattr(inst, "solve", stopped)
+
+
+def _kicked_step(monkeypatch, *, cap=2, **sqp):
+    """A controller after its cold first solve, whose next state is off the plan (a kick in velocity),
+    stepped once with QPs that stop after `cap` iterations; returns (mpc, step, shifted plan)."""
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(), **sqp), deadline=1e3)
+    mpc.start(np.zeros(2))
+    mpc.step(np.zeros(2))
+    mpc.update_z(supply=0.0)
+    shifted = mpc.warm_start.copy()
+    _capped(mpc, monkeypatch, cap)
+    x = np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]) + np.array([0.0, 2.0])
+    return mpc, mpc.step(x), shifted, x
+
+
+def test_a_qp_stopped_at_a_feasible_point_has_its_plan_applied(monkeypatch):
+    """Suboptimal MPC: a real-time QP stopped by the deadline after some interior-point iterations is
+    inside its bounds and satisfies its equalities to the residual it reports (a fraction of the shifted
+    plan's); its plan (z <= beta checked on the nonlinear z) is applied instead of the shifted plan."""
+    mpc, step, shifted, x = _kicked_step(monkeypatch, truncated_tol=None, truncated_ratio=1.0)
+    sol = step.solution
+    assert sol.status is pm.SolveStatus.TRUNCATED and sol.ok and not step.fallback
+    assert "stopped after 2 iterations at a feasible point" in sol.message
+    ocp, traj = mpc.ocp, sol.trajectory
+    assert np.all(ocp.input_bounds.violation(traj.u) <= 1e-9)
+    assert np.max(traj.z) <= ocp.passivity.beta * (1 + 1e-6)
+    np.testing.assert_allclose(traj.x[0], x, atol=1e-12)  # the plan starts at the measured state
+    # the applied input is the new plan's (it reacts to the kick), not the shifted plan's
+    _, U_shifted = mpc.problem.layout.split(shifted)
+    assert np.max(np.abs(step.inputs[0] - U_shifted[0])) > 1e-3
+
+
+def test_without_the_feasibility_tests_a_stopped_qp_leaves_the_shifted_plan(monkeypatch):
+    _, step, _, _ = _kicked_step(monkeypatch, truncated_tol=None, truncated_ratio=None)
+    assert step.solution.status is pm.SolveStatus.DEADLINE and step.fallback
+    _, step, _, _ = _kicked_step(monkeypatch, truncated_tol=0.0, truncated_ratio=0.0)
+    assert step.solution.status is pm.SolveStatus.DEADLINE and step.fallback
+
+
+def test_the_residual_of_a_stopped_qp_shrinks_with_its_iterations(monkeypatch):
+    """An interior point's linear residuals shrink by (1 - primal step) per iteration: a QP stopped
+    later is nearer feasible; the first iterations take it from the shifted plan's residual."""
+    residuals = []
+    for cap in (1, 2, 3, 4):
+        mpc, step, _, _ = _kicked_step(monkeypatch, cap=cap, truncated_tol=None, truncated_ratio=1.0)
+        msg = step.solution.message
+        assert step.solution.status is pm.SolveStatus.TRUNCATED, msg
+        residuals.append(float(msg.split("(residual ")[1].split(",")[0]))
+        monkeypatch.undo()
+    assert all(b <= a for a, b in zip(residuals, residuals[1:])) and residuals[-1] < residuals[0]
+
+
+def test_truncated_steps_are_counted_apart_and_are_no_failures(monkeypatch):
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(), truncated_ratio=1.0), deadline=1e3)
+    plant = ocp.model.with_params(m1=3.0)  # mismatched: the first real-time QPs need several iterations
+    mpc.start(np.zeros(2))
+    _capped(mpc, monkeypatch, 1)
+    res = pm.simulate(mpc, plant, [0.0, 0.0], 2.0)
+    s = summarize(res, ocp)
+    assert s["truncated_steps"] == res.status.count("truncated") > 0
+    assert s["failed_solves"] == sum(st not in ("success", "deadline", "truncated") for st in res.status)
+    assert not res.fallback[[st == "truncated" for st in res.status]].any()
+
+
+def test_the_truncation_tests_check_their_arguments():
+    for name in ("truncated_tol", "truncated_ratio"):
+        with pytest.raises(pm.InvalidArgumentError, match=f"{name}=-1"):
+            pm.SQP(**{name: -1})
+        with pytest.raises(pm.InvalidArgumentError, match=f"{name}='x'"):
+            pm.SQP(**{name: "x"})
+    assert pm.SQP(truncated_tol=None, truncated_ratio=None).truncated_tol is None

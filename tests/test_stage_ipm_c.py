@@ -637,3 +637,106 @@ def test_sanitizers_on_the_fixture(tmp_path):
     assert "runtime error" not in proc.stderr and "AddressSanitizer" not in proc.stderr, proc.stderr[-4000:]
     seen = eval(proc.stdout.strip().splitlines()[-1])
     assert {0, 2, 3, 4} <= set(seen) and ({5, 6} & set(seen)), seen
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. the solve in two calls: prepare (no d0) and feedback (d0)
+
+
+def _same(a: StageQPResult, b: StageQPResult):
+    assert (a.status, a.iterations) == (b.status, b.iterations)
+    for name in ("step", "multipliers", "costates", "terminal"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.mu, a.residual, a.initial_residual) == (b.mu, b.residual, b.initial_residual)
+    assert a.stationarity == b.stationarity or (np.isnan(a.stationarity) and np.isnan(b.stationarity))
+
+
+def _prepared(solver, data, **kw):
+    """prepare (from the data without d0), then the feedback with d0"""
+    token = solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, **kw)
+    kw.pop("multipliers0", None)
+    return solver.solve(**data, prepared=token, **kw)
+
+
+@pytest.mark.parametrize("name", list(QPS))
+def test_prepare_then_feedback_is_the_one_call_solve_to_the_bit_on_the_arm(name, arm_solver):
+    """The preparation does everything of the solve that does not depend on d0 (the set-up and the
+    first iteration's factorisation); the feedback finishes it: the same iterates, bit for bit."""
+    q = QPS[name]
+    lam0 = q["multipliers0"] if q["multipliers0"].size else None
+    settings = FIXTURE_SETTINGS.replace(**WARM_FLOORS) if lam0 is not None else FIXTURE_SETTINGS
+    whole = arm_solver.solve(*_data(q), multipliers0=lam0, settings=settings)
+    data = dict(zip(DATA, _data(q)))
+    _same(whole, _prepared(arm_solver, data, multipliers0=lam0, settings=settings))
+    assert whole.initial_residual > 0 and whole.iterations > 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_prepare_then_feedback_with_an_initial_state_soft_and_fixed_entries(seed, cache):
+    """A random QP with s_0 != 0 (it enters the first iteration through stage 0 only), soft bounds
+    and a zero-width box: feedback after prepare equals the one-call solve, and the initial state
+    matters (another d0 gives another solution)."""
+    N, nx, nu, ne = 12, 3, 2, 2
+    rng = np.random.default_rng(seed)
+    data = _random_stage_qp(rng, N, nx, nu, ne, box=0.4)
+    data["d0"] = 0.3 * rng.standard_normal(nx)
+    ns, nv = nx + nu, N * (nx + nu) + nx
+    fixed = 3 * ns + nx  # an input with lb = ub
+    data["lb"][fixed] = data["ub"][fixed] = 0.1
+    zl, zq = np.zeros(nv), np.zeros(nv)
+    soft = np.arange(ns, nv - nx, ns)[::2]  # first states of every other stage
+    zl[soft], zq[soft] = 5.0, 0.5
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), compile=cache)
+    kw = dict(settings=IPMSettings(), soft_linear=zl, soft_quadratic=zq)
+    whole = solver.solve(**data, **kw)
+    assert whole.ok
+    _same(whole, _prepared(solver, data, **kw))
+    other = _prepared(solver, dict(data, d0=-data["d0"]), **kw)
+    assert other.ok and np.max(np.abs(other.step - whole.step)) > 1e-3
+
+
+def test_a_failed_factorisation_found_by_the_preparation_is_the_solves_status(small_solver):
+    data = _small(0)
+    N, nx, nu, _ = SMALL
+    ns = nx + nu
+    H = data["H"].copy()
+    H[2 * ns * ns:3 * ns * ns].reshape(ns, ns, order="F")[nx:, nx:] -= 50.0 * np.eye(nu)
+    data["H"] = H
+    token = small_solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, settings=IPMSettings())
+    assert token.status is QPStatus.FACTORIZATION_FAILED
+    _same(small_solver.solve(**data, settings=IPMSettings()), _prepared(small_solver, data, settings=IPMSettings()))
+
+
+def test_a_feedback_needs_its_own_fresh_preparation(small_solver):
+    data = _small(0)
+    without_d0 = {k: v for k, v in data.items() if k != "d0"}
+    token = small_solver.prepare(**without_d0, settings=IPMSettings())
+    small_solver.solve(**data, prepared=token)
+    with pytest.raises(InvalidArgumentError, match="last preparation, or it was used"):
+        small_solver.solve(**data, prepared=token)  # used
+    token = small_solver.prepare(**without_d0, settings=IPMSettings())
+    small_solver.solve(**data, settings=IPMSettings())  # a one-call solve overwrites the work array
+    with pytest.raises(InvalidArgumentError, match="last preparation"):
+        small_solver.solve(**data, prepared=token)
+    token = small_solver.prepare(**without_d0, settings=IPMSettings())
+    with pytest.raises(InvalidArgumentError, match="other QP data"):
+        small_solver.solve(**dict(data, g=data["g"].copy()), prepared=token)
+    with pytest.raises(InvalidArgumentError, match="more than time_limit"):
+        small_solver.solve(**data, settings=IPMSettings(tol=1e-3), prepared=token)
+    # the time limit may differ: a generous one changes nothing
+    _same(small_solver.solve(**data, settings=IPMSettings()),
+          _prepared(small_solver, data, settings=IPMSettings()))
+    token = small_solver.prepare(**without_d0, settings=IPMSettings())
+    roomy = small_solver.solve(**data, settings=IPMSettings(time_limit=1e6), prepared=token)
+    _same(small_solver.solve(**data, settings=IPMSettings()), roomy)
+
+
+def test_the_c_feedback_refuses_a_work_array_without_a_preparation(small_solver):
+    """Called directly (the binding always prepares first), pmpc_ipm_feedback reports NOT_PREPARED."""
+    data = _small(0)
+    small_solver.solve(**data, settings=IPMSettings())
+    arrays = [np.ascontiguousarray(data[k], dtype=float).reshape(-1) for k in DATA]
+    v, lam = np.zeros(small_solver.nv), np.zeros(2 * small_solver.nv)
+    info = _Info()
+    code = small_solver._call(small_solver._feedback, arrays, None, v, lam, IPMSettings(), info)
+    assert QPStatus(code) is QPStatus.NOT_PREPARED and "without a preparation" in QPStatus(code).message

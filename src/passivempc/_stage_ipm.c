@@ -45,8 +45,10 @@
 #define NS (NX + NU)
 #if defined(__GNUC__)
 #define PMPC_INLINE inline __attribute__((always_inline))
+#define PMPC_NOINLINE __attribute__((noinline))
 #else
 #define PMPC_INLINE inline
+#define PMPC_NOINLINE
 #endif
 
 /* max/min without libm calls (fmax/fmin are not inlined without -ffast-math); NaN propagates from b */
@@ -114,12 +116,28 @@ void pmpc_ipm_default_settings(pmpc_ipm_settings *st)
 #define SZ_G (NU * NE)
 #define SZ_PI (NX * NE)
 
+/* What pmpc_ipm_prepare leaves at the end of the work array for pmpc_ipm_feedback: the set-up and
+ * the first iteration's factorisation, none of which depends on d0 (s_0 has no bounds, and its
+ * value enters the first iteration only through stage 0's right-hand side: see first_back). */
+typedef struct {
+    long magic, N;
+    int status;              /* the factorisation's: 0, 2, 3, or 4 (data not finite: not factorised) */
+    int fixed, soft;
+    long ncon;
+    double tlsum, gscale;
+    double res_rest;         /* the max residual without the first interval's dynamics */
+    double seconds;          /* the factorisation's time (for the feedback's time-limit estimate) */
+    double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1];
+} prep_t;
+#define PREP_MAGIC 0x70726570L
+enum { PHASE_SOLVE = 0, PHASE_PREPARE = 1, PHASE_FEEDBACK = 2 };
+
 long pmpc_ipm_work_size(long N)
 {
     long nv = nv_of(N);
     /* P, Pi for k = 1..N; K, L, G for k = 0..N-1; ten per-variable arrays, six per soft bound (2 nv each),
      * three per-state, the bound mask (one byte per variable) */
-    return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G) + 10 * nv + 12 * nv + 3 * (N + 1) * NX + nv / 8 + 1 + NE * NE + 64;
+    return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G) + 10 * nv + 12 * nv + 3 * (N + 1) * NX + nv / 8 + 1 + NE * NE + 64 + (long)(sizeof(prep_t) / sizeof(double)) + 1;
 }
 
 /* in-place lower Cholesky of an n x n column-major matrix; 0 on success */
@@ -342,13 +360,28 @@ static PMPC_INLINE void back_stage(long k, const double *Ak, const double *Bk, c
     }
 }
 
+/* Stage 0's share of the predictor's backward substitution, the only part of the factorisation
+ * sweep that depends on the initial state s_0 = d0 (through H_0's coupling of s_0 and u_0 and the
+ * residual of the first interval): q_0 (prep_stage again, which recomputes its barrier terms to the
+ * same values), P_1 c_0 and the input step's feedforward. Not inlined, like dynamics_residual. */
+static PMPC_NOINLINE void first_back(const fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
+                       const double *ct, double rs, double *pvec, double *pck, double *esn)
+{
+    double sg[NS], h[NX];
+    prep_stage(s, 0, NS, H, g, rs, sg);
+    for (int i = 0; i < NX; ++i) pck[i] = 0.0;
+    mac(pck, NX, 1, f->P + SZ_P, NX, NX, ct, NX);
+    for (int i = 0; i < NX; ++i) h[i] = pvec[NX + i] + rs * pck[i];
+    back_stage(0, A, B, f->K, f->L, f->Pi + SZ_PI, s->q, h, ct, rs, s->dv, esn, pvec);
+}
+
 /* The predictor, fused into one backward sweep: per stage the barrier terms (prep_stage), the
  * Riccati factorisation with that diagonal added to H, and the backward substitution of the
  * predictor's right-hand side. P_{k+1} c_k is kept in pck for the corrector's sweep.
  * 0 on success, 2 if some Fuu is not positive definite, 3 if -S is not. */
 static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
                           const double *ct, double rs, const int *eidx, double *pvec, double *pck, double *esn,
-                          costate_t *cs, double *pi, double *nu)
+                          costate_t *cs, double *pi, double *nu, int with_first)
 {
     const long N = f->N;
     const int lazy = cs->pending;
@@ -427,13 +460,15 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
                     for (int i = 0; i < NE; ++i) EL(f->S, i, j, NE) -= EL(W, l, i, NU) * a;
                 }
         }
+        /* s_0 is fixed: P_0 and Pi_0 are not needed, and stage 0's backward substitution, the one
+         * part of the sweep that depends on s_0, is first_back's */
+        if (k == 0) break;
         /* the predictor's backward substitution at this stage */
         double *pc = pck + k * NX;
         for (int i = 0; i < NX; ++i) pc[i] = 0.0;
         mac(pc, NX, 1, P1, NX, NX, ck, NX);
         for (int i = 0; i < NX; ++i) h[i] = p1[i] + rs * pc[i];
         back_stage(k, Ak, Bk, Kk, Lk, Pi1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX);
-        if (k == 0) break; /* s_0 is fixed: P_0 and Pi_0 are not needed */
         /* P_k = Fxx + diag(sg_x) + Fux' K, symmetrised */
         double *Pk = f->P + k * SZ_P;
         memcpy(Pk, Fxx, sizeof(Fxx));
@@ -456,6 +491,7 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
     /* -S is positive definite when the terminal constraint is controllable */
     for (int j = 0; j < NE * NE; ++j) f->S[j] = -f->S[j];
     if (NE > 0 && chol(f->S, NE)) return 3;
+    if (with_first) first_back(f, s, H, g, A, B, ct, rs, pvec, pck, esn);
     return 0;
 }
 
@@ -655,9 +691,28 @@ static double update(iter_t *s, long nv, double ap, double ad, double rs, double
     return m;
 }
 
-/* exact residuals of the primal iterate: bounds (rl, ru), dynamics (ct), terminal (et); their max */
+/* the dynamics residual of interval k (into ct_k), and r raised to its max. Not inlined: a solve and a
+ * feedback (which computes the first interval's alone) must run the same instructions, since the
+ * compiler may fuse multiply-adds differently in each inlined copy. */
+static PMPC_NOINLINE double dynamics_residual(long k, const double *A, const double *B, const double *c, const double *v,
+                                            double *ct, double r)
+{
+    const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *vk = v + k * NS;
+    double t[NX];
+    for (int i = 0; i < NX; ++i) t[i] = c[k * NX + i] - vk[NS + i];
+    mac(t, NX, 1, Ak, NX, NX, vk, NX);
+    mac(t, NX, 1, Bk, NX, NU, vk + NX, NU);
+    for (int i = 0; i < NX; ++i) {
+        ct[k * NX + i] = t[i];
+        r = dmax(r, fabs(t[i]));
+    }
+    return r;
+}
+
+/* exact residuals of the primal iterate: bounds (rl, ru), dynamics (ct), terminal (et); their max
+ * (without the first interval's, which depends on s_0, if with_first is 0) */
 static double residuals(long N, const double *A, const double *B, const double *c, const double *lb, const double *ub,
-                        const double *e, const int *eidx, const iter_t *s, double *ct, double *et)
+                        const double *e, const int *eidx, const iter_t *s, double *ct, double *et, int with_first)
 {
     const long nv = nv_of(N);
     const double *v = s->v;
@@ -668,17 +723,7 @@ static double residuals(long N, const double *A, const double *B, const double *
         s->ru[i] = (b & 2) ? ub[i] - v[i] - s->tu[i] + ((b & 8) ? s->sg[nv + i] : 0.0) : 0.0;
         r = dmax(r, dmax(fabs(s->rl[i]), fabs(s->ru[i])));
     }
-    for (long k = 0; k < N; ++k) {
-        const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *vk = v + k * NS;
-        double t[NX];
-        for (int i = 0; i < NX; ++i) t[i] = c[k * NX + i] - vk[NS + i];
-        mac(t, NX, 1, Ak, NX, NX, vk, NX);
-        mac(t, NX, 1, Bk, NX, NU, vk + NX, NU);
-        for (int i = 0; i < NX; ++i) {
-            ct[k * NX + i] = t[i];
-            r = dmax(r, fabs(t[i]));
-        }
-    }
+    for (long k = with_first ? 0 : 1; k < N; ++k) r = dynamics_residual(k, A, B, c, v, ct, r);
     for (int j = 0; j < NE; ++j) {
         et[j] = e[j] - v[N * NS + eidx[j]];
         r = dmax(r, fabs(et[j]));
@@ -769,11 +814,11 @@ static double soft_start(iter_t *s, long i, long j, double gap, double tfloor, d
  * lengths), and the update. The linear residuals (bounds, dynamics, terminal) of the primal
  * iterate shrink by exactly (1 - alpha_primal) per step, so they are tracked by one scale factor
  * and recomputed from scratch only before convergence is declared. */
-int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
-                   const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
-                   const double *d0, const int *eidx, const double *e,
-                   double *v, double *lam, double *pi, double *nu,
-                   const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work)
+static int ipm(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
+               const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
+               const double *d0, const int *eidx, const double *e,
+               double *v, double *lam, double *pi, double *nu,
+               const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work, int phase)
 {
     const long nv = nv_of(N);
     const double tol = settings->tol;
@@ -823,29 +868,54 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
     double *pck = w; w += (N + 1) * NX;
     unsigned char *bm = (unsigned char *)w; w += nv / 8 + 1;
     s.bm = bm;
+    prep_t *pr = (prep_t *)w;
     double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1], ets[NE > 0 ? NE : 1], nua[NE > 0 ? NE : 1];
-
+    int fixed = 0, soft = 0;
+    long ncon = 0;
+    double gscale = 1.0, tlsum = 0.0, res_eq;
+    if (phase == PHASE_FEEDBACK) {
+        /* the set-up is the preparation's; only s_0 and the first interval's residual are new */
+        if (pr->magic != PREP_MAGIC || pr->N != N) {
+            if (info) {
+                info->iterations = 0;
+                info->status = PMPC_IPM_NOT_PREPARED;
+                info->mu = info->residual = info->gradient_scale = 0.0;
+                info->stationarity = -1.0;
+                info->constraints = 0;
+                info->initial_residual = 0.0;
+            }
+            return PMPC_IPM_NOT_PREPARED;
+        }
+        pr->magic = 0; /* a preparation serves one feedback */
+        fixed = pr->fixed;
+        soft = pr->soft;
+        ncon = pr->ncon;
+        gscale = pr->gscale;
+        tlsum = pr->tlsum;
+        for (int j = 0; j < NE; ++j) et[j] = pr->et[j];
+        for (int i = 0; i < NX; ++i) v[i] = d0[i];
+        const double r0 = dynamics_residual(0, A, B, c, v, ct, 0.0);
+        res_eq = (isnan(r0) || isnan(pr->res_rest)) ? NAN : dmax(r0, pr->res_rest);
+    } else {
     /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
     for (long i = 0; i < nv; ++i) bm[i] = (unsigned char)((lb[i] > -big && i >= NX) | ((ub[i] < big && i >= NX) << 1));
     for (int j = 0; j < NE; ++j) bm[N * NS + eidx[j]] = 0;
-    int fixed = 0; /* zero-width boxes (lb = ub): equalities, see stationarity */
+    /* zero-width boxes (lb = ub): equalities, see stationarity */
     for (long i = NX; i < nv; ++i)
         if (bm[i] == 3 && ub[i] == lb[i]) {
             bm[i] |= 16;
             fixed = 1;
         }
-    int soft = 0; /* soft bounds: where a bound exists and the entry has a linear weight */
+    /* soft bounds: where a bound exists and the entry has a linear weight */
     if (soft_linear && soft_quadratic)
         for (long i = 0; i < nv; ++i)
             if ((bm[i] & 3) && !(bm[i] & 16) && soft_linear[i] > 0.0) {
                 bm[i] |= (unsigned char)((bm[i] & 3) << 2);
                 soft = 1;
             }
-    for (int i = 0; i < NX; ++i) v[i] = d0[i];
-    double gscale = 1.0;
+    /* a preparation does not know s_0: it enters through first_back and the first interval's residual */
+    for (int i = 0; i < NX; ++i) v[i] = phase == PHASE_PREPARE ? 0.0 : d0[i];
     for (long i = NX; i < nv; ++i) gscale = dmax(gscale, fabs(g[i]));
-    long ncon = 0;
-    double tlsum = 0.0;
     for (long i = 0; i < nv; ++i) {
         /* slack floors relative to the width of the box (or 1 for a one-sided bound) */
         const unsigned char b = bm[i];
@@ -870,20 +940,52 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
             tlsum += s.tu[i] * s.lu[i];
         } else { s.tu[i] = 1.0; s.lu[i] = 0.0; }
     }
+    res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et, phase == PHASE_SOLVE);
+    }
     for (long i = 0; i < N * NX; ++i) pi[i] = 0.0;
     for (int j = 0; j < NE; ++j) nu[j] = 0.0;
     int status = PMPC_IPM_MAX_ITER, it = 0, exact = 1, stalled = 0;
     costate_t cst = {0, 1.0, {0.0}};
     double rs = 1.0; /* the true linear residuals are rs * (rl, ru, ct, et) */
-    double res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et);
     double mu = ncon > 0 ? tlsum / ncon : 0.0, res_stat = -1.0;
-    const double mu_start = dmax(mu, settings->mu_start_min);
+    const double mu_start = dmax(mu, settings->mu_start_min), res_start = res_eq;
+    if (phase == PHASE_PREPARE) {
+        /* the first iteration's factorisation sweep, all but stage 0's backward substitution */
+        const double t0 = now_s();
+        int fs = PMPC_IPM_NOT_FINITE;
+        if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0);
+        pr->seconds = now_s() - t0;
+        pr->status = fs;
+        pr->fixed = fixed;
+        pr->soft = soft;
+        pr->ncon = ncon;
+        pr->tlsum = tlsum;
+        pr->gscale = gscale;
+        pr->res_rest = res_eq;
+        for (int j = 0; j < NE; ++j) {
+            pr->et[j] = et[j];
+            pr->esn[j] = esn[j];
+        }
+        pr->N = N;
+        pr->magic = PREP_MAGIC;
+        if (info) {
+            info->iterations = 0;
+            info->status = fs;
+            info->mu = mu;
+            info->stationarity = -1.0;
+            info->residual = res_eq;
+            info->gradient_scale = gscale;
+            info->constraints = ncon;
+            info->initial_residual = res_eq;
+        }
+        return fs;
+    }
     for (it = 0;; ++it) {
         res_stat = -1.0;
         if (it > 0 && mu <= tol_opt && res_eq <= tol) {
             if (!exact) {
                 /* confirm with the residuals computed from scratch */
-                res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et);
+                res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et, 1);
                 rs = 1.0;
                 exact = 1;
             }
@@ -907,12 +1009,20 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         if (time_limit > 0.0) {
             /* stop before an iteration that would end after the limit (its cost: the mean so far) */
             const double t = now_s();
-            if (it == 0) t_iterations = t;
+            /* a feedback's first iteration was partly done by the preparation: count its time too */
+            if (it == 0) t_iterations = phase == PHASE_FEEDBACK ? t - pr->seconds : t;
             const double mean = it > 0 ? (t - t_iterations) / it : 0.0;
             if (t - t_start + mean > time_limit) { status = PMPC_IPM_TIME_LIMIT; break; }
         }
 
-        int fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu);
+        int fs;
+        if (it == 0 && phase == PHASE_FEEDBACK) {
+            fs = pr->status;
+            if (!fs) {
+                for (int j = 0; j < NE; ++j) esn[j] = pr->esn[j];
+                first_back(&f, &s, H, g, A, B, ct, rs, pvec, pck, esn);
+            }
+        } else fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1);
         if (fs) { status = fs; break; }
         for (int j = 0; j < NE; ++j) {
             ets[j] = rs * et[j];
@@ -969,6 +1079,38 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
         info->residual = res_eq;
         info->gradient_scale = gscale;
         info->constraints = ncon;
+        info->initial_residual = res_start;
     }
     return status;
+}
+
+int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
+                   const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
+                   const double *d0, const int *eidx, const double *e,
+                   double *v, double *lam, double *pi, double *nu,
+                   const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work)
+{
+    return ipm(N, H, g, A, B, c, lb, ub, soft_linear, soft_quadratic, d0, eidx, e, v, lam, pi, nu, settings, info, work,
+               PHASE_SOLVE);
+}
+
+int pmpc_ipm_prepare(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
+                     const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
+                     const double *d0, const int *eidx, const double *e,
+                     double *v, double *lam, double *pi, double *nu,
+                     const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work)
+{
+    (void)d0;
+    return ipm(N, H, g, A, B, c, lb, ub, soft_linear, soft_quadratic, NULL, eidx, e, v, lam, pi, nu, settings, info, work,
+               PHASE_PREPARE);
+}
+
+int pmpc_ipm_feedback(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
+                      const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
+                      const double *d0, const int *eidx, const double *e,
+                      double *v, double *lam, double *pi, double *nu,
+                      const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work)
+{
+    return ipm(N, H, g, A, B, c, lb, ub, soft_linear, soft_quadratic, d0, eidx, e, v, lam, pi, nu, settings, info, work,
+               PHASE_FEEDBACK);
 }

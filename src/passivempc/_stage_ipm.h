@@ -46,7 +46,8 @@ typedef enum pmpc_ipm_status {
     PMPC_IPM_NOT_FINITE = 4,            /* NaN or infinity in the iterate (or in the data) */
     PMPC_IPM_INFEASIBLE = 5,            /* complementarity grows by divergence_factor while the residuals stay */
     PMPC_IPM_STALLED = 6,               /* stall_iterations primal steps below stall_step in a row, residuals above tol */
-    PMPC_IPM_TIME_LIMIT = 7             /* stopped before an iteration that would end after time_limit */
+    PMPC_IPM_TIME_LIMIT = 7,            /* stopped before an iteration that would end after time_limit */
+    PMPC_IPM_NOT_PREPARED = 8           /* pmpc_ipm_feedback without a preparation of this work array */
 } pmpc_ipm_status;
 
 /* Settings: fill with pmpc_ipm_default_settings, then change fields. */
@@ -82,6 +83,7 @@ typedef struct pmpc_ipm_info {
     double residual;       /* final max residual of the equalities and bounds */
     double gradient_scale; /* max(1, max |g|) over the free variables: stationarity is relative to it */
     long constraints;      /* the number of bounds present */
+    double initial_residual; /* the max residual of the equalities and bounds at the start (the zero step) */
 } pmpc_ipm_info;
 
 /* The sizes the library was compiled for. */
@@ -103,6 +105,25 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
                    const double *d0, const int *eidx, const double *e,
                    double *v, double *lam, double *pi, double *nu,
                    const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work);
+
+/* The same solve in two calls, for a real-time step whose QP data are known before its initial
+ * state d0 (the measurement). pmpc_ipm_prepare does the set-up and the first interior-point
+ * iteration's Riccati factorisation, with everything of the iteration that does not depend on d0
+ * (d0 is not read; pass NULL); it returns 0, or the status the solve will have (a factorisation
+ * failure, or NOT_FINITE). pmpc_ipm_feedback then takes d0 and finishes the solve; its result is
+ * identical to pmpc_ipm_solve's. Between the two calls nothing may change: the same data, v, lam,
+ * settings (time_limit aside) and work array; each preparation serves one feedback (NOT_PREPARED
+ * otherwise). */
+int pmpc_ipm_prepare(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
+                     const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
+                     const double *d0, const int *eidx, const double *e,
+                     double *v, double *lam, double *pi, double *nu,
+                     const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work);
+int pmpc_ipm_feedback(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
+                      const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
+                      const double *d0, const int *eidx, const double *e,
+                      double *v, double *lam, double *pi, double *nu,
+                      const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work);
 
 #ifdef __cplusplus
 }

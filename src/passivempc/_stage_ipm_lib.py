@@ -27,7 +27,7 @@ from numpy.ctypeslib import ndpointer
 from ._codegen import CompileOptions, CompileReport, compile_library
 from ._errors import InvalidArgumentError, PassiveMPCError
 
-__all__ = ["IPMSettings", "QPStatus", "StageIPMSolver", "StageQPResult", "stage_ipm_source"]
+__all__ = ["IPMSettings", "PreparedQP", "QPStatus", "StageIPMSolver", "StageQPResult", "stage_ipm_source"]
 
 DEFAULT_FLAGS: tuple[str, ...] = ("-O3", "-march=native")
 
@@ -46,6 +46,7 @@ class QPStatus(enum.IntEnum):
     INFEASIBLE = 5
     STALLED = 6
     TIME_LIMIT = 7
+    NOT_PREPARED = 8
 
     @property
     def message(self) -> str:
@@ -63,6 +64,7 @@ _MESSAGES = {
     QPStatus.STALLED: "stalled: stall_iterations primal steps below stall_step in a row (5 and 1e-3 by default) with the residuals "
                       "above the tolerance (infeasible or nearly so)",
     QPStatus.TIME_LIMIT: "time limit: stopped before an iteration that would end after it",
+    QPStatus.NOT_PREPARED: "feedback without a preparation of this solver's work array",
 }
 # the messages by code (the binding's former table)
 _STATUS = {int(s): s.message for s in QPStatus}
@@ -171,6 +173,7 @@ class _Info(ctypes.Structure):
     _fields_ = [
         ("iterations", ctypes.c_int), ("status", ctypes.c_int), ("mu", ctypes.c_double), ("stationarity", ctypes.c_double),
         ("residual", ctypes.c_double), ("gradient_scale", ctypes.c_double), ("constraints", ctypes.c_long),
+        ("initial_residual", ctypes.c_double),
     ]
 
 
@@ -187,10 +190,29 @@ class StageQPResult:
     residual: float
     message: str = field(default="")
     gradient_scale: float = 1.0  # stationarity is relative to it
+    initial_residual: float = float("nan")  # the residual at the start (the zero step)
 
     @property
     def ok(self) -> bool:
         return self.status == QPStatus.CONVERGED
+
+
+@dataclass(eq=False)
+class PreparedQP:
+    """A QP whose set-up and first Riccati factorisation `StageIPMSolver.prepare` has done (all of it
+    that does not depend on the initial state d0); `StageIPMSolver.solve(..., prepared=...)` finishes it.
+
+    `status`: None, or the failure the solve will report (found by the factorisation already).
+    """
+
+    data: tuple  # the caller's arrays, in the order of StageIPMSolver.solve (d0 excluded)
+    arrays: list  # their contiguous copies as passed to C
+    soft: list | None
+    v: np.ndarray
+    lam: np.ndarray
+    settings: IPMSettings
+    status: QPStatus | None
+    used: bool = False
 
 
 def stage_ipm_source() -> str:
@@ -228,7 +250,8 @@ def _load(library: Path | str, nx: int, nu: int, ne: int) -> ctypes.CDLL:
         lib.pmpc_ipm_default_settings.argtypes = [ctypes.POINTER(_Settings)]
         lib.pmpc_ipm_work_size.restype = ctypes.c_long
         lib.pmpc_ipm_work_size.argtypes = [ctypes.c_long]
-        lib.pmpc_ipm_solve.restype = ctypes.c_int
+        for name in ("pmpc_ipm_solve", "pmpc_ipm_prepare", "pmpc_ipm_feedback"):
+            getattr(lib, name).restype = ctypes.c_int
     except AttributeError as exc:
         raise PassiveMPCError(f"{library} is not a StageIPM library of this version ({exc})") from exc
     d = [ctypes.c_int(-1) for _ in range(3)]
@@ -314,14 +337,18 @@ class StageIPMSolver:
 
         # the work and output arrays are the solver's own; an empty terminal equality still passes one entry
         self._ne1 = max(ne, 1)
-        lib.pmpc_ipm_solve.argtypes = [
+        argtypes = [
             ctypes.c_long, *(arr(self._sizes[n]) for n in ("H", "g", "A", "B", "c", "lb", "ub")),
             ctypes.c_void_p, ctypes.c_void_p, arr(self._sizes["d0"]),
             arr(self._ne1, np.intc), arr(self._ne1),
             arr(nv, out=True), arr(2 * nv, out=True), arr(N * nx, out=True), arr(self._ne1, out=True),
             ctypes.POINTER(_Settings), ctypes.POINTER(_Info), arr(work, out=True),
         ]
-        self._solve = lib.pmpc_ipm_solve
+        for name in ("pmpc_ipm_solve", "pmpc_ipm_prepare", "pmpc_ipm_feedback"):
+            getattr(lib, name).argtypes = argtypes
+        self._solve, self._prepare, self._feedback = lib.pmpc_ipm_solve, lib.pmpc_ipm_prepare, lib.pmpc_ipm_feedback
+        self._zero_d0 = np.zeros(nx)
+        self._prepared: PreparedQP | None = None  # the preparation the work array holds
         self._work = np.zeros(work)
         self._eidx1 = np.zeros(self._ne1, dtype=np.intc)
         self._eidx1[:ne] = self.eidx
@@ -330,13 +357,83 @@ class StageIPMSolver:
         self._c_settings: tuple[IPMSettings, _Settings] | None = None
         self._soft_checked: tuple | None = None
 
+    def prepare(self, H, g, A, B, c, lb, ub, e, *, multipliers0=None, settings: IPMSettings | None = None,
+                soft_linear=None, soft_quadratic=None) -> PreparedQP:
+        """The part of a solve that does not need the initial state d0: the set-up and the first
+        interior-point iteration's Riccati factorisation (arguments as for `solve`). The work array
+        holds it until the next call of this solver; `solve(..., prepared=...)` with the same
+        arrays and d0 finishes it, with a result identical to a solve in one call."""
+        settings, arrays, soft, v, lam = self._arguments(H, g, A, B, c, lb, ub, self._zero_d0, e, multipliers0, settings,
+                                                         soft_linear, soft_quadratic)
+        info = _Info()
+        code = self._call(self._prepare, arrays, soft, v, lam, settings, info)
+        self._prepared = PreparedQP(
+            data=(H, g, A, B, c, lb, ub, e, soft_linear, soft_quadratic), arrays=arrays, soft=soft, v=v, lam=lam,
+            settings=settings, status=None if code == 0 else QPStatus(code),
+        )
+        return self._prepared
+
     def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, settings: IPMSettings | None = None,
-              soft_linear=None, soft_quadratic=None) -> StageQPResult:
+              soft_linear=None, soft_quadratic=None, prepared: PreparedQP | None = None) -> StageQPResult:
         """Solve the QP (data as described in _stage_ipm.h, column-major blocks stacked), from the zero
         step and the bound multipliers `multipliers0` (2 nv, lower then upper; None: zeros, i.e.
         the floor `settings.multiplier_min`). `settings`: None for `IPMSettings`'s defaults.
         `soft_linear`/`soft_quadratic` (nv each, or None: every bound hard): the weights of the
-        entries whose bounds are soft (linear > 0)."""
+        entries whose bounds are soft (linear > 0). `prepared`: this solver's last `prepare` of the
+        same arrays (the very objects; only d0 is new, and `settings` may differ in `time_limit`
+        alone); `multipliers0` is then not read again."""
+        if prepared is not None:
+            return self._finish(prepared, H, g, A, B, c, lb, ub, d0, e, settings, soft_linear, soft_quadratic)
+        settings, arrays, soft, v, lam = self._arguments(H, g, A, B, c, lb, ub, d0, e, multipliers0, settings,
+                                                         soft_linear, soft_quadratic)
+        self._prepared = None  # the solve overwrites the work array
+        info = _Info()
+        code = self._call(self._solve, arrays, soft, v, lam, settings, info)
+        return self._result(code, info, v, lam)
+
+    def _finish(self, prepared, H, g, A, B, c, lb, ub, d0, e, settings, soft_linear, soft_quadratic) -> StageQPResult:
+        if prepared is not self._prepared or prepared.used:
+            raise InvalidArgumentError(
+                "StageIPMSolver.solve(prepared=...) is not this solver's last preparation, or it was used; prepare again"
+            )
+        data = (H, g, A, B, c, lb, ub, e, soft_linear, soft_quadratic)
+        if any(a is not b for a, b in zip(data, prepared.data)):
+            raise InvalidArgumentError("StageIPMSolver.solve(prepared=...) was given other QP data than the preparation's; "
+                                       "pass the same arrays (only d0 may change)")
+        settings = prepared.settings if settings is None else settings
+        if settings.replace(time_limit=0.0) != prepared.settings.replace(time_limit=0.0):
+            raise InvalidArgumentError("StageIPMSolver.solve(prepared=...): the settings differ from the preparation's "
+                                       "in more than time_limit")
+        d0 = np.ascontiguousarray(d0, dtype=float).reshape(-1)
+        if d0.size != self._sizes["d0"]:
+            raise InvalidArgumentError(f"StageIPMSolver.solve(d0=...) has {d0.size} entries; expected {self._sizes['d0']}")
+        prepared.used = True
+        self._prepared = None
+        arrays = [*prepared.arrays[:7], d0, prepared.arrays[8]]
+        info = _Info()
+        code = self._call(self._feedback, arrays, prepared.soft, prepared.v, prepared.lam, settings, info)
+        return self._result(code, info, prepared.v, prepared.lam)
+
+    def _call(self, fn, arrays, soft, v, lam, settings: IPMSettings, info: _Info) -> int:
+        if self._c_settings is None or self._c_settings[0] is not settings:
+            self._c_settings = (settings, _Settings.of(settings))
+        return fn(
+            self.N, *arrays[:7], *((None, None) if soft is None else (soft[0].ctypes.data, soft[1].ctypes.data)), arrays[7],
+            self._eidx1, arrays[8], v, lam, self._pi, self._nu,
+            ctypes.byref(self._c_settings[1]), ctypes.byref(info), self._work,
+        )
+
+    def _result(self, code: int, info: _Info, v, lam) -> StageQPResult:
+        status = QPStatus(code)
+        return StageQPResult(
+            status=status, iterations=int(info.iterations), step=v, multipliers=lam,
+            costates=self._pi.reshape(self.N, self.nx).copy(), terminal=self._nu[: self.ne].copy(),
+            mu=float(info.mu), stationarity=float(info.stationarity), residual=float(info.residual),
+            message=status.message, gradient_scale=float(info.gradient_scale), initial_residual=float(info.initial_residual),
+        )
+
+    def _arguments(self, H, g, A, B, c, lb, ub, d0, e, multipliers0, settings, soft_linear, soft_quadratic):
+        """The checked, contiguous arguments of one solve or preparation: (settings, arrays, soft, v, lam)."""
         if settings is None:
             settings = IPMSettings()
         elif not isinstance(settings, IPMSettings):
@@ -369,18 +466,4 @@ class StageIPMSolver:
         lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)
         if lam.size != 2 * nv:
             raise InvalidArgumentError(f"StageIPMSolver.solve(multipliers0=...) has {lam.size} entries; expected {2 * nv}")
-        if self._c_settings is None or self._c_settings[0] is not settings:
-            self._c_settings = (settings, _Settings.of(settings))
-        info = _Info()
-        code = self._solve(
-            self.N, *arrays[:7], *((None, None) if soft is None else (soft[0].ctypes.data, soft[1].ctypes.data)), arrays[7],
-            self._eidx1, arrays[8], v, lam, self._pi, self._nu,
-            ctypes.byref(self._c_settings[1]), ctypes.byref(info), self._work,
-        )
-        status = QPStatus(code)
-        return StageQPResult(
-            status=status, iterations=int(info.iterations), step=v, multipliers=lam,
-            costates=self._pi.reshape(self.N, self.nx).copy(), terminal=self._nu[: self.ne].copy(),
-            mu=float(info.mu), stationarity=float(info.stationarity), residual=float(info.residual),
-            message=status.message, gradient_scale=float(info.gradient_scale),
-        )
+        return settings, arrays, soft, v, lam

@@ -298,7 +298,7 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
         f"first solve          {summary['first_solve_time_s']:.3f} s, {summary['first_solve_iterations']} iterations",
         f"solve time           median {st['median'] * 1e3:.1f} ms, p95 {st['p95'] * 1e3:.1f} ms, max {st['max'] * 1e3:.1f} ms",
         f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['deadline_steps']} "
-        f"stopped by the deadline, {summary['fallbacks']} fallbacks)",
+        f"stopped by the deadline, {summary.get('truncated_steps', 0)} truncated by it, {summary['fallbacks']} fallbacks)",
         f"written to           {out}/ (results.csv, summary.json, figures as PNG)",
     ]
     if certificate is not None:

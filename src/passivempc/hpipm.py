@@ -158,7 +158,12 @@ class HpipmInstance:
                 "reg_prim, lq_fact, lam_min, t_min, warm_start, abs_form, comp_dual_sol_eq, comp_res_exit (not split_step, ric_alg)"
             ) from None
 
-    def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None) -> QPResult:
+    def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool) -> None:
+        """Nothing to do ahead: CasADi's HPIPM interface solves a QP in one call."""
+        return None
+
+    def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None,
+              prepared: None = None) -> QPResult:
         nx = self.structure.nx
         flat = {k: np.asarray(getattr(qp, k), dtype=float).reshape(-1) for k in ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")}
         lbx, ubx = flat["lb"].copy(), flat["ub"].copy()

@@ -93,6 +93,8 @@ class QPResult:
     lower: np.ndarray
     upper: np.ndarray
     timed_out: bool = False  # stopped on its time limit (not a failure of the QP)
+    residual: float = float("nan")  # max residual of the equalities and bounds at `step` (nan: not reported)
+    initial_residual: float = float("nan")  # the same at the zero step (the QP's linearisation point)
 
     @property
     def bound_multipliers(self) -> np.ndarray:
@@ -104,11 +106,19 @@ class QPSolverInstance(Protocol):
     compile_report: CompileReport | None
     supports_time_limit: bool
 
-    def solve(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool, time_limit: float | None = None) -> QPResult:
+    def solve(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool, time_limit: float | None = None,
+              prepared: object | None = None) -> QPResult:
         """Solve `qp`; `converge`: the QP of a converging SQP (tight tolerances) rather than a
         real-time step; `warm`: the previous QP's multipliers, shifted (solvers may ignore it);
         `time_limit`: seconds the QP may take (`QPResult.timed_out` if it stopped on it; a
-        solver that cannot stop on time says so with `supports_time_limit = False`)."""
+        solver that cannot stop on time says so with `supports_time_limit = False`); `prepared`:
+        what `prepare` returned for this QP (the same data; only `d0` is new)."""
+        ...
+
+    def prepare(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool) -> object | None:
+        """Do ahead the part of `solve(qp, warm, converge=...)` that does not depend on `qp.d0` (the
+        measured state), for the preparation phase of a real-time step; the returned token goes to
+        `solve(..., prepared=token)`. None: nothing was prepared (the solve does it all)."""
         ...
 
 

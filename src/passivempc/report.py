@@ -123,8 +123,10 @@ def summarize(
         "solve_time_s": statistics(result.solve_time[1:]),
         "iterations": statistics(result.iterations[1:]),
         "steps": int(result.steps),
-        "failed_solves": int(sum(s not in ("success", "acceptable", "local", "deadline") for s in result.status)),
+        "failed_solves": int(sum(s not in ("success", "acceptable", "local", "deadline", "truncated") for s in result.status)),
         "deadline_steps": int(sum(s == "deadline" for s in result.status)),
+        # the deadline stopped the QP at a feasible point and its plan was applied (SQP(truncated_tol=...))
+        "truncated_steps": int(sum(s == "truncated" for s in result.status)),
         "local_feedback_steps": int(sum(s == "local" for s in result.status)),
         "fallbacks": int(result.fallbacks),
         "plan_exhausted_steps": int(np.sum(result.plan_exhausted)),

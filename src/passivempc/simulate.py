@@ -9,6 +9,7 @@ dissipation check.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -167,6 +168,10 @@ def simulate(
     `ClosedLoopResult` of every completed step with `completed=False` and `stop_reason` naming the
     time, the state and the cause.
 
+    With a controller deadline (`PassiveMPC(deadline=...)`) the loop is run as a real-time one: after
+    the first (cold) solve, the objects made so far are moved out of the garbage collector's scans
+    (`gc.freeze()`, undone at the end), so that a full collection does not pause a step.
+
     **Parameters**
 
     - `controller`: the `PassiveMPC` to run (its earlier run, if any, is forgotten).
@@ -245,8 +250,16 @@ def simulate(
     wall = time.perf_counter()
     done, x_done, z_done, cost_done = 0, x.copy(), z, 0.0  # the state after the last completed period
     stop: BaseException | None = None
+    frozen = False
     try:
         for k in range(K):
+            if k == 1 and getattr(controller, "deadline", None) is not None:
+                # a loop with a deadline: the objects made so far (the controller, its compiled code, the
+                # first plan) leave the garbage collector's scans, whose full passes paused a step of the
+                # arm at N = 1750 by about 13 ms (BENCHMARKS.md "Deadlines")
+                gc.collect()
+                gc.freeze()
+                frozen = True
             step = controller.step(x)
             sol = step.solution
             X[k], Z[k], Y[k] = x, z, plant.output(x)
@@ -287,6 +300,9 @@ def simulate(
             done, x_done, z_done, cost_done = k + 1, x.copy(), z, applied_cost
     except BaseException as exc:  # every failure: recorded with the completed steps, then re-raised
         stop = exc
+    finally:
+        if frozen:
+            gc.unfreeze()
     settings = {
         "duration": duration, "sampling_period": delta, "horizon": ocp.horizon, "intervals": ocp.intervals,
         "z_update": controller.z_update, "plant": plant.name, "plant_params": dict(plant.params),

@@ -32,9 +32,12 @@ __all__ = ["SolveStatus", "SolverResult", "Solver", "SolverInstance", "Ipopt"]
 class SolveStatus(enum.Enum):
     """The outcome of one solve of P(x, z) (eq. (6)); `ok` says whether it converged, `hint` what to try next.
 
-    `SUCCESS` and `ACCEPTABLE` are `ok`; `MAX_ITERATIONS` (an iteration or time limit),
-    `INFEASIBLE`, `FAILED` and `DEADLINE` (stopped by `PassiveMPC(deadline=...)`) are not. The value
-    is the string logged in `ClosedLoopResult.status`.
+    `SUCCESS`, `ACCEPTABLE` and `TRUNCATED` are `ok` (their plan is applied); `MAX_ITERATIONS` (an
+    iteration or time limit), `INFEASIBLE`, `FAILED` and `DEADLINE` (stopped by
+    `PassiveMPC(deadline=...)`, the shifted plan applied) are not. `TRUNCATED`: a real-time QP stopped
+    by the deadline at a point that satisfies its constraints to `SQP(truncated_tol=...)`, whose
+    plan (feasible, not optimal) is applied. The value is the string logged in
+    `ClosedLoopResult.status`.
     """
 
     SUCCESS = "success"
@@ -43,11 +46,13 @@ class SolveStatus(enum.Enum):
     INFEASIBLE = "infeasible"
     FAILED = "failed"
     DEADLINE = "deadline"
+    TRUNCATED = "truncated"
 
     @property
     def ok(self) -> bool:
-        """Whether the solve converged (`SUCCESS` or `ACCEPTABLE`)."""
-        return self in (SolveStatus.SUCCESS, SolveStatus.ACCEPTABLE)
+        """Whether the solve's plan is applied: it converged (`SUCCESS`, `ACCEPTABLE`) or its QP was
+        stopped by the deadline at a feasible point (`TRUNCATED`)."""
+        return self in (SolveStatus.SUCCESS, SolveStatus.ACCEPTABLE, SolveStatus.TRUNCATED)
 
     @property
     def hint(self) -> str:
@@ -59,6 +64,7 @@ class SolveStatus(enum.Enum):
             SolveStatus.INFEASIBLE: "the problem looks infeasible: check x0 against X, beta, and whether the target is reachable within the horizon",
             SolveStatus.FAILED: "the solver stopped with an error; see the message",
             SolveStatus.DEADLINE: "the step's deadline came before the solver finished; the shifted plan was applied (not a failure of the problem)",
+            SolveStatus.TRUNCATED: "the step's deadline stopped the QP at a point feasible to SQP(truncated_tol=...); its plan, not optimal, was applied",
         }[self]
 
 

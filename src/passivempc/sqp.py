@@ -108,6 +108,15 @@ class SQP:
       IPOPT's (one QP 0.58 %, two 0.17 %; first second 0.42 %, 1.39 %, 0.43 %), the median step that
       of one QP, no fallbacks. The gap is per interval, so the tolerance depends on the grid: at
       N = 175 (delta = 0.02 s) the same 5e-6 takes the second QP on 28 % of the steps.
+    - `truncated_tol`: what a real-time QP stopped by the step's deadline (`PassiveMPC(deadline=...)`)
+      leaves (>= 0, default 1e-3; None: always the shifted plan). If its iterate satisfies the QP's
+      equalities and bounds to `truncated_tol` (an interior point's iterate is inside the bounds;
+      only optimality is unfinished) and the plan holds z <= beta with the nonlinear z, that plan is
+      applied (status `TRUNCATED`: feasible, not optimal, as in suboptimal MPC); otherwise the
+      step's status is `DEADLINE` and the controller applies the shifted plan. Measured on the arm at
+      N = 1750 with a 10 ms deadline (BENCHMARKS.md "Deadlines"): 1e-3 leaves 10 of 2500 steps to the
+      shifted plan and the closed-loop cost within 4e-5 of the loop without a deadline; 1e-4 leaves
+      146, and None loses the loop in the transient.
 
     **Raises**
 
@@ -127,6 +136,8 @@ class SQP:
     compile: CompileOptions | None = field(default_factory=CompileOptions)
     qp: QPSolver = field(default_factory=Hpipm)
     rti_gap_tol: float | None = None
+    truncated_tol: float | None = 1e-3
+    truncated_ratio: float | None = 0.1
 
     def __post_init__(self):
         if not (hasattr(self.qp, "build") and hasattr(self.qp, "uses_warm_start")):
@@ -147,6 +158,22 @@ class SQP:
                     "real-time call stops; inf: one QP per call) or None (off: rti_iterations QPs per call)"
                 )
             object.__setattr__(self, "rti_gap_tol", float(self.rti_gap_tol))
+        for name, what in (("truncated_tol", "the largest QP residual"), ("truncated_ratio", "the largest ratio of the QP's residual to its start's")):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not value >= 0:
+                raise InvalidArgumentError(
+                    f"SQP({name}={value!r}) must be a number >= 0 ({what} at which a QP stopped by the deadline still has "
+                    "its plan applied) or None (that test off)"
+                )
+            object.__setattr__(self, name, float(value))
+
+    def accepts_truncated(self, res: QPResult) -> bool:
+        """Whether a real-time QP stopped by the deadline left an iterate feasible enough to apply (see
+        `truncated_tol`, `truncated_ratio`); z <= beta is checked after it, on the nonlinear plan."""
+        return (self.truncated_tol is not None and res.residual <= self.truncated_tol) or (
+            self.truncated_ratio is not None and res.residual <= self.truncated_ratio * res.initial_residual)
 
     @property
     def name(self) -> str:
@@ -219,8 +246,10 @@ class SQPInstance:
 
     def prepare(self, w0) -> None:
         """The preparation phase of a real-time step, before the measurement arrives: the linearisation
-        at the warm start w0 (it does not depend on the measured state). The next `solve` from the
-        same w0 and memory then only solves the QP (its feedback phase); any other call discards it."""
+        at the warm start w0 and the QP solver's `prepare` (StageIPM: the set-up and the first
+        interior-point iteration's factorisation), none of which depends on the measured state. The
+        next `solve` from the same w0 and memory then only finishes the QP (its feedback phase); any
+        other call discards it."""
         self._prepared = None
         if self._memory is None or self.options.mode == "converged":
             return  # the next solve converges from scratch: nothing to prepare
@@ -230,7 +259,10 @@ class SQPInstance:
         shift = lay.nearest_shift(mem.w, w)
         lz = self._curvature_multipliers(mem, shift)
         qp = self.linearization.qp(w, lz, None)
-        self._prepared = (np.array(w0, dtype=float, copy=True), mem, w, shift, lz, qp, time.perf_counter() - t0)
+        warm = self._warm_start(mem, shift)
+        prepare_qp = getattr(self.qp_solver, "prepare", None)  # optional in the QP-solver protocol
+        token = None if prepare_qp is None else prepare_qp(qp, warm, converge=False)
+        self._prepared = (np.array(w0, dtype=float, copy=True), mem, w, shift, lz, qp, warm, token, time.perf_counter() - t0)
 
     def measure(self, w, p):
         """(w with z replaced by the nonlinear z~, [max gap, max bound violation, (max z~ - beta)/beta, cost, step])."""
@@ -254,7 +286,8 @@ class SQPInstance:
         `deadline`: an absolute `time.perf_counter()` time by which the call must return. No
         SQP iteration is begun that the last one's duration says would end after it, and the QP
         gets the time left minus the measured post-processing time; a call stopped that way has
-        status DEADLINE (the controller then applies the shifted plan). It returns at most about
+        status TRUNCATED if the stopped QP's iterate passes `SQP.accepts_truncated` and its plan
+        holds z <= beta (the plan is applied), else DEADLINE (the controller applies the shifted plan). It returns at most about
         one QP iteration's error of the mean plus the post-processing (about 0.5 ms at N = 1750)
         after the deadline."""
         opts, lay = self.options, self.layout
@@ -271,12 +304,12 @@ class SQPInstance:
         if prepared is not None and not (prepared[1] is mem and np.array_equal(prepared[0], np.asarray(w0, dtype=float).reshape(-1))):
             prepared = None  # prepared for another warm start or memory
         if prepared is not None:
-            _, _, w, shift, lz, prepared_qp, prepared_time = prepared
+            _, _, w, shift, lz, prepared_qp, warm, token, prepared_time = prepared
         else:
             shift = None if mem is None else lay.nearest_shift(mem.w, w)
             lz = self._curvature_multipliers(mem, shift)
-            prepared_qp, prepared_time = None, 0.0
-        warm = self._warm_start(mem, shift)
+            prepared_qp, token, prepared_time = None, None, 0.0
+            warm = self._warm_start(mem, shift)
         res: QPResult | None = None
         prep = feedback = 0.0
         qp_iters = 0
@@ -299,15 +332,22 @@ class SQPInstance:
                 status, message = SolveStatus.DEADLINE, f"deadline: no time for SQP iteration {k} (the last took {last_iteration * 1e3:.2f} ms)"
                 res = None
                 break
+            qp_token = None
             if k == 1 and prepared_qp is not None:
                 qp = dataclasses.replace(prepared_qp, d0=p - w[lay.initial_index])
+                qp_token = token
             else:
                 qp = self.linearization.qp(w, lz, p)
             t1 = time.perf_counter()
             limit = None if deadline is None else deadline - t1 - self._post_time
-            res = self.qp_solver.solve(qp, warm, converge=converge, time_limit=limit)
+            if qp_token is None:
+                res = self.qp_solver.solve(qp, warm, converge=converge, time_limit=limit)
+            else:
+                res = self.qp_solver.solve(qp, warm, converge=converge, time_limit=limit, prepared=qp_token)
             qp_iters += res.iterations
-            if not res.ok:
+            # a real-time QP stopped by the deadline at a point feasible to truncated_tol: its plan may be used
+            truncated = res.timed_out and not converge and res.iterations > 0 and opts.accepts_truncated(res)
+            if not res.ok and not truncated:
                 feedback += time.perf_counter() - t1
                 prep += t1 - t0
                 first_prep = t1 - t0 if first_prep is None else first_prep
@@ -329,6 +369,17 @@ class SQPInstance:
             gap, _, z_excess, _, step = stats
             if not np.all(np.isfinite(stats)):
                 status, message = SolveStatus.FAILED, f"SQP iteration {k} produced NaN"
+                break
+            if truncated:
+                if z_excess <= opts.z_tol:
+                    status, message = SolveStatus.TRUNCATED, (
+                        f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations at a feasible point "
+                        f"(residual {res.residual:.2g}, {res.residual / res.initial_residual:.2g} of the shifted plan's); its plan applied")
+                else:
+                    status, message = SolveStatus.DEADLINE, (
+                        f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations; its plan violates "
+                        f"z <= beta by {z_excess:.3g} beta with the nonlinear z-dynamics")
+                    res = None
                 break
             if not converge:
                 # enough QPs: rti_iterations of them, or (adaptive) a plan whose linearisation error is small

@@ -25,7 +25,7 @@ import numpy as np
 
 from ._codegen import CompileOptions, CompileReport
 from ._errors import InvalidArgumentError
-from ._stage_ipm_lib import IPMSettings, QPStatus, StageIPMSolver, StageQPResult
+from ._stage_ipm_lib import IPMSettings, PreparedQP, QPStatus, StageIPMSolver, StageQPResult
 from ._validation import positive, positive_int
 from .qp import QPResult, QPStructure, QPWarmStart, StageQP
 
@@ -164,19 +164,31 @@ class StageIPMInstance:
 
     supports_time_limit = True
 
-    def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None) -> QPResult:
+    def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool) -> PreparedQP:
+        """The part of `solve(qp, warm, converge=...)` that does not depend on `qp.d0` (the measured
+        state): the set-up and the first interior-point iteration's Riccati factorisation, about two
+        thirds of an iteration. `solve(..., prepared=...)` with a QP that differs in `d0` alone
+        finishes it; the result is identical to a solve in one call."""
         lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
-        settings = self._settings[(converge, lam0 is not None)]
+        return self._solver.prepare(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.e, multipliers0=lam0,
+                                    settings=self._settings[(converge, lam0 is not None)],
+                                    soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic)
+
+    def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None,
+              prepared: PreparedQP | None = None) -> QPResult:
+        lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
+        settings = self._settings[(converge, lam0 is not None)] if prepared is None else prepared.settings
         if time_limit is not None:
             # a limit already reached still lets the solver check once, then stop
             settings = settings.replace(time_limit=max(float(time_limit), 1e-9))
         res = self._solver.solve(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.d0, qp.e, multipliers0=lam0, settings=settings,
-                                 soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic)
+                                 soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic, prepared=prepared)
         nv = self.structure.nv
         return QPResult(
             ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,
             costates=res.costates.reshape(-1), initial=self._initial_multiplier(qp, res), terminal=res.terminal,
             lower=res.multipliers[:nv], upper=res.multipliers[nv:], timed_out=res.status == QPStatus.TIME_LIMIT,
+            residual=res.residual, initial_residual=res.initial_residual,
         )
 
     def _initial_multiplier(self, qp: StageQP, res: StageQPResult) -> np.ndarray:
