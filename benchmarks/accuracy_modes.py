@@ -16,6 +16,8 @@ A mode is a registered solver name (``passivempc.SOLVER_NAMES``) or ``LABEL:key=
 with SQP options (``qp.key=value``: StageIPM options) on top of ``sqp-ipm-rti``, for instance
 ``gap1e-5:rti_iterations=2,rti_gap_tol=1e-5`` or ``tol1e-3:qp.rti_tol=1e-3``.
 ``--repeat R`` runs the list R times, alternating (timings on a shared machine drift).
+``--deadline period`` runs every mode with a deadline of one sampling period (the truncated and
+deadline steps are then counted).
 """
 
 from __future__ import annotations
@@ -115,7 +117,7 @@ class _RecordingInstance(_BenchRecordingInstance):
         self.calls.append({
             "solve": r.solve_time, "preparation": r.preparation_time, "feedback": r.feedback_time,
             "cpu": cpu + self._prepare_cpu, "feedback_cpu": cpu, "sqp": r.iterations, "qp": r.qp_iterations or 0,
-            "ok": r.status.ok,
+            "ok": r.status.ok, "status": r.status.value,
         })
         self._prepare_cpu = 0.0
         return r
@@ -126,7 +128,8 @@ class _RecordingInstance(_BenchRecordingInstance):
         self._prepare_cpu = time.thread_time() - c0
 
 
-def run_mode(label: str, solver, *, intervals: int, sampling_period: float, steps: int, recover_after: int | None = 1) -> dict:
+def run_mode(label: str, solver, *, intervals: int, sampling_period: float, steps: int, recover_after: int | None = 1,
+             deadline=None) -> dict:
     """One closed loop; the per-step results of the solver and the applied cost per interval."""
     import passivempc as pm
     from passivempc.bench import _interval_costs
@@ -135,7 +138,7 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
 
     ocp = paper_problem(intervals=intervals)
     rec = _Recorder(solver)
-    mpc = pm.PassiveMPC(ocp, sampling_period=sampling_period, solver=rec, recover_after=recover_after)
+    mpc = pm.PassiveMPC(ocp, sampling_period=sampling_period, solver=rec, recover_after=recover_after, deadline=deadline)
     t0, c0 = time.perf_counter(), time.process_time()
     res = pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(ocp.model.n_states), steps * sampling_period)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -153,6 +156,7 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
         "qp_iterations": statistics([c["qp"] for c in warm], percentiles=(95, 99)),
         "applied_cost": float(res.applied_cost), "interval_costs": _interval_costs(res, ocp).tolist(),
         "fallbacks": int(res.fallbacks), "fallback_steps": [int(i) for i in np.flatnonzero(res.fallback)],
+        "deadline_steps": sum(c["status"] == "deadline" for c in warm), "truncated_steps": sum(c["status"] == "truncated" for c in warm),
         "final_error": float(np.max(np.abs(res.x_final - ocp.equilibrium.state))),
         "max_state_violation": float(np.max(ocp.state_bounds.violation(res.x_fine))),
     }
@@ -171,6 +175,7 @@ def main(argv=None) -> int:
                     help="IPOPT's applied cost over the whole run (default: 104734.85 for 2500 steps at N = 1750, delta = 0.01)")
     ap.add_argument("--recover-after", default="1", help="PassiveMPC(recover_after=...): N or none (default 1, the library's)")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--deadline", default=None, help="PassiveMPC(deadline=...): seconds or 'period' (default: none)")
     ap.add_argument("--out", default="results/accuracy_modes.json")
     args = ap.parse_args(argv)
     from passivempc._threads import limit_threads
@@ -178,6 +183,7 @@ def main(argv=None) -> int:
     limit_threads()
     modes = [parse_mode(s.strip()) for s in args.modes if s.strip()]
     recover_after = None if args.recover_after.lower() == "none" else int(args.recover_after)
+    deadline = None if args.deadline is None else (args.deadline if args.deadline == "period" else float(args.deadline))
     total = args.ipopt_total
     if total is None and (args.steps, args.intervals, args.sampling_period) == (2500, 1750, 0.01):
         total = IPOPT_TOTAL_1750_25S
@@ -192,7 +198,7 @@ def main(argv=None) -> int:
     for rep in range(args.repeat):
         for label, solver in modes:
             row = run_mode(label, solver, intervals=args.intervals, sampling_period=args.sampling_period, steps=args.steps,
-                           recover_after=recover_after)
+                           recover_after=recover_after, deadline=deadline)
             costs = np.asarray(row.pop("interval_costs"))
             row["repeat"] = rep
             row["first_steps_compared"] = k // d
@@ -217,7 +223,8 @@ def _line(r: dict) -> str:
             f"cost {r['applied_cost']:.2f}  step ms median {s['median']:.2f} p95 {s['p95']:.2f} p99 {s['p99']:.2f} max {s['max']:.2f}  "
             f"feedback median {f['median']:.2f} p99 {f['p99']:.2f} max {f['max']:.2f}  "
             f"CPU ms median {c['median']:.2f} p99 {c['p99']:.2f} max {c['max']:.2f} (share {r['cpu_share']:.2f})  QPs/step {r['sqp_iterations']['mean']:.2f} "
-            f"(>1: {r['sqp_iterations']['share_above_1'] * 100:.0f} %)  fallbacks {r['fallbacks']}  wall {r['wall_time_s']:.1f} s")
+            f"(>1: {r['sqp_iterations']['share_above_1'] * 100:.0f} %)  fallbacks {r['fallbacks']} (deadline {r['deadline_steps']})  "
+            f"truncated {r['truncated_steps']}  wall {r['wall_time_s']:.1f} s")
 
 
 if __name__ == "__main__":

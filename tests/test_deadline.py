@@ -181,3 +181,37 @@ def test_the_truncation_tests_check_their_arguments():
         with pytest.raises(pm.InvalidArgumentError, match=f"{name}='x'"):
             pm.SQP(**{name: "x"})
     assert pm.SQP(truncated_tol=None, truncated_ratio=None).truncated_tol is None
+
+
+def test_a_second_qp_stopped_by_the_deadline_leaves_the_first_qps_plan(monkeypatch):
+    """With two QPs per step, a second QP that the deadline stops (and whose iterate is not taken)
+    leaves the plan of the first, not the shifted plan: equal to the one-QP step, with the first
+    QP's multipliers kept for the next warm start."""
+    import dataclasses
+
+    steps = {}
+    for name, iterations in (("one", 1), ("two", 2)):
+        ocp = msd_problem()
+        solver = pm.SQP(qp=pm.StageIPM(), rti_iterations=iterations, truncated_tol=None, truncated_ratio=None)
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=solver, deadline=1e3)
+        mpc.start(np.zeros(2))
+        mpc.step(np.zeros(2))
+        mpc.update_z(supply=0.0)
+        inst = mpc.problem.instance.qp_solver
+        solve, calls = inst.solve, []
+
+        def second_stopped(qp, warm=None, *, converge, time_limit=None, prepared=None, solve=solve, calls=calls):
+            res = solve(qp, warm, converge=converge, time_limit=time_limit, prepared=prepared)
+            calls.append(res)
+            return dataclasses.replace(res, ok=False, timed_out=True) if len(calls) == 2 else res
+
+        monkeypatch.setattr(inst, "solve", second_stopped)
+        x = np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]) + np.array([0.0, 2.0])
+        steps[name] = (mpc.step(x), calls, mpc.problem.instance.memory)
+        monkeypatch.undo()
+    (one, _, mem_one), (two, calls, mem_two) = steps["one"], steps["two"]
+    assert len(calls) == 2
+    assert two.solution.status is pm.SolveStatus.SUCCESS and "the deadline stopped QP 2" in two.solution.message
+    assert not two.fallback
+    np.testing.assert_array_equal(two.inputs, one.inputs)
+    np.testing.assert_array_equal(mem_two.lower, mem_one.lower)

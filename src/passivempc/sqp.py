@@ -108,15 +108,19 @@ class SQP:
       IPOPT's (one QP 0.58 %, two 0.17 %; first second 0.42 %, 1.39 %, 0.43 %), the median step that
       of one QP, no fallbacks. The gap is per interval, so the tolerance depends on the grid: at
       N = 175 (delta = 0.02 s) the same 5e-6 takes the second QP on 28 % of the steps.
-    - `truncated_tol`: what a real-time QP stopped by the step's deadline (`PassiveMPC(deadline=...)`)
-      leaves (>= 0, default 1e-3; None: always the shifted plan). If its iterate satisfies the QP's
-      equalities and bounds to `truncated_tol` (an interior point's iterate is inside the bounds;
-      only optimality is unfinished) and the plan holds z <= beta with the nonlinear z, that plan is
-      applied (status `TRUNCATED`: feasible, not optimal, as in suboptimal MPC); otherwise the
-      step's status is `DEADLINE` and the controller applies the shifted plan. Measured on the arm at
-      N = 1750 with a 10 ms deadline (BENCHMARKS.md "Deadlines"): 1e-3 leaves 10 of 2500 steps to the
-      shifted plan and the closed-loop cost within 4e-5 of the loop without a deadline; 1e-4 leaves
-      146, and None loses the loop in the transient.
+    - `truncated_tol`, `truncated_ratio`: what a real-time QP stopped by the step's deadline
+      (`PassiveMPC(deadline=...)`) leaves. Its iterate is an interior point's: inside the bounds, with
+      the equalities' residual shrunk by each iteration; if that residual is at most `truncated_tol`
+      (absolute, default 1e-3) or at most `truncated_ratio` (default 0.1) times the residual of the
+      QP's start (the shifted plan, off the measured state), and the plan holds z <= beta with the
+      nonlinear z, the plan is applied (status `TRUNCATED`: feasible, not optimal, as in suboptimal
+      MPC). Otherwise the step's status is `DEADLINE` and the controller applies the shifted plan (a
+      later QP of the call falls back to the plan of the QPs before it). None turns a test off. On
+      the arm at N = 1750 with a 10 ms deadline (BENCHMARKS.md "Deadlines"): with both, 8 of 2500
+      steps fall back (the infeasible QPs near t = 2 s) and the cost is 0.59 % above IPOPT's (0.58 %
+      without a deadline); with neither, the loop is lost (2487 steps on the shifted plan, 11x the
+      cost); the absolute test alone lost it too once the machine ran slower, the relative one alone
+      held it (8 fall-backs, +0.60 %).
 
     **Raises**
 
@@ -321,6 +325,7 @@ class SQPInstance:
         stats = None
         k = 0
         last_iteration = 0.0
+        previous = None  # (w, lz, stats, res) after the last QP of this call, for a later QP the deadline stops
         for k in range(1, max_sqp + 1):
             t0 = time.perf_counter()
             if deadline is not None and k > 1 and t0 + last_iteration > deadline:
@@ -351,6 +356,12 @@ class SQPInstance:
                 feedback += time.perf_counter() - t1
                 prep += t1 - t0
                 first_prep = t1 - t0 if first_prep is None else first_prep
+                if res.timed_out and not converge and previous is not None and previous[2][2] <= opts.z_tol:
+                    # a later QP stopped: the plan of the QPs before it is a real-time iteration's
+                    w, lz, stats, res = previous
+                    status, message = SolveStatus.SUCCESS, (
+                        f"real-time iteration ({k - 1} QP{'s' if k > 2 else ''}; the deadline stopped QP {k})")
+                    break
                 if res.timed_out:
                     status, message = SolveStatus.DEADLINE, f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations"
                 else:
@@ -375,12 +386,18 @@ class SQPInstance:
                     status, message = SolveStatus.TRUNCATED, (
                         f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations at a feasible point "
                         f"(residual {res.residual:.2g}, {res.residual / res.initial_residual:.2g} of the shifted plan's); its plan applied")
+                elif previous is not None and previous[2][2] <= opts.z_tol:
+                    w, lz, stats, res = previous
+                    status, message = SolveStatus.SUCCESS, (
+                        f"real-time iteration ({k - 1} QP{'s' if k > 2 else ''}; the deadline stopped QP {k}, whose plan "
+                        "violates z <= beta)")
                 else:
                     status, message = SolveStatus.DEADLINE, (
                         f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations; its plan violates "
                         f"z <= beta by {z_excess:.3g} beta with the nonlinear z-dynamics")
                     res = None
                 break
+            previous = (w, lz, stats, res)
             if not converge:
                 # enough QPs: rti_iterations of them, or (adaptive) a plan whose linearisation error is small
                 enough = k >= opts.rti_iterations or (opts.rti_gap_tol is not None and gap < opts.rti_gap_tol)
