@@ -3,7 +3,8 @@
 The closed loop (the real arm, ``SQP(qp=StageIPM())``) runs up to the last requested step; the
 QP of each requested step (its data and warm-start multipliers) is kept and then solved again
 ``--repeats`` times with the same compiled solver. Printed per QP: interior-point iterations,
-status, best time and best time per iteration; then the totals. This isolates the QP solver
+status, best time and best time per iteration, and the best times of the same solve in two calls
+(``prepare``, before the measurement, and the feedback that finishes it); then the totals. This isolates the QP solver
 from the rest of the step (linearisation, checks, Python) and from the closed loop's drift, so
 two versions of ``_stage_ipm.c`` can be compared on the same QPs.
 
@@ -66,24 +67,36 @@ def main(argv=None) -> int:
     ipm.solve = solve
 
     rows = []
-    print(f"{'step':>5} {'its':>4} {'status':<10} {'best ms':>8} {'ms/it':>6}")
+    print(f"{'step':>5} {'its':>4} {'status':<10} {'best ms':>8} {'ms/it':>6} {'prepare':>8} {'feedback':>8}")
     for k in steps:
         if k not in captured:
             continue
         qp, warm, loop_iterations = captured[k]
-        times = []
+        times, prep, fb = [], [], []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
             res = ipm.solve(qp, warm, converge=False)
-            times.append(time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            token = ipm.prepare(qp, warm, converge=False)
+            t2 = time.perf_counter()
+            split = ipm.solve(qp, warm, converge=False, prepared=token)
+            t3 = time.perf_counter()
+            times.append(t1 - t0)
+            prep.append(t2 - t1)
+            fb.append(t3 - t2)
+            if not np.array_equal(split.step, res.step):
+                raise SystemExit(f"step {k}: the prepared solve differs from the one-call solve")
         best = min(times)
         rows.append({"step": k, "iterations": res.iterations, "loop_iterations": loop_iterations, "status": res.message, "best_s": best,
-                     "per_iteration_s": best / max(res.iterations, 1)})
-        print(f"{k:5d} {res.iterations:4d} {res.message[:10]:<10} {best * 1e3:8.2f} {best / max(res.iterations, 1) * 1e3:6.2f}")
+                     "per_iteration_s": best / max(res.iterations, 1), "prepare_s": min(prep), "feedback_s": min(fb)})
+        print(f"{k:5d} {res.iterations:4d} {res.message[:10]:<10} {best * 1e3:8.2f} {best / max(res.iterations, 1) * 1e3:6.2f} "
+              f"{min(prep) * 1e3:8.2f} {min(fb) * 1e3:8.2f}")
     its = np.array([r["iterations"] for r in rows])
     per = np.array([r["per_iteration_s"] for r in rows])
     print(f"{len(rows)} QPs: {its.sum()} iterations (max {its.max()}), not converged {sum(not r['status'].startswith('converged') for r in rows)}, "
-          f"median time per iteration {np.median(per) * 1e3:.2f} ms")
+          f"median time per iteration {np.median(per) * 1e3:.2f} ms; in two calls: prepare median "
+          f"{np.median([r['prepare_s'] for r in rows]) * 1e3:.2f} ms, feedback {np.median([r['feedback_s'] for r in rows]) * 1e3:.2f} ms "
+          f"against {np.median([r['best_s'] for r in rows]) * 1e3:.2f} ms in one")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"command": vars(args), "machine": machine(), "qps": rows}, fh, indent=1)

@@ -215,3 +215,20 @@ def test_a_second_qp_stopped_by_the_deadline_leaves_the_first_qps_plan(monkeypat
     assert not two.fallback
     np.testing.assert_array_equal(two.inputs, one.inputs)
     np.testing.assert_array_equal(mem_two.lower, mem_one.lower)
+
+
+def test_one_slow_post_processing_does_not_take_the_time_of_later_qps():
+    """The deadline reserves the post-processing's time (the median of the last ones, at most half the
+    time left): a QP after a post-processing that a pause of the machine made slow still gets time."""
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=2.0)
+    mpc.start(np.zeros(2))
+    mpc.step(np.zeros(2))
+    mpc.update_z(supply=0.0)
+    inst = mpc.problem.instance
+    inst._post_times.clear()
+    inst._post_times.append(1e3)  # one post-processing of 1000 s: more than the deadline
+    x = np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]) + np.array([0.0, 2.0])
+    step = mpc.step(x)
+    assert step.solution.status is pm.SolveStatus.SUCCESS and not step.fallback, step.solution.message
+    assert len(inst._post_times) == 2 and inst._post_time() < 1e3

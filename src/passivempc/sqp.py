@@ -47,6 +47,7 @@ input's step |du_0| with 0.51. BENCHMARKS.md ("Accuracy at real-time cost") has 
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -111,16 +112,16 @@ class SQP:
     - `truncated_tol`, `truncated_ratio`: what a real-time QP stopped by the step's deadline
       (`PassiveMPC(deadline=...)`) leaves. Its iterate is an interior point's: inside the bounds, with
       the equalities' residual shrunk by each iteration; if that residual is at most `truncated_tol`
-      (absolute, default 1e-3) or at most `truncated_ratio` (default 0.1) times the residual of the
+      (absolute, default 1e-3) or at most `truncated_ratio` (default 0.5) times the residual of the
       QP's start (the shifted plan, off the measured state), and the plan holds z <= beta with the
       nonlinear z, the plan is applied (status `TRUNCATED`: feasible, not optimal, as in suboptimal
       MPC). Otherwise the step's status is `DEADLINE` and the controller applies the shifted plan (a
       later QP of the call falls back to the plan of the QPs before it). None turns a test off. On
-      the arm at N = 1750 with a 10 ms deadline (BENCHMARKS.md "Deadlines"): with both, 8 of 2500
-      steps fall back (the infeasible QPs near t = 2 s) and the cost is 0.59 % above IPOPT's (0.58 %
-      without a deadline); with neither, the loop is lost (2487 steps on the shifted plan, 11x the
-      cost); the absolute test alone lost it too once the machine ran slower, the relative one alone
-      held it (8 fall-backs, +0.60 %).
+      the arm at N = 1750 with a 10 ms deadline over 25 s (BENCHMARKS.md "Deadlines"): 32-59 steps
+      truncated, 5 on the shifted plan (the infeasible QPs near t = 2 s), the cost 0.68 % above
+      IPOPT's (0.58 % without a deadline); with neither test the loop is lost (2487 steps on the
+      shifted plan, 11x the cost); a ratio of 0.1 cost 0.1 % less but left the adaptive mode's
+      transient open loop for 79 steps in 2 of 4 runs.
 
     **Raises**
 
@@ -141,7 +142,7 @@ class SQP:
     qp: QPSolver = field(default_factory=Hpipm)
     rti_gap_tol: float | None = None
     truncated_tol: float | None = 1e-3
-    truncated_ratio: float | None = 0.1
+    truncated_ratio: float | None = 0.5
 
     def __post_init__(self):
         if not (hasattr(self.qp, "build") and hasattr(self.qp, "uses_warm_start")):
@@ -233,8 +234,18 @@ class SQPInstance:
         self.compile_report: CompileReport | None = next((r for r in reports if not r.compiled), reports[0] if reports else None)
         self._memory: SQPMemory | None = None
         self.supports_deadline = bool(self.qp_solver.supports_time_limit)
-        self._post_time = 0.0  # the last measured time of a step's post-processing (for deadlines)
+        # the last measured times of the QPs' post-processing, whose median the deadline reserves: one
+        # pause of the machine inside a post-processing (measured: 60 ms) must not leave every later QP
+        # without time (the post-processing of a QP stopped before its first iteration is not run, so a
+        # single last value was never replaced: the loop stayed on the shifted plan for 790 steps); the
+        # reserve is also at most half the time left
+        self._post_times: collections.deque[float] = collections.deque(maxlen=15)
         self._prepared: tuple | None = None  # the preparation of the next real-time step (see prepare)
+
+    def _post_time(self) -> float:
+        """The time to reserve for a QP's post-processing: the (lower) median of the last ones (0 before any)."""
+        times = sorted(self._post_times)
+        return times[(len(times) - 1) // 2] if times else 0.0
 
     def reset(self) -> None:
         """Forget the previous plan and multipliers: the next solve is a first (converging) one."""
@@ -289,11 +300,13 @@ class SQPInstance:
 
         `deadline`: an absolute `time.perf_counter()` time by which the call must return. No
         SQP iteration is begun that the last one's duration says would end after it, and the QP
-        gets the time left minus the measured post-processing time; a call stopped that way has
-        status TRUNCATED if the stopped QP's iterate passes `SQP.accepts_truncated` and its plan
-        holds z <= beta (the plan is applied), else DEADLINE (the controller applies the shifted plan). It returns at most about
-        one QP iteration's error of the mean plus the post-processing (about 0.5 ms at N = 1750)
-        after the deadline."""
+        gets the time left minus the post-processing's (the median of the last 15, at most half the
+        time left). A call stopped that way has status TRUNCATED if the stopped QP's iterate passes
+        `SQP.accepts_truncated` and its plan holds z <= beta (the plan is applied), else DEADLINE
+        (the controller applies the shifted plan); a later QP of the call that is stopped leaves the
+        plan of the QPs before it. It returns at most about one QP iteration's error of the mean plus
+        the post-processing (about 0.5 ms at N = 1750) after the deadline; measured on the arm:
+        at most 1.2 ms after it."""
         opts, lay = self.options, self.layout
         if deadline is not None and not self.supports_deadline:
             raise InvalidArgumentError(
@@ -344,7 +357,8 @@ class SQPInstance:
             else:
                 qp = self.linearization.qp(w, lz, p)
             t1 = time.perf_counter()
-            limit = None if deadline is None else deadline - t1 - self._post_time
+            # the QP gets the time left minus the post-processing's, and at least half the time left
+            limit = None if deadline is None else deadline - t1 - min(self._post_time(), 0.5 * (deadline - t1))
             if qp_token is None:
                 res = self.qp_solver.solve(qp, warm, converge=converge, time_limit=limit)
             else:
@@ -372,7 +386,7 @@ class SQPInstance:
             t_post = time.perf_counter()
             w, lz, stats = self.linearization.post(w, res.step, res.costates, p)
             t2 = time.perf_counter()
-            self._post_time = t2 - t_post
+            self._post_times.append(t2 - t_post)
             last_iteration = t2 - t0
             prep += t1 - t0
             feedback += t2 - t1
