@@ -232,3 +232,18 @@ def test_one_slow_post_processing_does_not_take_the_time_of_later_qps():
     step = mpc.step(x)
     assert step.solution.status is pm.SolveStatus.SUCCESS and not step.fallback, step.solution.message
     assert len(inst._post_times) == 2 and inst._post_time() < 1e3
+
+
+def test_a_loop_with_a_deadline_runs_with_the_objects_before_it_frozen():
+    """simulate keeps the objects made before a real-time loop (controller, compiled code, first plan)
+    out of the garbage collector's scans while it runs, and gives them back at the end; a loop without
+    a deadline leaves the collector alone."""
+    import gc
+
+    ocp = msd_problem()
+    for deadline, frozen_inside in ((1e3, True), (None, False)):
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=deadline)
+        seen = []
+        pm.simulate(mpc, ocp.model, [0.0, 0.0], 0.6, progress=lambda k, K, t, step: seen.append(gc.get_freeze_count()))
+        assert (seen[0] == 0) and all((n > 0) == frozen_inside for n in seen[1:]), seen
+        assert gc.get_freeze_count() == 0
