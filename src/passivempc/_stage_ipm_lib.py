@@ -150,6 +150,11 @@ class IPMSettings:
         return dataclasses.replace(self, **changes)
 
 
+def _but_time_limit(settings: IPMSettings) -> dict:
+    """The settings' fields but `time_limit` (what a preparation and its feedback must share)."""
+    return {k: v for k, v in vars(settings).items() if k != "time_limit"}
+
+
 def _ctype(f: dataclasses.Field):
     return {"float": ctypes.c_double, "int": ctypes.c_int, "bool": ctypes.c_int}[f.type if isinstance(f.type, str) else f.type.__name__]
 
@@ -401,7 +406,7 @@ class StageIPMSolver:
             raise InvalidArgumentError("StageIPMSolver.solve(prepared=...) was given other QP data than the preparation's; "
                                        "pass the same arrays (only d0 may change)")
         settings = prepared.settings if settings is None else settings
-        if settings.replace(time_limit=0.0) != prepared.settings.replace(time_limit=0.0):
+        if settings is not prepared.settings and _but_time_limit(settings) != _but_time_limit(prepared.settings):
             raise InvalidArgumentError("StageIPMSolver.solve(prepared=...): the settings differ from the preparation's "
                                        "in more than time_limit")
         d0 = np.ascontiguousarray(d0, dtype=float).reshape(-1)
