@@ -175,7 +175,7 @@ def main(argv=None) -> int:
                     help="IPOPT's applied cost over the whole run (default: 104734.85 for 2500 steps at N = 1750, delta = 0.01)")
     ap.add_argument("--recover-after", default="1", help="PassiveMPC(recover_after=...): N or none (default 1, the library's)")
     ap.add_argument("--repeat", type=int, default=1)
-    ap.add_argument("--deadline", default=None, help="PassiveMPC(deadline=...): seconds or 'period' (default: none)")
+    ap.add_argument("--deadline", default=None, help="PassiveMPC(deadline=...): seconds, 'period' or 'cycle' (default: none)")
     ap.add_argument("--out", default="results/accuracy_modes.json")
     args = ap.parse_args(argv)
     from passivempc._threads import limit_threads
@@ -183,7 +183,7 @@ def main(argv=None) -> int:
     limit_threads()
     modes = [parse_mode(s.strip()) for s in args.modes if s.strip()]
     recover_after = None if args.recover_after.lower() == "none" else int(args.recover_after)
-    deadline = None if args.deadline is None else (args.deadline if args.deadline == "period" else float(args.deadline))
+    deadline = None if args.deadline is None else (args.deadline if args.deadline in ("period", "cycle") else float(args.deadline))
     total = args.ipopt_total
     if total is None and (args.steps, args.intervals, args.sampling_period) == (2500, 1750, 0.01):
         total = IPOPT_TOTAL_1750_25S

@@ -247,3 +247,35 @@ def test_a_loop_with_a_deadline_runs_with_the_objects_before_it_frozen():
         pm.simulate(mpc, ocp.model, [0.0, 0.0], 0.6, progress=lambda k, K, t, step: seen.append(gc.get_freeze_count()))
         assert (seen[0] == 0) and all((n > 0) == frozen_inside for n in seen[1:]), seen
         assert gc.get_freeze_count() == 0
+
+
+def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation():
+    """deadline="cycle": the step's solve gets the period minus the median of the last preparations'
+    times (so that both fit in one period), at least a quarter of the period; before any preparation
+    the whole period."""
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="cycle")
+    assert mpc.deadline == 0.2 and mpc.feedback_budget() == 0.2
+    mpc.start(np.zeros(2))
+    mpc.step(np.zeros(2))
+    mpc.update_z(supply=0.0)
+    mpc.prepare()
+    assert len(mpc._prepare_times) == 1 and 0.2 - mpc._prepare_times[0] == mpc.feedback_budget()
+    mpc._prepare_times.extend([0.15, 0.15])  # the median of three: 0.15
+    assert mpc.feedback_budget() == pytest.approx(0.05)
+    mpc._prepare_times.extend([0.5] * 5)  # preparations longer than the period: a quarter of it is left
+    assert mpc.feedback_budget() == pytest.approx(0.05)
+    seen = []
+    iterate = mpc.problem.iterate
+
+    def recording(*args, deadline=None, **kw):
+        import time
+
+        seen.append(deadline - time.perf_counter())
+        return iterate(*args, deadline=deadline, **kw)
+
+    mpc.problem.iterate = recording
+    mpc.step(np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]))
+    assert 0.0 < seen[0] <= 0.05
+    with pytest.raises(pm.InvalidArgumentError, match="'cycle'"):
+        pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="fast")

@@ -39,7 +39,7 @@ def positive(name: str, value, *, strict: bool = True, fix: str = "") -> float:
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:
-        raise InvalidArgumentError(f"{name}={value!r} is not a number") from exc
+        raise InvalidArgumentError(f"{name}={value!r} is not a number{'; ' + fix if fix else ''}") from exc
     if not math.isfinite(v) or (v <= 0 if strict else v < 0):
         need = "> 0" if strict else ">= 0"
         raise InvalidArgumentError(f"{name}={value!r} must be finite and {need}{'; ' + fix if fix else ''}")

@@ -42,24 +42,29 @@ class Progress:
         self._last_pct = pct
 
 
-def _number_or_word(word: str, word_value, convert, valid, hint: str):
-    """An argparse type: `word` (giving `word_value`) or a number that `convert` reads and `valid` accepts."""
+def _number_or_word(word: str, word_value, convert, valid, hint: str, *, also: tuple[str, ...] = ()):
+    """An argparse type: `word` (giving `word_value`), one of the words `also` (giving themselves) or a
+    number that `convert` reads and `valid` accepts."""
 
     def parse(text: str):
         if text == word:
             return word_value
+        if text in also:
+            return text
         try:
             value = convert(text)
         except ValueError:
             value = None
         if value is None or not valid(value):
-            raise argparse.ArgumentTypeError(f"{text!r}: give {hint} or '{word}'")
+            words = " or ".join(f"'{w}'" for w in (word, *also))
+            raise argparse.ArgumentTypeError(f"{text!r}: give {hint} or {words}")
         return value
 
     return parse
 
 
-_deadline = _number_or_word("period", "period", float, lambda v: math.isfinite(v) and v > 0, "a positive number of seconds (such as 0.01)")
+_deadline = _number_or_word("period", "period", float, lambda v: math.isfinite(v) and v > 0, "a positive number of seconds (such as 0.01)",
+                            also=("cycle",))
 _recover_after = _number_or_word("none", None, int, lambda v: v >= 1, "a whole number of failed steps >= 1")
 
 
@@ -85,8 +90,9 @@ def _add_soft_option(p: argparse.ArgumentParser) -> None:
 def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=None, horizon=None, sampling_period=None,
                      beta=None, gamma=None, out=None):
     """Options shared by `robot` and `run`; a None default means "the example's own"."""
-    p.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period",
-                   help="a deadline per real-time step (default: none, so results do not depend on the machine's speed)")
+    p.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period|cycle",
+                   help="a deadline per real-time step's feedback (cycle: the period minus the preparation; default: none, "
+                        "so results do not depend on the machine's speed)")
     _add_soft_option(p)
     p.add_argument("--recover-after", type=_recover_after, default=1, metavar="N|none",
                    help="re-try cold after N consecutive failed solves (default %(default)s; none: only once the plan has run out)")
@@ -138,8 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", type=Path, default=Path("bench.json"), metavar="FILE", help="JSON output (default %(default)s)")
     bench.add_argument("--no-progress", action="store_true", help="no progress output")
     _add_soft_option(bench)
-    bench.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period",
-                       help="a deadline per real-time step (default: none); a step that reaches it applies the shifted plan")
+    bench.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period|cycle",
+                       help="a deadline per real-time step's feedback (cycle: the period minus the preparation; default: none); "
+                            "a stopped QP's plan is applied if it is feasible enough (truncated), else the shifted plan")
     from .campaign import add_parser as add_campaign_parser
 
     add_campaign_parser(sub)

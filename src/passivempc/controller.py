@@ -30,6 +30,7 @@ that succeeds. The first problem P(x0, z0) has no plan to fall back on: its fail
 
 from __future__ import annotations
 
+import collections
 import time
 import warnings
 from dataclasses import dataclass
@@ -115,10 +116,13 @@ class PassiveMPC:
     - `last_resort`: the law applied once the last plan has run out (a `LastResort`; None, the
       default: the problem's own, see `passivempc.fallback.default_last_resort`).
     - `deadline`: seconds from the call of `step` by which every in-loop solve returns, > 0
-      (`"period"`: the sampling period; None, the default: no deadline, so that results do not
-      depend on the machine's speed); a solve stopped by it has status `deadline` and the shifted
-      plan is applied, as after a failure. The first, cold solve has none. Needs a solver that stops
-      on time (`SQP(mode="rti", qp=StageIPM())`).
+      (`"period"`: the sampling period; `"cycle"`: the sampling period minus the time of the
+      preparation, the median of the last 15 `prepare()` calls, but at least a quarter of the period,
+      so that preparation and feedback together fit in one period; None, the default: no deadline,
+      so that results do not depend on the machine's speed). A solve stopped by it has status
+      `truncated` when its stopped QP left a feasible enough plan (see `SQP(truncated_tol=...)`),
+      which is applied, else `deadline`, and the shifted plan is applied, as after a failure. The
+      first, cold solve has none. Needs a solver that stops on time (`SQP(mode="rti", qp=StageIPM())`).
     - `recover_after`: after so many consecutive failed solves (an integer >= 1; default 1), re-try
       cold (the solver's memory forgotten, so a real-time SQP iterates to convergence) from the
       shifted plan; None: only once the last plan has run out, from the measured state.
@@ -162,10 +166,14 @@ class PassiveMPC:
         self.last_resort: LastResort = default_last_resort(ocp) if last_resort is None else last_resort
         self._resort = self.last_resort.build(ocp)
         self.problem = OCPSolver(ocp, solver=solver, transcription=transcription)
-        if deadline == "period":
+        # "cycle": the feedback gets the period minus the preparation's time (see step)
+        self._cycle = deadline == "cycle"
+        self._prepare_times: collections.deque[float] = collections.deque(maxlen=15)
+        if deadline in ("period", "cycle"):
             deadline = self.sampling_period
         if deadline is not None:
-            deadline = positive("deadline", deadline, fix="seconds per step, or 'period' for the sampling period")
+            deadline = positive("deadline", deadline,
+                                fix="seconds per step, 'period' for the sampling period or 'cycle' for the period minus the preparation")
             if not self.problem.instance.supports_deadline:
                 raise InvalidArgumentError(
                     f"deadline={deadline:g} needs a solver that stops on time, such as SQP(mode='rti', qp=StageIPM()); "
@@ -298,7 +306,7 @@ class PassiveMPC:
         d = self.steps_per_sample
         layout = self.problem.layout
         recovery = ""
-        deadline = None if self.deadline is None else t_call + self.deadline
+        deadline = None if self.deadline is None else t_call + self.feedback_budget()
         if self._plan is None:
             x = self.ocp.check_initial_state(x)
             sol, lam = self.problem.iterate(x, z, layout.initial_guess(x, z))  # reset() emptied the solver's memory
@@ -382,7 +390,18 @@ class PassiveMPC:
         """
         if self._plan is None or self._local or (self._last is not None and self._last.plan_exhausted):
             return
+        t0 = time.perf_counter()
         self.problem.instance.prepare(self._guess)
+        self._prepare_times.append(time.perf_counter() - t0)
+
+    def feedback_budget(self) -> float | None:
+        """The seconds the next `step` may take from its call (None: no deadline): `deadline`, or with
+        `deadline="cycle"` the period minus the (lower) median of the last preparations' times, at
+        least a quarter of the period."""
+        if self.deadline is None or not self._cycle or not self._prepare_times:
+            return self.deadline
+        times = sorted(self._prepare_times)
+        return max(self.deadline - times[(len(times) - 1) // 2], 0.25 * self.deadline)
 
     def update_z(self, *, supply: float | None = None, outputs=None) -> float:
         """Carry z over the sampling period just applied (eq. (12), Theorem 2) and return the new z.
