@@ -70,6 +70,10 @@ class StageIPM:
       1e-4: the transient's QPs about one iteration shorter (p99 step 14.5-14.7 instead of
       16.1-16.8 ms), closed-loop cost -7e-5 (relative), the same fallbacks, final error and largest
       plan gap.
+      1e-2 shortens the easy steps' QPs again (measured back to back over the 25 s scenario, two runs
+      each: feedback median 2.4-2.6 instead of 4.2 ms, cost 0.555 % instead of 0.578 % above IPOPT's,
+      8 fallbacks instead of 9; BENCHMARKS.md 6b); the default stays 1e-3, the setting of every
+      recorded number.
     - `infinity`: bounds at or beyond it are absent, > 0; default 1e20.
     - `divergence_factor`: a QP whose barrier parameter grows by this factor over its start while
       the equality residual stays above the tolerance is declared infeasible, > 0; default 1e12.
