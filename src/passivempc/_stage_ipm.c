@@ -23,6 +23,12 @@
  * Pi_k = (A_k + B_k K_k)' Pi_{k+1}, Pi_N = E') is accumulated in the same backward sweep.
  * Mehrotra's predictor-corrector reuses the factorisation for both right-hand sides.
  *
+ * A real-time step may split one solve in two calls (pmpc_ipm_prepare, pmpc_ipm_feedback): s_0 = d0
+ * has no bounds and enters the first iteration only through stage 0's right-hand side (its share of
+ * H_0 v and the first interval's residual), so the set-up and the first factorisation sweep but its
+ * last backward-substitution stage are done before the measurement; the feedback finishes the
+ * solve with the same instructions as a one-call solve (the result is identical to the bit).
+ *
  * NX, NU and NE are compile-time constants (-D flags) so that the small dense loops unroll.
  * Matrices are column-major (as CasADi stores them). The caller owns all memory: the work
  * array has pmpc_ipm_work_size(N) doubles. The interface (settings, info, status) is in
