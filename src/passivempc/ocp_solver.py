@@ -58,7 +58,8 @@ class Solution:
 
     @property
     def ok(self) -> bool:
-        """Whether the solve converged (`SolveStatus.SUCCESS` or `ACCEPTABLE`)."""
+        """Whether the plan is used: the solve converged (`SolveStatus.SUCCESS` or `ACCEPTABLE`), or the
+        deadline stopped its QP at a feasible point (`TRUNCATED`; `SolveStatus`)."""
         return self.status.ok
 
     @cached_property
