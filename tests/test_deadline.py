@@ -231,7 +231,7 @@ def test_one_slow_post_processing_does_not_take_the_time_of_later_qps():
     x = np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]) + np.array([0.0, 2.0])
     step = mpc.step(x)
     assert step.solution.status is pm.SolveStatus.SUCCESS and not step.fallback, step.solution.message
-    assert len(inst._post_times) == 2 and inst._post_time() < 1e3
+    assert len(inst._post_times) == 2 and inst._post_times.median() < 1e3
 
 
 def test_a_loop_with_a_deadline_runs_with_the_objects_before_it_frozen():
@@ -279,3 +279,25 @@ def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation()
     assert 0.0 < seen[0] <= 0.05
     with pytest.raises(pm.InvalidArgumentError, match="'cycle'"):
         pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="fast")
+
+
+def test_a_stopped_qp_that_started_feasible_is_reported_without_a_ratio(monkeypatch):
+    """A stopped QP whose start already satisfied its equalities (initial residual 0) passes the
+    absolute test; its message has no ratio to the start's residual (there is none to divide by)."""
+    import dataclasses
+
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=1e3)
+    mpc.start(np.zeros(2))
+    mpc.step(np.zeros(2))
+    mpc.update_z(supply=0.0)
+    inst = mpc.problem.instance.qp_solver
+    solve = inst.solve
+
+    def stopped_at_zero_residual(qp, warm=None, *, converge, time_limit=None, prepared=None):
+        res = solve(qp, warm, converge=converge, time_limit=time_limit, prepared=prepared)
+        return dataclasses.replace(res, ok=False, timed_out=True, residual=0.0, initial_residual=0.0)
+
+    monkeypatch.setattr(inst, "solve", stopped_at_zero_residual)
+    step = mpc.step(np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]))
+    assert step.solution.status is pm.SolveStatus.TRUNCATED and "(residual 0)" in step.solution.message

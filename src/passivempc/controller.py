@@ -30,7 +30,6 @@ that succeeds. The first problem P(x0, z0) has no plan to fall back on: its fail
 
 from __future__ import annotations
 
-import collections
 import time
 import warnings
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ import casadi as ca
 import numpy as np
 
 from ._errors import DimensionError, InfeasibleProblemError, InvalidArgumentError, PassiveMPCError
+from ._timing import RecentTimes
 from ._validation import positive, positive_int, vector
 from .fallback import LastResort, default_last_resort
 from .ocp import PassiveOCP
@@ -168,7 +168,7 @@ class PassiveMPC:
         self.problem = OCPSolver(ocp, solver=solver, transcription=transcription)
         # "cycle": the feedback gets the period minus the preparation's time (see step)
         self._cycle = deadline == "cycle"
-        self._prepare_times: collections.deque[float] = collections.deque(maxlen=15)
+        self._prepare_times = RecentTimes()
         if deadline in ("period", "cycle"):
             deadline = self.sampling_period
         if deadline is not None:
@@ -400,8 +400,7 @@ class PassiveMPC:
         least a quarter of the period."""
         if self.deadline is None or not self._cycle or not self._prepare_times:
             return self.deadline
-        times = sorted(self._prepare_times)
-        return max(self.deadline - times[(len(times) - 1) // 2], 0.25 * self.deadline)
+        return max(self.deadline - self._prepare_times.median(), 0.25 * self.deadline)
 
     def update_z(self, *, supply: float | None = None, outputs=None) -> float:
         """Carry z over the sampling period just applied (eq. (12), Theorem 2) and return the new z.

@@ -47,7 +47,6 @@ input's step |du_0| with 0.51. BENCHMARKS.md ("Accuracy at real-time cost") has 
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -57,6 +56,7 @@ import numpy as np
 
 from ._codegen import CompileOptions, CompileReport
 from ._errors import InvalidArgumentError
+from ._timing import RecentTimes
 from ._validation import positive, positive_int
 from .hpipm import Hpipm
 from .linearization import SQPLinearization
@@ -201,6 +201,11 @@ class SQP:
         return SQPInstance(self, nlp, layout)
 
 
+def _rti_message(qps: int, note: str = "") -> str:
+    """The message of a real-time iteration whose plan comes from its first `qps` QPs."""
+    return f"real-time iteration ({qps} QP{'s' if qps > 1 else ''}{'; ' + note if note else ''})"
+
+
 @dataclass(frozen=True)
 class SQPMemory:
     """What a real-time SQP carries from one call to the next: the last plan, its z-multipliers
@@ -239,13 +244,8 @@ class SQPInstance:
         # without time (the post-processing of a QP stopped before its first iteration is not run, so a
         # single last value was never replaced: the loop stayed on the shifted plan for 790 steps); the
         # reserve is also at most half the time left
-        self._post_times: collections.deque[float] = collections.deque(maxlen=15)
+        self._post_times = RecentTimes()
         self._prepared: tuple | None = None  # the preparation of the next real-time step (see prepare)
-
-    def _post_time(self) -> float:
-        """The time to reserve for a QP's post-processing: the (lower) median of the last ones (0 before any)."""
-        times = sorted(self._post_times)
-        return times[(len(times) - 1) // 2] if times else 0.0
 
     def reset(self) -> None:
         """Forget the previous plan and multipliers: the next solve is a first (converging) one."""
@@ -344,8 +344,7 @@ class SQPInstance:
             if deadline is not None and k > 1 and t0 + last_iteration > deadline:
                 if not converge and stats is not None and stats[2] <= opts.z_tol:
                     # the real-time plan of the QPs so far holds z <= beta: better than the shifted plan
-                    status, message = SolveStatus.SUCCESS, (
-                        f"real-time iteration ({k - 1} QP{'s' if k > 2 else ''}; the deadline left no time for QP {k})")
+                    status, message = SolveStatus.SUCCESS, _rti_message(k - 1, f"the deadline left no time for QP {k}")
                     break
                 status, message = SolveStatus.DEADLINE, f"deadline: no time for SQP iteration {k} (the last took {last_iteration * 1e3:.2f} ms)"
                 res = None
@@ -358,7 +357,7 @@ class SQPInstance:
                 qp = self.linearization.qp(w, lz, p)
             t1 = time.perf_counter()
             # the QP gets the time left minus the post-processing's, and at least half the time left
-            limit = None if deadline is None else deadline - t1 - min(self._post_time(), 0.5 * (deadline - t1))
+            limit = None if deadline is None else deadline - t1 - min(self._post_times.median(), 0.5 * (deadline - t1))
             if qp_token is None:
                 res = self.qp_solver.solve(qp, warm, converge=converge, time_limit=limit)
             else:
@@ -366,15 +365,15 @@ class SQPInstance:
             qp_iters += res.iterations
             # a real-time QP stopped by the deadline at a point feasible to truncated_tol: its plan may be used
             truncated = res.timed_out and not converge and res.iterations > 0 and opts.accepts_truncated(res)
+            # a later QP the deadline stops leaves the plan of the QPs before it, if that holds z <= beta
+            earlier = previous if not converge and previous is not None and previous[2][2] <= opts.z_tol else None
             if not res.ok and not truncated:
                 feedback += time.perf_counter() - t1
                 prep += t1 - t0
                 first_prep = t1 - t0 if first_prep is None else first_prep
-                if res.timed_out and not converge and previous is not None and previous[2][2] <= opts.z_tol:
-                    # a later QP stopped: the plan of the QPs before it is a real-time iteration's
-                    w, lz, stats, res = previous
-                    status, message = SolveStatus.SUCCESS, (
-                        f"real-time iteration ({k - 1} QP{'s' if k > 2 else ''}; the deadline stopped QP {k})")
+                if res.timed_out and earlier is not None:
+                    w, lz, stats, res = earlier
+                    status, message = SolveStatus.SUCCESS, _rti_message(k - 1, f"the deadline stopped QP {k}")
                     break
                 if res.timed_out:
                     status, message = SolveStatus.DEADLINE, f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations"
@@ -397,14 +396,13 @@ class SQPInstance:
                 break
             if truncated:
                 if z_excess <= opts.z_tol:
+                    share = f", {res.residual / res.initial_residual:.2g} of the shifted plan's" if res.initial_residual > 0 else ""
                     status, message = SolveStatus.TRUNCATED, (
                         f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations at a feasible point "
-                        f"(residual {res.residual:.2g}, {res.residual / res.initial_residual:.2g} of the shifted plan's); its plan applied")
-                elif previous is not None and previous[2][2] <= opts.z_tol:
-                    w, lz, stats, res = previous
-                    status, message = SolveStatus.SUCCESS, (
-                        f"real-time iteration ({k - 1} QP{'s' if k > 2 else ''}; the deadline stopped QP {k}, whose plan "
-                        "violates z <= beta)")
+                        f"(residual {res.residual:.2g}{share}); its plan applied")
+                elif earlier is not None:
+                    w, lz, stats, res = earlier
+                    status, message = SolveStatus.SUCCESS, _rti_message(k - 1, f"the deadline stopped QP {k}, whose plan violates z <= beta")
                 else:
                     status, message = SolveStatus.DEADLINE, (
                         f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations; its plan violates "
@@ -416,7 +414,7 @@ class SQPInstance:
                 # enough QPs: rti_iterations of them, or (adaptive) a plan whose linearisation error is small
                 enough = k >= opts.rti_iterations or (opts.rti_gap_tol is not None and gap < opts.rti_gap_tol)
                 if enough and z_excess <= opts.z_tol:
-                    status, message = SolveStatus.SUCCESS, f"real-time iteration ({k} QP{'s' if k > 1 else ''})"
+                    status, message = SolveStatus.SUCCESS, _rti_message(k)
                     break
                 message = f"plan violates z <= beta by {z_excess:.3g} beta with the nonlinear z-dynamics after {k} QPs"
                 status = SolveStatus.FAILED

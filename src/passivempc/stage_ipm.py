@@ -180,8 +180,11 @@ class StageIPMInstance:
 
     def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None,
               prepared: PreparedQP | None = None) -> QPResult:
-        lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
-        settings = self._settings[(converge, lam0 is not None)] if prepared is None else prepared.settings
+        if prepared is None:
+            lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
+            settings = self._settings[(converge, lam0 is not None)]
+        else:  # the preparation holds the warm start and the settings already
+            lam0, settings = None, prepared.settings
         if time_limit is not None:
             # a limit already reached still lets the solver check once, then stop
             settings = settings.replace(time_limit=max(float(time_limit), 1e-9))
