@@ -293,6 +293,39 @@ def test_stage_ipm_with_the_linearisation_in_casadis_virtual_machine_agrees():
     assert values[0] == pytest.approx(values[1], rel=1e-12)
 
 
+def test_the_compiled_linearisation_driver_gives_the_mapped_functions_qp_data(arm_ocp, tmp_path):
+    """The compiled path linearises interval by interval straight into the QP's arrays (_linearize.c);
+    the horizon's mapped CasADi function (the virtual machine's path, and the compiled one before the
+    driver) gives the same QP data: to the last bit or two compiled (FMA contraction differs with the
+    inlining), to 1e-12 in the virtual machine. At a perturbed plan with z-multipliers of both signs
+    and a regularisation, so that every output (c from the gaps, the lz-curvature, reg on the
+    diagonals, the bounds) is exercised."""
+    from passivempc._codegen import NativeFunction, compile_functions
+
+    nlp, layout = pm.MultipleShooting().transcribe(arm_ocp)
+    inst = SQP(qp=StageIPM(), regularization=1e-6).build(nlp, layout)
+    lin = inst.linearization
+    assert type(lin._prep).__name__ == "CompiledLinearization"
+    _, dense, _ = lin._build()
+    _, report = compile_functions([dense], pm.CompileOptions(cache_dir=tmp_path), prefix="pmpc_mapped")
+    mapped = NativeFunction(dense, report.library)
+    rng = np.random.default_rng(3)
+    w = layout.initial_guess(np.zeros(8), 0.0) + 0.05 * rng.standard_normal(layout.size)
+    lz = rng.uniform(-0.5, 1.0, (1, layout.N))
+    ours = [o.copy() for o in lin._prep(w, lz)]
+    names = ("H", "g", "A", "B", "c", "lb", "ub", "f")
+    for reference, tol in ((mapped(w, lz), 4e-16), ([np.asarray(o) for o in dense(w, lz)], 1e-12)):
+        for name, a, b in zip(names, ours, reference):
+            assert a.shape == b.shape, name
+            finite = np.isfinite(b)
+            assert np.array_equal(finite, np.isfinite(a)) and np.array_equal(a[~finite], b[~finite]), name
+            scale = max(1.0, float(np.max(np.abs(b[finite]))))
+            assert np.max(np.abs(a[finite] - b[finite])) <= tol * scale, name
+    assert np.any(ours[4] != 0.0) and np.max(np.abs(ours[4])) > 1e-3  # the plan has gaps: c is not trivially zero
+    with pytest.raises(pm.InvalidArgumentError, match="lz has 3 entries; expected 175"):
+        lin._prep(w, np.zeros(3))
+
+
 def test_measuring_a_plan_gives_the_same_report_compiled_and_in_the_virtual_machine():
     """SQPInstance.measure (the report on a plan when no QP step is taken, e.g. after a failed QP):
     StageIPM's path calls the compiled function directly, HPIPM's and the uncompiled one go through

@@ -429,17 +429,22 @@ def compile_library(source: str, options: CompileOptions, *, prefix: str, extra_
     return done(False, damaged)
 
 
-def compile_functions(functions: Sequence[ca.Function], options: CompileOptions, *, prefix: str = "pmpc") -> tuple[list[ca.Function], CompileReport]:
+def compile_functions(functions: Sequence[ca.Function], options: CompileOptions, *, prefix: str = "pmpc",
+                      extra_source: str = "") -> tuple[list[ca.Function], CompileReport]:
     """Compile `functions` into one shared library (cached) and return them loaded from it.
 
-    Where compilation is impossible the functions come back as they are (CasADi's virtual
-    machine, slower) and the report says why (`report.warning()` is the line for the user).
+    `extra_source`: C code appended to the generated code, in the same translation unit (it may
+    call the generated functions; its own exported functions are loaded with ctypes from
+    `report.library`). Where compilation is impossible the functions come back as they are
+    (CasADi's virtual machine, slower) and the report says why (`report.warning()` is the line for
+    the user).
     """
     names = tuple(f.name() for f in functions)
     gen = ca.CodeGenerator(f"{prefix}.c", {"with_header": False})
     for f in functions:
         gen.add(f)
-    report = compile_library(gen.dump(), options, prefix=prefix, names=names)
+    source = gen.dump() + ("\n" + extra_source if extra_source else "")
+    report = compile_library(source, options, prefix=prefix, names=names)
     if not report.compiled:
         msg = f"{report.message}: using CasADi's virtual machine (slower)"
         return list(functions), CompileReport(False, False, None, report.seconds, msg, names, reason=report.reason, fallback="casadi-vm")

@@ -15,10 +15,15 @@ the RK4 evaluation points (a convex stage cost is assumed, as QuadraticCost chec
 
 from __future__ import annotations
 
+import ctypes
+from importlib import resources
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
 from ._codegen import CompileOptions, CompileReport, NativeFunction, compile_functions
+from ._errors import InvalidArgumentError
 from .qp import QPStructure, StageQP
 from .transcription import Layout
 
@@ -55,9 +60,10 @@ def _stage_functions(layout: Layout) -> tuple[ca.Function, ca.Function]:
     Huu = ca.hessian(dz, u)[0]
     H[nx:, nx:] = H[nx:, nx:] + ca.fmax(lz, 0) * Huu
     H = 0.5 * (H + H.T)
+    # dense outputs: the compiled driver (_linearize.c) writes them straight into the QP's arrays
     lin = ca.Function(
         "sqp_lin", [s, u, lz],
-        [sk, q, ca.jacobian(sk, s), ca.jacobian(sk, u), ca.densify(H), ca.densify(ca.gradient(q, su))],
+        [ca.densify(o) for o in (sk, q, ca.jacobian(sk, s), ca.jacobian(sk, u), H, ca.gradient(q, su))],
         ["s", "u", "lz"], ["F", "L", "A", "B", "H", "g"],
     )
     ev = ca.Function("sqp_ev", [s, u], [sk, q], ["s", "u"], ["F", "L"])
@@ -76,21 +82,24 @@ class SQPLinearization:
         # the soft bounds' weights (None: X is hard), passed with every QP
         self._soft = (layout.soft_linear.copy(), layout.soft_quadratic.copy()) if layout.soft else (None, None)
         self.xbar = np.asarray(layout.ocp.equilibrium.state, dtype=float)
-        dense, post = self._build()
+        lin, dense, post = self._build()
         self.compile_report: CompileReport | None = None
-        compiled = [dense, post]
         if compile is not None:
-            compiled, self.compile_report = compile_functions(compiled, compile, prefix="pmpc_sqp")
+            # one interval's linearisation and the post step, with the driver that linearises every
+            # interval straight into the QP's arrays (_linearize.c)
+            _, self.compile_report = compile_functions([lin, post], compile, prefix="pmpc_sqp", extra_source=linearize_source())
         if self.compile_report is not None and self.compile_report.compiled:
             # the compiled functions called directly: through CasADi's Function call the post step
             # took 3.6 ms more at N = 1750
-            self._prep = NativeFunction(dense, self.compile_report.library)
+            self._prep = CompiledLinearization(self.compile_report.library, layout, self.regularization, self._qp_lower, self._qp_upper)
             self._post = NativeFunction(post, self.compile_report.library)
         else:
-            self._prep = lambda *a, _f=compiled[0]: [np.asarray(o) for o in _f(*a)]
-            self._post = lambda *a, _f=compiled[1]: [np.asarray(o) for o in _f(*a)]
+            # CasADi's virtual machine: the whole horizon as one mapped function (the same numbers)
+            self._prep = lambda *a, _f=dense: [np.asarray(o) for o in _f(*a)]
+            self._post = lambda *a, _f=post: [np.asarray(o) for o in _f(*a)]
 
-    def _build(self) -> tuple[ca.Function, ca.Function]:
+    def _build(self) -> tuple[ca.Function, ca.Function, ca.Function]:
+        """(one interval's linearisation, the horizon's as one mapped function, the post step)."""
         lay = self.layout
         N, nx, m, n = lay.N, lay.nx, lay.m, lay.n
         ns = nx + m
@@ -136,7 +145,7 @@ class SQPLinearization:
         cost = ca.sum2(L1) if not lay.soft else ca.sum2(L1) + ca.sum2(lay.soft_penalties(w2))
         stats = ca.vertcat(gap, ca.mmax(viol), z_excess, cost, step)
         post = ca.Function("sqp_post", [w, dw, lam, p], [w2, lz_new, stats], ["w", "dw", "lam", "p"], ["w_next", "lz", "stats"])
-        return dense, post
+        return lin, dense, post
 
     def qp(self, w: np.ndarray, lz: np.ndarray, p: np.ndarray | None) -> StageQP:
         """The stage QP in the step from plan w, for the problem with parameters p = (x, z) (None: d0
@@ -158,3 +167,53 @@ class SQPLinearization:
         """The report of `post` on plan w itself (no step)."""
         w_next, _, stats = self.post(w, np.zeros_like(w), np.zeros(self.layout.nx * self.layout.N), p)
         return w_next, stats
+
+
+def linearize_source() -> str:
+    """The C driver that linearises every interval into the QP's arrays (`_linearize.c`)."""
+    return resources.files("passivempc").joinpath("_linearize.c").read_text()
+
+
+class CompiledLinearization:
+    """`pmpc_lin_dense` of `_linearize.c` (compiled with the generated `sqp_lin`), called with ctypes.
+
+    `__call__(w, lz)` returns the QP data in the order and shapes of the mapped CasADi function
+    `sqp_prep_dense` (H, g, A, B, c, lb, ub, f), equal to it to the bit; the arrays are allocated
+    once and overwritten by each call (copy them to keep a result).
+    """
+
+    def __init__(self, library: Path, layout: Layout, regularization: float, qp_lower: np.ndarray, qp_upper: np.ndarray):
+        self._lib = ctypes.CDLL(str(library))
+        N, nx, nu = layout.N, layout.nx, layout.m
+        ns, nv = nx + nu, layout.size
+        self._dims = (N, nx, nu)
+        self._reg = float(regularization)
+        self._lower = np.ascontiguousarray(qp_lower, dtype=float)
+        self._upper = np.ascontiguousarray(qp_upper, dtype=float)
+        sizes = [ctypes.c_long() for _ in range(3)]
+        self._lib.pmpc_lin_work_size(ctypes.c_long(nx), *[ctypes.byref(v) for v in sizes])
+        n_ptr, n_int, n_real = (max(int(v.value), 1) for v in sizes)
+        self._ptrs = (ctypes.c_void_p * n_ptr)()
+        self._ints = np.zeros(n_int, dtype=np.int64)
+        self._reals = np.zeros(n_real)
+        self._stage_costs = np.zeros(N)
+        # the shapes of the mapped function's outputs (column vectors)
+        self.outputs = [np.zeros((n, 1), order="F") for n in (N * ns * ns + nx * nx, nv, N * nx * nx, N * nx * nu, N * nx, nv, nv, 1)]
+        fn = self._lib.pmpc_lin_dense
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 2 + [ctypes.c_double] + [ctypes.c_void_p] * 14
+        self._fn = fn
+        self._n_in = (nv, N)
+
+    def __call__(self, w: np.ndarray, lz: np.ndarray) -> list[np.ndarray]:
+        w = np.ascontiguousarray(w, dtype=float).reshape(-1)
+        lz = np.ascontiguousarray(lz, dtype=float).reshape(-1)
+        for name, a, n in (("w", w, self._n_in[0]), ("lz", lz, self._n_in[1])):
+            if a.size != n:
+                raise InvalidArgumentError(f"sqp_prep_dense: {name} has {a.size} entries; expected {n}")
+        ptr = lambda a: a.ctypes.data
+        status = self._fn(*self._dims, ptr(w), ptr(lz), self._reg, ptr(self._lower), ptr(self._upper),
+                          *[ptr(o) for o in self.outputs], ptr(self._stage_costs), self._ptrs, ptr(self._ints), ptr(self._reals))
+        if status != 0:
+            raise RuntimeError("sqp_prep_dense: the compiled linearisation reported an error")
+        return self.outputs
