@@ -152,6 +152,9 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
         "mode": label, "solver": repr(solver), "steps": int(res.steps), "wall_time_s": wall, "cpu_share": cpu / wall,
         "solve_ms": ms("solve"), "preparation_ms": ms("preparation"), "feedback_ms": ms("feedback"),
         "cpu_ms": ms("cpu"), "feedback_cpu_ms": ms("feedback_cpu"),
+        # the controller's step call (measurement to inputs) and, with its prepare() call, its time per period
+        "latency_ms": statistics(res.latency[1:] * 1e3, percentiles=(95, 99)),
+        "cycle_ms": statistics((res.latency[1:] + res.preparation_time[1:]) * 1e3, percentiles=(95, 99)),
         "sqp_iterations": {"mean": float(sqp.mean()), "share_above_1": float(np.mean(sqp > 1)), "max": int(sqp.max())},
         "qp_iterations": statistics([c["qp"] for c in warm], percentiles=(95, 99)),
         "applied_cost": float(res.applied_cost), "interval_costs": _interval_costs(res, ocp).tolist(),
@@ -222,6 +225,8 @@ def _line(r: dict) -> str:
     return (f"{r['mode']:<24} first {r['first_steps_compared']} steps {(r['ratio_first'] - 1) * 100:+.3f} %  all {tot}  "
             f"cost {r['applied_cost']:.2f}  step ms median {s['median']:.2f} p95 {s['p95']:.2f} p99 {s['p99']:.2f} max {s['max']:.2f}  "
             f"feedback median {f['median']:.2f} p99 {f['p99']:.2f} max {f['max']:.2f}  "
+            f"latency median {r['latency_ms']['median']:.2f} p99 {r['latency_ms']['p99']:.2f} max {r['latency_ms']['max']:.2f}  "
+            f"cycle median {r['cycle_ms']['median']:.2f} p99 {r['cycle_ms']['p99']:.2f}  "
             f"CPU ms median {c['median']:.2f} p99 {c['p99']:.2f} max {c['max']:.2f} (share {r['cpu_share']:.2f})  QPs/step {r['sqp_iterations']['mean']:.2f} "
             f"(>1: {r['sqp_iterations']['share_above_1'] * 100:.0f} %)  fallbacks {r['fallbacks']} (deadline {r['deadline_steps']})  "
             f"truncated {r['truncated_steps']}  wall {r['wall_time_s']:.1f} s")

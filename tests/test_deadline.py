@@ -301,3 +301,56 @@ def test_a_stopped_qp_that_started_feasible_is_reported_without_a_ratio(monkeypa
     monkeypatch.setattr(inst, "solve", stopped_at_zero_residual)
     step = mpc.step(np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]))
     assert step.solution.status is pm.SolveStatus.TRUNCATED and "(residual 0)" in step.solution.message
+
+
+def test_the_controllers_own_work_after_a_solve_is_reserved_from_the_solvers_deadline():
+    """The controller decodes and shifts the plan after the solve, before the inputs return: the
+    deadline it passes to the solver is the step's less the median of its last such times (at most
+    half the budget), so that the step itself, not only the solve, ends by the deadline."""
+    import time
+
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="period")
+    mpc.start(np.zeros(2))
+    mpc.step(np.zeros(2))
+    assert len(mpc._after_times) == 1 and 0.0 < mpc._after_times[0] < mpc._last.latency
+    seen = []
+    iterate = mpc.problem.iterate
+
+    def recording(*args, deadline=None, **kw):
+        seen.append(deadline - time.perf_counter())
+        return iterate(*args, deadline=deadline, **kw)
+
+    mpc.problem.iterate = recording
+    mpc._after_times.clear()
+    mpc._after_times.extend([0.05] * 3)
+    mpc.update_z(supply=0.0)
+    mpc.step(np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]))
+    assert 0.0 < seen[-1] <= 0.15
+    mpc._after_times.extend([0.5] * 10)  # longer than the period: half of the budget is left to the solver
+    mpc.update_z(supply=0.0)
+    mpc.step(np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]))
+    assert 0.09 < seen[-1] <= 0.1
+
+
+def test_every_step_records_its_latency_and_the_preparation_before_it(tmp_path):
+    """ControlStep.latency (the step call, measurement to inputs) and .preparation (the prepare() call
+    before it) reach the closed-loop result, results.csv and summary.json; the solver's own solve time
+    (preparation included) lies inside the two together."""
+    import csv
+
+    from passivempc.models import mass_spring_damper
+    from passivempc.report import write_csv
+
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()))
+    res = pm.simulate(mpc, mass_spring_damper(1), np.zeros(2), 2.0)
+    assert res.latency.shape == res.preparation_time.shape == (res.steps,)
+    assert np.all(res.latency > 0) and res.preparation_time[0] == 0.0 and np.all(res.preparation_time[1:] > 0)
+    assert np.all(res.latency + res.preparation_time >= res.solve_time)
+    s = summarize(res, ocp)
+    assert s["latency_s"]["max"] == pytest.approx(float(np.max(res.latency[1:])))
+    path = write_csv(res, tmp_path / "results.csv")
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    assert [float(r["latency_s"]) for r in rows] == pytest.approx(list(res.latency), abs=1e-6)

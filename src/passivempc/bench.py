@@ -159,6 +159,10 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         "solve_time_s": _stats(solve),
         "preparation_time_s": _stats(prep) if prep else None,
         "feedback_time_s": _stats(feedback) if feedback else None,
+        # the controller's step call (what the plant waits for: the feedback and the controller's own
+        # work on the plan) and the controller's computing time per period (prepare() and step())
+        "latency_s": _stats(res.latency[1:]),
+        "cycle_time_s": _stats(res.latency[1:] + res.preparation_time[1:]),
         "iterations": {"median": float(np.median([r.iterations for r in warm])) if warm else None,
                        "max": int(max((r.iterations for r in warm), default=0))},
         "qp_iterations": _qp_iterations(warm),
@@ -209,7 +213,7 @@ def _ms(v):
 
 
 def format_table(runs: list[dict]) -> str:
-    head = (f"{'solver':<13} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'fdbk99':>7} "
+    head = (f"{'solver':<13} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'fdbk99':>7} {'lat99':>7} "
             f"{'iters':>5} {'cost':>11} {'/ipopt':>8} {'viol':>8} {'z/beta':>8} {'fail':>4} {'dl':>4} {'tr':>4} {'fb':>4}")
     lines = [head, "-" * len(head)]
     for s in runs:
@@ -217,15 +221,16 @@ def format_table(runs: list[dict]) -> str:
         prep = (s.get("preparation_time_s") or {}).get("median")
         fb = (s.get("feedback_time_s") or {}).get("median")
         fb99 = (s.get("feedback_time_s") or {}).get("p99")
+        lat99 = (s.get("latency_s") or {}).get("p99")
         ratio = s.get("cost_ratio_to_ipopt")
         viol = max(s["max_state_violation"], s["max_input_violation"])
         lines.append(
             f"{s['solver']:<13} {s['steps']:>5} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['p99']):>8} {_ms(st['max']):>8} "
-            f"{_ms(prep):>7} {_ms(fb):>7} {_ms(fb99):>7} {s['iterations']['median'] or 0:>5.0f} {s['applied_cost']:>11.6g} "
+            f"{_ms(prep):>7} {_ms(fb):>7} {_ms(fb99):>7} {_ms(lat99):>7} {s['iterations']['median'] or 0:>5.0f} {s['applied_cost']:>11.6g} "
             f"{'-' if ratio is None else f'{ratio:.5f}':>8} {viol:>8.2g} {s['max_z_over_beta']:>8.5f} {s['failed_solves']:>4} {s.get('deadline_steps', 0):>4} {s.get('truncated_steps', 0):>4} {s['fallbacks']:>4}"
         )
     lines.append("times in ms per sampling instant (first, cold solve excluded); /ipopt: cost ratio over IPOPT's steps; "
-                 "fdbk99: feedback p99; fail: failed solves, dl: steps stopped by the deadline (shifted plan), "
+                 "fdbk99: feedback p99; lat99: p99 of the controller's step call (measurement to inputs); fail: failed solves, dl: steps stopped by the deadline (shifted plan), "
                  "tr: steps whose QP the deadline stopped at a feasible point (its plan applied), fb: fallbacks (fail and dl)")
     return "\n".join(lines)
 

@@ -304,6 +304,12 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
         f"max violation        state {summary['max_state_violation']:.3g}, input {summary['max_input_violation']:.3g}",
         f"first solve          {summary['first_solve_time_s']:.3f} s, {summary['first_solve_iterations']} iterations",
         f"solve time           median {st['median'] * 1e3:.1f} ms, p95 {st['p95'] * 1e3:.1f} ms, max {st['max'] * 1e3:.1f} ms",
+    ]
+    lat = summary.get("latency_s") or {}
+    if lat.get("median") is not None:
+        lines.append(f"step latency         median {lat['median'] * 1e3:.1f} ms, p99 {lat['p99'] * 1e3:.1f} ms, max {lat['max'] * 1e3:.1f} ms "
+                     "(measurement to inputs)")
+    lines += [
         f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['deadline_steps']} "
         f"stopped by the deadline, {summary.get('truncated_steps', 0)} truncated by it, {summary['fallbacks']} fallbacks)",
         f"written to           {out}/ (results.csv, summary.json, figures as PNG)",

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 import warnings
+import dataclasses
 from dataclasses import dataclass
 from typing import Literal
 
@@ -73,6 +74,11 @@ class ControlStep:
       state".
     - `last_resort`: the name of the law applied because no plan was left ("" if none).
     - `plan_state_violation`: how far the followed plan leaves X (soft state bounds only; 0 if hard).
+    - `latency`: seconds from the call of `PassiveMPC.step` to its return, the solve and the
+      controller's own work on its result (decoding the plan, shifting it for the next warm start)
+      included: what the plant waits for once its state is measured.
+    - `preparation`: seconds of the `PassiveMPC.prepare` call made before this step (0 if none): with
+      `latency`, the controller's computing time in one sampling period.
     """
 
     inputs: np.ndarray  # (d, m): one input per interval inside delta
@@ -87,6 +93,8 @@ class ControlStep:
     recovery: str = ""  # "" or how this solve re-tried cold: "from the shifted plan" or "from the measured state"
     last_resort: str = ""  # the law applied because no plan was left ("" if none)
     plan_state_violation: float = 0.0  # how far the followed plan leaves X (soft state bounds only; 0 if hard)
+    latency: float = 0.0  # seconds from the call of PassiveMPC.step to its return: what the plant waits for
+    preparation: float = 0.0  # seconds of the PassiveMPC.prepare call before this step (0 if none)
 
 
 class PassiveMPC:
@@ -169,6 +177,11 @@ class PassiveMPC:
         # "cycle": the feedback gets the period minus the preparation's time (see step)
         self._cycle = deadline == "cycle"
         self._prepare_times = RecentTimes()
+        # the controller's own work after a solve (decoding, shifting, the step's record), which a
+        # deadline reserves like the SQP reserves its post-processing; the last prepare() call's time
+        self._after_times = RecentTimes()
+        self._prepared_for = 0.0
+        self._t_solved: float | None = None
         if deadline in ("period", "cycle"):
             deadline = self.sampling_period
         if deadline is not None:
@@ -297,6 +310,16 @@ class PassiveMPC:
         - `InvalidArgumentError`: if `x` or `z` is not finite, or the first state is outside a hard X.
         """
         t_call = time.perf_counter()
+        preparation, self._prepared_for = self._prepared_for, 0.0
+        self._t_solved = None
+        step = self._step(x, z, t_call)
+        self._last = dataclasses.replace(step, latency=time.perf_counter() - t_call, preparation=preparation)
+        if self._t_solved is not None:
+            self._after_times.append(t_call + self._last.latency - self._t_solved)
+        return self._last
+
+    def _step(self, x, z, t_call: float) -> ControlStep:
+        """`step` without its timing."""
         x, z = self.problem.check_point(x, self.z if z is None else z)
         self.z = z
         if self.local_feedback and (self._local or (self._plan is not None and self.ocp.terminal_set.contains(x))):
@@ -306,7 +329,11 @@ class PassiveMPC:
         d = self.steps_per_sample
         layout = self.problem.layout
         recovery = ""
-        deadline = None if self.deadline is None else t_call + self.feedback_budget()
+        if self.deadline is None:
+            deadline = None
+        else:  # the solver's deadline: the step's, less the controller's own work after the solve
+            budget = self.feedback_budget()
+            deadline = t_call + budget - min(self._after_times.median(), 0.5 * budget)
         if self._plan is None:
             x = self.ocp.check_initial_state(x)
             sol, lam = self.problem.iterate(x, z, layout.initial_guess(x, z))  # reset() emptied the solver's memory
@@ -328,6 +355,7 @@ class PassiveMPC:
         else:
             lam = self._lam if self.problem.instance.warm_start_multipliers else None
             sol, lam = self.problem.iterate(x, z, self._guess, lam, deadline=deadline)
+        self._t_solved = time.perf_counter()
         # consecutive failures trigger the cold re-try; a step stopped by its deadline is no failure of the
         # problem (and a converging re-try would not fit the next deadline either), so it is not counted
         if sol.ok:
@@ -373,10 +401,9 @@ class PassiveMPC:
         inputs, cost = [], 0.0
         for _ in range(self.steps_per_sample):
             u = law(s[: layout.n])
-            s_next, c = layout.step(s, u)
+            s, c = layout.advance(s, u)
             inputs.append(u)
-            cost += float(c)
-            s = np.asarray(s_next, dtype=float).reshape(-1)
+            cost += c
         return np.array(inputs), s, cost
 
     def prepare(self) -> None:
@@ -392,7 +419,8 @@ class PassiveMPC:
             return
         t0 = time.perf_counter()
         self.problem.instance.prepare(self._guess)
-        self._prepare_times.append(time.perf_counter() - t0)
+        self._prepared_for = time.perf_counter() - t0
+        self._prepare_times.append(self._prepared_for)
 
     def feedback_budget(self) -> float | None:
         """The seconds the next `step` may take from its call (None: no deadline): `deadline`, or with

@@ -121,6 +121,9 @@ def summarize(
         "first_solve_time_s": float(result.solve_time[0]),
         "first_solve_iterations": int(result.iterations[0]),
         "solve_time_s": statistics(result.solve_time[1:]),
+        # the controller's step call (measurement to inputs) and its prepare call before it
+        "latency_s": statistics(result.latency[1:]) if result.latency.size else None,
+        "preparation_time_s": statistics(result.preparation_time[1:]) if result.preparation_time.size else None,
         "iterations": statistics(result.iterations[1:]),
         "steps": int(result.steps),
         "failed_solves": int(sum(s not in ("success", "acceptable", "local", "deadline", "truncated") for s in result.status)),
@@ -193,7 +196,7 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
     path = Path(path)
     steps = per_step(result)
     cols = [
-        "t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "iterations", "status", "fallback",
+        "t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "latency_s", "iterations", "status", "fallback",
         "stage_cost_applied", "supply", "output_sq", "input_sq", "z_increment", "candidate_mismatch", "candidate_residual",
     ]
     with path.open("w", newline="") as fh:
@@ -203,7 +206,7 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
             w.writerow(
                 [f"{result.t[k]:.6f}", *(repr(float(v)) for v in result.x[k]), *(repr(float(v)) for v in result.u[k]),
                  repr(float(result.z[k])), repr(float(result.V[k])), f"{result.solve_time[k]:.6f}",
-                 int(result.iterations[k]), result.status[k], int(result.fallback[k]),
+                 f"{result.latency[k]:.6f}" if result.latency.size else "", int(result.iterations[k]), result.status[k], int(result.fallback[k]),
                  repr(float(result.predicted_cost[k])), repr(float(steps["supply"][k])), repr(float(steps["output_sq"][k])),
                  repr(float(steps["input_sq"][k])), repr(float(steps["z_increment"][k])), repr(float(result.candidate_mismatch[k])),
                  repr(float(result.candidate_residual[k]))]

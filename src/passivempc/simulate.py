@@ -89,7 +89,9 @@ class ClosedLoopResult:
     `applied_cost` (the stage cost integrated on the plant trajectory by the trapezoidal rule),
     `events` (one line per fallback, recovery, switch to the local feedback or early stop),
     `state_names`/`input_names`, `settings` (the run's settings, as summary.json records them),
-    `plan_state_violation` (per instant: how far the followed plan leaves a soft X),
+    `plan_state_violation` (per instant: how far the followed plan leaves a soft X), `latency` and
+    `preparation_time` (per instant: the controller's `step` call from the measurement to the inputs,
+    and its `prepare` call before it, in seconds; `ControlStep.latency` and `.preparation`),
     `completed` (False: the run stopped early, an interrupt or a plant or solver failure) and
     `stop_reason` (why it stopped early: the time, the state and the cause). Shapes: K instants,
     d intervals per period, n states, m inputs; `x` (K, n), `u` (K, m), `x_fine` (K d + 1, n),
@@ -126,6 +128,8 @@ class ClosedLoopResult:
     input_names: tuple[str, ...]
     settings: dict = field(default_factory=dict)
     plan_state_violation: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per instant: how far the followed plan leaves a soft X
+    latency: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per instant: ControlStep.latency (the step call to its return)
+    preparation_time: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per instant: ControlStep.preparation
     completed: bool = True  # False: the run stopped early (an interrupt, a plant or solver failure)
     stop_reason: str = ""  # why it stopped early: the time, the state and the cause
 
@@ -233,6 +237,7 @@ def simulate(
     fb = np.zeros(K, dtype=bool)
     exhausted = np.zeros(K, dtype=bool)
     plan_viol = np.zeros(K)
+    latency, prep_time = np.zeros(K), np.zeros(K)
     zpred = np.empty(K)
     pcost = np.empty(K)
     cand_mismatch = np.full(K, np.nan)
@@ -273,6 +278,7 @@ def simulate(
                 status.append(sol.status.value)
                 iters[k], stime[k] = sol.iterations, sol.solve_time
             fb[k], exhausted[k], plan_viol[k] = step.fallback, step.plan_exhausted, step.plan_state_violation
+            latency[k], prep_time[k] = step.latency, step.preparation
             zpred[k], pcost[k] = step.z_predicted, step.predicted_cost
             U[k] = step.inputs[0]
             if step.fallback:
@@ -324,6 +330,7 @@ def simulate(
         solve_time=stime[:done], fallback=fb[:done], plan_exhausted=exhausted[:done], z_predicted=zpred[:done],
         predicted_cost=pcost[:done], candidate_mismatch=cand_mismatch[:done], candidate_residual=cand_res[:done],
         candidate_worst=cand_worst[:done], x_final=x_done, z_final=z_done, plan_state_violation=plan_viol[:done],
+        latency=latency[:done], preparation_time=prep_time[:done],
         t_fine=np.arange(n_fine + 1) * dt, x_fine=Xf[: n_fine + 1], u_fine=Uf[:n_fine], supply_fine=supply[:n_fine],
         output_sq_fine=wsq[:n_fine], z_rate_fine=zrate[:n_fine], applied_cost=cost_done, events=events,
         state_names=plant.states, input_names=plant.inputs, settings=settings, completed=stop is None, stop_reason=reason,

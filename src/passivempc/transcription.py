@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ._codegen import CompileOptions, compile_functions
+from ._codegen import CompileOptions, NativeFunction, compile_functions
 from ._errors import InvalidArgumentError
 from ._validation import positive_int
 from .ocp import PassiveOCP
@@ -318,13 +318,29 @@ class Layout:
         self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=lbg, ubg=ubg, soft=soft_rows)
         self.ng = ng
         fg = ca.Function("layout_fg", [w, p], [f, g], ["w", "p"], ["f", "g"])
-        costs = ca.Function("layout_L", [w], [L if penalties is None else L + penalties])
+        costs = ca.Function("layout_L", [w], [ca.densify(L if penalties is None else L + penalties)])
         Xs = ca.MX.sym("X", n, N + 1)
-        outputs = ca.Function("layout_y", [Xs], [self.ocp.model.output_map.map(N + 1)(Xs)])
-        # Evaluated after every solve (residuals, decoding): compiled once, cached (see _codegen).
-        (self._fg, self._stage_costs, self._outputs), self.compile_report = compile_functions(
-            [fg, costs, outputs], self.method.compile, prefix="layout"
-        ) if self.method.compile is not None else ((fg, costs, outputs), None)
+        outputs = ca.Function("layout_y", [Xs], [ca.densify(self.ocp.model.output_map.map(N + 1)(Xs))])
+        ss, us = ca.SX.sym("s", nx), ca.SX.sym("u", m)
+        step = ca.Function("layout_step", [ss, us], [ca.densify(o) for o in self.step(ss, us)], ["s", "u"], ["s_next", "cost"])
+        # Evaluated after every solve (residuals, decoding, the shifted plan's tail): compiled once,
+        # cached (see _codegen). The decoding and the step are called directly (ctypes), as a real-time
+        # controller does them before it returns: through CasADi's Function call they took 2.5 ms per
+        # step at N = 1750.
+        functions = [fg, costs, outputs, step]
+        compiled, self.compile_report = compile_functions(
+            functions, self.method.compile, prefix="layout"
+        ) if self.method.compile is not None else (functions, None)
+        self._fg = compiled[0]
+        if self.compile_report is not None and self.compile_report.compiled:
+            lib = self.compile_report.library
+            self._stage_costs, self._outputs, self._step = (NativeFunction(f, lib) for f in functions[1:])
+        else:  # CasADi's virtual machine, with the native functions' calling convention (a list of arrays)
+            self._stage_costs, self._outputs, self._step = (
+                lambda *a, _f=f: [np.asarray(o) for o in _f.call([np.asarray(x, dtype=float).reshape(_f.size_in(i), order="F")
+                                                                   for i, x in enumerate(a)])]
+                for f in compiled[1:]
+            )
 
     def _soft_rows(self, w) -> tuple[SoftRows, ca.MX]:
         """The soft bounds' rows on slacks, and the penalty of each interval as a function of w alone
@@ -437,8 +453,10 @@ class Layout:
     def decode(self, w) -> Trajectory:
         S, U = self.split(w)
         model = self.ocp.model
-        y = np.asarray(self._outputs(S[:, : self.n].T), dtype=float).T
-        L = np.asarray(self._stage_costs(np.asarray(w, dtype=float)), dtype=float).reshape(-1)
+        # the node states column by column (CasADi's order); copies, as the compiled functions'
+        # outputs are buffers that the next call overwrites
+        y = np.array(self._outputs(np.ascontiguousarray(S[:, : self.n]).reshape(-1))[0], dtype=float).T
+        L = np.array(self._stage_costs(np.asarray(w, dtype=float))[0], dtype=float).reshape(-1)
         return Trajectory(
             t=np.arange(self.N + 1) * self.dt, x=S[:, : self.n].copy(), u=U.copy(), y=y, z=S[:, self.n].copy(),
             stage_costs=L, state_names=model.states, input_names=model.inputs,
@@ -466,8 +484,13 @@ class Layout:
         S_new[: keep + 1], U_new[:keep] = S[d:], U[d:]
         for k in range(keep, self.N):
             U_new[k] = self.ocp.tail_input(S_new[k, : self.n])
-            S_new[k + 1] = np.asarray(self.step(S_new[k], U_new[k])[0], dtype=float).reshape(-1)
+            S_new[k + 1] = self.advance(S_new[k], U_new[k])[0]
         return self.join(S_new, U_new)
+
+    def advance(self, s, u) -> tuple[np.ndarray, float]:
+        """One interval of `step` (RK4 of [x; z] under the constant input u) on numbers: (s_next, cost)."""
+        s_next, cost = self._step(np.asarray(s, dtype=float).reshape(-1), np.asarray(u, dtype=float).reshape(-1))
+        return np.array(s_next, dtype=float).reshape(-1), float(np.asarray(cost).reshape(-1)[0])
 
     # ---------------------------------------------------------------- checks
     def evaluate(self, w, p) -> tuple[float, np.ndarray]:
