@@ -249,6 +249,21 @@ def test_a_loop_with_a_deadline_runs_with_the_objects_before_it_frozen():
         assert gc.get_freeze_count() == 0
 
 
+def _record_solver_budgets(mpc) -> list[float]:
+    """Wrap the controller's solves: the list gets the seconds each solve was given (its deadline
+    less the time of the call)."""
+    import time
+
+    seen, iterate = [], mpc.problem.iterate
+
+    def recording(*args, deadline=None, **kw):
+        seen.append(deadline - time.perf_counter())
+        return iterate(*args, deadline=deadline, **kw)
+
+    mpc.problem.iterate = recording
+    return seen
+
+
 def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation():
     """deadline="cycle": the step's solve gets the period minus the median of the last preparations'
     times (so that both fit in one period), at least a quarter of the period; before any preparation
@@ -265,16 +280,7 @@ def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation()
     assert mpc.feedback_budget() == pytest.approx(0.05)
     mpc._prepare_times.extend([0.5] * 5)  # preparations longer than the period: a quarter of it is left
     assert mpc.feedback_budget() == pytest.approx(0.05)
-    seen = []
-    iterate = mpc.problem.iterate
-
-    def recording(*args, deadline=None, **kw):
-        import time
-
-        seen.append(deadline - time.perf_counter())
-        return iterate(*args, deadline=deadline, **kw)
-
-    mpc.problem.iterate = recording
+    seen = _record_solver_budgets(mpc)
     mpc.step(np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]))
     assert 0.0 < seen[0] <= 0.05
     with pytest.raises(pm.InvalidArgumentError, match="'cycle'"):
@@ -314,14 +320,7 @@ def test_the_controllers_own_work_after_a_solve_is_reserved_from_the_solvers_dea
     mpc.start(np.zeros(2))
     mpc.step(np.zeros(2))
     assert len(mpc._after_times) == 1 and 0.0 < mpc._after_times[0] < mpc._last.latency
-    seen = []
-    iterate = mpc.problem.iterate
-
-    def recording(*args, deadline=None, **kw):
-        seen.append(deadline - time.perf_counter())
-        return iterate(*args, deadline=deadline, **kw)
-
-    mpc.problem.iterate = recording
+    seen = _record_solver_budgets(mpc)
     mpc._after_times.clear()
     mpc._after_times.extend([0.05] * 3)
     mpc.update_z(supply=0.0)

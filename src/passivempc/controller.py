@@ -30,9 +30,9 @@ that succeeds. The first problem P(x0, z0) has no plan to fall back on: its fail
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
-import dataclasses
 from dataclasses import dataclass
 from typing import Literal
 
