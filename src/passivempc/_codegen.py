@@ -46,7 +46,7 @@ except ImportError:  # Windows: builds of one entry are not serialised (still sa
 
 __all__ = [
     "CompileOptions", "CompileReport", "NativeFunction", "clean_stale_temporaries", "compile_functions", "compile_library",
-    "compile_summary", "default_cache_dir",
+    "compile_summary", "default_cache_dir", "direct_callables",
 ]
 
 
@@ -495,3 +495,19 @@ class NativeFunction:
         if self._fn(self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data, 0) != 0:
             raise RuntimeError(f"{self.name}: the compiled function reported an error")
         return self.outputs
+
+
+def direct_callables(functions: Sequence[ca.Function], report: CompileReport | None) -> list:
+    """`functions` with `NativeFunction`'s calling convention (inputs as flat arrays in CasADi's
+    column-major order, a list of arrays out): called directly in `report`'s library where it
+    compiled (`compile_functions` put them there), else evaluated in CasADi's virtual machine."""
+    if report is not None and report.compiled:
+        return [NativeFunction(f, report.library) for f in functions]
+
+    def in_vm(f: ca.Function):
+        def call(*inputs):
+            args = [np.asarray(x, dtype=float).reshape(f.size_in(i), order="F") for i, x in enumerate(inputs)]
+            return [np.asarray(o) for o in f.call(args)]
+        return call
+
+    return [in_vm(f) for f in functions]

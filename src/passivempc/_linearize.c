@@ -6,10 +6,11 @@
  * g_k blocks one after the other). Through a mapped CasADi function the same data went through work
  * vectors, the addition of a constant regularisation matrix of the horizon's size and copies into
  * the outputs, which took longer than the intervals' own linearisation (measured at N = 1750: 1.3 ms
- * against 0.68 ms here). The results are the same to the bit: the same generated code per interval,
- * the same additions of the regularisation to the diagonals (the off-diagonal entries, to which that
- * function added 0, are left as they are), the same subtractions for c and the bounds, and the stage
- * costs summed in the same order.
+ * against 0.68 ms here). The results are the same but for the last bit or two of some entries: the same
+ * generated code per interval (which the compiler, inlining it into the map, fused into multiply-adds
+ * differently), the same additions of the regularisation to the diagonals (the off-diagonal entries,
+ * to which that function added 0, are left as they are), the same subtractions for c and the bounds,
+ * and the stage costs summed in the same order.
  */
 
 /* the work one call needs: pointers (sqp_lin's arguments and results), integers and doubles

@@ -181,7 +181,6 @@ class PassiveMPC:
         # deadline reserves like the SQP reserves its post-processing; the last prepare() call's time
         self._after_times = RecentTimes()
         self._prepared_for = 0.0
-        self._t_solved: float | None = None
         if deadline in ("period", "cycle"):
             deadline = self.sampling_period
         if deadline is not None:
@@ -311,21 +310,20 @@ class PassiveMPC:
         """
         t_call = time.perf_counter()
         preparation, self._prepared_for = self._prepared_for, 0.0
-        self._t_solved = None
-        step = self._step(x, z, t_call)
+        step, t_solved = self._step(x, z, t_call)
         self._last = dataclasses.replace(step, latency=time.perf_counter() - t_call, preparation=preparation)
-        if self._t_solved is not None:
-            self._after_times.append(t_call + self._last.latency - self._t_solved)
+        if t_solved is not None:
+            self._after_times.append(t_call + self._last.latency - t_solved)
         return self._last
 
-    def _step(self, x, z, t_call: float) -> ControlStep:
-        """`step` without its timing."""
+    def _step(self, x, z, t_call: float) -> tuple[ControlStep, float | None]:
+        """`step` without its timing: the step and when its solve returned (None: no solve)."""
         x, z = self.problem.check_point(x, self.z if z is None else z)
         self.z = z
         if self.local_feedback and (self._local or (self._plan is not None and self.ocp.terminal_set.contains(x))):
             self._local = True
             self._last = self._local_step(x, z)
-            return self._last
+            return self._last, None
         d = self.steps_per_sample
         layout = self.problem.layout
         recovery = ""
@@ -355,7 +353,7 @@ class PassiveMPC:
         else:
             lam = self._lam if self.problem.instance.warm_start_multipliers else None
             sol, lam = self.problem.iterate(x, z, self._guess, lam, deadline=deadline)
-        self._t_solved = time.perf_counter()
+        t_solved = time.perf_counter()
         # consecutive failures trigger the cold re-try; a step stopped by its deadline is no failure of the
         # problem (and a converging re-try would not fit the next deadline either), so it is not counted
         if sol.ok:
@@ -384,7 +382,7 @@ class PassiveMPC:
                 self._last = self._last_resort_step(x, z, sol, recovery=recovery)
             else:
                 self._last = self._from_plan(sol, z, fallback=True, recovery=recovery)
-        return self._last
+        return self._last, t_solved
 
     def _last_resort_step(self, x, z, sol: Solution, *, recovery: str) -> ControlStep:
         """The last resort over one period (no plan left), evaluated along the model's prediction."""

@@ -22,7 +22,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ._codegen import CompileOptions, CompileReport, NativeFunction, compile_functions
+from ._codegen import CompileOptions, CompileReport, compile_functions, direct_callables
 from ._errors import InvalidArgumentError
 from .qp import QPStructure, StageQP
 from .transcription import Layout
@@ -88,15 +88,15 @@ class SQPLinearization:
             # one interval's linearisation and the post step, with the driver that linearises every
             # interval straight into the QP's arrays (_linearize.c)
             _, self.compile_report = compile_functions([lin, post], compile, prefix="pmpc_sqp", extra_source=linearize_source())
-        if self.compile_report is not None and self.compile_report.compiled:
-            # the compiled functions called directly: through CasADi's Function call the post step
-            # took 3.6 ms more at N = 1750
-            self._prep = CompiledLinearization(self.compile_report.library, layout, self.regularization, self._qp_lower, self._qp_upper)
-            self._post = NativeFunction(post, self.compile_report.library)
+        # the compiled functions called directly: through CasADi's Function call the post step took
+        # 3.6 ms more at N = 1750; in CasADi's virtual machine the horizon's linearisation is one
+        # mapped function (the same numbers)
+        report = self.compile_report
+        self._post = direct_callables([post], report)[0]
+        if report is not None and report.compiled:
+            self._prep = CompiledLinearization(report.library, layout, self.regularization, self._qp_lower, self._qp_upper)
         else:
-            # CasADi's virtual machine: the whole horizon as one mapped function (the same numbers)
-            self._prep = lambda *a, _f=dense: [np.asarray(o) for o in _f(*a)]
-            self._post = lambda *a, _f=post: [np.asarray(o) for o in _f(*a)]
+            self._prep = direct_callables([dense], None)[0]
 
     def _build(self) -> tuple[ca.Function, ca.Function, ca.Function]:
         """(one interval's linearisation, the horizon's as one mapped function, the post step)."""
@@ -178,8 +178,9 @@ class CompiledLinearization:
     """`pmpc_lin_dense` of `_linearize.c` (compiled with the generated `sqp_lin`), called with ctypes.
 
     `__call__(w, lz)` returns the QP data in the order and shapes of the mapped CasADi function
-    `sqp_prep_dense` (H, g, A, B, c, lb, ub, f), equal to it to the bit; the arrays are allocated
-    once and overwritten by each call (copy them to keep a result).
+    `sqp_prep_dense` (H, g, A, B, c, lb, ub, f), equal to its compiled form to the last bit or two
+    (the compiler fuses multiply-adds differently once the interval's code is inlined into the map);
+    the arrays are allocated once and overwritten by each call (copy them to keep a result).
     """
 
     def __init__(self, library: Path, layout: Layout, regularization: float, qp_lower: np.ndarray, qp_upper: np.ndarray):

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ._codegen import CompileOptions, NativeFunction, compile_functions
+from ._codegen import CompileOptions, compile_functions, direct_callables
 from ._errors import InvalidArgumentError
 from ._validation import positive_int
 from .ocp import PassiveOCP
@@ -332,15 +332,7 @@ class Layout:
             functions, self.method.compile, prefix="layout"
         ) if self.method.compile is not None else (functions, None)
         self._fg = compiled[0]
-        if self.compile_report is not None and self.compile_report.compiled:
-            lib = self.compile_report.library
-            self._stage_costs, self._outputs, self._step = (NativeFunction(f, lib) for f in functions[1:])
-        else:  # CasADi's virtual machine, with the native functions' calling convention (a list of arrays)
-            self._stage_costs, self._outputs, self._step = (
-                lambda *a, _f=f: [np.asarray(o) for o in _f.call([np.asarray(x, dtype=float).reshape(_f.size_in(i), order="F")
-                                                                   for i, x in enumerate(a)])]
-                for f in compiled[1:]
-            )
+        self._stage_costs, self._outputs, self._step = direct_callables(functions[1:], self.compile_report)
 
     def _soft_rows(self, w) -> tuple[SoftRows, ca.MX]:
         """The soft bounds' rows on slacks, and the penalty of each interval as a function of w alone
