@@ -152,7 +152,7 @@ def test_the_residual_of_a_stopped_qp_shrinks_with_its_iterations(monkeypatch):
     """An interior point's linear residuals shrink by (1 - primal step) per iteration: a QP stopped
     later is nearer feasible; the first iterations take it from the shifted plan's residual."""
     residuals = []
-    for cap in (1, 2, 3, 4):
+    for cap in (1, 2, 3):  # the kicked QP converges in 4 iterations
         mpc, step, _, _ = _kicked_step(monkeypatch, cap=cap, truncated_tol=None, truncated_ratio=1.0)
         msg = step.solution.message
         assert step.solution.status is pm.SolveStatus.TRUNCATED, msg

@@ -137,6 +137,9 @@ def rti_loops(arm_ocp):
     solvers = (
         ("ipopt", pm.Ipopt()), ("rti", SQP()), ("rti2", SQP(rti_iterations=2)), ("rti_mu0", SQP(qp=Hpipm(mu0=100.0))),
         ("ipm_rti", SQP(qp=StageIPM())), ("ipm_rti2", SQP(rti_iterations=2, qp=StageIPM())),
+        # StageIPM's real-time QPs to HPIPM's precision (the default, 0.3, stops them on the central path)
+        ("ipm_rti_tight", SQP(qp=StageIPM(rti_optimality_tol=1e-3))),
+        ("ipm_rti2_tight", SQP(rti_iterations=2, qp=StageIPM(rti_optimality_tol=1e-3))),
     )
     for name, solver in solvers:
         mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=solver)
@@ -169,8 +172,10 @@ def test_qp_mu0_changes_the_real_time_qps_only(arm_ocp, rti_loops):
 
 
 def test_both_qp_solvers_give_the_same_real_time_loop(rti_loops):
-    """StageIPM and HPIPM solve the same QPs: the closed loops agree (to the QP tolerance's effect)."""
-    for a, b in (("rti", "ipm_rti"), ("rti2", "ipm_rti2")):
+    """StageIPM and HPIPM solve the same QPs: the closed loops agree (to the QP tolerance's effect), with
+    StageIPM's real-time QPs solved to a comparable optimality tolerance (1e-3: its default of 0.3 stops
+    them earlier, by design)."""
+    for a, b in (("rti", "ipm_rti_tight"), ("rti2", "ipm_rti2_tight")):
         ra, rb = rti_loops[a][0], rti_loops[b][0]
         assert abs(rb.applied_cost / ra.applied_cost - 1) <= 1e-3
         # QP solutions that differ within the QP tolerance (1e-6) drift apart on the oscillating
@@ -306,7 +311,7 @@ def test_the_compiled_linearisation_driver_gives_the_mapped_functions_qp_data(ar
     inst = SQP(qp=StageIPM(), regularization=1e-6).build(nlp, layout)
     lin = inst.linearization
     assert type(lin._prep).__name__ == "CompiledLinearization"
-    _, dense, _ = lin._build()
+    _, _, dense, _ = lin._build()
     _, report = compile_functions([dense], pm.CompileOptions(cache_dir=tmp_path), prefix="pmpc_mapped")
     mapped = NativeFunction(dense, report.library)
     rng = np.random.default_rng(3)
@@ -324,6 +329,40 @@ def test_the_compiled_linearisation_driver_gives_the_mapped_functions_qp_data(ar
     assert np.any(ours[4] != 0.0) and np.max(np.abs(ours[4])) > 1e-3  # the plan has gaps: c is not trivially zero
     with pytest.raises(pm.InvalidArgumentError, match="lz has 3 entries; expected 175"):
         lin._prep(w, np.zeros(3))
+
+
+@pytest.mark.parametrize("soft", [False, True], ids=["hard X", "soft X"])
+def test_the_compiled_post_step_gives_the_mapped_functions_plan_and_report(arm_ocp, soft):
+    """The step after a QP (_linearize.c's pmpc_post, interval by interval) against the mapped CasADi
+    function in the virtual machine (its definition): a step large enough to push entries past their
+    bounds (the projection), states past X (the soft penalties), the nonlinear z~ replacing z, the
+    gaps, the bound violation, the z excess, the cost and the step length. The plan agrees to 1e-14,
+    the report to 1e-12 (relative), the z-multipliers exactly; a NaN in the step reaches the report."""
+    ocp = dataclasses.replace(arm_ocp, soft_state_bounds=pm.SoftBounds(1e3, quadratic=10.0)) if soft else arm_ocp
+    nlp, layout = pm.MultipleShooting().transcribe(ocp)
+    assert layout.soft is soft
+    compiled = SQP(qp=StageIPM()).build(nlp, layout).linearization
+    in_vm = SQP(qp=StageIPM(), compile=None).build(nlp, layout).linearization
+    assert type(compiled._post).__name__ == "CompiledPost"
+    rng = np.random.default_rng(11)
+    w = layout.initial_guess(np.zeros(8), 0.0) + 0.05 * rng.standard_normal(layout.size)
+    # a step of about twice each entry's bound (or 2), so that the projection is exercised
+    dw = 2.0 * rng.standard_normal(layout.size) * np.maximum(1.0, np.where(np.isfinite(nlp.ubw), np.abs(nlp.ubw), 1.0))
+    lam = rng.standard_normal(layout.nx * layout.N)
+    p = layout.parameters(0.01 * rng.standard_normal(8), 0.3)
+    ours, ref = compiled.post(w, dw, lam, p), in_vm.post(w, dw, lam, p)
+    clipped = (w + dw < nlp.lbw) | (w + dw > nlp.ubw)
+    assert clipped.sum() > 100  # the projection is exercised
+    assert np.max(np.abs(ours[0] - ref[0])) <= 1e-14 * max(1.0, np.max(np.abs(ref[0])))
+    assert np.array_equal(ours[1], ref[1])
+    assert np.all(np.abs(ours[2] - ref[2]) <= 1e-12 * np.maximum(1.0, np.abs(ref[2])))
+    assert ref[2][0] > 1e-3 and ref[2][4] > 1e-3  # gaps and a step to compare
+    if soft:
+        assert layout.soft_violation(ours[0]) > 1e-3  # the plan leaves X: its penalty is in the cost
+    dw[layout.stage * 7 + 2] = np.nan
+    assert np.isnan(compiled.post(w, dw, lam, p)[2]).any()
+    with pytest.raises(pm.InvalidArgumentError, match="lam has 3 entries"):
+        compiled.post(w, dw, np.zeros(3), p)
 
 
 def test_measuring_a_plan_gives_the_same_report_compiled_and_in_the_virtual_machine():

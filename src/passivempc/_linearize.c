@@ -68,3 +68,104 @@ int pmpc_lin_dense(long N, long nx, long nu, const double *w, const double *lz, 
     *f = s;
     return 0;
 }
+
+/* ------------------------------------------------------------------------------------------------
+ * The SQP's step after a QP (the post-processing), for all intervals. Appended, like the
+ * linearisation above, to the generated code of `sqp_ev` (one interval's F_k and L_k, dense).
+ *
+ * The same numbers as the mapped CasADi function `sqp_post` (linearization.py), which remains the
+ * definition and the virtual machine's path: w1 = min(max(w + dw, lbw), ubw); F_k, L_k = sqp_ev at
+ * w1's interval k; z replaced by the nonlinear z~ (z~_0 = p_z, z~_{k+1} = p_z + cumsum of
+ * dz_k = F_k[z] - s_k[z]); and the report. Through that function the post-processing took 0.78 ms at
+ * N = 1750, in the controller's latency, of which the intervals' own evaluation is about half.
+ * The projection and the maxima propagate NaN (CasADi's fmax and mmax drop it), so a NaN in the step
+ * reaches the report (the SQP then fails the step) instead of becoming a bound. */
+
+static double pmpc_max_nan(double m, double a) { return (a > m || a != a) ? a : m; }
+
+void pmpc_post_work_size(long N, long nx, long *n_ptr, long *n_int, long *n_real)
+{
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    sqp_ev_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    *n_ptr = (long)(sz_arg + sz_res);
+    *n_int = (long)sz_iw;
+    *n_real = (long)sz_w + nx + 2 * N;
+}
+
+/* In: w, dw (nv), lam (N nx, the dynamics' multipliers), p (nx: x and z), the hard bounds lbw, ubw
+ * (nv), xbar (the n = nx - 1 states of the terminal equality), beta_cap and scale (z_excess =
+ * (max z~ - beta_cap) / scale), and for soft X the soft bounds and weights (nv each; NULL: hard).
+ * Out: w2 (nv), lz (N: row z of lam) and stats (5: max gap, max bound violation, z_excess, cost,
+ * step). Returns 0, or 1 if sqp_ev reported an error. */
+int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const double *lam, const double *p,
+              const double *lbw, const double *ubw, const double *xbar, double beta_cap, double scale,
+              const double *soft_lower, const double *soft_upper, const double *soft_linear,
+              const double *soft_quadratic, double *w2, double *lz, double *stats, void **ptrs, casadi_int *ints,
+              casadi_real *reals)
+{
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    sqp_ev_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    const casadi_real **arg = (const casadi_real **)ptrs;
+    casadi_real **res = (casadi_real **)(ptrs + sz_arg);
+    casadi_real *F = reals + sz_w, *dz = F + nx, *L = dz + N;
+    const long ns = nx + nu, nv = N * ns + nx, n = nx - 1;
+    for (long i = 0; i < nv; ++i) {
+        double v = w[i] + dw[i];
+        v = v < lbw[i] ? lbw[i] : v;  /* a NaN stays NaN (CasADi's fmax, fmin would put the bound there) */
+        w2[i] = v > ubw[i] ? ubw[i] : v;
+    }
+    double gap = 0.0;
+    for (long k = 0; k < N; ++k) {
+        const double *sk = w2 + k * ns, *sk1 = sk + ns;
+        arg[0] = sk;
+        arg[1] = sk + nx;
+        res[0] = F;
+        res[1] = L + k;
+        if (sqp_ev(arg, res, ints, reals, 0)) return 1;
+        dz[k] = F[n] - sk[n];
+        for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(F[i] - sk1[i]));
+    }
+    for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(w2[i] - p[i]));
+    for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(w2[N * ns + i] - xbar[i]));
+    /* z~ replaces z at every node (w1's z, clipped, was sqp_ev's input above) */
+    double csum = 0.0, zmax = -INFINITY;
+    w2[n] = p[n];
+    for (long k = 0; k < N; ++k) {
+        csum += dz[k];
+        const double zk = p[n] + csum;
+        w2[(k + 1) * ns + n] = zk;
+        zmax = pmpc_max_nan(zmax, zk);
+    }
+    double viol = 0.0, dmax = 0.0, wmax = 0.0;
+    for (long i = 0; i < nv; ++i) {
+        if (i % ns != n) {  /* z's entries (node k's at k ns + n, the terminal node's too) excluded */
+            viol = pmpc_max_nan(viol, lbw[i] - w2[i]);
+            viol = pmpc_max_nan(viol, w2[i] - ubw[i]);
+        }
+        dmax = pmpc_max_nan(dmax, fabs(w2[i] - w[i]));
+        wmax = pmpc_max_nan(wmax, fabs(w2[i]));
+    }
+    double cost = 0.0;
+    for (long k = 0; k < N; ++k) cost += L[k];
+    if (soft_linear) {
+        /* node k+1's violations v, priced linear v + 1/2 quadratic v^2, belong to interval k: their
+         * sum is added to the cost */
+        double pen = 0.0;
+        for (long i = ns; i < nv; ++i) {
+            if (!(soft_linear[i] > 0.0)) continue;
+            double vl = soft_lower[i] - w2[i], vu = w2[i] - soft_upper[i];
+            vl = vl > 0.0 ? vl : 0.0;
+            vu = vu > 0.0 ? vu : 0.0;
+            pen += soft_linear[i] * vl + 0.5 * soft_quadratic[i] * vl * vl;
+            pen += soft_linear[i] * vu + 0.5 * soft_quadratic[i] * vu * vu;
+        }
+        cost += pen;
+    }
+    for (long k = 0; k < N; ++k) lz[k] = lam[k * nx + n];
+    stats[0] = gap;
+    stats[1] = viol;
+    stats[2] = (zmax - beta_cap) / scale;
+    stats[3] = cost;
+    stats[4] = dmax / (1.0 + wmax);
+    return 0;
+}

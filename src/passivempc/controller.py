@@ -219,6 +219,7 @@ class PassiveMPC:
         self._plan_violation = 0.0  # how far the plan leaves a soft X
         self._offset = 0
         self._guess: np.ndarray | None = None
+        self._unshifted: tuple[np.ndarray, int] | None = None  # (plan, d) whose shift _shifted() computes
         self._lam: tuple | None = None
         self._local = False
         self._last: ControlStep | None = None
@@ -252,6 +253,15 @@ class PassiveMPC:
     @property
     def warm_start(self) -> np.ndarray | None:
         """The shifted plan (eqs. 9-10) the next solve starts from: Theorem 1's candidate."""
+        return self._shifted()
+
+    def _shifted(self) -> np.ndarray | None:
+        """The shifted plan, computed when first needed after a step (by `prepare`, the candidate check or
+        the next step): `step` returns the inputs before it, as the tail's rollout is not feedback."""
+        if self._unshifted is not None:
+            w, d = self._unshifted
+            self._unshifted = None
+            self._guess = self.problem.layout.shift(w, d)
         return self._guess
 
     @property
@@ -348,11 +358,11 @@ class PassiveMPC:
             # convergence), from the measured state once no plan is left, else from the shifted plan
             recovery = "from the measured state" if exhausted else "from the shifted plan"
             self.problem.instance.reset()
-            guess = layout.initial_guess(x, z) if exhausted else self._guess
+            guess = layout.initial_guess(x, z) if exhausted else self._shifted()
             sol, lam = self.problem.iterate(x, z, guess, deadline=deadline)
         else:
             lam = self._lam if self.problem.instance.warm_start_multipliers else None
-            sol, lam = self.problem.iterate(x, z, self._guess, lam, deadline=deadline)
+            sol, lam = self.problem.iterate(x, z, self._shifted(), lam, deadline=deadline)
         t_solved = time.perf_counter()
         # consecutive failures trigger the cold re-try; a step stopped by its deadline is no failure of the
         # problem (and a converging re-try would not fit the next deadline either), so it is not counted
@@ -362,7 +372,7 @@ class PassiveMPC:
             self._failures += 1
         if sol.ok:
             self._plan, self._offset = sol, 0
-            self._guess = layout.shift(sol.w, d)
+            self._guess, self._unshifted = None, (sol.w, d)  # shifted when first needed (_shifted)
             self._lam = lam
             self._plan_violation = v = layout.soft_violation(sol.w)  # once per plan (0 with hard X)
             if layout.soft and not self._warned_soft and v > self.ocp.soft_state_bounds.tolerance:
@@ -377,7 +387,7 @@ class PassiveMPC:
             self._last = self._from_plan(sol, z, fallback=False, recovery=recovery)
         else:
             self._offset += d
-            self._guess = layout.shift(self._guess, d)
+            self._guess, self._unshifted = None, (self._shifted(), d)
             if self._offset + d > self.ocp.intervals:
                 self._last = self._last_resort_step(x, z, sol, recovery=recovery)
             else:
@@ -416,7 +426,7 @@ class PassiveMPC:
         if self._plan is None or self._local or (self._last is not None and self._last.plan_exhausted):
             return
         t0 = time.perf_counter()
-        self.problem.instance.prepare(self._guess)
+        self.problem.instance.prepare(self._shifted())
         self._prepared_for = time.perf_counter() - t0
         self._prepare_times.append(self._prepared_for)
 
@@ -490,9 +500,9 @@ class PassiveMPC:
           `ClosedLoopResult.candidate_mismatch`, `candidate_residual` and `candidate_worst` log it;
           None where there is no candidate (before the first step, or under the local feedback).
         """
-        if self._guess is None or (self._last is not None and self._last.local):
+        if self._shifted() is None or (self._last is not None and self._last.local):
             return None
-        return self.problem.layout.candidate_check(self._guess, x, z)
+        return self.problem.layout.candidate_check(self._shifted(), x, z)
 
     def _local_step(self, x, z) -> ControlStep:
         """The terminal set's feedback over one period, evaluated along the model's prediction."""

@@ -66,7 +66,7 @@ def _stage_functions(layout: Layout) -> tuple[ca.Function, ca.Function]:
         [ca.densify(o) for o in (sk, q, ca.jacobian(sk, s), ca.jacobian(sk, u), H, ca.gradient(q, su))],
         ["s", "u", "lz"], ["F", "L", "A", "B", "H", "g"],
     )
-    ev = ca.Function("sqp_ev", [s, u], [sk, q], ["s", "u"], ["F", "L"])
+    ev = ca.Function("sqp_ev", [s, u], [ca.densify(sk), ca.densify(q)], ["s", "u"], ["F", "L"])
     return lin, ev
 
 
@@ -82,24 +82,25 @@ class SQPLinearization:
         # the soft bounds' weights (None: X is hard), passed with every QP
         self._soft = (layout.soft_linear.copy(), layout.soft_quadratic.copy()) if layout.soft else (None, None)
         self.xbar = np.asarray(layout.ocp.equilibrium.state, dtype=float)
-        lin, dense, post = self._build()
+        lin, ev, dense, post = self._build()
         self.compile_report: CompileReport | None = None
         if compile is not None:
-            # one interval's linearisation and the post step, with the driver that linearises every
-            # interval straight into the QP's arrays (_linearize.c)
-            _, self.compile_report = compile_functions([lin, post], compile, prefix="pmpc_sqp", extra_source=linearize_source())
-        # the compiled functions called directly: through CasADi's Function call the post step took
-        # 3.6 ms more at N = 1750; in CasADi's virtual machine the horizon's linearisation is one
-        # mapped function (the same numbers)
+            # one interval's linearisation and evaluation, with the drivers that linearise every interval
+            # straight into the QP's arrays and take the step after a QP (_linearize.c)
+            _, self.compile_report = compile_functions([lin, ev], compile, prefix="pmpc_sqp", extra_source=linearize_source())
+        # the compiled drivers called directly (ctypes), else the mapped functions in CasADi's virtual
+        # machine (the same numbers): through CasADi's Function call the post step took 3.6 ms more at
+        # N = 1750, and as a compiled mapped function 0.78 ms, twice the driver's time
         report = self.compile_report
-        self._post = direct_callables([post], report)[0]
         if report is not None and report.compiled:
             self._prep = CompiledLinearization(report.library, layout, self.regularization, self._qp_lower, self._qp_upper)
+            self._post = CompiledPost(report.library, layout, self._lbw, self._ubw, self.xbar)
         else:
-            self._prep = direct_callables([dense], None)[0]
+            self._prep, self._post = direct_callables([dense, post], None)
 
-    def _build(self) -> tuple[ca.Function, ca.Function, ca.Function]:
-        """(one interval's linearisation, the horizon's as one mapped function, the post step)."""
+    def _build(self) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
+        """(one interval's linearisation, its evaluation, the horizon's linearisation as one mapped
+        function, the post step as one mapped function)."""
         lay = self.layout
         N, nx, m, n = lay.N, lay.nx, lay.m, lay.n
         ns = nx + m
@@ -145,7 +146,7 @@ class SQPLinearization:
         cost = ca.sum2(L1) if not lay.soft else ca.sum2(L1) + ca.sum2(lay.soft_penalties(w2))
         stats = ca.vertcat(gap, ca.mmax(viol), z_excess, cost, step)
         post = ca.Function("sqp_post", [w, dw, lam, p], [w2, lz_new, stats], ["w", "dw", "lam", "p"], ["w_next", "lz", "stats"])
-        return lin, dense, post
+        return lin, ev, dense, post
 
     def qp(self, w: np.ndarray, lz: np.ndarray, p: np.ndarray | None) -> StageQP:
         """The stage QP in the step from plan w, for the problem with parameters p = (x, z) (None: d0
@@ -170,7 +171,8 @@ class SQPLinearization:
 
 
 def linearize_source() -> str:
-    """The C driver that linearises every interval into the QP's arrays (`_linearize.c`)."""
+    """The C drivers that linearise every interval into the QP's arrays and take the step after a
+    QP (`_linearize.c`)."""
     return resources.files("passivempc").joinpath("_linearize.c").read_text()
 
 
@@ -191,12 +193,7 @@ class CompiledLinearization:
         self._reg = float(regularization)
         self._lower = np.ascontiguousarray(qp_lower, dtype=float)
         self._upper = np.ascontiguousarray(qp_upper, dtype=float)
-        sizes = [ctypes.c_long() for _ in range(3)]
-        self._lib.pmpc_lin_work_size(ctypes.c_long(nx), *[ctypes.byref(v) for v in sizes])
-        n_ptr, n_int, n_real = (max(int(v.value), 1) for v in sizes)
-        self._ptrs = (ctypes.c_void_p * n_ptr)()
-        self._ints = np.zeros(n_int, dtype=np.int64)
-        self._reals = np.zeros(n_real)
+        self._ptrs, self._ints, self._reals = _driver_work(self._lib.pmpc_lin_work_size, nx)
         self._stage_costs = np.zeros(N)
         # the shapes of the mapped function's outputs (column vectors)
         self.outputs = [np.zeros((n, 1), order="F") for n in (N * ns * ns + nx * nx, nv, N * nx * nx, N * nx * nu, N * nx, nv, nv, 1)]
@@ -218,3 +215,55 @@ class CompiledLinearization:
         if status != 0:
             raise RuntimeError("sqp_prep_dense: the compiled linearisation reported an error")
         return self.outputs
+
+
+class CompiledPost:
+    """`pmpc_post` of `_linearize.c` (compiled with the generated `sqp_ev`), called with ctypes.
+
+    `__call__(w, dw, lam, p)` returns (w_next, lz, stats) in the shapes of the mapped CasADi function
+    `sqp_post`, whose numbers it reproduces (the plan to the last bit, the cost to rounding: its sum
+    is taken in another order), except that a NaN in the step stays NaN and reaches the stats (CasADi's
+    fmax and fmin put the bound in its place and its mmax drops it); the arrays
+    are allocated once and overwritten by each call.
+    """
+
+    def __init__(self, library: Path, layout: Layout, lbw: np.ndarray, ubw: np.ndarray, xbar: np.ndarray):
+        self._lib = ctypes.CDLL(str(library))
+        N, nx, nu = layout.N, layout.nx, layout.m
+        self._dims = (N, nx, nu)
+        self._n_in = (layout.size, layout.size, N * nx, nx)
+        self._bounds = [np.ascontiguousarray(b, dtype=float) for b in (lbw, ubw, xbar)]
+        beta = float(layout.beta)
+        self._beta = (beta, beta) if np.isfinite(beta) else (1e300, 1.0)  # (cap, scale) of z_excess, as sqp_post
+        self._soft = [np.ascontiguousarray(a, dtype=float) for a in (layout.soft_lower, layout.soft_upper, layout.soft_linear,
+                                                                     layout.soft_quadratic)] if layout.soft else None
+        self._ptrs, self._ints, self._reals = _driver_work(self._lib.pmpc_post_work_size, N, nx)
+        self.outputs = [np.zeros((layout.size, 1), order="F"), np.zeros((1, N)), np.zeros((5, 1), order="F")]
+        fn = self._lib.pmpc_post
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 10
+        self._fn = fn
+
+    def __call__(self, w, dw, lam, p) -> list[np.ndarray]:
+        inputs = []
+        for name, a, n in zip(("w", "dw", "lam", "p"), (w, dw, lam, p), self._n_in):
+            a = np.ascontiguousarray(a, dtype=float).reshape(-1)
+            if a.size != n:
+                raise InvalidArgumentError(f"sqp_post: {name} has {a.size} entries; expected {n}")
+            inputs.append(a)
+        ptr = lambda a: a.ctypes.data
+        soft = [None] * 4 if self._soft is None else [ptr(a) for a in self._soft]
+        status = self._fn(*self._dims, *[ptr(a) for a in inputs], *[ptr(b) for b in self._bounds], *self._beta, *soft,
+                          *[ptr(o) for o in self.outputs], self._ptrs, ptr(self._ints), ptr(self._reals))
+        if status != 0:
+            raise RuntimeError("sqp_post: the compiled step reported an error")
+        return self.outputs
+
+
+def _driver_work(size_function, *sizes: int) -> tuple:
+    """The work arrays of a driver of `_linearize.c`: (pointers, integers, doubles), in the sizes its
+    `*_work_size(sizes..., &n_ptr, &n_int, &n_real)` reports."""
+    out = [ctypes.c_long() for _ in range(3)]
+    size_function(*[ctypes.c_long(v) for v in sizes], *[ctypes.byref(v) for v in out])
+    n_ptr, n_int, n_real = (max(int(v.value), 1) for v in out)
+    return (ctypes.c_void_p * n_ptr)(), np.zeros(n_int, dtype=np.int64), np.zeros(n_real)

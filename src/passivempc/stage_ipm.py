@@ -66,14 +66,16 @@ class StageIPM:
       8 instead of 12 iterations, median); default True.
     - `rti_optimality_tol`: the real-time steps' tolerance on complementarity and stationarity alone
       (> 0; None: `rti_tol`), while the equality and bound residuals (the plan's gaps) keep
-      `rti_tol`; 1e-3 by default, measured on the arm at N = 1750 over the 25 s scenario against
-      1e-4: the transient's QPs about one iteration shorter (p99 step 14.5-14.7 instead of
-      16.1-16.8 ms), closed-loop cost -7e-5 (relative), the same fallbacks, final error and largest
-      plan gap.
-      1e-2 shortens the easy steps' QPs again (measured back to back over the 25 s scenario, two runs
-      each: feedback median 2.4-2.6 instead of 4.2 ms, cost 0.555 % instead of 0.578 % above IPOPT's,
-      8 fallbacks instead of 9; BENCHMARKS.md 6b); the default stays 1e-3, the setting of every
-      recorded number.
+      `rti_tol`; 0.3 by default. A real-time QP stops once its mean complementarity is below 0.3
+      (its centring never aims below 0.03), on the central path rather than at the QP's solution
+      on the bounds: its plan keeps a margin from the bounds that the next linearisation's error uses
+      up, instead of violating z <= beta with the nonlinear z-dynamics or X on the real plant.
+      Measured on the arm at N = 1750 over the 25 s scenario, one run each in one sitting
+      (BENCHMARKS.md "The real-time QP's optimality tolerance"): closed-loop cost above IPOPT's
+      +0.578 % (1e-3), +0.555 % (1e-2), +0.443 % (0.1), +0.195 % (0.3), -0.374 % (1); fallbacks
+      9, 8, 0, 0, 0; the real plant's largest excursion from X 1.6e-3, 1.3e-3, 0, 0, 0; the
+      controller's cycle median 7.9, 7.5, 5.8, 6.7, 7.6 ms (1 needs more iterations to reach
+      the gaps' tolerance with its higher centring).
     - `infinity`: bounds at or beyond it are absent, > 0; default 1e20.
     - `divergence_factor`: a QP whose barrier parameter grows by this factor over its start while
       the equality residual stays above the tolerance is declared infeasible, > 0; default 1e12.
@@ -101,7 +103,7 @@ class StageIPM:
     rti_multiplier_min: float = 1e-4
     verbose: bool = False
     split_steps: bool = True
-    rti_optimality_tol: float | None = 1e-3
+    rti_optimality_tol: float | None = 0.3
     infinity: float = 1e20
     divergence_factor: float = 1e12
     stall_step: float = 1e-3

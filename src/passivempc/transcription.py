@@ -317,22 +317,19 @@ class Layout:
         lbg[ng - self.n_node :] = -np.inf  # node constraints <= 0
         self.nlp = NLP(w=w, p=p, f=f, g=g, lbw=lbw, ubw=ubw, lbg=lbg, ubg=ubg, soft=soft_rows)
         self.ng = ng
-        fg = ca.Function("layout_fg", [w, p], [f, g], ["w", "p"], ["f", "g"])
+        fg = ca.Function("layout_fg", [w, p], [f, ca.densify(g)], ["w", "p"], ["f", "g"])
         costs = ca.Function("layout_L", [w], [ca.densify(L if penalties is None else L + penalties)])
         Xs = ca.MX.sym("X", n, N + 1)
         outputs = ca.Function("layout_y", [Xs], [ca.densify(self.ocp.model.output_map.map(N + 1)(Xs))])
         ss, us = ca.SX.sym("s", nx), ca.SX.sym("u", m)
         step = ca.Function("layout_step", [ss, us], [ca.densify(o) for o in self.step(ss, us)], ["s", "u"], ["s_next", "cost"])
         # Evaluated after every solve (residuals, decoding, the shifted plan's tail): compiled once,
-        # cached (see _codegen). The decoding and the step are called directly (ctypes), as a real-time
-        # controller does them before it returns: through CasADi's Function call they took 2.5 ms per
-        # step at N = 1750.
+        # cached (see _codegen), and called directly (ctypes). Through CasADi's Function call the
+        # decoding and the tail took 2.5 ms per step at N = 1750 (before the inputs returned), and the
+        # residuals of Theorem 1's candidate check in the closed loop 2.8 ms.
         functions = [fg, costs, outputs, step]
-        compiled, self.compile_report = compile_functions(
-            functions, self.method.compile, prefix="layout"
-        ) if self.method.compile is not None else (functions, None)
-        self._fg = compiled[0]
-        self._stage_costs, self._outputs, self._step = direct_callables(functions[1:], self.compile_report)
+        self.compile_report = compile_functions(functions, self.method.compile, prefix="layout")[1] if self.method.compile is not None else None
+        self._fg, self._stage_costs, self._outputs, self._step = direct_callables(functions, self.compile_report)
 
     def _soft_rows(self, w) -> tuple[SoftRows, ca.MX]:
         """The soft bounds' rows on slacks, and the penalty of each interval as a function of w alone
@@ -486,8 +483,8 @@ class Layout:
 
     # ---------------------------------------------------------------- checks
     def evaluate(self, w, p) -> tuple[float, np.ndarray]:
-        f, g = self._fg(np.asarray(w, dtype=float), np.asarray(p, dtype=float))
-        return float(f), np.asarray(g, dtype=float).reshape(-1)
+        f, g = self._fg(np.asarray(w, dtype=float).reshape(-1), np.asarray(p, dtype=float).reshape(-1))
+        return float(np.asarray(f).reshape(-1)[0]), np.array(g, dtype=float).reshape(-1)  # a copy: the buffer is reused
 
     def residuals(self, w, p, k: int = 5) -> Residuals:
         """Constraint violation of `w` for the problem with parameters `p`, worst entries named."""
