@@ -458,8 +458,9 @@ def test_adaptive_real_time_iteration_options_are_checked_and_named():
         with pytest.raises(pm.InvalidArgumentError, match="rti_gap_tol"):
             SQP(rti_gap_tol=bad)
     assert SQP(rti_gap_tol=0).rti_gap_tol == 0.0 and SQP().rti_gap_tol is None
-    assert SQP(rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM()).name == "sqp-ipm-rti-adaptive"
-    assert pm.solver_from_name("sqp-ipm-rti-adaptive") == SQP(rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM())
+    adaptive = SQP(rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM(rti_optimality_tol=1e-3))
+    assert adaptive.name == "sqp-ipm-rti-adaptive" and pm.solver_from_name("sqp-ipm-rti-adaptive") == adaptive
+    assert SQP(rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM()).name == "sqp[stage-ipm]-rti2-gap5e-06"
     # other settings are not that name, and say so
     assert SQP(rti_iterations=3, rti_gap_tol=1e-5, qp=StageIPM()).name == "sqp[stage-ipm]-rti3-gap1e-05"
     assert SQP(rti_iterations=2, qp=StageIPM()).name == "sqp-ipm-rti2"

@@ -10,8 +10,10 @@ Every name builds a public strategy object that can also be written out in Pytho
 `sqp`                     `SQP(mode="converged", qp=Hpipm())`: SQP to convergence
 `sqp-ipm-rti`             `SQP(mode="rti", qp=StageIPM())`: one iteration, the compiled Riccati IPM
 `sqp-ipm-rti2`            `SQP(mode="rti", rti_iterations=2, qp=StageIPM())`
-`sqp-ipm-rti-adaptive`    `SQP(mode="rti", rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM())`: a second QP
-                            only where the first leaves a dynamics gap >= 5e-6 (in the transient)
+`sqp-ipm-rti-adaptive`    `SQP(mode="rti", rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM(rti_optimality_tol=1e-3))`:
+                            a second QP only where the first leaves a dynamics gap >= 5e-6 (in the
+                            transient); its QPs solved to 1e-3, as the gap test was tuned with (with
+                            the default 0.3 most transient steps take the second QP: median step 10 ms)
 `sqp-ipm`                 `SQP(mode="converged", qp=StageIPM())`
 ==========================  ===================================================================================
 """
@@ -50,7 +52,7 @@ def _factories() -> dict[str, Callable[[], object]]:
         "sqp": lambda: SQP(mode="converged", qp=Hpipm()),
         "sqp-ipm-rti": lambda: SQP(mode="rti", qp=StageIPM()),
         "sqp-ipm-rti2": lambda: SQP(mode="rti", rti_iterations=2, qp=StageIPM()),
-        "sqp-ipm-rti-adaptive": lambda: SQP(mode="rti", rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM()),
+        "sqp-ipm-rti-adaptive": lambda: SQP(mode="rti", rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM(rti_optimality_tol=1e-3)),
         "sqp-ipm": lambda: SQP(mode="converged", qp=StageIPM()),
     }
 

@@ -71,11 +71,11 @@ class StageIPM:
       on the bounds: its plan keeps a margin from the bounds that the next linearisation's error uses
       up, instead of violating z <= beta with the nonlinear z-dynamics or X on the real plant.
       Measured on the arm at N = 1750 over the 25 s scenario, one run each in one sitting
-      (BENCHMARKS.md "The real-time QP's optimality tolerance"): closed-loop cost above IPOPT's
-      +0.578 % (1e-3), +0.555 % (1e-2), +0.443 % (0.1), +0.195 % (0.3), -0.374 % (1); fallbacks
-      9, 8, 0, 0, 0; the real plant's largest excursion from X 1.6e-3, 1.3e-3, 0, 0, 0; the
-      controller's cycle median 7.9, 7.5, 5.8, 6.7, 7.6 ms (1 needs more iterations to reach
-      the gaps' tolerance with its higher centring).
+      (BENCHMARKS.md "The real-time QP's optimality tolerance"), for 1e-3, 1e-2, 0.1, 0.3 and 1:
+      closed-loop cost above IPOPT's +0.578, +0.555, +0.443, +0.195 and -0.374 %; fallbacks 9, 8,
+      0, 0, 0; the real plant's largest excursion from X 1.6e-3, 1.3e-3, 0, 0, 0; the
+      controller's cycle (prepare and step) median 8.0, 6.7, 6.4, 7.1, 7.5 ms; final error
+      5.32e-3 to 5.82e-3, growing with the tolerance (IPOPT's: 5.41e-3).
     - `infinity`: bounds at or beyond it are absent, > 0; default 1e20.
     - `divergence_factor`: a QP whose barrier parameter grows by this factor over its start while
       the equality residual stays above the tolerance is declared infeasible, > 0; default 1e12.
