@@ -221,8 +221,8 @@ class CompiledPost:
     """`pmpc_post` of `_linearize.c` (compiled with the generated `sqp_ev`), called with ctypes.
 
     `__call__(w, dw, lam, p)` returns (w_next, lz, stats) in the shapes of the mapped CasADi function
-    `sqp_post`, whose numbers it reproduces (the plan to the last bit, the cost to rounding: its sum
-    is taken in another order), except that a NaN in the step stays NaN and reaches the stats (CasADi's
+    `sqp_post`, whose numbers it reproduces (the plan to 1e-14 and the report to 1e-12, as the test
+    checks: the same generated interval code, the cost summed in another order), except that a NaN in the step stays NaN and reaches the stats (CasADi's
     fmax and fmin put the bound in its place and its mmax drops it); the arrays
     are allocated once and overwritten by each call.
     """
