@@ -319,6 +319,18 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
     stream.write("\n".join(lines) + "\n")
 
 
+def _interrupted(exc: BaseException | None) -> bool:
+    """Whether exc is a Ctrl-C, or an error it caused: a SIGINT that lands inside a C extension's call
+    (CasADi's DM conversion) surfaces as a SystemError chained to the KeyboardInterrupt."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     limit_threads()
     args = build_parser().parse_args(argv)
@@ -341,7 +353,7 @@ def main(argv: list[str] | None = None) -> int:
     except RunStopped as exc:
         print(f"passivempc: run {exc}; partial results written to {exc.out}/ (summary.json has \"completed\": false)",
               file=sys.stderr)
-        return 130 if isinstance(exc.__cause__, KeyboardInterrupt) else 1
+        return 130 if _interrupted(exc.__cause__) else 1
     print_summary(summary, Path(summary.pop("_out")), certificate)
     return 0
 
