@@ -105,6 +105,40 @@ def test_ctrl_c_during_ipopt_stops_the_run_and_writes_the_partial_results(tmp_pa
     assert (out / "results.csv").read_text().count("\n") == summary["steps"] + 1
 
 
+def test_a_ctrl_c_is_held_until_the_step_ends_and_a_second_one_interrupts_at_once():
+    """The CLI's SIGINT handling: the first signal only sets a flag (so a C extension polling for
+    signals cannot swallow it), the check between steps raises; a second signal raises at once; the
+    previous handler is back afterwards."""
+    import os
+
+    before = signal.getsignal(signal.SIGINT)
+    with cli.interrupt_between_steps() as check:
+        check()  # nothing received: no exception
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.01)  # the handler runs here and must not raise
+        with pytest.raises(KeyboardInterrupt, match="after the step"):
+            check()
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_progress_that_raises_stops_the_run_with_its_step_completed():
+    """simulate calls progress once a step is complete: the step it raises in is in the partial result."""
+    ocp = msd_problem(intervals=10, horizon=1.0)
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2)
+
+    def stop_at_3(k, K, t, step):
+        if k == 3:
+            raise KeyboardInterrupt("stop")
+
+    with pytest.raises(KeyboardInterrupt) as info:
+        pm.simulate(mpc, ocp.model, [0.0, 0.0], 2.0, progress=stop_at_3)
+    part = info.value.partial_result
+    assert part.steps == 4 and not part.completed and "KeyboardInterrupt" in part.stop_reason
+
+
 def _shifted_storage(ocp, x):
     k, m = ocp.model.params["k1"], ocp.model.params["m1"]
     xbar = ocp.equilibrium.state

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -240,9 +243,16 @@ def run_example(args):
     if not compiled["compiled"]:
         print(f"passivempc: warning: {compiled['message']}", file=sys.stderr)  # said once, before the run
     progress = None if args.no_progress else Progress()
+
+    def after_step(k, K, t, step):
+        if progress is not None:
+            progress(k, K, t, step)
+        check_interrupt()
+
     stopped = None
     try:
-        result = simulate(mpc, plant, x0, duration, progress=progress)
+        with interrupt_between_steps() as check_interrupt:
+            result = simulate(mpc, plant, x0, duration, progress=after_step)
     except BaseException as exc:
         result = getattr(exc, "partial_result", None)
         if result is None or result.steps == 0:
@@ -267,6 +277,34 @@ def run_example(args):
     if stopped is not None:
         raise RunStopped(result.stop_reason, out) from stopped
     return summary, certificate
+
+
+@contextlib.contextmanager
+def interrupt_between_steps():
+    """Ctrl-C during a run stops it at the end of the current step: yields a check that raises
+    KeyboardInterrupt once SIGINT has arrived (call it between steps); a second Ctrl-C interrupts at once.
+
+    Python's own handler raises KeyboardInterrupt wherever the signal lands. Inside a CasADi call (IPOPT
+    polls for signals) the exception was either turned into a SystemError or lost, so a run ignored
+    Ctrl-C or stopped with the wrong error; a flag read between steps cannot be lost."""
+    if threading.current_thread() is not threading.main_thread():  # signals reach only the main thread
+        yield lambda: None
+        return
+    received = []
+
+    def on_sigint(signum, frame):
+        received.append(signum)
+        signal.signal(signal.SIGINT, previous)  # the next Ctrl-C interrupts at once
+
+    def check():
+        if received:
+            raise KeyboardInterrupt("Ctrl-C: the run stopped after the step in progress")
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield check
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class RunStopped(Exception):

@@ -186,7 +186,8 @@ def simulate(
     - `z0`: the initial passivity state, <= beta; default 0.
     - `rtol`, `atol`: CVODES' tolerances for the plant, > 0; default 1e-10 each.
     - `progress`: `progress(k, K, t, step)`, called after every sampling instant k (t: the time at
-      its end, `step`: its `ControlStep`); None (the default): nothing.
+      its end, `step`: its `ControlStep`) once the instant is complete; an exception it raises stops
+      the run like any other, with that instant in `partial_result`. None (the default): nothing.
     - `check_candidates`: check Theorem 1's candidate at every instant (default True).
 
     **Returns**
@@ -301,9 +302,9 @@ def simulate(
             z = controller.update_z(supply=dz)  # eq. (12), or the prediction: the controller's choice
             if check_candidates and (check := controller.candidate_check(x, z)) is not None:
                 cand_mismatch[k], cand_res[k], cand_worst[k] = check
-            if progress is not None:
-                progress(k, K, (k + 1) * delta, step)
             done, x_done, z_done, cost_done = k + 1, x.copy(), z, applied_cost
+            if progress is not None:  # after the step is complete: a progress that raises stops the run there
+                progress(k, K, (k + 1) * delta, step)
     except BaseException as exc:  # every failure: recorded with the completed steps, then re-raised
         stop = exc
     finally:
