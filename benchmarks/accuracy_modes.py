@@ -148,6 +148,13 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
         return statistics([c[key] * 1e3 for c in warm if c[key] is not None], percentiles=(95, 99))
 
     sqp = np.array([c["sqp"] for c in warm])
+    # steps whose call (or cycle) took longer than the period; "paused": the solver's feedback took
+    # more than 1 ms longer on the wall clock than on its thread's CPU clock (the VM paused it)
+    latency, cycle = res.latency[1:], res.latency[1:] + res.preparation_time[1:]
+    paused = np.array([c["feedback"] - c["feedback_cpu"] > 1e-3 for c in warm]) if len(warm) == latency.size else None
+    over = latency > sampling_period
+    overruns = {"latency": int(over.sum()), "cycle": int((cycle > sampling_period).sum()),
+                "latency_paused": None if paused is None else int((over & paused).sum())}
     return {
         "mode": label, "solver": repr(solver), "steps": int(res.steps), "wall_time_s": wall, "cpu_share": cpu / wall,
         "solve_ms": ms("solve"), "preparation_ms": ms("preparation"), "feedback_ms": ms("feedback"),
@@ -155,6 +162,7 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
         # the controller's step call (measurement to inputs) and, with its prepare() call, its time per period
         "latency_ms": statistics(res.latency[1:] * 1e3, percentiles=(95, 99)),
         "cycle_ms": statistics((res.latency[1:] + res.preparation_time[1:]) * 1e3, percentiles=(95, 99)),
+        "overruns": overruns,
         "sqp_iterations": {"mean": float(sqp.mean()), "share_above_1": float(np.mean(sqp > 1)), "max": int(sqp.max())},
         "qp_iterations": statistics([c["qp"] for c in warm], percentiles=(95, 99)),
         "applied_cost": float(res.applied_cost), "interval_costs": _interval_costs(res, ocp).tolist(),
@@ -220,7 +228,7 @@ def main(argv=None) -> int:
 
 
 def _line(r: dict) -> str:
-    s, f, c = r["solve_ms"], r["feedback_ms"], r["cpu_ms"]
+    s, f, c, o = r["solve_ms"], r["feedback_ms"], r["cpu_ms"], r["overruns"]
     tot = "-" if r["ratio_total"] is None else f"{(r['ratio_total'] - 1) * 100:+.3f} %"
     return (f"{r['mode']:<24} first {r['first_steps_compared']} steps {(r['ratio_first'] - 1) * 100:+.3f} %  all {tot}  "
             f"cost {r['applied_cost']:.2f}  step ms median {s['median']:.2f} p95 {s['p95']:.2f} p99 {s['p99']:.2f} max {s['max']:.2f}  "
@@ -229,7 +237,8 @@ def _line(r: dict) -> str:
             f"cycle median {r['cycle_ms']['median']:.2f} p99 {r['cycle_ms']['p99']:.2f}  "
             f"CPU ms median {c['median']:.2f} p99 {c['p99']:.2f} max {c['max']:.2f} (share {r['cpu_share']:.2f})  QPs/step {r['sqp_iterations']['mean']:.2f} "
             f"(>1: {r['sqp_iterations']['share_above_1'] * 100:.0f} %)  fallbacks {r['fallbacks']} (deadline {r['deadline_steps']})  "
-            f"truncated {r['truncated_steps']}  wall {r['wall_time_s']:.1f} s")
+            f"truncated {r['truncated_steps']}  over the period: latency {o['latency']} ({o['latency_paused']} paused), cycle {o['cycle']}  "
+            f"wall {r['wall_time_s']:.1f} s")
 
 
 if __name__ == "__main__":

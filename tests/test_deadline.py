@@ -353,3 +353,51 @@ def test_every_step_records_its_latency_and_the_preparation_before_it(tmp_path):
     with open(path) as fh:
         rows = list(csv.DictReader(fh))
     assert [float(r["latency_s"]) for r in rows] == pytest.approx(list(res.latency), abs=1e-6)
+
+
+def test_the_c_solver_reports_when_its_last_iteration_ended(tmp_path):
+    """info.last_iteration_end: 0 without an iteration, else inside the call (what follows it, the
+    convergence check, is what a time limit must keep back)."""
+    import time
+
+    data = _random_qp(np.random.default_rng(1))
+    solver = StageIPMSolver(30, 3, 1, [], compile=pm.CompileOptions(cache_dir=tmp_path))
+    t0 = time.perf_counter()
+    res = solver.solve(**data, settings=IPMSettings(tol=1e-8, optimality_tol=1e-8))
+    call = time.perf_counter() - t0
+    assert res.status == QPStatus.CONVERGED and res.iterations > 2
+    assert 0.0 < res.last_iteration_end < call
+    none = solver.solve(**data, settings=IPMSettings(tol=1e-8, optimality_tol=1e-8, time_limit=1e-12))
+    assert none.iterations == 0 and none.last_iteration_end == 0.0
+
+
+def test_a_time_limited_qp_keeps_back_the_measured_time_after_its_last_iteration(monkeypatch):
+    """StageIPM measures per call the time from the end of its last iteration to its return; a time
+    limit passes the C solver the limit less the median of the last 15 (at most half the limit)."""
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="period")
+    mpc.step(np.zeros(2))
+    qp = mpc.problem.instance.qp_solver
+    assert len(qp._tails) >= 1 and min(qp._tails) > 0.0 and qp.time_reserve == qp._tails.median()
+    given, passed = [], []
+    outer, inner = qp.solve, qp._solver.solve
+
+    def outer_recording(*a, time_limit=None, **k):
+        given.append(time_limit)
+        return outer(*a, time_limit=time_limit, **k)
+
+    def inner_recording(*a, settings=None, **k):
+        passed.append(settings.time_limit)
+        return inner(*a, settings=settings, **k)
+
+    monkeypatch.setattr(qp, "solve", outer_recording)
+    monkeypatch.setattr(qp._solver, "solve", inner_recording)
+    for reserve in (1e-3, 10.0):  # the second: more than the period, so half the limit is left
+        qp._tails.clear()
+        qp._tails.extend([reserve] * 3)
+        mpc.prepare()
+        mpc.update_z(supply=0.0)
+        mpc.step(np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]))
+        assert given[-1] is not None and 0.0 < given[-1] < 0.2
+        assert passed[-1] == pytest.approx(given[-1] - min(reserve, 0.5 * given[-1]), rel=0, abs=1e-15)
+    assert len(qp._tails) >= 4 and qp._tails[-1] < 1.0  # the last call's own tail joined the record

@@ -835,8 +835,9 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     const double big = settings->infinity;
     const double width_min = settings->slack_width_min, width_max = settings->slack_width_max;
     const double time_limit = settings->time_limit;
-    const double t_start = time_limit > 0.0 ? now_s() : 0.0;
+    const double t_start = now_s();
     double t_iterations = 0.0; /* when the first iteration began */
+    double t_last_end = 0.0;   /* when the last iteration ended, from t_start */
     fact_t f;
     iter_t s;
     double *w = work;
@@ -889,6 +890,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 info->stationarity = -1.0;
                 info->constraints = 0;
                 info->initial_residual = 0.0;
+                info->last_iteration_end = 0.0;
             }
             return PMPC_IPM_NOT_PREPARED;
         }
@@ -983,6 +985,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
             info->gradient_scale = gscale;
             info->constraints = ncon;
             info->initial_residual = res_eq;
+            info->last_iteration_end = 0.0;
         }
         return fs;
     }
@@ -1072,6 +1075,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         rs *= 1.0 - ap;
         res_eq *= 1.0 - ap;
         exact = 0;
+        t_last_end = now_s() - t_start;
     }
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
     if (status != 2 && status != 3) costates(&f, pvec, s.dv, &cst, pi, nu);
@@ -1086,6 +1090,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         info->gradient_scale = gscale;
         info->constraints = ncon;
         info->initial_residual = res_start;
+        info->last_iteration_end = t_last_end;
     }
     return status;
 }

@@ -84,6 +84,8 @@ typedef struct pmpc_ipm_info {
     double gradient_scale; /* max(1, max |g|) over the free variables: stationarity is relative to it */
     long constraints;      /* the number of bounds present */
     double initial_residual; /* the max residual of the equalities and bounds at the start (the zero step) */
+    double last_iteration_end; /* seconds from the call's start to the end of its last iteration (0: none taken);
+                                  what the call spent after it (convergence check, costates) is the rest */
 } pmpc_ipm_info;
 
 /* The sizes the library was compiled for. */

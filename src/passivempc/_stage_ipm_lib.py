@@ -178,7 +178,7 @@ class _Info(ctypes.Structure):
     _fields_ = [
         ("iterations", ctypes.c_int), ("status", ctypes.c_int), ("mu", ctypes.c_double), ("stationarity", ctypes.c_double),
         ("residual", ctypes.c_double), ("gradient_scale", ctypes.c_double), ("constraints", ctypes.c_long),
-        ("initial_residual", ctypes.c_double),
+        ("initial_residual", ctypes.c_double), ("last_iteration_end", ctypes.c_double),
     ]
 
 
@@ -196,6 +196,7 @@ class StageQPResult:
     message: str = field(default="")
     gradient_scale: float = 1.0  # stationarity is relative to it
     initial_residual: float = float("nan")  # the residual at the start (the zero step)
+    last_iteration_end: float = 0.0  # seconds from the C call's start to the end of its last iteration (0: none)
 
     @property
     def ok(self) -> bool:
@@ -435,6 +436,7 @@ class StageIPMSolver:
             costates=self._pi.reshape(self.N, self.nx).copy(), terminal=self._nu[: self.ne].copy(),
             mu=float(info.mu), stationarity=float(info.stationarity), residual=float(info.residual),
             message=status.message, gradient_scale=float(info.gradient_scale), initial_residual=float(info.initial_residual),
+            last_iteration_end=float(info.last_iteration_end),
         )
 
     def _arguments(self, H, g, A, B, c, lb, ub, d0, e, multipliers0, settings, soft_linear, soft_quadratic):

@@ -130,7 +130,10 @@ class PassiveMPC:
       so that results do not depend on the machine's speed). A solve stopped by it has status
       `truncated` when its stopped QP left a feasible enough plan (see `SQP(truncated_tol=...)`),
       which is applied, else `deadline`, and the shifted plan is applied, as after a failure. The
-      first, cold solve has none. Needs a solver that stops on time (`SQP(mode="rti", qp=StageIPM())`).
+      solver's deadline is the step's less the median time from the solver's return to the step's
+      (decoding the plan, the step's record), so that the call itself ends by it, up to the error of
+      the estimates (`SQP.solve`). The first, cold solve has none. Needs a solver that stops on time
+      (`SQP(mode="rti", qp=StageIPM())`).
     - `recover_after`: after so many consecutive failed solves (an integer >= 1; default 1), re-try
       cold (the solver's memory forgotten, so a real-time SQP iterates to convergence) from the
       shifted plan; None: only once the last plan has run out, from the measured state.
@@ -177,7 +180,7 @@ class PassiveMPC:
         # "cycle": the feedback gets the period minus the preparation's time (see step)
         self._cycle = deadline == "cycle"
         self._prepare_times = RecentTimes()
-        # the controller's own work after a solve (decoding, shifting, the step's record), which a
+        # the work after the solver's call returns (decoding the plan, the step's record), which a
         # deadline reserves like the SQP reserves its post-processing; the last prepare() call's time
         self._after_times = RecentTimes()
         self._prepared_for = 0.0
@@ -363,7 +366,7 @@ class PassiveMPC:
         else:
             lam = self._lam if self.problem.instance.warm_start_multipliers else None
             sol, lam = self.problem.iterate(x, z, self._shifted(), lam, deadline=deadline)
-        t_solved = time.perf_counter()
+        t_solved = self.problem.solver_returned_at
         # consecutive failures trigger the cold re-try; a step stopped by its deadline is no failure of the
         # problem (and a converging re-try would not fit the next deadline either), so it is not counted
         if sol.ok:

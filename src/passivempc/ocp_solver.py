@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import cached_property
 
+import time
+
 import numpy as np
 
 from ._codegen import compile_summary
@@ -105,6 +107,9 @@ class OCPSolver:
         self.nlp = nlp
         self.layout: Layout = layout
         self.instance: SolverInstance = solver.build(nlp, layout)
+        # when the last `iterate`'s solver call returned (time.perf_counter()): a deadline reserves
+        # what the caller does after it, the plan's decoding included
+        self.solver_returned_at = 0.0
 
     @property
     def compile_reports(self) -> list:
@@ -140,6 +145,7 @@ class OCPSolver:
         if deadline is not None:
             kw["deadline"] = deadline
         raw: SolverResult = self.instance.solve(p, guess, **kw)
+        self.solver_returned_at = time.perf_counter()
         sol = Solution(
             x0=x, z0=z, value=raw.cost, trajectory=self.layout.decode(raw.w), status=raw.status,
             iterations=raw.iterations, solve_time=raw.solve_time, message=raw.message, w=raw.w, layout=self.layout,

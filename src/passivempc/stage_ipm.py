@@ -18,6 +18,7 @@ instance at N = 1750) and per-call copies, and it takes a warm start of the boun
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, fields
 from typing import ClassVar
 
@@ -26,6 +27,7 @@ import numpy as np
 from ._codegen import CompileOptions, CompileReport
 from ._errors import InvalidArgumentError
 from ._stage_ipm_lib import IPMSettings, PreparedQP, QPStatus, StageIPMSolver, StageQPResult
+from ._timing import RecentTimes
 from ._validation import positive, positive_int
 from .qp import QPResult, QPStructure, QPWarmStart, StageQP
 
@@ -167,6 +169,10 @@ class StageIPMInstance:
         self.compile_report: CompileReport = self._solver.compile_report
         # the four settings a QP can need, built once (not per QP on the real-time path)
         self._settings = {(c, w): options.settings(converge=c, warm=w) for c in (False, True) for w in (False, True)}
+        # what a call spends after its last iteration (the convergence check, the costates, the copies
+        # here and the call's overhead), measured per call: a time limit keeps the median of the last
+        # 15 for it, at most half the limit. Without it a 5 ms deadline's QPs ended 0.7-0.9 ms late.
+        self._tails = RecentTimes()
 
     supports_time_limit = True
 
@@ -182,6 +188,7 @@ class StageIPMInstance:
 
     def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None,
               prepared: PreparedQP | None = None) -> QPResult:
+        t_enter = time.perf_counter()
         if prepared is None:
             lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
             settings = self._settings[(converge, lam0 is not None)]
@@ -189,16 +196,26 @@ class StageIPMInstance:
             lam0, settings = None, prepared.settings
         if time_limit is not None:
             # a limit already reached still lets the solver check once, then stop
-            settings = settings.replace(time_limit=max(float(time_limit), 1e-9))
+            reserve = min(self._tails.median(), 0.5 * max(float(time_limit), 0.0))
+            settings = settings.replace(time_limit=max(float(time_limit) - reserve, 1e-9))
         res = self._solver.solve(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.d0, qp.e, multipliers0=lam0, settings=settings,
                                  soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic, prepared=prepared)
         nv = self.structure.nv
-        return QPResult(
+        out = QPResult(
             ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,
             costates=res.costates.reshape(-1), initial=self._initial_multiplier(qp, res), terminal=res.terminal,
             lower=res.multipliers[:nv], upper=res.multipliers[nv:], timed_out=res.status == QPStatus.TIME_LIMIT,
             residual=res.residual, initial_residual=res.initial_residual,
         )
+        if res.iterations > 0:
+            self._tails.append(time.perf_counter() - t_enter - res.last_iteration_end)
+        return out
+
+    @property
+    def time_reserve(self) -> float:
+        """The seconds a time-limited solve keeps after its last iteration (before halving): the median
+        of the last 15 calls' time from the end of their last iteration to their return."""
+        return self._tails.median()
 
     def _initial_multiplier(self, qp: StageQP, res: StageQPResult) -> np.ndarray:
         """The multiplier of s_0 = d0 from the stationarity of the QP in s_0 (StageIPM eliminates s_0)."""
