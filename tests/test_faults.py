@@ -85,6 +85,8 @@ def test_ctrl_c_during_ipopt_stops_the_run_and_writes_the_partial_results(tmp_pa
         [sys.executable, "-m", "passivempc", "robot", "--solver", "ipopt", "--intervals", "175", "--sampling-period", "0.02",
          "--duration", "25", "--out", str(out)],
         stderr=subprocess.PIPE, text=True,
+        # Ctrl-C's default action, also when the tests run in a shell's background job (SIGINT ignored)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     # wait until the loop runs (progress lines), then interrupt
     seen = ""
@@ -111,7 +113,7 @@ def test_a_ctrl_c_is_held_until_the_step_ends_and_a_second_one_interrupts_at_onc
     previous handler is back afterwards."""
     import os
 
-    before = signal.getsignal(signal.SIGINT)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in an interactive run
     with cli.interrupt_between_steps() as check:
         check()  # nothing received: no exception
         os.kill(os.getpid(), signal.SIGINT)
@@ -121,7 +123,18 @@ def test_a_ctrl_c_is_held_until_the_step_ends_and_a_second_one_interrupts_at_onc
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.5)
-    assert signal.getsignal(signal.SIGINT) is before
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    signal.signal(signal.SIGINT, before)
+    # a process started with SIGINT ignored (nohup, a background job) keeps ignoring it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with cli.interrupt_between_steps() as check:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+            check()
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def test_a_progress_that_raises_stops_the_run_with_its_step_completed():

@@ -287,7 +287,8 @@ def interrupt_between_steps():
     Python's own handler raises KeyboardInterrupt wherever the signal lands. Inside a CasADi call (IPOPT
     polls for signals) the exception was either turned into a SystemError or lost, so a run ignored
     Ctrl-C or stopped with the wrong error; a flag read between steps cannot be lost."""
-    if threading.current_thread() is not threading.main_thread():  # signals reach only the main thread
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # started ignoring it (nohup, a background job)
+    if ignored or threading.current_thread() is not threading.main_thread():  # signals reach only the main thread
         yield lambda: None
         return
     received = []
