@@ -9,7 +9,9 @@ first QP, two of the transient, the last feasible one before the infeasible QPs 
 (near-infeasible), the first infeasible one, and a late one; with cvxopt's solutions (a sparse
 interior point on the whole QP: no Riccati recursion) and the least relaxation of the bounds that
 makes each QP feasible (HiGHS). Tolerances against the reference, with tol = 1e-9 and
-optimality_tol = 5e-9: objective 1e-9 relative (max(1, |cost|)), primal step 1e-5 relative to
+optimality_tol = 5e-9: objective 1e-9 relative (max(1, |cost|)) plus the duality gap (the
+number of bounds times the mean complementarity, by which an interior point's objective may exceed
+the optimum), primal step 1e-5 relative to
 max(1, max |step|) (the cold QP has weakly active bounds: the point is determined to about
 sqrt(complementarity)), equalities and bounds 1e-9.
 """
@@ -90,6 +92,22 @@ def _blocks(q, N, nx, nu):
     ns = nx + nu
     Hs = [q["H"][k * ns * ns:(k + 1) * ns * ns].reshape(ns, ns, order="F") for k in range(N)]
     return Hs, q["H"][N * ns * ns:].reshape(nx, nx, order="F")
+
+
+def _gap(q, res, nx):
+    """The interior point's duality gap at its last iterate, ncon * mu: how far its objective may be
+    above the optimum (the reference's) at the tolerances it stopped at."""
+    lb, ub = np.asarray(q["lb"]), np.asarray(q["ub"])
+    free = np.ones(lb.size, bool)
+    free[:nx] = False  # s_0 is fixed, and so are the terminal entries
+    free[lb.size - nx + np.asarray(q["eidx"], int)] = False
+    ncon = int(np.sum(free & (lb > -1e20)) + np.sum(free & (ub < 1e20)))
+    return ncon * res.mu
+
+
+def _cost_matches(q, res, N, nx, nu):
+    ref_cost = float(q["ref_cost"])
+    return abs(_cost(q, res.step, N, nx, nu) - ref_cost) <= COST_RTOL * max(1.0, abs(ref_cost)) + _gap(q, res, nx)
 
 
 def _cost(q, v, N, nx, nu):
@@ -180,12 +198,14 @@ def test_fixture_qp_matches_the_reference_solution(name, start, arm_solver):
         lam0 = q["multipliers0"] if q["multipliers0"].size else q["loop_multipliers"]
         res = arm_solver.solve(*_data(q), multipliers0=lam0, settings=FIXTURE_SETTINGS.replace(**WARM_FLOORS))
     assert res.status is QPStatus.CONVERGED and res.ok, res.message
-    ref, ref_cost = q["ref_step"], float(q["ref_cost"])
-    assert abs(_cost(q, res.step, N, nx, nu) - ref_cost) <= COST_RTOL * max(1.0, abs(ref_cost))
+    ref = q["ref_step"]
+    assert _cost_matches(q, res, N, nx, nu)
     assert np.max(np.abs(res.step - ref)) <= STEP_RTOL * max(1.0, float(np.max(np.abs(ref))))
     eq, viol, stat, comp = _kkt(q, res, N, nx, nu)
     assert eq <= FEAS_TOL and viol <= FEAS_TOL
-    assert stat <= 1e-7 and comp <= 1e-6
+    # each bound's slack * multiplier is at most their sum, the duality gap (a weakly active bound
+    # can hold most of it)
+    assert stat <= 1e-7 and comp <= max(1e-6, 1.01 * _gap(q, res, nx))
     assert res.residual <= FIXTURE_SETTINGS.tol and res.mu <= FIXTURE_SETTINGS.optimality_tol
     assert np.all(res.multipliers >= 0)
 
@@ -415,8 +435,7 @@ def test_common_step_length_path(arm_solver):
     split = arm_solver.solve(*_data(q), settings=FIXTURE_SETTINGS)
     common = arm_solver.solve(*_data(q), settings=FIXTURE_SETTINGS.replace(split_steps=False))
     assert split.ok and common.ok and split.iterations != common.iterations
-    ref_cost = float(q["ref_cost"])
-    assert abs(_cost(q, common.step, N, nx, nu) - ref_cost) <= COST_RTOL * max(1.0, abs(ref_cost))
+    assert _cost_matches(q, common, N, nx, nu)
     assert np.max(np.abs(common.step - q["ref_step"])) <= STEP_RTOL * max(1.0, float(np.max(np.abs(q["ref_step"]))))
 
 
@@ -740,3 +759,18 @@ def test_the_c_feedback_refuses_a_work_array_without_a_preparation(small_solver)
     info = _Info()
     code = small_solver._call(small_solver._feedback, arrays, None, v, lam, IPMSettings(), info)
     assert QPStatus(code) is QPStatus.NOT_PREPARED and "without a preparation" in QPStatus(code).message
+
+
+def test_a_step_far_inside_the_bounds_is_taken_in_full(small_solver):
+    """The step lengths are min(1, tau alpha_max) with alpha_max the longest step to the boundary: when
+    no bound is near, the first Newton step is taken whole and the QP's linear equalities (the
+    dynamics, the terminal state) hold after one iteration. Capping alpha_max at 1 before the
+    fraction tau left (1 - tau) of the residual, 10 % at tau = 0.9."""
+    q = _small(3, box=1e3)
+    one = small_solver.solve(**q, settings=IPMSettings(max_iter=1))
+    assert one.status is QPStatus.MAX_ITER and one.iterations == 1
+    assert one.initial_residual > 1e-2
+    assert one.residual <= 1e-12 * one.initial_residual
+    # with a bound in the way the step stops short of it, inside by the fraction tau
+    tight = small_solver.solve(**_small(3, box=0.05), settings=IPMSettings(max_iter=1))
+    assert 0.0 < tight.residual < tight.initial_residual and tight.residual > 1e-3 * tight.initial_residual

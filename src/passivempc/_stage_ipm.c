@@ -1054,12 +1054,15 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn);
         for (int j = 0; j < NE; ++j) cst.nu[j] = esn[j] - ets[j];
         if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
-        ratio_t rc = {1.0, 1.0, 0.0, 0.0, 0.0};
-        forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc);
         /* fraction to the boundary; 0.9 rather than 0.99 while mu > 0.01: over 47 real-time QPs of the
          * arm's closed loop 294 iterations (the longest 9) against 305 before both changes and 311
-         * (the longest 14) with the centring change alone */
+         * (the longest 14) with the centring change alone. The lengths are min(1, tau alpha_max) with
+         * alpha_max the longest step to the boundary, searched up to 1 / tau: a step that stays far
+         * inside is taken in full (the ratio test from 1 capped every step at tau, so a real-time QP's
+         * gaps shrank at most tenfold per iteration while mu > 0.1) */
         const double tau = dmax(settings->boundary_fraction_min, 1.0 - mu);
+        ratio_t rc = {1.0 / tau, 1.0 / tau, 0.0, 0.0, 0.0};
+        forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc);
         double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
         if (!split) ap = ad = dmin(ap, ad);
         if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);

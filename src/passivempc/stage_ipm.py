@@ -84,8 +84,9 @@ class StageIPM:
     - `stall_step`, `stall_iterations`: a QP whose primal step length stays below `stall_step`
       (> 0; default 1e-3) `stall_iterations` (an integer >= 1; default 5) iterations in a row
       (residuals above the tolerance) is declared stalled.
-    - `boundary_fraction_min`: the fraction to the boundary is max(boundary_fraction_min, 1 - mu),
-      in (0, 1); default 0.9.
+    - `boundary_fraction_min`: the fraction to the boundary is tau = max(boundary_fraction_min,
+      1 - mu), in (0, 1); default 0.9. A step's lengths are min(1, tau alpha_max), alpha_max the
+      longest step that keeps slacks and multipliers >= 0: a step far inside is taken in full.
 
     **Raises**
 
