@@ -330,13 +330,13 @@ class PassiveMPC:
         return self._last
 
     def _step(self, x, z, t_call: float) -> tuple[ControlStep, float | None]:
-        """`step` without its timing: the step and when its solve returned (None: no solve)."""
+        """`step` without its timing: the step and when its solve returned (None: no solve). It reads the
+        previous step (`self._last`); `step` records the new one."""
         x, z = self.problem.check_point(x, self.z if z is None else z)
         self.z = z
         if self.local_feedback and (self._local or (self._plan is not None and self.ocp.terminal_set.contains(x))):
             self._local = True
-            self._last = self._local_step(x, z)
-            return self._last, None
+            return self._local_step(x, z), None
         d = self.steps_per_sample
         layout = self.problem.layout
         recovery = ""
@@ -387,15 +387,15 @@ class PassiveMPC:
                     "and the summary's soft_bound_steps count such steps",
                     RuntimeWarning, stacklevel=2,
                 )
-            self._last = self._from_plan(sol, z, fallback=False, recovery=recovery)
+            step = self._from_plan(sol, z, fallback=False, recovery=recovery)
         else:
             self._offset += d
             self._guess, self._unshifted = None, (self._shifted(), d)
             if self._offset + d > self.ocp.intervals:
-                self._last = self._last_resort_step(x, z, sol, recovery=recovery)
+                step = self._last_resort_step(x, z, sol, recovery=recovery)
             else:
-                self._last = self._from_plan(sol, z, fallback=True, recovery=recovery)
-        return self._last, t_solved
+                step = self._from_plan(sol, z, fallback=True, recovery=recovery)
+        return step, t_solved
 
     def _last_resort_step(self, x, z, sol: Solution, *, recovery: str) -> ControlStep:
         """The last resort over one period (no plan left), evaluated along the model's prediction."""

@@ -105,12 +105,13 @@ class SQP:
       nonlinear dynamics gap (absolute, in the states' units) below it, once z <= beta holds; 0 gives
       the fixed `rti_iterations`, inf one QP per call. `sqp-ipm-rti-adaptive` is
       `rti_iterations=2, rti_gap_tol=5e-6` with `StageIPM(rti_optimality_tol=1e-3)`: two QPs in the
-      transient, one after it; measured on the arm's 25 s scenario at N = 1750: 13 % of the steps
-      take the second QP, the cost is 0.18 % above IPOPT's (one such QP 0.58 %, two 0.17 %; first
-      second 0.42 %, 1.39 %, 0.43 %), the median step that of one QP, no fallbacks. With StageIPM's
-      default 0.3 the first QP stops on the central path, its gap exceeds 5e-6 on most transient
-      steps, and the median step is that of two QPs (10 ms). The gap is per interval, so the tolerance depends on the grid: at
-      N = 175 (delta = 0.02 s) the same 5e-6 takes the second QP on 28 % of the steps.
+      transient, one after it. Measured on the arm's 25 s scenario at N = 1750 (commit 5367263): the
+      cost is 0.18 % above IPOPT's, the final error 5.34e-3 (IPOPT's 5.41e-3), the median step 3.9 ms
+      (that of one QP), no fallbacks; with the earlier step rule 13 % of the steps took the second
+      QP. With StageIPM's default 0.3 the first QP stops on the central path, its gap exceeds 5e-6 on
+      most transient steps, and the median step was that of two QPs (10 ms, commit 6584f29). The gap
+      is per interval, so the tolerance depends on the grid: at N = 175 (delta = 0.02 s) the same
+      5e-6 took the second QP on 28 % of the steps.
     - `truncated_tol`, `truncated_ratio`: what a real-time QP stopped by the step's deadline
       (`PassiveMPC(deadline=...)`) leaves. Its iterate is an interior point's: inside the bounds, with
       the equalities' residual shrunk by each iteration; if that residual is at most `truncated_tol`

@@ -72,8 +72,9 @@ class StageIPM:
       (its centring never aims below 0.03), on the central path rather than at the QP's solution
       on the bounds: its plan keeps a margin from the bounds that the next linearisation's error uses
       up, instead of violating z <= beta with the nonlinear z-dynamics or X on the real plant.
-      Measured on the arm at N = 1750 over the 25 s scenario, one run each in one sitting
-      (BENCHMARKS.md "The real-time QP's optimality tolerance"), for 1e-3, 1e-2, 0.1, 0.3 and 1:
+      Measured on the arm at N = 1750 over the 25 s scenario, one run each in one sitting, with the
+      steps capped at the fraction to the boundary (commit d68291b; BENCHMARKS.md "The real-time QP's
+      optimality tolerance"), for 1e-3, 1e-2, 0.1, 0.3 and 1:
       closed-loop cost above IPOPT's +0.578, +0.555, +0.443, +0.195 and -0.374 %; fallbacks 9, 8,
       0, 0, 0; the real plant's largest excursion from X 1.6e-3, 1.3e-3, 0, 0, 0; the
       controller's cycle (prepare and step) median 8.0, 6.7, 6.4, 7.1, 7.5 ms; final error
