@@ -122,9 +122,9 @@ class _RecordingInstance(_BenchRecordingInstance):
         self._prepare_cpu = 0.0
         return r
 
-    def prepare(self, w0) -> None:
+    def prepare(self, w0, *, deadline=None) -> None:
         c0 = time.thread_time()
-        self.inner.prepare(w0)
+        self.inner.prepare(w0, deadline=deadline)
         self._prepare_cpu = time.thread_time() - c0
 
 

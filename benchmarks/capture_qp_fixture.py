@@ -1,7 +1,7 @@
 """Capture QPs of the arm's closed loop, with reference solutions, into ``tests/fixtures/arm_qps.npz``.
 
 The paper's problem at N = 175 (``paper_problem(intervals=175)``, sampling period 0.02 s) runs in
-closed loop on the real arm (``flexible_joint_robot(REAL_PARAMS)``) with ``SQP(qp=StageIPM())``
+closed loop on the real arm (``flexible_joint_robot(REAL_PARAMS)``) with ``SQP(qp=StageIPM(iterate_ahead=False))``
 (real-time iterations). The QP-solver instance (``mpc.problem.instance.qp_solver``, the protocol of
 ``passivempc.qp``: ``solve(qp, warm, *, converge)``) is wrapped to record the data of every QP (a
 ``StageQP``), its warm start (a ``QPWarmStart``), the settings it is solved with
@@ -132,7 +132,8 @@ def main(argv=None) -> int:
 
     delta, N = args.sampling_period, args.intervals
     ocp = paper_problem(intervals=N)
-    mpc = pm.PassiveMPC(ocp, sampling_period=delta, solver=SQP(qp=StageIPM()))
+    # without iterations ahead: each QP is then solved in one call (its prepared feedback is that solve to the bit)
+    mpc = pm.PassiveMPC(ocp, sampling_period=delta, solver=SQP(qp=StageIPM(iterate_ahead=False)))
     ipm = mpc.problem.instance.qp_solver  # the QP-solver instance (protocol of passivempc.qp)
     if not isinstance(getattr(ipm, "options", None), StageIPM):
         raise SystemExit(f"the loop's QP solver is {type(ipm).__name__}, not StageIPM's instance")

@@ -4,7 +4,10 @@ The closed loop (the real arm, ``SQP(qp=StageIPM())``) runs up to the last reque
 QP of each requested step (its data and warm-start multipliers) is kept and then solved again
 ``--repeats`` times with the same compiled solver. Printed per QP: interior-point iterations,
 status, best time and best time per iteration, and the best times of the same solve in two calls
-(``prepare``, before the measurement, and the feedback that finishes it); then the totals. This isolates the QP solver
+(``prepare``, before the measurement, and the feedback that finishes it), and the same with the
+preparation iterating ahead at the predicted state (``StageIPM(iterate_ahead=True)``, as many
+iterations as the one-call solve took less one): its feedback's time and iterations and how far its
+step is from the one-call solve's; then the totals. This isolates the QP solver
 from the rest of the step (linearisation, checks, Python) and from the closed loop's drift, so
 two versions of ``_stage_ipm.c`` can be compared on the same QPs.
 
@@ -46,7 +49,8 @@ def main(argv=None) -> int:
         ap.error(f"--repeats={args.repeats}: give at least 1")
 
     ocp = paper_problem(intervals=args.intervals)
-    mpc = pm.PassiveMPC(ocp, sampling_period=args.sampling_period, solver=SQP(qp=StageIPM()))
+    # captured without iterations ahead, so that the one-call replay takes the loop's iterations
+    mpc = pm.PassiveMPC(ocp, sampling_period=args.sampling_period, solver=SQP(qp=StageIPM(iterate_ahead=False)))
     ipm = mpc.problem.instance.qp_solver  # the QP-solver instance (protocol of passivempc.qp)
     captured, count = {}, [0]
     solve = ipm.solve
@@ -67,12 +71,13 @@ def main(argv=None) -> int:
     ipm.solve = solve
 
     rows = []
-    print(f"{'step':>5} {'its':>4} {'status':<10} {'best ms':>8} {'ms/it':>6} {'prepare':>8} {'feedback':>8}")
+    print(f"{'step':>5} {'its':>4} {'status':<10} {'best ms':>8} {'ms/it':>6} {'prepare':>8} {'feedback':>8}"
+          f" | ahead: {'prepare':>8} {'feedback':>8} {'fb its':>6} {'max |dstep|':>11}")
     for k in steps:
         if k not in captured:
             continue
         qp, warm, loop_iterations = captured[k]
-        times, prep, fb = [], [], []
+        times, prep, fb, aprep, afb = [], [], [], [], []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
             res = ipm.solve(qp, warm, converge=False)
@@ -86,17 +91,33 @@ def main(argv=None) -> int:
             fb.append(t3 - t2)
             if not np.array_equal(split.step, res.step):
                 raise SystemExit(f"step {k}: the prepared solve differs from the one-call solve")
+            t0 = time.perf_counter()
+            # the predicted initial state d0 = 0 (the replay does not know the loop's last prediction error)
+            token = ipm.prepare(dataclasses.replace(qp, d0=None), warm, converge=False, ahead_iterations=res.iterations - 1)
+            t1 = time.perf_counter()
+            ahead = ipm.solve(qp, warm, converge=False, prepared=token)
+            t2 = time.perf_counter()
+            aprep.append(t1 - t0)
+            afb.append(t2 - t1)
         best = min(times)
+        fb_its = ahead.iterations - ahead.ahead_iterations
+        dstep = float(np.max(np.abs(ahead.step - res.step)))
         rows.append({"step": k, "iterations": res.iterations, "loop_iterations": loop_iterations, "status": res.message, "best_s": best,
-                     "per_iteration_s": best / max(res.iterations, 1), "prepare_s": min(prep), "feedback_s": min(fb)})
+                     "per_iteration_s": best / max(res.iterations, 1), "prepare_s": min(prep), "feedback_s": min(fb),
+                     "ahead_iterations": ahead.ahead_iterations, "ahead_feedback_iterations": fb_its, "ahead_status": ahead.message,
+                     "ahead_prepare_s": min(aprep), "ahead_feedback_s": min(afb), "ahead_max_step_difference": dstep})
         print(f"{k:5d} {res.iterations:4d} {res.message[:10]:<10} {best * 1e3:8.2f} {best / max(res.iterations, 1) * 1e3:6.2f} "
-              f"{min(prep) * 1e3:8.2f} {min(fb) * 1e3:8.2f}")
+              f"{min(prep) * 1e3:8.2f} {min(fb) * 1e3:8.2f} | {min(aprep) * 1e3:8.2f} {min(afb) * 1e3:8.2f} {fb_its:6d} {dstep:11.2e}")
     its = np.array([r["iterations"] for r in rows])
     per = np.array([r["per_iteration_s"] for r in rows])
     print(f"{len(rows)} QPs: {its.sum()} iterations (max {its.max()}), not converged {sum(not r['status'].startswith('converged') for r in rows)}, "
           f"median time per iteration {np.median(per) * 1e3:.2f} ms; in two calls: prepare median "
           f"{np.median([r['prepare_s'] for r in rows]) * 1e3:.2f} ms, feedback {np.median([r['feedback_s'] for r in rows]) * 1e3:.2f} ms "
           f"against {np.median([r['best_s'] for r in rows]) * 1e3:.2f} ms in one")
+    afb = np.array([r["ahead_feedback_s"] for r in rows])
+    print(f"iterating ahead: feedback median {np.median(afb) * 1e3:.2f} ms, max {afb.max() * 1e3:.2f} ms, "
+          f"{sum(r['ahead_feedback_iterations'] for r in rows)} feedback iterations (max {max(r['ahead_feedback_iterations'] for r in rows)}), "
+          f"largest step difference {max(r['ahead_max_step_difference'] for r in rows):.2e}")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"command": vars(args), "machine": machine(), "qps": rows}, fh, indent=1)

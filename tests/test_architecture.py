@@ -138,14 +138,13 @@ def test_problem_modules_have_no_import_cycle_and_solvers_do_not_index_w():
         assert "stage * " not in text and "layout.stage" not in text, module  # offsets into w live in transcription.py
 
 
-def test_prepare_then_feedback_is_the_same_step():
-    """prepare() linearises at the shifted plan before the measurement; the step that follows (the
-    feedback phase) gives the inputs a step without preparation gives, to the bit."""
+def _prepared_runs(qp, prepares=(False, True)):
+    """Eight steps of the mass-spring-damper loop on a mismatched plant, with and without prepare()."""
     ocp = msd_problem()
     plant_model = ocp.model.with_params(m1=1.3, c1=0.05)
     runs = []
-    for prepare in (False, True):
-        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=_Recorder(pm.SQP(qp=pm.StageIPM())))
+    for prepare in prepares:
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=_Recorder(pm.SQP(qp=qp)))
         plant = Plant(plant_model, ocp.interval, supply_rate=mpc.supply_rate)
         x = np.zeros(2)
         mpc.start(x)
@@ -161,7 +160,16 @@ def test_prepare_then_feedback_is_the_same_step():
                 supply += dz
             mpc.update_z(supply=supply)
         runs.append((np.array(us), mpc.z, mpc.solver.results))
+    return runs
+
+
+def test_prepare_then_feedback_is_the_same_step():
+    """prepare() linearises at the shifted plan before the measurement; the step that follows (the
+    feedback phase) gives the inputs a step without preparation gives, to the bit (without
+    iterations ahead at the predicted state)."""
+    runs = _prepared_runs(pm.StageIPM(iterate_ahead=False))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     assert runs[0][1] == runs[1][1]
     prepared = runs[1][2][1:]
     assert all(r.feedback_time < r.solve_time and r.preparation_time > 0 for r in prepared)
+

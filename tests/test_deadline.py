@@ -386,9 +386,9 @@ def test_a_time_limited_qp_keeps_back_the_measured_time_after_its_last_iteration
         given.append(time_limit)
         return outer(*a, time_limit=time_limit, **k)
 
-    def inner_recording(*a, settings=None, **k):
-        passed.append(settings.time_limit)
-        return inner(*a, settings=settings, **k)
+    def inner_recording(*a, time_limit=None, **k):
+        passed.append(time_limit)
+        return inner(*a, time_limit=time_limit, **k)
 
     monkeypatch.setattr(qp, "solve", outer_recording)
     monkeypatch.setattr(qp._solver, "solve", inner_recording)

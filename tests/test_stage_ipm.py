@@ -222,3 +222,50 @@ def test_a_fixed_input_in_the_ocp_converged_sqp_matches_ipopt():
     # to the QPs' tolerance (StageIPM(tol=1e-6)): with the second force free the values differ as much
     assert abs(a.value - b.value) <= 2e-6 * abs(a.value)
     assert np.all(b.trajectory.u[:, 1] == 0.0)
+
+
+@pytest.mark.parametrize("total, ahead, converged, expected", [
+    (1, 0, False, 0),  # after the transient: one iteration, none ahead
+    (4, 0, False, 3),  # a hard QP solved after the measurement: three of its four ahead next time
+    (4, 2, False, 3),  # not enough ahead (the budget ran out): the feedback's extra one too
+    (4, 3, True, 3),  # converged ahead in three: the same again
+    (2, 1, True, 0),  # one ahead, one after: a single iteration may now take both
+    (3, 1, True, 1),  # one ahead, but two after: the measured state needs them, keep one ahead
+])
+def test_the_iterations_ahead_follow_the_last_qp(total, ahead, converged, expected):
+    """StageIPM(iterate_ahead=True): the next preparation's iterations ahead, from the last real-time QP."""
+    from passivempc.stage_ipm import StageIPMInstance
+
+    assert StageIPMInstance._next_ahead(total, ahead, converged) == expected
+
+
+def test_iterate_ahead_is_checked_and_off_for_converging_qps():
+    with pytest.raises(pm.InvalidArgumentError, match="iterate_ahead"):
+        pm.StageIPM(iterate_ahead="yes")
+
+
+def test_iterating_ahead_moves_the_transients_iterations_before_the_measurement():
+    """The arm's transient at N = 175 (delta = 0.02 s) on the real arm: with StageIPM(iterate_ahead=True)
+    (the default) the preparation iterates at the predicted state after hard QPs, so that fewer
+    iterations are left after the measurement, in all and at the hard steps; the loop applies the
+    solutions of the same QPs (to the real-time tolerances), so its cost and final state stay."""
+    from passivempc.bench import _Recorder
+    from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
+
+    ocp = paper_problem(intervals=175)
+    runs = {}
+    for ahead in (False, True):
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.02, solver=_Recorder(pm.SQP(qp=pm.StageIPM(iterate_ahead=ahead))))
+        res = pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), 0.6)
+        steps = mpc.solver.results[1:]  # the real-time steps (the first solve converges cold)
+        assert all(r.status.ok for r in steps)
+        runs[ahead] = (res, [r.qp_iterations - r.qp_iterations_ahead for r in steps], [r.qp_iterations_ahead for r in steps])
+    (plain, plain_left, plain_moved), (ahead, left, moved) = runs[False], runs[True]
+    assert sum(plain_moved) == 0 and max(plain_left) >= 3  # the transient's QPs are hard
+    assert sum(moved) > 0 and min(left) >= 1
+    assert sum(left) < 0.75 * sum(plain_left)
+    hard = lambda its: sum(n >= 3 for n in its)  # steps that keep the plant waiting three iterations or more
+    assert hard(left) < 0.5 * hard(plain_left)
+    assert ahead.applied_cost == pytest.approx(plain.applied_cost, rel=1e-2)  # measured: -0.46 %
+    # mid-transient (the arm moving fast) the two trajectories are apart by 2 % (measured)
+    assert np.linalg.norm(ahead.x_final - plain.x_final) <= 0.05 * np.linalg.norm(plain.x_final)

@@ -761,6 +761,98 @@ def test_the_c_feedback_refuses_a_work_array_without_a_preparation(small_solver)
     assert QPStatus(code) is QPStatus.NOT_PREPARED and "without a preparation" in QPStatus(code).message
 
 
+
+# the solve in two calls with iterations ahead: the preparation iterates at a predicted d0
+
+
+def _ahead(solver, data, ahead, guess=None, prepare_limit=None, **kw):
+    """prepare with `ahead` iterations at the predicted initial state `guess` (None: zeros) within
+    `prepare_limit` seconds, then the feedback with the data's d0: (result, token)"""
+    token = solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, ahead_iterations=ahead, d0=guess,
+                           time_limit=prepare_limit, **kw)
+    kw.pop("multipliers0", None)
+    return solver.solve(**data, prepared=token, **kw), token
+
+
+@pytest.mark.parametrize("name", FEASIBLE)
+@pytest.mark.parametrize("ahead", [1, 3, 100])
+def test_iterations_ahead_solve_the_same_qp_on_the_arm(name, ahead, arm_solver):
+    """Iterating ahead at d0 = 0 before the measurement, then finishing from there with the measured d0,
+    solves the same QP: the same solution to the tolerances, every constraint held, the initial
+    residual of the zero step reported, and the iterations counted (ahead + feedback)."""
+    q = QPS[name]
+    N, nx, nu = (int(x) for x in q["dims"])
+    lam0 = q["multipliers0"] if q["multipliers0"].size else None
+    settings = FIXTURE_SETTINGS.replace(**WARM_FLOORS) if lam0 is not None else FIXTURE_SETTINGS
+    whole = arm_solver.solve(*_data(q), multipliers0=lam0, settings=settings)
+    data = dict(zip(DATA, _data(q)))
+    res, token = _ahead(arm_solver, data, ahead, multipliers0=lam0, settings=settings)
+    assert res.ok and whole.ok, res.message
+    assert 1 <= token.ahead <= ahead and res.ahead_iterations == token.ahead
+    assert res.iterations == token.ahead + (res.iterations - res.ahead_iterations) > token.ahead
+    assert res.initial_residual == pytest.approx(whole.initial_residual, rel=1e-12)
+    scale = max(1.0, float(np.max(np.abs(whole.step))))
+    assert np.max(np.abs(res.step - whole.step)) <= 1e3 * STEP_RTOL * scale
+    eq, viol, stat, comp = _kkt(q, res, N, nx, nu)
+    assert eq <= FEAS_TOL and viol <= FEAS_TOL and stat <= 1e-7
+
+
+def test_iterations_ahead_at_the_measured_state_leave_one_feedback_iteration(arm_solver):
+    """With the loop's real-time tolerances, on its hardest QP: where the prediction is exact (the guess
+    is the measured d0) the iterations ahead leave the feedback one iteration, against all of them for
+    the one-call solve; predicting d0 = 0 leaves the feedback more (here as many as the one-call
+    solve's: what the QP needs comes from d0)."""
+    realtime = [n for n in FEASIBLE if n != "cold" and QPS[n]["multipliers0"].size]
+    name = max(realtime, key=lambda n: int(QPS[n]["loop_iterations"]))
+    q = QPS[name]
+    settings = IPMSettings(tol=float(q["tol"]), optimality_tol=float(q["optimality_tol"]), max_iter=int(q["max_iter"]),
+                           slack_min=float(q["slack_min"]), multiplier_min=float(q["multiplier_min"]))
+    data = dict(zip(DATA, _data(q)))
+    lam0 = q["multipliers0"]
+    whole = arm_solver.solve(**data, multipliers0=lam0, settings=settings)
+    assert whole.ok and whole.iterations >= 3 and np.max(np.abs(data["d0"])) > 1e-3
+    exact, token = _ahead(arm_solver, data, 100, guess=data["d0"], multipliers0=lam0, settings=settings)
+    assert exact.ok and token.ahead_converged and exact.iterations - exact.ahead_iterations == 1
+    off, token = _ahead(arm_solver, data, 100, multipliers0=lam0, settings=settings)
+    assert off.ok and token.ahead_converged and off.iterations - off.ahead_iterations > 1
+
+
+def test_a_preparation_with_no_time_for_iterations_ahead_is_the_one_call_solve_to_the_bit(arm_solver):
+    """A time limit that leaves no iteration ahead (one, plus the factorisation after it, would pass it)
+    leaves the plain preparation: the feedback is the one-call solve, bit for bit."""
+    for name in FEASIBLE[:3]:
+        q = QPS[name]
+        data = dict(zip(DATA, _data(q)))
+        whole = arm_solver.solve(**data, settings=FIXTURE_SETTINGS)
+        res, token = _ahead(arm_solver, data, 5, guess=data["d0"], settings=FIXTURE_SETTINGS, prepare_limit=1e-9)
+        assert token.ahead == 0 and not token.ahead_converged
+        _same(whole, res)
+
+
+def test_a_failure_found_ahead_is_the_feedbacks_status(small_solver):
+    """A Riccati stage that is not positive definite stops the iterations ahead; the feedback reports it."""
+    data = _small(0)
+    N, nx, nu, _ = SMALL
+    ns = nx + nu
+    H = data["H"].copy()
+    H[2 * ns * ns:3 * ns * ns].reshape(ns, ns, order="F")[nx:, nx:] -= 50.0 * np.eye(nu)
+    data["H"] = H
+    res, token = _ahead(small_solver, data, 4, settings=IPMSettings())
+    assert token.status is QPStatus.FACTORIZATION_FAILED and token.ahead == 0
+    assert res.status is QPStatus.FACTORIZATION_FAILED
+
+
+def test_iterations_ahead_are_checked(small_solver):
+    without_d0 = {k: v for k, v in _small(0).items() if k != "d0"}
+    for bad in (-1, 1.5, True):
+        with pytest.raises(InvalidArgumentError, match="ahead_iterations"):
+            small_solver.prepare(**without_d0, ahead_iterations=bad)
+    with pytest.raises(InvalidArgumentError, match="time_limit"):
+        small_solver.prepare(**without_d0, time_limit=-1.0)
+    with pytest.raises(InvalidArgumentError, match="d0"):
+        small_solver.prepare(**without_d0, ahead_iterations=1, d0=np.zeros(SMALL[1] + 1))
+
+
 def test_a_step_far_inside_the_bounds_is_taken_in_full(small_solver):
     """The step lengths are min(1, tau alpha_max) with alpha_max the longest step to the boundary: when
     no bound is near, the first Newton step is taken whole and the QP's linear equalities (the

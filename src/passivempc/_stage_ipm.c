@@ -113,6 +113,7 @@ void pmpc_ipm_default_settings(pmpc_ipm_settings *st)
     st->mu_target_fraction = 0.1;
     st->mu_start_min = 1.0;
     st->time_limit = 0.0;
+    st->ahead_iterations = 0;
 }
 
 /* per-stage storage of the factorisation */
@@ -133,6 +134,9 @@ typedef struct {
     double tlsum, gscale;
     double res_rest;         /* the max residual without the first interval's dynamics */
     double seconds;          /* the factorisation's time (for the feedback's time-limit estimate) */
+    double res_start_rest;   /* the max residual of the zero step without the first interval's dynamics */
+    int ahead;               /* the iterations taken at the predicted state d0 = 0 (settings->ahead_iterations) */
+    double iteration_seconds; /* the mean time of the last preparation's iterations ahead (0: none yet) */
     double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1];
 } prep_t;
 #define PREP_MAGIC 0x70726570L
@@ -879,7 +883,11 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1], ets[NE > 0 ? NE : 1], nua[NE > 0 ? NE : 1];
     int fixed = 0, soft = 0;
     long ncon = 0;
-    double gscale = 1.0, tlsum = 0.0, res_eq;
+    double gscale = 1.0, tlsum = 0.0, res_eq, res_zero = NAN;
+    const int ahead = phase == PHASE_PREPARE ? settings->ahead_iterations : 0;
+    const double ahead_seconds = (isfinite(pr->iteration_seconds) && pr->iteration_seconds > 0.0) ? pr->iteration_seconds : 0.0;
+    const double fact_seconds = (phase == PHASE_PREPARE && isfinite(pr->seconds) && pr->seconds > 0.0) ? pr->seconds : 0.0;
+    int prep_status = 0;
     if (phase == PHASE_FEEDBACK) {
         /* the set-up is the preparation's; only s_0 and the first interval's residual are new */
         if (pr->magic != PREP_MAGIC || pr->N != N) {
@@ -904,6 +912,16 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         for (int i = 0; i < NX; ++i) v[i] = d0[i];
         const double r0 = dynamics_residual(0, A, B, c, v, ct, 0.0);
         res_eq = (isnan(r0) || isnan(pr->res_rest)) ? NAN : dmax(r0, pr->res_rest);
+        if (pr->ahead > 0) {
+            /* the iterations ahead moved the iterate: the QP's initial residual is the zero step's, whose
+             * first interval has the residual c_0 + A_0 d0 */
+            double t[NX];
+            for (int i = 0; i < NX; ++i) t[i] = c[i];
+            mac(t, NX, 1, A, NX, NX, d0, NX);
+            double r = pr->res_start_rest;
+            for (int i = 0; i < NX; ++i) r = (isnan(t[i]) || isnan(r)) ? NAN : dmax(r, fabs(t[i]));
+            res_zero = r;
+        }
     } else {
     /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
     for (long i = 0; i < nv; ++i) bm[i] = (unsigned char)((lb[i] > -big && i >= NX) | ((ub[i] < big && i >= NX) << 1));
@@ -921,8 +939,9 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 bm[i] |= (unsigned char)((bm[i] & 3) << 2);
                 soft = 1;
             }
-    /* a preparation does not know s_0: it enters through first_back and the first interval's residual */
-    for (int i = 0; i < NX; ++i) v[i] = phase == PHASE_PREPARE ? 0.0 : d0[i];
+    /* a preparation does not know s_0: it enters through first_back and the first interval's residual;
+     * its iterations ahead take the predicted s_0 (d0 if given, else 0) */
+    for (int i = 0; i < NX; ++i) v[i] = phase != PHASE_PREPARE ? d0[i] : (ahead > 0 && d0) ? d0[i] : 0.0;
     for (long i = NX; i < nv; ++i) gscale = dmax(gscale, fabs(g[i]));
     for (long i = 0; i < nv; ++i) {
         /* slack floors relative to the width of the box (or 1 for a one-sided bound) */
@@ -950,48 +969,38 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     }
     res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et, phase == PHASE_SOLVE);
     }
-    for (long i = 0; i < N * NX; ++i) pi[i] = 0.0;
-    for (int j = 0; j < NE; ++j) nu[j] = 0.0;
+    /* the zero step's residual without the first interval (a preparation's), then the iterations
+     * ahead's with it, at the predicted s_0 */
+    const double res_rest0 = res_eq;
+    if (ahead > 0) res_eq = dynamics_residual(0, A, B, c, v, ct, res_eq);
+    /* the costates start at zero, but after iterations ahead, where they are the preparation's (its
+     * last factorisation applied them): the first step then moves them by its dual length too */
+    const int costates_kept = phase == PHASE_FEEDBACK && pr->ahead > 0;
+    if (!costates_kept) {
+        for (long i = 0; i < N * NX; ++i) pi[i] = 0.0;
+        for (int j = 0; j < NE; ++j) nu[j] = 0.0;
+    }
     int status = PMPC_IPM_MAX_ITER, it = 0, exact = 1, stalled = 0;
     costate_t cst = {0, 1.0, {0.0}};
     double rs = 1.0; /* the true linear residuals are rs * (rl, ru, ct, et) */
     double mu = ncon > 0 ? tlsum / ncon : 0.0, res_stat = -1.0;
-    const double mu_start = dmax(mu, settings->mu_start_min), res_start = res_eq;
-    if (phase == PHASE_PREPARE) {
-        /* the first iteration's factorisation sweep, all but stage 0's backward substitution */
-        const double t0 = now_s();
-        int fs = PMPC_IPM_NOT_FINITE;
-        if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0);
-        pr->seconds = now_s() - t0;
-        pr->status = fs;
-        pr->fixed = fixed;
-        pr->soft = soft;
-        pr->ncon = ncon;
-        pr->tlsum = tlsum;
-        pr->gscale = gscale;
-        pr->res_rest = res_eq;
-        for (int j = 0; j < NE; ++j) {
-            pr->et[j] = et[j];
-            pr->esn[j] = esn[j];
-        }
-        pr->N = N;
-        pr->magic = PREP_MAGIC;
-        if (info) {
-            info->iterations = 0;
-            info->status = fs;
-            info->mu = mu;
-            info->stationarity = -1.0;
-            info->residual = res_eq;
-            info->gradient_scale = gscale;
-            info->constraints = ncon;
-            info->initial_residual = res_eq;
-            info->last_iteration_end = 0.0;
-        }
-        return fs;
-    }
+    const double mu_start = dmax(mu, settings->mu_start_min), res_start = isnan(res_zero) ? res_eq : res_zero;
+    if (phase == PHASE_PREPARE && ahead <= 0) goto prepare_end;
     for (it = 0;; ++it) {
         res_stat = -1.0;
-        if (it > 0 && mu <= tol_opt && res_eq <= tol) {
+        if (phase == PHASE_PREPARE) {
+            /* the iterations ahead, at the predicted state s_0 = 0: no stationarity check (the feedback's) */
+            if (it >= ahead || (it > 0 && mu <= tol_opt && res_eq <= tol)) break;
+            if (!(isfinite(mu) && isfinite(res_eq))) { prep_status = PMPC_IPM_NOT_FINITE; break; }
+            if (mu > settings->divergence_factor * mu_start && res_eq > tol) { prep_status = PMPC_IPM_INFEASIBLE; break; }
+            if (stalled >= settings->stall_iterations) { prep_status = PMPC_IPM_STALLED; break; }
+            /* stop before an iteration that, with the factorisation after it, would pass the limit (the
+             * first one's cost: the last preparation's mean; the factorisation's: the last one's) */
+            const double t = now_s();
+            if (it == 0) t_iterations = t;
+            const double mean = it > 0 ? (t - t_iterations) / it : ahead_seconds;
+            if (time_limit > 0.0 && t - t_start + mean + (fact_seconds > 0.0 ? fact_seconds : mean) > time_limit) break;
+        } else if (it > 0 && mu <= tol_opt && res_eq <= tol) {
             if (!exact) {
                 /* confirm with the residuals computed from scratch */
                 res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et, 1);
@@ -1015,7 +1024,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         /* multipliers growing without bound while the residuals stay: no feasible point */
         if (mu > settings->divergence_factor * mu_start && res_eq > tol) { status = PMPC_IPM_INFEASIBLE; break; }
         if (stalled >= settings->stall_iterations) { status = PMPC_IPM_STALLED; break; }
-        if (time_limit > 0.0) {
+        if (time_limit > 0.0 && phase != PHASE_PREPARE) {
             /* stop before an iteration that would end after the limit (its cost: the mean so far) */
             const double t = now_s();
             /* a feedback's first iteration was partly done by the preparation: count its time too */
@@ -1032,7 +1041,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 first_back(&f, &s, H, g, A, B, ct, rs, pvec, pck, esn);
             }
         } else fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1);
-        if (fs) { status = fs; break; }
+        if (fs) { status = prep_status = fs; break; }
         for (int j = 0; j < NE; ++j) {
             ets[j] = rs * et[j];
             nua[j] = esn[j] - ets[j];
@@ -1072,13 +1081,59 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         stalled = (ap < settings->stall_step && res_eq > tol) ? stalled + 1 : 0;
         tlsum = update(&s, nv, ap, ad, rs, smu);
         mu = ncon > 0 ? tlsum / ncon : 0.0;
-        /* the first iteration's costates: the full-step values (there is no previous estimate) */
+        /* the first iteration's costates: the full-step values (there is no previous estimate, but after
+         * iterations ahead) */
         cst.pending = 1;
-        cst.api = it == 0 ? 1.0 : ad;
+        cst.api = (it == 0 && !costates_kept) ? 1.0 : ad;
         rs *= 1.0 - ap;
         res_eq *= 1.0 - ap;
         exact = 0;
         t_last_end = now_s() - t_start;
+    }
+prepare_end:
+    if (phase == PHASE_PREPARE) {
+        /* what the feedback needs: the factorisation sweep at the iterate, all but stage 0's backward
+         * substitution (after iterations ahead, from the exact residuals, so that rs = 1 again) */
+        int fs = prep_status;
+        pr->seconds = 0.0;
+        if (!fs) {
+            if (it > 0) {
+                res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et, 0);
+                rs = 1.0;
+                pr->iteration_seconds = (t_start + t_last_end - t_iterations) / it;
+            } else res_eq = res_rest0; /* none taken: as without iterations ahead */
+            const double t0 = now_s();
+            fs = PMPC_IPM_NOT_FINITE;
+            if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0);
+            pr->seconds = now_s() - t0;
+        }
+        pr->status = fs;
+        pr->fixed = fixed;
+        pr->soft = soft;
+        pr->ncon = ncon;
+        pr->tlsum = tlsum;
+        pr->gscale = gscale;
+        pr->res_rest = res_eq;
+        pr->res_start_rest = res_rest0;
+        pr->ahead = it;
+        for (int j = 0; j < NE; ++j) {
+            pr->et[j] = et[j];
+            pr->esn[j] = esn[j];
+        }
+        pr->N = N;
+        pr->magic = PREP_MAGIC;
+        if (info) {
+            info->iterations = it;
+            info->status = fs;
+            info->mu = mu;
+            info->stationarity = -1.0;
+            info->residual = res_eq;
+            info->gradient_scale = gscale;
+            info->constraints = ncon;
+            info->initial_residual = res_rest0;
+            info->last_iteration_end = t_last_end;
+        }
+        return fs;
     }
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
     if (status != 2 && status != 3) costates(&f, pvec, s.dv, &cst, pi, nu);
@@ -1114,8 +1169,7 @@ int pmpc_ipm_prepare(long N, const double *H, const double *g, const double *A, 
                      double *v, double *lam, double *pi, double *nu,
                      const pmpc_ipm_settings *settings, pmpc_ipm_info *info, double *work)
 {
-    (void)d0;
-    return ipm(N, H, g, A, B, c, lb, ub, soft_linear, soft_quadratic, NULL, eidx, e, v, lam, pi, nu, settings, info, work,
+    return ipm(N, H, g, A, B, c, lb, ub, soft_linear, soft_quadratic, d0, eidx, e, v, lam, pi, nu, settings, info, work,
                PHASE_PREPARE);
 }
 

@@ -72,6 +72,8 @@ typedef struct pmpc_ipm_settings {
     double mu_start_min;           /* the reference for divergence: max(mu_0, mu_start_min) */
     double time_limit;             /* seconds for the solve, 0: none; before each iteration the solver stops if the
                                       time so far plus the mean iteration time would pass it (CLOCK_MONOTONIC) */
+    int ahead_iterations;          /* pmpc_ipm_prepare only: iterations at the predicted state d0 = 0 before the
+                                      factorisation it leaves for the feedback (0, the default: none) */
 } pmpc_ipm_settings;
 
 /* What the solve did. */
@@ -111,11 +113,19 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
 /* The same solve in two calls, for a real-time step whose QP data are known before its initial
  * state d0 (the measurement). pmpc_ipm_prepare does the set-up and the first interior-point
  * iteration's Riccati factorisation, with everything of the iteration that does not depend on d0
- * (d0 is not read; pass NULL); it returns 0, or the status the solve will have (a factorisation
+ * (d0 is not read but by iterations ahead; NULL: zeros); it returns 0, or the status the solve will have (a factorisation
  * failure, or NOT_FINITE). pmpc_ipm_feedback then takes d0 and finishes the solve; its result is
  * identical to pmpc_ipm_solve's. Between the two calls nothing may change: the same data, v, lam,
- * settings (time_limit aside) and work array; each preparation serves one feedback (NOT_PREPARED
- * otherwise). */
+ * settings (time_limit and ahead_iterations aside) and work array; each preparation serves one
+ * feedback (NOT_PREPARED otherwise).
+ * With settings->ahead_iterations = m > 0 the preparation first takes up to m interior-point
+ * iterations on the QP at the predicted state d0 (given; NULL: zeros), stopping early once complementarity and the
+ * residuals are below the tolerances or before an iteration and the factorisation would pass
+ * time_limit, then factorises at that iterate; info->iterations counts them. The feedback then
+ * starts from it, so that after the measurement only the work that d0 changes is left: its result
+ * solves the same QP to the same tolerances, not to the bit like a one-call solve. A preparation
+ * that fails on the way (NOT_FINITE, INFEASIBLE, STALLED, a factorisation) returns that status,
+ * which its feedback reports. */
 int pmpc_ipm_prepare(long N, const double *H, const double *g, const double *A, const double *B, const double *c,
                      const double *lb, const double *ub, const double *soft_linear, const double *soft_quadratic,
                      const double *d0, const int *eidx, const double *e,

@@ -91,7 +91,11 @@ class IPMSettings:
     mu)^centering_exponent). `mu_target_fraction`: the centring target is at least min(mu,
     mu_target_fraction * optimality_tol). `time_limit`: seconds for the solve (0: none);
     before each iteration the solver stops (TIME_LIMIT) if the time so far plus the mean
-    iteration time would pass it.
+    iteration time would pass it. `ahead_iterations`: for a preparation (`StageIPMSolver.prepare`)
+    only, the interior-point iterations it may take at the predicted state d0 = 0 before the
+    factorisation it leaves for the feedback (0: none; see `_stage_ipm.h`); they stop early once
+    complementarity and the residuals are below the tolerances, or before one that, with the
+    factorisation, would pass `time_limit`.
     """
 
     tol: float = 1e-8
@@ -113,6 +117,7 @@ class IPMSettings:
     mu_target_fraction: float = 0.1
     mu_start_min: float = 1.0
     time_limit: float = 0.0
+    ahead_iterations: int = 0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -150,9 +155,25 @@ class IPMSettings:
         return dataclasses.replace(self, **changes)
 
 
+_PER_CALL = ("time_limit", "ahead_iterations")
+
+
 def _but_time_limit(settings: IPMSettings) -> dict:
-    """The settings' fields but `time_limit` (what a preparation and its feedback must share)."""
-    return {k: v for k, v in vars(settings).items() if k != "time_limit"}
+    """The settings' fields but `time_limit` and `ahead_iterations` (what a preparation and its feedback must share)."""
+    return {k: v for k, v in vars(settings).items() if k not in _PER_CALL}
+
+
+def _time_limit(value) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v >= 0):
+        raise InvalidArgumentError(f"StageIPMSolver: time_limit={value!r} must be finite and >= 0 seconds (0: none)")
+    return v
+
+
+def _ahead(value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise InvalidArgumentError(f"StageIPMSolver.prepare(ahead_iterations={value!r}) must be an integer >= 0 (0: none)")
+    return int(value)
 
 
 def _ctype(f: dataclasses.Field):
@@ -197,6 +218,7 @@ class StageQPResult:
     gradient_scale: float = 1.0  # stationarity is relative to it
     initial_residual: float = float("nan")  # the residual at the start (the zero step)
     last_iteration_end: float = 0.0  # seconds from the C call's start to the end of its last iteration (0: none)
+    ahead_iterations: int = 0  # of `iterations`, those its preparation took at the predicted state (d0 = 0)
 
     @property
     def ok(self) -> bool:
@@ -219,6 +241,8 @@ class PreparedQP:
     settings: IPMSettings
     status: QPStatus | None
     used: bool = False
+    ahead: int = 0  # the iterations taken at the predicted state d0 = 0 (settings.ahead_iterations)
+    ahead_converged: bool = False  # whether they stopped below the tolerances (complementarity, residuals)
 
 
 def stage_ipm_source() -> str:
@@ -364,40 +388,51 @@ class StageIPMSolver:
         self._soft_checked: tuple | None = None
 
     def prepare(self, H, g, A, B, c, lb, ub, e, *, multipliers0=None, settings: IPMSettings | None = None,
-                soft_linear=None, soft_quadratic=None) -> PreparedQP:
+                soft_linear=None, soft_quadratic=None, time_limit: float | None = None,
+                ahead_iterations: int | None = None, d0=None) -> PreparedQP:
         """The part of a solve that does not need the initial state d0: the set-up and the first
         interior-point iteration's Riccati factorisation (arguments as for `solve`). The work array
         holds it until the next call of this solver; `solve(..., prepared=...)` with the same
-        arrays and d0 finishes it, with a result identical to a solve in one call."""
-        settings, arrays, soft, v, lam = self._arguments(H, g, A, B, c, lb, ub, self._zero_d0, e, multipliers0, settings,
+        arrays and d0 finishes it, with a result identical to a solve in one call. `time_limit` and
+        `ahead_iterations` (None: the settings') override those two settings for this call: with
+        `ahead_iterations` > 0 the preparation first iterates at the predicted state d0 = 0 (see
+        `IPMSettings`), and the solve that finishes it then solves the same QP to the same tolerances
+        rather than to the bit. `d0`: the predicted initial state those iterations take (None: zeros);
+        a preparation without them does not read it."""
+        d0 = self._zero_d0 if d0 is None else d0
+        settings, arrays, soft, v, lam = self._arguments(H, g, A, B, c, lb, ub, d0, e, multipliers0, settings,
                                                          soft_linear, soft_quadratic)
         info = _Info()
-        code = self._call(self._prepare, arrays, soft, v, lam, settings, info)
+        code = self._call(self._prepare, arrays, soft, v, lam, settings, info, time_limit, ahead_iterations)
+        ahead = int(info.iterations)
         self._prepared = PreparedQP(
             data=(H, g, A, B, c, lb, ub, e, soft_linear, soft_quadratic), arrays=arrays, soft=soft, v=v, lam=lam,
-            settings=settings, status=None if code == 0 else QPStatus(code),
+            settings=settings, status=None if code == 0 else QPStatus(code), ahead=ahead,
+            ahead_converged=ahead > 0 and code == 0 and info.mu <= settings.optimality_tol and info.residual <= settings.tol,
         )
         return self._prepared
 
     def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, settings: IPMSettings | None = None,
-              soft_linear=None, soft_quadratic=None, prepared: PreparedQP | None = None) -> StageQPResult:
+              soft_linear=None, soft_quadratic=None, prepared: PreparedQP | None = None,
+              time_limit: float | None = None) -> StageQPResult:
         """Solve the QP (data as described in _stage_ipm.h, column-major blocks stacked), from the zero
         step and the bound multipliers `multipliers0` (2 nv, lower then upper; None: zeros, i.e.
         the floor `settings.multiplier_min`). `settings`: None for `IPMSettings`'s defaults.
         `soft_linear`/`soft_quadratic` (nv each, or None: every bound hard): the weights of the
         entries whose bounds are soft (linear > 0). `prepared`: this solver's last `prepare` of the
         same arrays (the very objects; only d0 is new, and `settings` may differ in `time_limit`
-        alone); `multipliers0` is then not read again."""
+        alone); `multipliers0` is then not read again. `time_limit` (None: the settings') overrides
+        `settings.time_limit` for this call without building new settings."""
         if prepared is not None:
-            return self._finish(prepared, H, g, A, B, c, lb, ub, d0, e, settings, soft_linear, soft_quadratic)
+            return self._finish(prepared, H, g, A, B, c, lb, ub, d0, e, settings, soft_linear, soft_quadratic, time_limit)
         settings, arrays, soft, v, lam = self._arguments(H, g, A, B, c, lb, ub, d0, e, multipliers0, settings,
                                                          soft_linear, soft_quadratic)
         self._prepared = None  # the solve overwrites the work array
         info = _Info()
-        code = self._call(self._solve, arrays, soft, v, lam, settings, info)
+        code = self._call(self._solve, arrays, soft, v, lam, settings, info, time_limit)
         return self._result(code, info, v, lam)
 
-    def _finish(self, prepared, H, g, A, B, c, lb, ub, d0, e, settings, soft_linear, soft_quadratic) -> StageQPResult:
+    def _finish(self, prepared, H, g, A, B, c, lb, ub, d0, e, settings, soft_linear, soft_quadratic, time_limit) -> StageQPResult:
         if prepared is not self._prepared or prepared.used:
             raise InvalidArgumentError(
                 "StageIPMSolver.solve(prepared=...) is not this solver's last preparation, or it was used; prepare again"
@@ -409,7 +444,7 @@ class StageIPMSolver:
         settings = prepared.settings if settings is None else settings
         if settings is not prepared.settings and _but_time_limit(settings) != _but_time_limit(prepared.settings):
             raise InvalidArgumentError("StageIPMSolver.solve(prepared=...): the settings differ from the preparation's "
-                                       "in more than time_limit")
+                                       "in more than time_limit and ahead_iterations")
         d0 = np.ascontiguousarray(d0, dtype=float).reshape(-1)
         if d0.size != self._sizes["d0"]:
             raise InvalidArgumentError(f"StageIPMSolver.solve(d0=...) has {d0.size} entries; expected {self._sizes['d0']}")
@@ -417,12 +452,18 @@ class StageIPMSolver:
         self._prepared = None
         arrays = [*prepared.arrays[:7], d0, prepared.arrays[8]]
         info = _Info()
-        code = self._call(self._feedback, arrays, prepared.soft, prepared.v, prepared.lam, settings, info)
-        return self._result(code, info, prepared.v, prepared.lam)
+        code = self._call(self._feedback, arrays, prepared.soft, prepared.v, prepared.lam, settings, info, time_limit, 0)
+        res = self._result(code, info, prepared.v, prepared.lam)
+        if prepared.ahead:
+            res = dataclasses.replace(res, iterations=res.iterations + prepared.ahead, ahead_iterations=prepared.ahead)
+        return res
 
-    def _call(self, fn, arrays, soft, v, lam, settings: IPMSettings, info: _Info) -> int:
+    def _call(self, fn, arrays, soft, v, lam, settings: IPMSettings, info: _Info, time_limit=None, ahead=None) -> int:
         if self._c_settings is None or self._c_settings[0] is not settings:
             self._c_settings = (settings, _Settings.of(settings))
+        mirror = self._c_settings[1]  # the per-call fields are set on it (no new mirror per call)
+        mirror.time_limit = settings.time_limit if time_limit is None else _time_limit(time_limit)
+        mirror.ahead_iterations = settings.ahead_iterations if ahead is None else _ahead(ahead)
         return fn(
             self.N, *arrays[:7], *((None, None) if soft is None else (soft[0].ctypes.data, soft[1].ctypes.data)), arrays[7],
             self._eidx1, arrays[8], v, lam, self._pi, self._nu,

@@ -78,8 +78,8 @@ class _RecordingInstance:
     def reset(self) -> None:
         self.inner.reset()
 
-    def prepare(self, w0) -> None:
-        self.inner.prepare(w0)
+    def prepare(self, w0, *, deadline: float | None = None) -> None:
+        self.inner.prepare(w0, deadline=deadline)
 
     @property
     def memory(self):

@@ -219,6 +219,7 @@ class PassiveMPC:
     def reset(self) -> None:
         """Forget z, the plan and every warm start (the next step is a first solve, with z = 0)."""
         self._plan: Solution | None = None
+        self._called_at: float | None = None  # when the last step() was called (time.perf_counter())
         self._plan_violation = 0.0  # how far the plan leaves a soft X
         self._offset = 0
         self._guess: np.ndarray | None = None
@@ -321,7 +322,7 @@ class PassiveMPC:
         - `DimensionError`: if `x` does not have one entry per state.
         - `InvalidArgumentError`: if `x` or `z` is not finite, or the first state is outside a hard X.
         """
-        t_call = time.perf_counter()
+        t_call = self._called_at = time.perf_counter()
         preparation, self._prepared_for = self._prepared_for, 0.0
         step, t_solved = self._step(x, z, t_call)
         self._last = dataclasses.replace(step, latency=time.perf_counter() - t_call, preparation=preparation)
@@ -422,14 +423,21 @@ class PassiveMPC:
 
         Call it after applying a step's inputs, while the plant runs. A real-time SQP linearises at
         the shifted plan now, so that the next `step` (the feedback phase) only solves the QP once
-        the measurement arrives; results are the same as without it. Solvers with nothing to
-        prepare (IPOPT) ignore it, and so does a controller with no plan to follow (before the first
-        step, under the local feedback or the last resort). Takes no arguments.
+        the measurement arrives. With `StageIPM(iterate_ahead=True)` (the default) the preparation
+        also iterates on the QP at the predicted state when the last QPs were hard, so that the
+        feedback has less left; with a `deadline` those iterations end by the next sampling instant,
+        one period after the last `step` was called. The results are the same as without it to the QP's tolerances (to the bit
+        where nothing is iterated ahead). Solvers with nothing to prepare (IPOPT) ignore it, and so
+        does a controller with no plan to follow (before the first step, under the local feedback or
+        the last resort). Takes no arguments.
         """
         if self._plan is None or self._local or (self._last is not None and self._last.plan_exhausted):
             return
         t0 = time.perf_counter()
-        self.problem.instance.prepare(self._shifted())
+        if self.deadline is None or self._called_at is None:
+            self.problem.instance.prepare(self._shifted())
+        else:  # what it iterates ahead ends by the next sampling instant (a solver that stops on time takes it)
+            self.problem.instance.prepare(self._shifted(), deadline=self._called_at + self.sampling_period)
         self._prepared_for = time.perf_counter() - t0
         self._prepare_times.append(self._prepared_for)
 

@@ -158,7 +158,8 @@ class HpipmInstance:
                 "reg_prim, lq_fact, lam_min, t_min, warm_start, abs_form, comp_dual_sol_eq, comp_res_exit (not split_step, ric_alg)"
             ) from None
 
-    def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool) -> None:
+    def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool,
+                time_limit: float | None = None) -> None:
         """Nothing to do ahead: CasADi's HPIPM interface solves a QP in one call."""
         return None
 

@@ -95,6 +95,7 @@ class QPResult:
     timed_out: bool = False  # stopped on its time limit (not a failure of the QP)
     residual: float = float("nan")  # max residual of the equalities and bounds at `step` (nan: not reported)
     initial_residual: float = float("nan")  # the same at the zero step (the QP's linearisation point)
+    ahead_iterations: int = 0  # of `iterations`, those taken ahead by `prepare` (before the measurement)
 
     @property
     def bound_multipliers(self) -> np.ndarray:
@@ -115,9 +116,11 @@ class QPSolverInstance(Protocol):
         what `prepare` returned for this QP (the same data; only `d0` is new)."""
         ...
 
-    def prepare(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool) -> object | None:
+    def prepare(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool,
+                time_limit: float | None = None) -> object | None:
         """Do ahead the part of `solve(qp, warm, converge=...)` that does not depend on `qp.d0` (the
-        measured state), for the preparation phase of a real-time step; the returned token goes to
+        measured state), for the preparation phase of a real-time step, within `time_limit` seconds
+        where it has work whose length it chooses (None: no limit); the returned token goes to
         `solve(..., prepared=token)`. None: nothing was prepared (the solve does it all)."""
         ...
 

@@ -86,6 +86,8 @@ class SolverResult:
     - `preparation_time`, `feedback_time`: a real-time SQP's seconds before and after the
       measurement (None for other solvers).
     - `qp_iterations`: inner (QP) iterations of an SQP solve, summed (None for other solvers).
+    - `qp_iterations_ahead`: of them, those its preparation took before the measurement (at the
+      predicted state, `StageIPM(iterate_ahead=True)`); the rest kept the plant waiting.
     """
 
     w: np.ndarray
@@ -99,6 +101,7 @@ class SolverResult:
     preparation_time: float | None = None
     feedback_time: float | None = None
     qp_iterations: int | None = None  # inner (QP) iterations of an SQP solve, summed
+    qp_iterations_ahead: int | None = None  # of qp_iterations, those taken before the measurement
 
 
 class SolverInstance(Protocol):
@@ -120,8 +123,10 @@ class SolverInstance(Protocol):
 
     def reset(self) -> None: ...
 
-    def prepare(self, w0: np.ndarray) -> None:
-        """Work for the next solve from w0 that needs no measurement (a real-time SQP's linearisation)."""
+    def prepare(self, w0: np.ndarray, *, deadline: float | None = None) -> None:
+        """Work for the next solve from w0 that needs no measurement (a real-time SQP's linearisation),
+        ending by `deadline` (an absolute `time.perf_counter()` time; None: none) where its length is
+        its own choice."""
         ...
 
     @property
@@ -286,7 +291,7 @@ class IpoptInstance:
     def reset(self) -> None:
         return None
 
-    def prepare(self, w0) -> None:
+    def prepare(self, w0, *, deadline: float | None = None) -> None:
         return None  # IPOPT has no measurement-independent phase
 
     def solve(self, p, w0, *, lam_g0=None, lam_w0=None, deadline: float | None = None) -> SolverResult:

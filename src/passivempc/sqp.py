@@ -212,12 +212,15 @@ def _rti_message(qps: int, note: str = "") -> str:
 @dataclass(frozen=True)
 class SQPMemory:
     """What a real-time SQP carries from one call to the next: the last plan, its z-multipliers
-    (for the passivity curvature) and the last QP's bound multipliers (for a warm start)."""
+    (for the passivity curvature), the last QP's bound multipliers (for a warm start) and, after a
+    real-time call, its first QP's initial step d0, the measured state less the predicted one (the
+    preparation's guess of the next one's, see `StageIPM(iterate_ahead=...)`)."""
 
     w: np.ndarray
     lz: np.ndarray
     lower: np.ndarray | None
     upper: np.ndarray | None
+    offset: np.ndarray | None = None
 
 
 class SQPInstance:
@@ -262,12 +265,13 @@ class SQPInstance:
     def memory(self, value: SQPMemory | None) -> None:
         self._memory = value
 
-    def prepare(self, w0) -> None:
+    def prepare(self, w0, *, deadline: float | None = None) -> None:
         """The preparation phase of a real-time step, before the measurement arrives: the linearisation
         at the warm start w0 and the QP solver's `prepare` (StageIPM: the set-up and the first
-        interior-point iteration's factorisation), none of which depends on the measured state. The
-        next `solve` from the same w0 and memory then only finishes the QP (its feedback phase); any
-        other call discards it."""
+        interior-point iteration's factorisation, and the iterations at the predicted state of
+        `StageIPM(iterate_ahead=True)`, which end by `deadline`, an absolute `time.perf_counter()`
+        time), none of which depends on the measured state. The next `solve` from the same w0 and
+        memory then only finishes the QP (its feedback phase); any other call discards it."""
         self._prepared = None
         if self._memory is None or self.options.mode == "converged":
             return  # the next solve converges from scratch: nothing to prepare
@@ -277,9 +281,12 @@ class SQPInstance:
         shift = lay.nearest_shift(mem.w, w)
         lz = self._curvature_multipliers(mem, shift)
         qp = self.linearization.qp(w, lz, None)
+        if mem.offset is not None:  # the predicted initial step: the last call's prediction error
+            qp = dataclasses.replace(qp, d0=mem.offset)
         warm = self._warm_start(mem, shift)
         prepare_qp = getattr(self.qp_solver, "prepare", None)  # optional in the QP-solver protocol
-        token = None if prepare_qp is None else prepare_qp(qp, warm, converge=False)
+        limit = None if deadline is None else deadline - time.perf_counter()
+        token = None if prepare_qp is None else prepare_qp(qp, warm, converge=False, time_limit=limit)
         self._prepared = (np.array(w0, dtype=float, copy=True), mem, w, shift, lz, qp, warm, token, time.perf_counter() - t0)
 
     def measure(self, w, p):
@@ -335,7 +342,7 @@ class SQPInstance:
             warm = self._warm_start(mem, shift)
         res: QPResult | None = None
         prep = feedback = 0.0
-        qp_iters = 0
+        qp_iters = ahead_iters = 0
         first_prep = None
         # A first solve has no previous plan to be near: real-time iteration converges it fully.
         converge = opts.mode == "converged" or mem is None
@@ -345,6 +352,7 @@ class SQPInstance:
         k = 0
         last_iteration = 0.0
         previous = None  # (w, lz, stats, res) after the last QP of this call, for a later QP the deadline stops
+        offset = None  # the first QP's d0 (a real-time call's)
         for k in range(1, max_sqp + 1):
             t0 = time.perf_counter()
             if deadline is not None and k > 1 and t0 + last_iteration > deadline:
@@ -361,6 +369,8 @@ class SQPInstance:
                 qp_token = token
             else:
                 qp = self.linearization.qp(w, lz, p)
+            if k == 1 and not converge:
+                offset = np.array(qp.d0, dtype=float, copy=True)
             t1 = time.perf_counter()
             # the QP gets the time left minus the post-processing's, and at least half the time left
             limit = None if deadline is None else deadline - t1 - min(self._post_times.median(), 0.5 * (deadline - t1))
@@ -369,6 +379,7 @@ class SQPInstance:
             else:
                 res = self.qp_solver.solve(qp, warm, converge=converge, time_limit=limit, prepared=qp_token)
             qp_iters += res.iterations
+            ahead_iters += res.ahead_iterations
             # a real-time QP stopped by the deadline at a point feasible to truncated_tol: its plan may be used
             truncated = res.timed_out and not converge and res.iterations > 0 and opts.accepts_truncated(res)
             # a later QP the deadline stops leaves the plan of the QPs before it, if that holds z <= beta
@@ -437,6 +448,7 @@ class SQPInstance:
             self._memory = SQPMemory(
                 w=w.copy(), lz=np.asarray(lz).reshape(-1).copy(),
                 lower=None if res is None else res.lower.copy(), upper=None if res is None else res.upper.copy(),
+                offset=offset,
             )
         message += f"; {qp_iters} {self._qp_label} iterations, max gap {gap:.2g}, max (z~ - beta)/beta {z_excess:.3g}"
         lam_g = lam_w = None
@@ -451,5 +463,5 @@ class SQPInstance:
             w=w, cost=float(cost), status=status, iterations=k, solve_time=elapsed, message=message,
             lam_g=lam_g, lam_w=lam_w, preparation_time=first_prep if not converge else prep,
             feedback_time=(elapsed - first_prep) if not converge and first_prep is not None else feedback,
-            qp_iterations=qp_iters,
+            qp_iterations=qp_iters, qp_iterations_ahead=ahead_iters,
         )

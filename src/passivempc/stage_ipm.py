@@ -88,6 +88,15 @@ class StageIPM:
     - `boundary_fraction_min`: the fraction to the boundary is tau = max(boundary_fraction_min,
       1 - mu), in (0, 1); default 0.9. A step's lengths are min(1, tau alpha_max), alpha_max the
       longest step that keeps slacks and multipliers >= 0: a step far inside is taken in full.
+    - `iterate_ahead`: a real-time step's preparation (`PassiveMPC.prepare`, before the
+      measurement) iterates on its QP at the predicted state, the shifted plan's first state
+      (d0 = 0), when the last real-time QPs needed more than one iteration: as many iterations as
+      the last one needed less one (stopping early below the tolerances; within a time limit when
+      the controller has a deadline). The feedback, after the measurement, then starts from that
+      iterate and takes what the measured state changes, about one iteration, so that the
+      transient's hard QPs no longer keep the plant waiting. The QP's solution is the same to the
+      real-time tolerances (not to the bit); where the last QP needed one iteration (after the
+      transient) nothing changes. Default True.
 
     **Raises**
 
@@ -113,6 +122,7 @@ class StageIPM:
     stall_step: float = 1e-3
     stall_iterations: int = 5
     boundary_fraction_min: float = 0.9
+    iterate_ahead: bool = True
     name: str = field(default="stage-ipm", init=False)
     label: ClassVar[str] = "StageIPM"
     supports_soft_bounds: ClassVar[bool] = True  # the slacks are eliminated inside the solver
@@ -130,6 +140,8 @@ class StageIPM:
             raise InvalidArgumentError(
                 f"StageIPM(boundary_fraction_min={self.boundary_fraction_min!r}); use a fraction in (0, 1) such as 0.9"
             )
+        if not isinstance(self.iterate_ahead, bool):
+            raise InvalidArgumentError(f"StageIPM(iterate_ahead={self.iterate_ahead!r}); use True or False")
         if not isinstance(self.flags, tuple):
             object.__setattr__(self, "flags", tuple(self.flags))
 
@@ -175,18 +187,49 @@ class StageIPMInstance:
         # here and the call's overhead), measured per call: a time limit keeps the median of the last
         # 15 for it, at most half the limit. Without it a 5 ms deadline's QPs ended 0.7-0.9 ms late.
         self._tails = RecentTimes()
+        # the iterations the next real-time preparation takes ahead (see ahead_iterations)
+        self._ahead = 0
 
     supports_time_limit = True
 
-    def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool) -> PreparedQP:
+    def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool,
+                time_limit: float | None = None, ahead_iterations: int | None = None) -> PreparedQP:
         """The part of `solve(qp, warm, converge=...)` that does not depend on `qp.d0` (the measured
         state): the set-up and the first interior-point iteration's Riccati factorisation, about two
-        thirds of an iteration. `solve(..., prepared=...)` with a QP that differs in `d0` alone
-        finishes it; the result is identical to a solve in one call."""
+        thirds of an iteration, and for a real-time QP with `iterate_ahead` the iterations at the
+        predicted state d0 = 0 that the last QPs suggest (see `StageIPM`), within `time_limit`
+        seconds (None: no limit); `ahead_iterations` (an integer >= 0) sets their number instead.
+        `solve(..., prepared=...)` with a QP that differs in `d0` alone finishes it; without
+        iterations ahead the result is identical to a solve in one call."""
         lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
-        return self._solver.prepare(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.e, multipliers0=lam0,
+        ahead = self.ahead_iterations(converge=converge) if ahead_iterations is None else ahead_iterations
+        return self._solver.prepare(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.e, multipliers0=lam0, d0=qp.d0,
                                     settings=self._settings[(converge, lam0 is not None)],
-                                    soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic)
+                                    soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic,
+                                    time_limit=0.0 if time_limit is None else max(float(time_limit), 1e-9),
+                                    ahead_iterations=ahead)
+
+    def ahead_iterations(self, *, converge: bool) -> int:
+        """The iterations the next preparation may take ahead at the predicted state: 0 for a converging
+        SQP's QP or without `iterate_ahead`; else from the last real-time QP (`_next_ahead`)."""
+        if converge or not self.options.iterate_ahead:
+            return 0
+        return min(self._ahead, self.options.max_iter)
+
+    @staticmethod
+    def _next_ahead(total: int, ahead: int, converged: bool) -> int:
+        """The next preparation's iterations ahead from the last real-time QP: `total` iterations, of them
+        `ahead` before the measurement, which `converged` (reached the tolerances) or not.
+
+        - It iterated ahead to convergence in `ahead` >= 2: the same again (fewer if the next converges
+          sooner). With `ahead` = 1 and one feedback iteration the QP may need a single iteration in
+          all (the iteration ahead took the plan's gaps, the feedback d0; one iteration takes both
+          once the transient is over): none ahead; with more feedback iterations, 1.
+        - Otherwise (none ahead, or not enough): all the iterations but the feedback's one.
+        """
+        if ahead > 0 and converged:
+            return ahead if ahead >= 2 else (0 if total - ahead <= 1 else 1)
+        return max(total - 1, 0)
 
     def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None,
               prepared: PreparedQP | None = None) -> QPResult:
@@ -196,20 +239,24 @@ class StageIPMInstance:
             settings = self._settings[(converge, lam0 is not None)]
         else:  # the preparation holds the warm start and the settings already
             lam0, settings = None, prepared.settings
+        limit = None
         if time_limit is not None:
             # a limit already reached still lets the solver check once, then stop
             reserve = min(self._tails.median(), 0.5 * max(float(time_limit), 0.0))
-            settings = settings.replace(time_limit=max(float(time_limit) - reserve, 1e-9))
+            limit = max(float(time_limit) - reserve, 1e-9)
         res = self._solver.solve(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.d0, qp.e, multipliers0=lam0, settings=settings,
-                                 soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic, prepared=prepared)
+                                 soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic, prepared=prepared,
+                                 time_limit=limit)
+        if not converge:
+            self._ahead = self._next_ahead(res.iterations, res.ahead_iterations, prepared is not None and prepared.ahead_converged)
         nv = self.structure.nv
         out = QPResult(
             ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,
             costates=res.costates.reshape(-1), initial=self._initial_multiplier(qp, res), terminal=res.terminal,
             lower=res.multipliers[:nv], upper=res.multipliers[nv:], timed_out=res.status == QPStatus.TIME_LIMIT,
-            residual=res.residual, initial_residual=res.initial_residual,
+            residual=res.residual, initial_residual=res.initial_residual, ahead_iterations=res.ahead_iterations,
         )
-        if res.iterations > 0:
+        if res.iterations > res.ahead_iterations:  # the feedback's own iterations (its last_iteration_end)
             self._tails.append(time.perf_counter() - t_enter - res.last_iteration_end)
         return out
 
