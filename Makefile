@@ -20,8 +20,8 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # The paper's scenario (N = 1750, delta = 0.01 s, 25 s on the real arm) in real time: one SQP iteration per
-# step, each QP solved by the project's compiled Riccati interior point (about 35 s; closed-loop cost 0.6 %
-# above IPOPT's). demo-rti2: two iterations per step (about 45 s; 0.2 %, no fallbacks).
+# step, each QP solved by the project's compiled Riccati interior point (about 20 s; closed-loop cost 0.2 %
+# above IPOPT's). demo-rti2: two iterations per step (about 28 s; 0.29 % below, no fallbacks).
 # demo-ipopt: the paper's solver (about 25 minutes).
 demo: $(STAMP)
 	$(BIN)/passivempc robot --solver sqp-ipm-rti --out results/robot

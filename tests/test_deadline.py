@@ -38,7 +38,8 @@ def test_the_c_solver_stops_on_its_time_limit_and_a_generous_one_changes_nothing
 
 def test_steps_that_reach_the_deadline_apply_the_shifted_plan_and_are_counted_apart():
     ocp = msd_problem()
-    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=1e-9)
+    # without iterations ahead (see the next test): every QP stops before its first iteration
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(iterate_ahead=False)), deadline=1e-9)
     res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 1.0)
     assert res.status[0] == "success"  # the first, cold solve has no deadline
     assert res.status[1:] == ["deadline"] * (res.steps - 1)
@@ -52,6 +53,22 @@ def test_steps_that_reach_the_deadline_apply_the_shifted_plan_and_are_counted_ap
     # the applied inputs are the first plan's, shifted: the same as a run whose solves all fail
     first = mpc.plan
     np.testing.assert_array_equal(res.u_fine, first.trajectory.u[: res.u_fine.shape[0]])
+
+
+
+def test_with_no_time_after_the_measurement_the_iterations_ahead_leave_a_plan():
+    """StageIPM(iterate_ahead=True) with a deadline that leaves the feedback no iteration: the first
+    real-time step stops before its first iteration (nothing was iterated ahead yet) and applies the
+    shifted plan; from then on each preparation iterates ahead at the predicted state in the rest of
+    the period, and the steps apply those plans (truncated, from the measured state) instead of the
+    shifted plan."""
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=1e-9)
+    res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 1.0)
+    assert res.status[:2] == ["success", "deadline"] and res.fallback[1]
+    assert res.status[2:] == ["truncated"] * (res.steps - 2) and not res.fallback[2:].any()
+    s = summarize(res, ocp)
+    assert s["deadline_steps"] == 1 and s["truncated_steps"] == res.steps - 2 and s["failed_solves"] == 0
 
 
 def test_a_deadline_needs_a_solver_that_stops_on_time():
@@ -285,6 +302,37 @@ def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation()
     assert 0.0 < seen[0] <= 0.05
     with pytest.raises(pm.InvalidArgumentError, match="'cycle'"):
         pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="fast")
+
+
+
+@pytest.mark.parametrize("deadline, share", [("period", 0.0), (0.05, 0.15), (None, None)])
+def test_the_preparation_iterates_ahead_in_what_the_steps_budget_leaves_of_the_period(deadline, share):
+    """StageIPM(iterate_ahead=True): the preparation's iterations at the predicted state end by its start
+    plus the period less the next step's budget (none with "period", the rest of the period with a
+    shorter deadline); without a deadline they have no time limit (results independent of the
+    machine). The QP solver gets that limit."""
+    import time
+
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=deadline)
+    mpc.start(np.zeros(2))
+    mpc.step(np.zeros(2))
+    mpc.update_z(supply=0.0)
+    qp = mpc.problem.instance.qp_solver
+    limits, prepare = [], qp.prepare
+
+    def recording(*args, time_limit=None, **kw):
+        limits.append((time.perf_counter(), time_limit))
+        return prepare(*args, time_limit=time_limit, **kw)
+
+    qp.prepare = recording
+    t0 = time.perf_counter()
+    mpc.prepare()
+    (t_qp, limit), = limits
+    if share is None:
+        assert limit is None
+    else:  # the limit is counted from the controller's prepare() call, the QP's share from its own call
+        assert share - (t_qp - t0) - 1e-9 <= limit <= share
 
 
 def test_a_stopped_qp_that_started_feasible_is_reported_without_a_ratio(monkeypatch):

@@ -224,19 +224,21 @@ def test_a_fixed_input_in_the_ocp_converged_sqp_matches_ipopt():
     assert np.all(b.trajectory.u[:, 1] == 0.0)
 
 
-@pytest.mark.parametrize("total, ahead, converged, expected", [
-    (1, 0, False, 0),  # after the transient: one iteration, none ahead
-    (4, 0, False, 3),  # a hard QP solved after the measurement: three of its four ahead next time
-    (4, 2, False, 3),  # not enough ahead (the budget ran out): the feedback's extra one too
-    (4, 3, True, 3),  # converged ahead in three: the same again
-    (2, 1, True, 0),  # one ahead, one after: a single iteration may now take both
-    (3, 1, True, 1),  # one ahead, but two after: the measured state needs them, keep one ahead
+@pytest.mark.parametrize("total, ahead, converged, timed_out, expected", [
+    (1, 0, False, False, 0),  # after the transient: one iteration, none ahead
+    (4, 0, False, False, 3),  # a hard QP solved after the measurement: three of its four ahead next time
+    (4, 2, False, False, 3),  # not enough ahead (the budget ran out): the feedback's extra one too
+    (4, 3, True, False, 3),  # converged ahead in three: the same again
+    (2, 1, True, False, 0),  # one ahead, one after: a single iteration may now take both
+    (3, 1, True, False, 1),  # one ahead, but two after: the measured state needs them, keep one ahead
+    (1, 0, False, True, 1),  # the feedback's deadline stopped it: it needed more, take them all ahead
+    (3, 2, True, True, 3),
 ])
-def test_the_iterations_ahead_follow_the_last_qp(total, ahead, converged, expected):
+def test_the_iterations_ahead_follow_the_last_qp(total, ahead, converged, timed_out, expected):
     """StageIPM(iterate_ahead=True): the next preparation's iterations ahead, from the last real-time QP."""
     from passivempc.stage_ipm import StageIPMInstance
 
-    assert StageIPMInstance._next_ahead(total, ahead, converged) == expected
+    assert StageIPMInstance._next_ahead(total, ahead, converged, timed_out) == expected
 
 
 def test_iterate_ahead_is_checked_and_off_for_converging_qps():

@@ -824,7 +824,7 @@ def test_a_preparation_with_no_time_for_iterations_ahead_is_the_one_call_solve_t
         q = QPS[name]
         data = dict(zip(DATA, _data(q)))
         whole = arm_solver.solve(**data, settings=FIXTURE_SETTINGS)
-        res, token = _ahead(arm_solver, data, 5, guess=data["d0"], settings=FIXTURE_SETTINGS, prepare_limit=1e-9)
+        res, token = _ahead(arm_solver, data, 5, guess=0.5 * data["d0"], settings=FIXTURE_SETTINGS, prepare_limit=1e-9)
         assert token.ahead == 0 and not token.ahead_converged
         _same(whole, res)
 

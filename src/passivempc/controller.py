@@ -219,7 +219,6 @@ class PassiveMPC:
     def reset(self) -> None:
         """Forget z, the plan and every warm start (the next step is a first solve, with z = 0)."""
         self._plan: Solution | None = None
-        self._called_at: float | None = None  # when the last step() was called (time.perf_counter())
         self._plan_violation = 0.0  # how far the plan leaves a soft X
         self._offset = 0
         self._guess: np.ndarray | None = None
@@ -322,7 +321,7 @@ class PassiveMPC:
         - `DimensionError`: if `x` does not have one entry per state.
         - `InvalidArgumentError`: if `x` or `z` is not finite, or the first state is outside a hard X.
         """
-        t_call = self._called_at = time.perf_counter()
+        t_call = time.perf_counter()
         preparation, self._prepared_for = self._prepared_for, 0.0
         step, t_solved = self._step(x, z, t_call)
         self._last = dataclasses.replace(step, latency=time.perf_counter() - t_call, preparation=preparation)
@@ -425,19 +424,20 @@ class PassiveMPC:
         the shifted plan now, so that the next `step` (the feedback phase) only solves the QP once
         the measurement arrives. With `StageIPM(iterate_ahead=True)` (the default) the preparation
         also iterates on the QP at the predicted state when the last QPs were hard, so that the
-        feedback has less left; with a `deadline` those iterations end by the next sampling instant,
-        one period after the last `step` was called. The results are the same as without it to the QP's tolerances (to the bit
-        where nothing is iterated ahead). Solvers with nothing to prepare (IPOPT) ignore it, and so
+        feedback has less left. With a `deadline` they take what the next step's budget leaves of the
+        period (`feedback_budget`): they end by this call's start plus the period less that budget, so
+        none with `deadline="period"` and 5 ms of a 10 ms period with a 5 ms deadline. The results are
+        the same as without it to the QP's tolerances (to the bit where nothing is iterated ahead). Solvers with nothing to prepare (IPOPT) ignore it, and so
         does a controller with no plan to follow (before the first step, under the local feedback or
         the last resort). Takes no arguments.
         """
         if self._plan is None or self._local or (self._last is not None and self._last.plan_exhausted):
             return
         t0 = time.perf_counter()
-        if self.deadline is None or self._called_at is None:
+        if self.deadline is None:
             self.problem.instance.prepare(self._shifted())
-        else:  # what it iterates ahead ends by the next sampling instant (a solver that stops on time takes it)
-            self.problem.instance.prepare(self._shifted(), deadline=self._called_at + self.sampling_period)
+        else:  # what it iterates ahead leaves the next step its budget (a solver that stops on time takes it)
+            self.problem.instance.prepare(self._shifted(), deadline=t0 + self.sampling_period - self.feedback_budget())
         self._prepared_for = time.perf_counter() - t0
         self._prepare_times.append(self._prepared_for)
 

@@ -217,16 +217,21 @@ class StageIPMInstance:
         return min(self._ahead, self.options.max_iter)
 
     @staticmethod
-    def _next_ahead(total: int, ahead: int, converged: bool) -> int:
+    def _next_ahead(total: int, ahead: int, converged: bool, timed_out: bool = False) -> int:
         """The next preparation's iterations ahead from the last real-time QP: `total` iterations, of them
-        `ahead` before the measurement, which `converged` (reached the tolerances) or not.
+        `ahead` before the measurement, which `converged` (reached the tolerances) or not; `timed_out`:
+        the feedback stopped on its time limit.
 
+        - The feedback stopped on its time limit: the QP needed more than it got, so the next
+          preparation takes all of them ahead (it stops on its own time limit).
         - It iterated ahead to convergence in `ahead` >= 2: the same again (fewer if the next converges
           sooner). With `ahead` = 1 and one feedback iteration the QP may need a single iteration in
           all (the iteration ahead took the plan's gaps, the feedback d0; one iteration takes both
           once the transient is over): none ahead; with more feedback iterations, 1.
         - Otherwise (none ahead, or not enough): all the iterations but the feedback's one.
         """
+        if timed_out:
+            return max(total, 1)
         if ahead > 0 and converged:
             return ahead if ahead >= 2 else (0 if total - ahead <= 1 else 1)
         return max(total - 1, 0)
@@ -248,7 +253,8 @@ class StageIPMInstance:
                                  soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic, prepared=prepared,
                                  time_limit=limit)
         if not converge:
-            self._ahead = self._next_ahead(res.iterations, res.ahead_iterations, prepared is not None and prepared.ahead_converged)
+            self._ahead = self._next_ahead(res.iterations, res.ahead_iterations, prepared is not None and prepared.ahead_converged,
+                                           res.status == QPStatus.TIME_LIMIT)
         nv = self.structure.nv
         out = QPResult(
             ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,
