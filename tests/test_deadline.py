@@ -305,11 +305,11 @@ def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation()
 
 
 
-@pytest.mark.parametrize("deadline, share", [("period", 0.0), (0.05, 0.15), (None, None)])
+@pytest.mark.parametrize("deadline, share", [("period", 0.0), ("cycle", 0.0), (0.05, 0.15), (None, None)])
 def test_the_preparation_iterates_ahead_in_what_the_steps_budget_leaves_of_the_period(deadline, share):
     """StageIPM(iterate_ahead=True): the preparation's iterations at the predicted state end by its start
-    plus the period less the next step's budget (none with "period", the rest of the period with a
-    shorter deadline); without a deadline they have no time limit (results independent of the
+    plus the period less a fixed deadline (none with "period", nor with "cycle", whose budget follows
+    the preparation's time); without a deadline they have no time limit (results independent of the
     machine). The QP solver gets that limit."""
     import time
 

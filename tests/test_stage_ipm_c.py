@@ -714,13 +714,19 @@ def test_prepare_then_feedback_with_an_initial_state_soft_and_fixed_entries(seed
     assert other.ok and np.max(np.abs(other.step - whole.step)) > 1e-3
 
 
-def test_a_failed_factorisation_found_by_the_preparation_is_the_solves_status(small_solver):
+def _indefinite_small():
+    """A small QP whose third stage's input Hessian is negative definite: a Riccati stage fails."""
     data = _small(0)
     N, nx, nu, _ = SMALL
     ns = nx + nu
     H = data["H"].copy()
     H[2 * ns * ns:3 * ns * ns].reshape(ns, ns, order="F")[nx:, nx:] -= 50.0 * np.eye(nu)
     data["H"] = H
+    return data
+
+
+def test_a_failed_factorisation_found_by_the_preparation_is_the_solves_status(small_solver):
+    data = _indefinite_small()
     token = small_solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, settings=IPMSettings())
     assert token.status is QPStatus.FACTORIZATION_FAILED
     _same(small_solver.solve(**data, settings=IPMSettings()), _prepared(small_solver, data, settings=IPMSettings()))
@@ -831,13 +837,7 @@ def test_a_preparation_with_no_time_for_iterations_ahead_is_the_one_call_solve_t
 
 def test_a_failure_found_ahead_is_the_feedbacks_status(small_solver):
     """A Riccati stage that is not positive definite stops the iterations ahead; the feedback reports it."""
-    data = _small(0)
-    N, nx, nu, _ = SMALL
-    ns = nx + nu
-    H = data["H"].copy()
-    H[2 * ns * ns:3 * ns * ns].reshape(ns, ns, order="F")[nx:, nx:] -= 50.0 * np.eye(nu)
-    data["H"] = H
-    res, token = _ahead(small_solver, data, 4, settings=IPMSettings())
+    res, token = _ahead(small_solver, _indefinite_small(), 4, settings=IPMSettings())
     assert token.status is QPStatus.FACTORIZATION_FAILED and token.ahead == 0
     assert res.status is QPStatus.FACTORIZATION_FAILED
 

@@ -809,6 +809,22 @@ static double soft_start(iter_t *s, long i, long j, double gap, double tfloor, d
     return s->sg[j] * s->sm[j];
 }
 
+/* what a call did, into info (which may be NULL) */
+static void report(pmpc_ipm_info *info, int iterations, int status, double mu, double stationarity, double residual,
+                   double gradient_scale, long constraints, double initial_residual, double last_iteration_end)
+{
+    if (!info) return;
+    info->iterations = iterations;
+    info->status = status;
+    info->mu = mu;
+    info->stationarity = stationarity;
+    info->residual = residual;
+    info->gradient_scale = gradient_scale;
+    info->constraints = constraints;
+    info->initial_residual = initial_residual;
+    info->last_iteration_end = last_iteration_end;
+}
+
 /* Solve the QP (the arrays and their sizes: _stage_ipm.h). In: H, g, A, B, c, lb, ub, d0, eidx/e, the
  * bound multipliers' warm start lam (2 nv: lower then upper, floored at multiplier_min); the primal
  * start is v on entry with s_0 = d0. Settings: tol for the residuals of the equalities and bounds,
@@ -891,15 +907,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     if (phase == PHASE_FEEDBACK) {
         /* the set-up is the preparation's; only s_0 and the first interval's residual are new */
         if (pr->magic != PREP_MAGIC || pr->N != N) {
-            if (info) {
-                info->iterations = 0;
-                info->status = PMPC_IPM_NOT_PREPARED;
-                info->mu = info->residual = info->gradient_scale = 0.0;
-                info->stationarity = -1.0;
-                info->constraints = 0;
-                info->initial_residual = 0.0;
-                info->last_iteration_end = 0.0;
-            }
+            report(info, 0, PMPC_IPM_NOT_PREPARED, 0.0, -1.0, 0.0, 0.0, 0, 0.0, 0.0);
             return PMPC_IPM_NOT_PREPARED;
         }
         pr->magic = 0; /* a preparation serves one feedback */
@@ -1122,34 +1130,14 @@ prepare_end:
         }
         pr->N = N;
         pr->magic = PREP_MAGIC;
-        if (info) {
-            info->iterations = it;
-            info->status = fs;
-            info->mu = mu;
-            info->stationarity = -1.0;
-            info->residual = res_eq;
-            info->gradient_scale = gscale;
-            info->constraints = ncon;
-            info->initial_residual = res_rest0;
-            info->last_iteration_end = t_last_end;
-        }
+        report(info, it, fs, mu, -1.0, res_eq, gscale, ncon, res_rest0, t_last_end);
         return fs;
     }
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
     if (status != 2 && status != 3) costates(&f, pvec, s.dv, &cst, pi, nu);
     /* the multipliers of fixed variables from their rows, not the drifted pair */
     if (fixed && status != 2 && status != 3) stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 1);
-    if (info) {
-        info->iterations = it;
-        info->status = status;
-        info->mu = mu;
-        info->stationarity = res_stat;
-        info->residual = res_eq;
-        info->gradient_scale = gscale;
-        info->constraints = ncon;
-        info->initial_residual = res_start;
-        info->last_iteration_end = t_last_end;
-    }
+    report(info, it, status, mu, res_stat, res_eq, gscale, ncon, res_start, t_last_end);
     return status;
 }
 

@@ -424,10 +424,13 @@ class PassiveMPC:
         the shifted plan now, so that the next `step` (the feedback phase) only solves the QP once
         the measurement arrives. With `StageIPM(iterate_ahead=True)` (the default) the preparation
         also iterates on the QP at the predicted state when the last QPs were hard, so that the
-        feedback has less left. With a `deadline` they take what the next step's budget leaves of the
-        period (`feedback_budget`): they end by this call's start plus the period less that budget, so
-        none with `deadline="period"` and 5 ms of a 10 ms period with a 5 ms deadline. The results are
-        the same as without it to the QP's tolerances (to the bit where nothing is iterated ahead). Solvers with nothing to prepare (IPOPT) ignore it, and so
+        feedback has less left. With a deadline of d seconds shorter than the period they end by this
+        call's start plus the period less d (5 ms of a 10 ms period with `deadline=0.005`); with
+        `deadline="period"` none is left, and with `"cycle"` none either, since that budget is the
+        period less the preparation's own time (a longer preparation would shrink the feedback's
+        budget, which then sends more iterations ahead: measured on the arm, a loop that lost every
+        plan to the deadline). The results are the same as without it to the QP's tolerances (to the
+        bit where nothing is iterated ahead). Solvers with nothing to prepare (IPOPT) ignore it, and so
         does a controller with no plan to follow (before the first step, under the local feedback or
         the last resort). Takes no arguments.
         """
@@ -437,7 +440,8 @@ class PassiveMPC:
         if self.deadline is None:
             self.problem.instance.prepare(self._shifted())
         else:  # what it iterates ahead leaves the next step its budget (a solver that stops on time takes it)
-            self.problem.instance.prepare(self._shifted(), deadline=t0 + self.sampling_period - self.feedback_budget())
+            share = 0.0 if self._cycle else max(self.sampling_period - self.deadline, 0.0)
+            self.problem.instance.prepare(self._shifted(), deadline=t0 + share)
         self._prepared_for = time.perf_counter() - t0
         self._prepare_times.append(self._prepared_for)
 
