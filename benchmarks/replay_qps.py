@@ -7,7 +7,9 @@ status, best time and best time per iteration, and the best times of the same so
 (``prepare``, before the measurement, and the feedback that finishes it), and the same with the
 preparation iterating ahead at the predicted state (``StageIPM(iterate_ahead=True)``, as many
 iterations as the one-call solve took less one): its feedback's time and iterations and how far its
-step is from the one-call solve's; then the totals. This isolates the QP solver
+step is from the one-call solve's, over the whole horizon and over the inputs of the first sampling
+period (what the plant gets), each beside the distance of the one-call step from the same QP solved
+to convergence (the real-time tolerances leave the plans that loose); then the totals. This isolates the QP solver
 from the rest of the step (linearisation, checks, Python) and from the closed loop's drift, so
 two versions of ``_stage_ipm.c`` can be compared on the same QPs.
 
@@ -70,9 +72,12 @@ def main(argv=None) -> int:
     pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), duration)
     ipm.solve = solve
 
+    nx, nu = ipm.structure.nx, ipm.structure.nu
+    first = np.concatenate([np.arange(k * (nx + nu) + nx, (k + 1) * (nx + nu))
+                            for k in range(ocp.steps_per_sample(args.sampling_period))])  # the first period's inputs
     rows = []
     print(f"{'step':>5} {'its':>4} {'status':<10} {'best ms':>8} {'ms/it':>6} {'prepare':>8} {'feedback':>8}"
-          f" | ahead: {'prepare':>8} {'feedback':>8} {'fb its':>6} {'max |dstep|':>11}")
+          f" | ahead: {'prepare':>8} {'feedback':>8} {'fb its':>6} {'max |dstep|':>11} {'(conv.)':>8} {'|du_1|':>8} {'(conv.)':>8}")
     for k in steps:
         if k not in captured:
             continue
@@ -102,12 +107,18 @@ def main(argv=None) -> int:
         best = min(times)
         fb_its = ahead.iterations - ahead.ahead_iterations
         dstep = float(np.max(np.abs(ahead.step - res.step)))
+        du = float(np.max(np.abs(ahead.step[first] - res.step[first])))
+        converged = ipm.solve(qp, warm, converge=True).step
+        dconv = float(np.max(np.abs(converged - res.step)))
+        duconv = float(np.max(np.abs(converged[first] - res.step[first])))
         rows.append({"step": k, "iterations": res.iterations, "loop_iterations": loop_iterations, "status": res.message, "best_s": best,
                      "per_iteration_s": best / max(res.iterations, 1), "prepare_s": min(prep), "feedback_s": min(fb),
                      "ahead_iterations": ahead.ahead_iterations, "ahead_feedback_iterations": fb_its, "ahead_status": ahead.message,
-                     "ahead_prepare_s": min(aprep), "ahead_feedback_s": min(afb), "ahead_max_step_difference": dstep})
+                     "ahead_prepare_s": min(aprep), "ahead_feedback_s": min(afb), "ahead_max_step_difference": dstep,
+                     "converged_max_step_difference": dconv, "ahead_first_input_difference": du,
+                     "converged_first_input_difference": duconv})
         print(f"{k:5d} {res.iterations:4d} {res.message[:10]:<10} {best * 1e3:8.2f} {best / max(res.iterations, 1) * 1e3:6.2f} "
-              f"{min(prep) * 1e3:8.2f} {min(fb) * 1e3:8.2f} | {min(aprep) * 1e3:8.2f} {min(afb) * 1e3:8.2f} {fb_its:6d} {dstep:11.2e}")
+              f"{min(prep) * 1e3:8.2f} {min(fb) * 1e3:8.2f} | {min(aprep) * 1e3:8.2f} {min(afb) * 1e3:8.2f} {fb_its:6d} {dstep:11.2e} {dconv:8.1e} {du:8.1e} {duconv:8.1e}")
     its = np.array([r["iterations"] for r in rows])
     per = np.array([r["per_iteration_s"] for r in rows])
     print(f"{len(rows)} QPs: {its.sum()} iterations (max {its.max()}), not converged {sum(not r['status'].startswith('converged') for r in rows)}, "
@@ -117,7 +128,9 @@ def main(argv=None) -> int:
     afb = np.array([r["ahead_feedback_s"] for r in rows])
     print(f"iterating ahead: feedback median {np.median(afb) * 1e3:.2f} ms, max {afb.max() * 1e3:.2f} ms, "
           f"{sum(r['ahead_feedback_iterations'] for r in rows)} feedback iterations (max {max(r['ahead_feedback_iterations'] for r in rows)}), "
-          f"largest step difference {max(r['ahead_max_step_difference'] for r in rows):.2e}")
+          f"largest step difference {max(r['ahead_max_step_difference'] for r in rows):.2e} (the one-call step from the converged one: "
+          f"{max(r['converged_max_step_difference'] for r in rows):.2e}), in the first period's inputs "
+          f"{max(r['ahead_first_input_difference'] for r in rows):.2e} ({max(r['converged_first_input_difference'] for r in rows):.2e})")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"command": vars(args), "machine": machine(), "qps": rows}, fh, indent=1)
