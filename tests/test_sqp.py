@@ -357,8 +357,17 @@ def test_the_compiled_post_step_gives_the_mapped_functions_plan_and_report(arm_o
     assert np.array_equal(ours[1], ref[1])
     assert np.all(np.abs(ours[2] - ref[2]) <= 1e-12 * np.maximum(1.0, np.abs(ref[2])))
     assert ref[2][0] > 1e-3 and ref[2][4] > 1e-3  # gaps and a step to compare
+    # the stage costs of the new plan: the layout's own evaluation (which decoding would otherwise
+    # do), both ways, and they sum to the reported cost
+    own = layout.decode(ours[0]).stage_costs
+    for costs in (ours[3], ref[3]):
+        assert costs.shape == (layout.N,)
+        assert np.max(np.abs(costs - own)) <= 1e-12 * max(1.0, np.max(np.abs(own)))
+    assert abs(ours[3].sum() - ref[2][3]) <= 1e-12 * max(1.0, abs(ref[2][3]))
     if soft:
         assert layout.soft_violation(ours[0]) > 1e-3  # the plan leaves X: its penalty is in the cost
+        hard_costs = pm.MultipleShooting().transcribe(arm_ocp)[1].decode(ours[0]).stage_costs
+        assert np.sum(ours[3] - hard_costs) > 1e-3  # the penalties are in the stage costs, interval by interval
     dw[layout.stage * 7 + 2] = np.nan
     assert np.isnan(compiled.post(w, dw, lam, p)[2]).any()
     with pytest.raises(pm.InvalidArgumentError, match="lam has 3 entries"):
@@ -407,6 +416,32 @@ def _recorded_loop(arm_ocp, solver, duration):
     inst.solve = recording_solve
     res = pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), duration)
     return res, calls
+
+
+def test_a_real_time_plans_stage_costs_are_its_own(arm_ocp):
+    """The plan's stage costs come from the SQP's step after its last QP (decoding does not integrate
+    the horizon again): in closed loops with one QP per call and with two QPs per call under a
+    deadline tight enough to stop some QPs (a truncated plan, or the first QP's plan when the second is
+    stopped: the stage costs must follow the plan returned), every applied plan's stage costs are the
+    layout's evaluation of its w, and each step's predicted cost is their sum over the applied
+    intervals."""
+    for solver, deadline in ((SQP(qp=StageIPM()), None), (SQP(qp=StageIPM(), rti_iterations=2), 0.001)):
+        mpc = pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=solver, deadline=deadline)
+        layout, d = mpc.problem.layout, mpc.steps_per_sample
+        steps, step = [], mpc.step
+
+        def recording_step(*args, **kwargs):
+            steps.append(step(*args, **kwargs))
+            return steps[-1]
+
+        mpc.step = recording_step
+        pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), 0.6)
+        applied = [s for s in steps if not s.fallback and not s.local]
+        assert len(applied) >= 15
+        for s in applied:  # a fresh plan: the step applies its first d intervals
+            own = layout.decode(s.solution.w).stage_costs
+            assert np.max(np.abs(s.solution.trajectory.stage_costs - own)) <= 1e-12 * max(1.0, np.max(np.abs(own)))
+            assert s.predicted_cost == pytest.approx(float(np.sum(own[:d])), rel=1e-12, abs=1e-14)
 
 
 def test_adaptive_real_time_iteration_takes_a_second_qp_exactly_when_the_gap_says(arm_ocp):

@@ -95,12 +95,14 @@ void pmpc_post_work_size(long N, long nx, long *n_ptr, long *n_int, long *n_real
 /* In: w, dw (nv), lam (N nx, the dynamics' multipliers), p (nx: x and z), the hard bounds lbw, ubw
  * (nv), xbar (the n = nx - 1 states of the terminal equality), beta_cap and scale (z_excess =
  * (max z~ - beta_cap) / scale), and for soft X the soft bounds and weights (nv each; NULL: hard).
- * Out: w2 (nv), lz (N: row z of lam) and stats (5: max gap, max bound violation, z_excess, cost,
- * step). Returns 0, or 1 if sqp_ev reported an error. */
+ * Out: w2 (nv), lz (N: row z of lam), stats (5: max gap, max bound violation, z_excess, cost,
+ * step) and costs (N: each interval's stage cost at w2, with soft X its node k+1's penalty added;
+ * their sum is stats[3] up to the order of the additions). Returns 0, or 1 if sqp_ev reported an
+ * error. */
 int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const double *lam, const double *p,
               const double *lbw, const double *ubw, const double *xbar, double beta_cap, double scale,
               const double *soft_lower, const double *soft_upper, const double *soft_linear,
-              const double *soft_quadratic, double *w2, double *lz, double *stats, void **ptrs, casadi_int *ints,
+              const double *soft_quadratic, double *w2, double *lz, double *stats, double *costs, void **ptrs, casadi_int *ints,
               casadi_real *reals)
 {
     casadi_int sz_arg, sz_res, sz_iw, sz_w;
@@ -146,7 +148,10 @@ int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const
         wmax = pmpc_max_nan(wmax, fabs(w2[i]));
     }
     double cost = 0.0;
-    for (long k = 0; k < N; ++k) cost += L[k];
+    for (long k = 0; k < N; ++k) {
+        cost += L[k];
+        costs[k] = L[k];
+    }
     if (soft_linear) {
         /* node k+1's violations v, priced linear v + 1/2 quadratic v^2, belong to interval k: their
          * sum is added to the cost */
@@ -156,8 +161,11 @@ int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const
             double vl = soft_lower[i] - w2[i], vu = w2[i] - soft_upper[i];
             vl = vl > 0.0 ? vl : 0.0;
             vu = vu > 0.0 ? vu : 0.0;
+            const double pi = (soft_linear[i] * vl + 0.5 * soft_quadratic[i] * vl * vl)
+                              + (soft_linear[i] * vu + 0.5 * soft_quadratic[i] * vu * vu);
             pen += soft_linear[i] * vl + 0.5 * soft_quadratic[i] * vl * vl;
             pen += soft_linear[i] * vu + 0.5 * soft_quadratic[i] * vu * vu;
+            costs[i / ns - 1] += pi;  /* entry i sits at node i / ns (the terminal node's: N) */
         }
         cost += pen;
     }

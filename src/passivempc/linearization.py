@@ -145,7 +145,9 @@ class SQPLinearization:
         lz_new = ca.reshape(lam, nx, N)[n, :]
         cost = ca.sum2(L1) if not lay.soft else ca.sum2(L1) + ca.sum2(lay.soft_penalties(w2))
         stats = ca.vertcat(gap, ca.mmax(viol), z_excess, cost, step)
-        post = ca.Function("sqp_post", [w, dw, lam, p], [w2, lz_new, stats], ["w", "dw", "lam", "p"], ["w_next", "lz", "stats"])
+        costs = L1 if not lay.soft else L1 + lay.soft_penalties(w2)  # the stage costs do not depend on z
+        post = ca.Function("sqp_post", [w, dw, lam, p], [w2, lz_new, stats, ca.densify(costs)], ["w", "dw", "lam", "p"],
+                           ["w_next", "lz", "stats", "stage_costs"])
         return lin, ev, dense, post
 
     def qp(self, w: np.ndarray, lz: np.ndarray, p: np.ndarray | None) -> StageQP:
@@ -158,15 +160,18 @@ class SQPLinearization:
         return StageQP(H=H, g=g, A=A, B=B, c=c, lb=lb, ub=ub, d0=d0, e=self.xbar - w[lay.terminal_index],
                        soft_linear=self._soft[0], soft_quadratic=self._soft[1])
 
-    def post(self, w, dw, costates, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def post(self, w, dw, costates, p) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(w + dw projected onto the bounds with z replaced by the nonlinear z~, the z-costates,
-        [max gap, max bound violation, (max z~ - beta)/beta, cost, step length])."""
-        w_next, lz, stats = self._post(w, dw, costates, p)
-        return np.array(w_next, dtype=float).reshape(-1), np.array(lz, dtype=float), np.array(stats, dtype=float).reshape(-1)
+        [max gap, max bound violation, (max z~ - beta)/beta, cost, step length], the N stage costs of
+        that plan (`Trajectory.stage_costs`: evaluated along the way, so that decoding the plan need
+        not integrate the horizon again))."""
+        w_next, lz, stats, costs = self._post(w, dw, costates, p)
+        return (np.array(w_next, dtype=float).reshape(-1), np.array(lz, dtype=float), np.array(stats, dtype=float).reshape(-1),
+                np.array(costs, dtype=float).reshape(-1))
 
     def measure(self, w, p) -> tuple[np.ndarray, np.ndarray]:
         """The report of `post` on plan w itself (no step)."""
-        w_next, _, stats = self.post(w, np.zeros_like(w), np.zeros(self.layout.nx * self.layout.N), p)
+        w_next, _, stats, _ = self.post(w, np.zeros_like(w), np.zeros(self.layout.nx * self.layout.N), p)
         return w_next, stats
 
 
@@ -220,7 +225,7 @@ class CompiledLinearization:
 class CompiledPost:
     """`pmpc_post` of `_linearize.c` (compiled with the generated `sqp_ev`), called with ctypes.
 
-    `__call__(w, dw, lam, p)` returns (w_next, lz, stats) in the shapes of the mapped CasADi function
+    `__call__(w, dw, lam, p)` returns (w_next, lz, stats, stage_costs) in the shapes of the mapped CasADi function
     `sqp_post`, whose numbers it reproduces (the plan to 1e-14 and the report to 1e-12, as the test
     checks: the same generated interval code, the cost summed in another order), except that a NaN in the step stays NaN and reaches the stats (CasADi's
     fmax and fmin put the bound in its place and its mmax drops it); the arrays
@@ -238,10 +243,10 @@ class CompiledPost:
         self._soft = [np.ascontiguousarray(a, dtype=float) for a in (layout.soft_lower, layout.soft_upper, layout.soft_linear,
                                                                      layout.soft_quadratic)] if layout.soft else None
         self._ptrs, self._ints, self._reals = _driver_work(self._lib.pmpc_post_work_size, N, nx)
-        self.outputs = [np.zeros((layout.size, 1), order="F"), np.zeros((1, N)), np.zeros((5, 1), order="F")]
+        self.outputs = [np.zeros((layout.size, 1), order="F"), np.zeros((1, N)), np.zeros((5, 1), order="F"), np.zeros((1, N))]
         fn = self._lib.pmpc_post
         fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 10
+        fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 11
         self._fn = fn
 
     def __call__(self, w, dw, lam, p) -> list[np.ndarray]:

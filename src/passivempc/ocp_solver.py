@@ -147,7 +147,7 @@ class OCPSolver:
         raw: SolverResult = self.instance.solve(p, guess, **kw)
         self.solver_returned_at = time.perf_counter()
         sol = Solution(
-            x0=x, z0=z, value=raw.cost, trajectory=self.layout.decode(raw.w), status=raw.status,
+            x0=x, z0=z, value=raw.cost, trajectory=self.layout.decode(raw.w, raw.stage_costs), status=raw.status,
             iterations=raw.iterations, solve_time=raw.solve_time, message=raw.message, w=raw.w, layout=self.layout,
         )
         return sol, (None if raw.lam_g is None else (raw.lam_g, raw.lam_w))

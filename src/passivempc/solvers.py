@@ -88,6 +88,9 @@ class SolverResult:
     - `qp_iterations`: inner (QP) iterations of an SQP solve, summed (None for other solvers).
     - `qp_iterations_ahead`: of them, those its preparation took before the measurement (at the
       predicted state, `StageIPM(iterate_ahead=True)`); the rest kept the plant waiting.
+    - `stage_costs`: the N stage costs of `w` where the solver evaluated them along the way (the
+      SQP's step after its last QP), so that decoding the plan need not integrate the horizon
+      again; None: `Layout.decode` evaluates them.
     """
 
     w: np.ndarray
@@ -102,6 +105,7 @@ class SolverResult:
     feedback_time: float | None = None
     qp_iterations: int | None = None  # inner (QP) iterations of an SQP solve, summed
     qp_iterations_ahead: int | None = None  # of qp_iterations, those taken before the measurement
+    stage_costs: np.ndarray | None = None  # the plan's N stage costs, where the solver evaluated them
 
 
 class SolverInstance(Protocol):

@@ -351,7 +351,8 @@ class SQPInstance:
         stats = None
         k = 0
         last_iteration = 0.0
-        previous = None  # (w, lz, stats, res) after the last QP of this call, for a later QP the deadline stops
+        costs = None  # the stage costs of plan w (None until a QP step: decoding evaluates them)
+        previous = None  # (w, lz, stats, costs, res) after the last QP of this call, for a later QP the deadline stops
         offset = None  # the first QP's d0 (a real-time call's)
         for k in range(1, max_sqp + 1):
             t0 = time.perf_counter()
@@ -389,7 +390,7 @@ class SQPInstance:
                 prep += t1 - t0
                 first_prep = t1 - t0 if first_prep is None else first_prep
                 if res.timed_out and earlier is not None:
-                    w, lz, stats, res = earlier
+                    w, lz, stats, costs, res = earlier
                     status, message = SolveStatus.SUCCESS, _rti_message(k - 1, f"the deadline stopped QP {k}")
                     break
                 if res.timed_out:
@@ -400,7 +401,7 @@ class SQPInstance:
                 break
             warm = QPWarmStart(res.lower, res.upper)
             t_post = time.perf_counter()
-            w, lz, stats = self.linearization.post(w, res.step, res.costates, p)
+            w, lz, stats, costs = self.linearization.post(w, res.step, res.costates, p)
             t2 = time.perf_counter()
             self._post_times.append(t2 - t_post)
             last_iteration = t2 - t0
@@ -418,7 +419,7 @@ class SQPInstance:
                         f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations at a feasible point "
                         f"(residual {res.residual:.2g}{share}); its plan applied")
                 elif earlier is not None:
-                    w, lz, stats, res = earlier
+                    w, lz, stats, costs, res = earlier
                     status, message = SolveStatus.SUCCESS, _rti_message(k - 1, f"the deadline stopped QP {k}, whose plan violates z <= beta")
                 else:
                     status, message = SolveStatus.DEADLINE, (
@@ -426,7 +427,7 @@ class SQPInstance:
                         f"z <= beta by {z_excess:.3g} beta with the nonlinear z-dynamics")
                     res = None
                 break
-            previous = (w, lz, stats, res)
+            previous = (w, lz, stats, costs, res)
             if not converge:
                 # enough QPs: rti_iterations of them, or (adaptive) a plan whose linearisation error is small
                 enough = k >= opts.rti_iterations or (opts.rti_gap_tol is not None and gap < opts.rti_gap_tol)
@@ -463,5 +464,5 @@ class SQPInstance:
             w=w, cost=float(cost), status=status, iterations=k, solve_time=elapsed, message=message,
             lam_g=lam_g, lam_w=lam_w, preparation_time=first_prep if not converge else prep,
             feedback_time=(elapsed - first_prep) if not converge and first_prep is not None else feedback,
-            qp_iterations=qp_iters, qp_iterations_ahead=ahead_iters,
+            qp_iterations=qp_iters, qp_iterations_ahead=ahead_iters, stage_costs=costs,
         )

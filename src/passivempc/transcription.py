@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from ._codegen import CompileOptions, compile_functions, direct_callables
-from ._errors import InvalidArgumentError
+from ._errors import DimensionError, InvalidArgumentError
 from ._validation import positive_int
 from .ocp import PassiveOCP
 
@@ -439,13 +439,20 @@ class Layout:
     def parameters(self, x, z) -> np.ndarray:
         return np.concatenate([np.asarray(x, dtype=float).reshape(-1), [float(z)]])
 
-    def decode(self, w) -> Trajectory:
+    def decode(self, w, stage_costs=None) -> Trajectory:
+        """The `Trajectory` of plan w. `stage_costs`: its N stage costs where a solver evaluated them
+        already (the SQP's step after a QP); None: evaluated here (an RK4 pass over the horizon)."""
         S, U = self.split(w)
         model = self.ocp.model
         # the node states column by column (CasADi's order); copies, as the compiled functions'
         # outputs are buffers that the next call overwrites
         y = np.array(self._outputs(np.ascontiguousarray(S[:, : self.n]).reshape(-1))[0], dtype=float).T
-        L = np.array(self._stage_costs(np.asarray(w, dtype=float))[0], dtype=float).reshape(-1)
+        if stage_costs is None:
+            L = np.array(self._stage_costs(np.asarray(w, dtype=float))[0], dtype=float).reshape(-1)
+        else:
+            L = np.array(stage_costs, dtype=float).reshape(-1)
+            if L.size != self.N:
+                raise DimensionError(f"stage_costs has {L.size} entries; plan w has N = {self.N} intervals (one cost each)")
         return Trajectory(
             t=np.arange(self.N + 1) * self.dt, x=S[:, : self.n].copy(), u=U.copy(), y=y, z=S[:, self.n].copy(),
             stage_costs=L, state_names=model.states, input_names=model.inputs,
