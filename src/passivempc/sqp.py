@@ -326,16 +326,17 @@ class SQPInstance:
                 f"SQP(qp={type(opts.qp).__name__}(...)) cannot stop a QP on a deadline; use SQP(qp=StageIPM()) or no deadline"
             )
         p = np.asarray(p, dtype=float).reshape(-1)
-        # the warm start is projected onto the bounds (a QP step from outside may not exist)
-        w = np.clip(np.asarray(w0, dtype=float).reshape(-1), self._lbw, self._ubw)
+        w0 = np.asarray(w0, dtype=float).reshape(-1)
         t_start = time.perf_counter()
         mem = self._memory
         prepared, self._prepared = self._prepared, None
-        if prepared is not None and not (prepared[1] is mem and np.array_equal(prepared[0], np.asarray(w0, dtype=float).reshape(-1))):
+        if prepared is not None and not (prepared[1] is mem and np.array_equal(prepared[0], w0)):
             prepared = None  # prepared for another warm start or memory
-        if prepared is not None:
+        if prepared is not None:  # its w is the warm start projected already
             _, _, w, shift, lz, prepared_qp, warm, token, prepared_time = prepared
         else:
+            # the warm start is projected onto the bounds (a QP step from outside may not exist)
+            w = np.clip(w0, self._lbw, self._ubw)
             shift = None if mem is None else lay.nearest_shift(mem.w, w)
             lz = self._curvature_multipliers(mem, shift)
             prepared_qp, token, prepared_time = None, None, 0.0
