@@ -56,6 +56,24 @@ def test_steps_that_reach_the_deadline_apply_the_shifted_plan_and_are_counted_ap
 
 
 
+def test_deadlines_that_use_up_the_plan_are_said_once():
+    """A deadline no QP iteration fits: the steps apply the first plan, shifted, until it runs out;
+    then the last resort, and one RuntimeWarning that names the deadline, the run of deadline steps
+    and the fix (the events and the summary count every step)."""
+    ocp = msd_problem()  # 40 intervals over 4 s: with d = 2 the first plan lasts 20 steps
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(iterate_ahead=False)), deadline=1e-9)
+    with pytest.warns(RuntimeWarning, match=r"deadline='1e-09': 20 steps in a row ended on the deadline") as caught:
+        res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 6.0)
+    assert len([w for w in caught if "ended on the deadline" in str(w.message)]) == 1
+    message = str(caught[0].message)
+    assert "last resort" in message and "give a longer deadline" in message
+    first = int(np.argmax(res.plan_exhausted))
+    # the first plan's 20 periods: the cold first solve's, then 19 shifted ones; the 20th deadline step has none left
+    assert first == 20 and res.plan_exhausted[first:].all()
+    assert res.status[1:] == ["deadline"] * (res.steps - 1)
+    assert summarize(res, ocp)["deadline_steps"] == res.steps - 1
+
+
 def test_with_no_time_after_the_measurement_the_iterations_ahead_leave_a_plan():
     """StageIPM(iterate_ahead=True) with a deadline that leaves the feedback no iteration: the first
     real-time step stops before its first iteration (nothing was iterated ahead yet) and applies the

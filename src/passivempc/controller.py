@@ -129,7 +129,8 @@ class PassiveMPC:
       so that preparation and feedback together fit in one period; None, the default: no deadline,
       so that results do not depend on the machine's speed). A solve stopped by it has status
       `truncated` when its stopped QP left a feasible enough plan (see `SQP(truncated_tol=...)`),
-      which is applied, else `deadline`, and the shifted plan is applied, as after a failure. The
+      which is applied, else `deadline`, and the shifted plan is applied, as after a failure (once
+      such steps use up the plan, the last resort, with one `RuntimeWarning` per run). The
       solver's deadline is the step's less the median time from the solver's return to the step's
       (decoding the plan, the step's record), so that the call itself ends by it, up to the error of
       the estimates (`SQP.solve`). The first, cold solve has none. Needs a solver that stops on time
@@ -228,6 +229,8 @@ class PassiveMPC:
         self._last: ControlStep | None = None
         self._failures = 0  # consecutive failed in-loop solves
         self._warned_soft = False  # said once per run that a plan left the soft X
+        self._deadline_run = 0  # consecutive steps that ended on the deadline (status deadline)
+        self._warned_deadline = False  # said once per run that deadlines used up the plan
         self.z = 0.0
         self.problem.instance.reset()
 
@@ -373,6 +376,7 @@ class PassiveMPC:
             self._failures = 0
         elif sol.status is not SolveStatus.DEADLINE:
             self._failures += 1
+        self._deadline_run = self._deadline_run + 1 if sol.status is SolveStatus.DEADLINE else 0
         if sol.ok:
             self._plan, self._offset = sol, 0
             self._guess, self._unshifted = None, (sol.w, d)  # shifted when first needed (_shifted)
@@ -393,9 +397,28 @@ class PassiveMPC:
             self._guess, self._unshifted = None, (self._shifted(), d)
             if self._offset + d > self.ocp.intervals:
                 step = self._last_resort_step(x, z, sol, recovery=recovery)
+                if sol.status is SolveStatus.DEADLINE and not self._warned_deadline:
+                    self._warned_deadline = True
+                    self._warn_deadline_lost_plan(x, deadline, t_call)
             else:
                 step = self._from_plan(sol, z, fallback=True, recovery=recovery)
         return step, t_solved
+
+    def _warn_deadline_lost_plan(self, x, deadline: float | None, t_call: float) -> None:
+        """Say (once per run) that the deadline stopped steps until the last plan ran out: the loop
+        now applies the last resort, and keeps doing so while no step fits its deadline."""
+        budget = None if deadline is None else deadline - t_call
+        setting = "cycle" if self._cycle else f"{self.deadline:g}"
+        warnings.warn(
+            f"deadline={setting!r}: {self._deadline_run} steps in a row ended on the deadline (status deadline: "
+            f"no QP iterate to apply) and the last plan has run out at x = {np.array2string(np.asarray(x), precision=4)}; "
+            f"the last resort ({self.last_resort.name}) is applied until a step fits its deadline again "
+            f"(the solver's share of this step: {'none' if budget is None else f'{budget * 1e3:.3g} ms'}). "
+            "This machine does not finish a real-time QP in that time: give a longer deadline "
+            "(deadline='period' gives the feedback the whole period) or fewer intervals "
+            "(ControlStep.plan_exhausted and the summary's deadline_steps count these steps)",
+            RuntimeWarning, stacklevel=3,
+        )
 
     def _last_resort_step(self, x, z, sol: Solution, *, recovery: str) -> ControlStep:
         """The last resort over one period (no plan left), evaluated along the model's prediction."""
