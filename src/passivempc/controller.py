@@ -417,7 +417,7 @@ class PassiveMPC:
             "This machine does not finish a real-time QP in that time: give a longer deadline "
             "(deadline='period' gives the feedback the whole period) or fewer intervals "
             "(ControlStep.plan_exhausted and the summary's deadline_steps count these steps)",
-            RuntimeWarning, stacklevel=3,
+            RuntimeWarning, stacklevel=4,  # the caller of step()
         )
 
     def _last_resort_step(self, x, z, sol: Solution, *, recovery: str) -> ControlStep:
