@@ -64,8 +64,9 @@ def test_deadlines_that_use_up_the_plan_are_said_once():
     mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(iterate_ahead=False)), deadline=1e-9)
     with pytest.warns(RuntimeWarning, match=r"deadline='1e-09': 20 steps in a row ended on the deadline") as caught:
         res = pm.simulate(mpc, ocp.model, [0.0, 0.0], 6.0)
-    assert len([w for w in caught if "ended on the deadline" in str(w.message)]) == 1
-    message = str(caught[0].message)
+    said = [str(w.message) for w in caught if "ended on the deadline" in str(w.message)]
+    assert len(said) == 1
+    message = said[0]
     assert "last resort" in message and "give a longer deadline" in message
     first = int(np.argmax(res.plan_exhausted))
     # the first plan's 20 periods: the cold first solve's, then 19 shifted ones; the 20th deadline step has none left
@@ -124,6 +125,10 @@ def test_a_second_qp_without_time_leaves_the_first_qps_plan(monkeypatch):
     one, two = results["one"], results["two"]
     assert two.status is pm.SolveStatus.SUCCESS and "no time for QP 2" in two.message
     np.testing.assert_array_equal(two.w, one.w)
+    # the stage costs returned are those of the plan returned (the first QP's)
+    np.testing.assert_array_equal(two.stage_costs, one.stage_costs)
+    own = mpc.problem.layout.decode(two.w).stage_costs
+    assert np.max(np.abs(two.stage_costs - own)) <= 1e-12 * max(1.0, np.max(np.abs(own)))
 
 
 def _capped(mpc, monkeypatch, cap):

@@ -161,11 +161,11 @@ int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const
             double vl = soft_lower[i] - w2[i], vu = w2[i] - soft_upper[i];
             vl = vl > 0.0 ? vl : 0.0;
             vu = vu > 0.0 ? vu : 0.0;
-            const double pi = (soft_linear[i] * vl + 0.5 * soft_quadratic[i] * vl * vl)
-                              + (soft_linear[i] * vu + 0.5 * soft_quadratic[i] * vu * vu);
-            pen += soft_linear[i] * vl + 0.5 * soft_quadratic[i] * vl * vl;
-            pen += soft_linear[i] * vu + 0.5 * soft_quadratic[i] * vu * vu;
-            costs[i / ns - 1] += pi;  /* entry i sits at node i / ns (the terminal node's: N) */
+            const double pl = soft_linear[i] * vl + 0.5 * soft_quadratic[i] * vl * vl;
+            const double pu = soft_linear[i] * vu + 0.5 * soft_quadratic[i] * vu * vu;
+            pen += pl;
+            pen += pu;
+            costs[i / ns - 1] += pl + pu;  /* entry i sits at node i / ns (the terminal node's: N) */
         }
         cost += pen;
     }
