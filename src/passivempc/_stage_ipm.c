@@ -224,7 +224,9 @@ static PMPC_INLINE void fuu_solve(const double *Li, double *X, int ncol)
 
 typedef struct {
     long N;
-    double *P, *Pi, *K, *L, *G;  /* factorisation (L: the inverse Cholesky factor of Fuu) */
+    /* factorisation (L: the inverse Cholesky factor of Fuu); Pi and G are stored transposed, NE x NX and
+     * NE x NU, so that their products run over NE-long contiguous columns */
+    double *P, *Pi, *K, *L, *G;
     double *S;                   /* NE x NE, Cholesky of -S */
 } fact_t;
 
@@ -269,13 +271,26 @@ static PMPC_INLINE double soft_step(const iter_t *s, long j, double r, double dt
  * so that the inner loop runs over a contiguous column with independent accumulators (a dot-product
  * loop is one chain of dependent multiply-adds). out has ld rows; the three must not overlap
  * (restrict, and inlined so the sizes are constants: without both it ran 15 % slower). */
+#if defined(__GNUC__)
+typedef double v4d __attribute__((vector_size(32), aligned(8), may_alias));
+#endif
+
 static PMPC_INLINE void mac(double *restrict out, int rows, int cols, const double *restrict M, int ldm, int inner, const double *restrict X, int ldx)
 {
     for (int j = 0; j < cols; ++j) {
         double *o = out + j * rows;
-        for (int l = 0; l < inner; ++l) {
-            const double a = X[l + j * ldx], *mc = M + l * ldm;
-            for (int i = 0; i < rows; ++i) o[i] += mc[i] * a;
+        int i = 0;
+#if defined(__GNUC__)
+        for (; i + 4 <= rows; i += 4) {
+            v4d acc = *(const v4d *)(o + i);
+            for (int l = 0; l < inner; ++l) acc += *(const v4d *)(M + l * ldm + i) * X[l + j * ldx];
+            *(v4d *)(o + i) = acc;
+        }
+#endif
+        for (; i < rows; ++i) {
+            double acc = o[i];
+            for (int l = 0; l < inner; ++l) acc += M[l * ldm + i] * X[l + j * ldx];
+            o[i] = acc;
         }
     }
 }
@@ -292,8 +307,12 @@ static PMPC_INLINE void costate_stage(const fact_t *f, const double *pvec, const
     double o[NX];
     for (int i = 0; i < NX; ++i) o[i] = pvec[(k + 1) * NX + i];
     mac(o, NX, 1, f->P + (k + 1) * SZ_P, NX, NX, dv + (k + 1) * NS, NX);
-    mac(o, NX, 1, f->Pi + (k + 1) * SZ_PI, NX, NE, cs->nu, NE);
-    for (int i = 0; i < NX; ++i) pi[k * NX + i] += cs->api * (o[i] - pi[k * NX + i]);
+    const double *PiT1 = f->Pi + (k + 1) * SZ_PI;
+    for (int i = 0; i < NX; ++i) {
+        double t = o[i];
+        for (int j = 0; j < NE; ++j) t += EL(PiT1, j, i, NE) * cs->nu[j];
+        pi[k * NX + i] += cs->api * (t - pi[k * NX + i]);
+    }
 }
 
 static void costates(const fact_t *f, const double *pvec, const double *dv, costate_t *cs, double *pi, double *nu)
@@ -342,7 +361,7 @@ static PMPC_INLINE void prep_stage(iter_t *s, long i0, int ns, const double *Hk,
  * feedforward -Fuu^{-1} fu (into dvk), E s_N^0 += Pi_{k+1}' (B k0 + rs c_k) (the terminal value of
  * the nu = 0 solution, so that one forward sweep suffices) and, for k > 0, p_k. */
 static PMPC_INLINE void back_stage(long k, const double *Ak, const double *Bk, const double *Kk, const double *Lk,
-                                   const double *Pi1, const double *qk, const double *h, const double *ck, double rs,
+                                   const double *PiT1, const double *qk, const double *h, const double *ck, double rs,
                                    double *dvk, double *esn, double *pk)
 {
     double fu[NU], k0[NU], bk[NX];
@@ -356,11 +375,10 @@ static PMPC_INLINE void back_stage(long k, const double *Ak, const double *Bk, c
     for (int i = 0; i < NU; ++i) dvk[NX + i] = k0[i];
     for (int i = 0; i < NX; ++i) bk[i] = rs * ck[i];
     mac(bk, NX, 1, Bk, NX, NU, k0, NU);
-    for (int j = 0; j < NE; ++j) {
-        double t = 0.0;
-        for (int l = 0; l < NX; ++l) t += EL(Pi1, l, j, NX) * bk[l];
-        esn[j] += t;
-    }
+    double t[NE > 0 ? NE : 1];
+    for (int j = 0; j < NE; ++j) t[j] = 0.0;
+    mac(t, NE, 1, PiT1, NE, NX, bk, NX);
+    for (int j = 0; j < NE; ++j) esn[j] += t[j];
     if (k == 0) return;
     for (int i = 0; i < NX; ++i) {
         double t = qk[i];
@@ -399,9 +417,9 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
         for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
         costate_stage(f, pvec, s->dv, cs, N - 1, pi);
     }
-    double Fxx[NX * NX], FuxT[NX * NU], Fuu[NU * NU], PA[NX * NX], PB[NX * NU], At[NX * NX], Bt[NU * NX];
-    double AclT[NX * NX], KT[NX * NU], sg[NS], h[NX];
-    /* terminal: P_N = H_N + diag(sg_N), p_N = q_N, Pi_N = E' */
+    double Fxx[NX * NX], FuxT[NX * NU], Fuu[NU * NU], PA[NX * NX], PB[NX * NU], At[NX * NX];
+    double Acl[NX * NX], sg[NS], h[NX];
+    /* terminal: P_N = H_N + diag(sg_N), p_N = q_N, Pi_N = E' (stored as E) */
     double *PN = f->P + N * SZ_P;
     const double *HN = H + N * NS * NS;
     prep_stage(s, N * NS, NX, HN, g + N * NS, rs, sg);
@@ -412,17 +430,15 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
     for (int j = 0; j < NE; ++j) esn[j] = 0.0;
     double *PiN = f->Pi + N * SZ_PI;
     for (int j = 0; j < SZ_PI; ++j) PiN[j] = 0.0;
-    for (int j = 0; j < NE; ++j) EL(PiN, eidx[j], j, NX) = 1.0;
+    for (int j = 0; j < NE; ++j) EL(PiN, j, eidx[j], NE) = 1.0;
     for (long k = N - 1; k >= 0; --k) {
         const double *Hk = H + k * NS * NS, *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
-        const double *P1 = f->P + (k + 1) * SZ_P, *Pi1 = f->Pi + (k + 1) * SZ_PI, *p1 = pvec + (k + 1) * NX;
+        const double *P1 = f->P + (k + 1) * SZ_P, *PiT1 = f->Pi + (k + 1) * SZ_PI, *p1 = pvec + (k + 1) * NX;
         double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
         if (lazy && k > 0) costate_stage(f, pvec, s->dv, cs, k - 1, pi);
         prep_stage(s, k * NS, NS, Hk, g + k * NS, rs, sg);
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NX; ++i) EL(At, j, i, NX) = EL(Ak, i, j, NX);
-        for (int j = 0; j < NU; ++j)
-            for (int i = 0; i < NX; ++i) EL(Bt, j, i, NU) = EL(Bk, i, j, NX);
         /* PA = P A, PB = P B */
         memset(PA, 0, sizeof(PA));
         memset(PB, 0, sizeof(PB));
@@ -451,17 +467,15 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NU; ++i) EL(Kk, i, j, NU) = -EL(FuxT, j, i, NX);
         fuu_solve(Lk, Kk, NX);
-        for (int j = 0; j < NX; ++j)
-            for (int i = 0; i < NU; ++i) EL(KT, j, i, NX) = EL(Kk, i, j, NU);
-        /* G = B' Pi_{k+1}; S -= G' Fuu^{-1} G = W' W with W = Li G */
+        /* G = B' Pi_{k+1} (stored as G' = Pi_{k+1}' B); S -= G' Fuu^{-1} G = W' W with W = Li G */
         memset(Gk, 0, sizeof(double) * SZ_G);
-        mac(Gk, NU, NE, Bt, NU, NX, Pi1, NX);
+        mac(Gk, NE, NU, PiT1, NE, NX, Bk, NX);
         {
             double W[NU * (NE > 0 ? NE : 1)];
             for (int j = 0; j < NE; ++j)
                 for (int i = 0; i < NU; ++i) {
                     double t = 0.0;
-                    for (int l = 0; l <= i; ++l) t += EL(Lk, i, l, NU) * EL(Gk, l, j, NU);
+                    for (int l = 0; l <= i; ++l) t += EL(Lk, i, l, NU) * EL(Gk, j, l, NE);
                     EL(W, i, j, NU) = t;
                 }
             for (int j = 0; j < NE; ++j)
@@ -478,7 +492,7 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
         for (int i = 0; i < NX; ++i) pc[i] = 0.0;
         mac(pc, NX, 1, P1, NX, NX, ck, NX);
         for (int i = 0; i < NX; ++i) h[i] = p1[i] + rs * pc[i];
-        back_stage(k, Ak, Bk, Kk, Lk, Pi1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX);
+        back_stage(k, Ak, Bk, Kk, Lk, PiT1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX);
         /* P_k = Fxx + diag(sg_x) + Fux' K, symmetrised */
         double *Pk = f->P + k * SZ_P;
         memcpy(Pk, Fxx, sizeof(Fxx));
@@ -490,12 +504,12 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
                 EL(Pk, i, j, NX) = t;
                 EL(Pk, j, i, NX) = t;
             }
-        /* Pi_k = (A + B K)' Pi_{k+1}, with (A + B K)' = A' + K' B' */
-        memcpy(AclT, At, sizeof(At));
-        mac(AclT, NX, NX, KT, NX, NU, Bt, NU);
-        double *Pik = f->Pi + k * SZ_PI;
-        memset(Pik, 0, sizeof(double) * SZ_PI);
-        mac(Pik, NX, NE, AclT, NX, NX, Pi1, NX);
+        /* Pi_k = (A + B K)' Pi_{k+1}, stored as Pi_k' = Pi_{k+1}' (A + B K) */
+        memcpy(Acl, Ak, sizeof(Acl));
+        mac(Acl, NX, NX, Bk, NX, NU, Kk, NU);
+        double *PiTk = f->Pi + k * SZ_PI;
+        memset(PiTk, 0, sizeof(double) * SZ_PI);
+        mac(PiTk, NE, NX, PiT1, NE, NX, Acl, NX);
     }
     cs->pending = 0;
     /* -S is positive definite when the terminal constraint is controllable */
@@ -628,7 +642,7 @@ static void forward(const fact_t *f, iter_t *s, const double *A, const double *B
         double u[NU], gn[NU];
         for (int i = 0; i < NU; ++i) {
             double t = 0.0;
-            for (int j = 0; j < NE; ++j) t += EL(Gk, i, j, NU) * nu[j];
+            for (int j = 0; j < NE; ++j) t += EL(Gk, j, i, NE) * nu[j];
             gn[i] = t;
         }
         if (NE > 0) fuu_solve(Lk, gn, 1);

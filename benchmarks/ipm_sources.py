@@ -1,0 +1,127 @@
+"""Two versions of ``_stage_ipm.c`` (or two sets of compiler flags) on the same captured QPs.
+
+The QPs come from ``benchmarks/capture_qp_fixture.py --all PATH`` (every QP of a closed-loop run
+with the settings the loop solved it with). Each version is compiled from a git revision's
+``src/passivempc/_stage_ipm.c`` and ``_stage_ipm.h`` (``--base REV``, default HEAD), from the
+working tree (``--new``, the default ``.``) or from a ``.c`` file (with the working tree's header); ``--base-flags``/``--new-flags`` set their compiler
+flags (default ``-O3 -march=native``). Every real-time QP is solved by both, the two alternating
+solve by solve (``--repeats`` rounds, best time kept), so that a machine's slow and fast minutes
+fall on both alike. Printed: per version the total of the best times, the time per interior-point
+iteration and its ratio; and how far apart the results are (status, iterations, the largest
+relative difference of step and multipliers), so a faster version is checked to solve the same QPs.
+
+    .venv/bin/python benchmarks/capture_qp_fixture.py --intervals 1750 --sampling-period 0.01 \\
+        --duration 1.0 --out /dev/null --all qps1750.npz   # stop it once qps1750.npz is written
+    .venv/bin/python benchmarks/ipm_sources.py --qps qps1750.npz --base HEAD --new .
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from passivempc._codegen import CompileOptions, compile_library
+from passivempc._stage_ipm_lib import DEFAULT_FLAGS, IPMSettings, StageIPMSolver, dims_flags
+
+ROOT = Path(__file__).resolve().parent.parent
+FILES = ("src/passivempc/_stage_ipm.c", "src/passivempc/_stage_ipm.h")
+
+
+def source_of(rev: str) -> str:
+    """The solver's one translation unit (the header inlined) at git revision `rev`, or of the working tree ('.')."""
+    if rev == ".":
+        c, h = ((ROOT / f).read_text() for f in FILES)
+    elif rev.endswith(".c"):
+        c, h = Path(rev).read_text(), (ROOT / FILES[1]).read_text()
+    else:
+        c, h = (subprocess.run(["git", "show", f"{rev}:{f}"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
+                for f in FILES)
+    include = '#include "_stage_ipm.h"\n'
+    if include not in c:
+        raise SystemExit(f"{rev}: _stage_ipm.c does not include _stage_ipm.h")
+    return c.replace(include, h, 1)
+
+
+def load_qps(path: str) -> list[dict]:
+    z = np.load(path)
+    count = 1 + max(int(k.split("/")[0]) for k in z.files)
+    qps = [{k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(f"{i}/")} for i in range(count)]
+    return [q for q in qps if bool(q["real_time"])]
+
+
+def solver_for(source: str, flags: tuple[str, ...], q: dict) -> StageIPMSolver:
+    N, nx, nu = (int(x) for x in q["dims"])
+    eidx = [int(i) for i in q["eidx"]]
+    rep = compile_library(source, CompileOptions(flags=flags), prefix="pmpc_ipm", extra_flags=dims_flags(nx, nu, len(eidx)))
+    if not rep.compiled:
+        raise SystemExit(rep.message)
+    return StageIPMSolver.from_library(rep.library, N, nx, nu, eidx)
+
+
+def settings_of(q: dict) -> IPMSettings:
+    return IPMSettings(tol=float(q["tol"]), optimality_tol=float(q["optimality_tol"]), max_iter=int(q["max_iter"]),
+                       slack_min=float(q["slack_min"]), multiplier_min=float(q["multiplier_min"]))
+
+
+def solve(solver: StageIPMSolver, q: dict, settings: IPMSettings):
+    m0 = q["multipliers0"] if q["multipliers0"].size else None
+    t0 = time.perf_counter()
+    res = solver.solve(q["H"], q["g"], q["A"], q["B"], q["c"], q["lb"], q["ub"], q["d0"], q["e"],
+                       multipliers0=m0, settings=settings)
+    return time.perf_counter() - t0, res
+
+
+def rel(a, b) -> float:
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--qps", required=True, help="the npz of capture_qp_fixture.py --all")
+    ap.add_argument("--base", default="HEAD", help="git revision of the first version ('.': the working tree)")
+    ap.add_argument("--new", default=".", help="git revision of the second version ('.': the working tree)")
+    ap.add_argument("--base-flags", default=" ".join(DEFAULT_FLAGS))
+    ap.add_argument("--new-flags", default=" ".join(DEFAULT_FLAGS))
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--limit", type=int, default=0, help="only the first so many real-time QPs (0: all)")
+    args = ap.parse_args(argv)
+    qps = load_qps(args.qps)
+    if args.limit:
+        qps = qps[: args.limit]
+    if not qps:
+        raise SystemExit(f"{args.qps} has no real-time QPs")
+    versions = [(args.base, tuple(args.base_flags.split())), (args.new, tuple(args.new_flags.split()))]
+    solvers = [solver_for(source_of(rev), flags, qps[0]) for rev, flags in versions]
+    best = np.full((2, len(qps)), np.inf)
+    results: list[list] = [[None] * len(qps), [None] * len(qps)]
+    for r in range(args.repeats):
+        for i, q in enumerate(qps):
+            st = settings_of(q)
+            for j in ((0, 1) if (r + i) % 2 == 0 else (1, 0)):
+                t, res = solve(solvers[j], q, st)
+                best[j, i] = min(best[j, i], t)
+                if r == 0:
+                    results[j][i] = (res.status, res.iterations, res.step.copy(), res.multipliers.copy(), res.costates.copy())
+    its = np.array([results[0][i][1] for i in range(len(qps))])
+    for j, (rev, flags) in enumerate(versions):
+        per = best[j].sum() / max(1, its.sum()) * 1e3
+        print(f"{rev:>12} {' '.join(flags):<28} total {best[j].sum() * 1e3:9.1f} ms, {per:.3f} ms per iteration "
+              f"(median per QP {np.median(best[j] / np.maximum(1, its)) * 1e3:.3f})")
+    print(f"ratio new/base: total {best[1].sum() / best[0].sum():.3f}, median per QP {np.median(best[1] / best[0]):.3f}")
+    status = sum(results[0][i][0] != results[1][i][0] for i in range(len(qps)))
+    iters = sum(results[0][i][1] != results[1][i][1] for i in range(len(qps)))
+    dstep = max(rel(results[1][i][2], results[0][i][2]) for i in range(len(qps)))
+    dlam = max(rel(results[1][i][3], results[0][i][3]) for i in range(len(qps)))
+    dpi = max(rel(results[1][i][4], results[0][i][4]) for i in range(len(qps)))
+    print(f"{len(qps)} QPs, {its.sum()} iterations; results differ: status {status}, iterations {iters}, "
+          f"step {dstep:.2e}, multipliers {dlam:.2e}, costates {dpi:.2e} (max relative to max(1, |base|))")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
