@@ -19,7 +19,8 @@ Run it from the repository's root with its own environment:
 ``--intervals 1750 --sampling-period 0.01`` captures the real-time scenario instead.
 
 ``--all PATH`` also writes every QP of the run with the solver's outputs (large; not committed):
-two versions of ``_stage_ipm.c`` can be checked to give the same results on all of them.
+two versions of ``_stage_ipm.c`` can be checked to give the same results on all of them
+(``benchmarks/ipm_sources.py``); with ``--out ''`` nothing else is written (no reference solves).
 
 The fixture's keys are ``<name>/<field>``; ``names`` lists the QPs. Fields: the data ``H g A B c
 lb ub d0 e eidx`` (layout of ``_stage_ipm.c``), ``multipliers0`` (the warm start the loop passed;
@@ -116,7 +117,7 @@ def min_violation(q):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default="tests/fixtures/arm_qps.npz")
+    ap.add_argument("--out", default="tests/fixtures/arm_qps.npz", help="the fixture ('': none, with --all)")
     ap.add_argument("--duration", type=float, default=12.0, help="seconds of closed loop (the late QP is its last)")
     ap.add_argument("--transient", default="3,15", help="real-time steps of the transient to keep")
     ap.add_argument("--intervals", type=int, default=175)
@@ -186,6 +187,8 @@ def main(argv=None) -> int:
 
     if args.all:
         np.savez_compressed(args.all, **{f"{i}/{k}": np.asarray(v) for i, q in enumerate(captured) for k, v in q.items()})
+    if not args.out:
+        return 0  # --out '': the QPs of --all only, without the fixture's reference solves
 
     rt = [i for i, q in enumerate(captured) if q["real_time"]]
     keep = {"cold": 0}

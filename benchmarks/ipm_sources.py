@@ -11,7 +11,7 @@ iteration and its ratio; and how far apart the results are (status, iterations, 
 relative difference of step and multipliers), so a faster version is checked to solve the same QPs.
 
     .venv/bin/python benchmarks/capture_qp_fixture.py --intervals 1750 --sampling-period 0.01 \\
-        --duration 1.0 --out /dev/null --all qps1750.npz   # stop it once qps1750.npz is written
+        --duration 1.0 --out '' --all qps1750.npz
     .venv/bin/python benchmarks/ipm_sources.py --qps qps1750.npz --base HEAD --new .
 """
 

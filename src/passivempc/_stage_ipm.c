@@ -30,7 +30,11 @@
  * solve with the same instructions as a one-call solve (the result is identical to the bit).
  *
  * NX, NU and NE are compile-time constants (-D flags) so that the small dense loops unroll.
- * Matrices are column-major (as CasADi stores them). The caller owns all memory: the work
+ * Matrices are column-major (as CasADi stores them); Pi_k and G_k are stored transposed (NE x NX,
+ * NE x NU), so that their products, like all the sweeps' small products (mac), run down contiguous
+ * columns on 4-wide vectors (GCC/Clang vector extensions; plain loops elsewhere). Each stage of a
+ * sweep prefetches the next stage's lines. Both are measured in BENCHMARKS.md ("A cheaper
+ * iteration"). The caller owns all memory: the work
  * array has pmpc_ipm_work_size(N) doubles. The interface (settings, info, status) is in
  * _stage_ipm.h.
  */
@@ -270,7 +274,11 @@ static PMPC_INLINE double soft_step(const iter_t *s, long j, double r, double dt
 /* out(:, j) += M(:, l) X(l, j) for j < cols, l < inner: a small product written column by column,
  * so that the inner loop runs over a contiguous column with independent accumulators (a dot-product
  * loop is one chain of dependent multiply-adds). out has ld rows; the three must not overlap
- * (restrict, and inlined so the sizes are constants: without both it ran 15 % slower). */
+ * (restrict, and inlined so the sizes are constants: without both it ran 15 % slower). Each entry
+ * sums its l terms in order, in a register: a column's chunks of four rows as one vector (unaligned
+ * loads: the columns are 9 doubles apart), the rest one by one. The compiler's own vectorisation of
+ * the plain loops unrolled the constant sizes into scalar code and shuffles; these vectors took the
+ * time per iteration to 0.92 (BENCHMARKS.md, "A cheaper iteration"). */
 #if defined(__GNUC__)
 typedef double v4d __attribute__((vector_size(32), aligned(8), may_alias));
 #endif

@@ -6,8 +6,10 @@ terminal equality on some states. `_stage_ipm.c` solves it with Mehrotra's predi
 corrector interior point; each iteration is four sweeps over the stages (the backward Riccati
 factorisation, with the terminal equality through its Schur complement, fused with the
 predictor's backward substitution; the forward substitutions with the step lengths; the
-corrector's backward substitution) and one update pass, so the cost is linear in N: 1.6 ms per
-iteration at N = 1750 on the development machine (BENCHMARKS.md). Its sizes are compile-time
+corrector's backward substitution) and one update pass, so the cost is linear in N: at N = 1750
+an iteration takes 0.54 of the time it took at commit 7e64aea (1.6-1.75 ms in the development
+machine's faster hours), with the small products on explicit vectors and each stage prefetching
+the next (BENCHMARKS.md, "A cheaper iteration"). Its sizes are compile-time
 constants, so the library is compiled per problem shape with the system C compiler and cached
 like the generated CasADi code.
 
@@ -39,7 +41,7 @@ class StageIPM:
     """Options of the project's stage-structured interior-point QP solver for the SQP on P(x, z): `SQP(qp=StageIPM())`.
 
     The QP of one SQP iteration (eq. (6) linearised) solved by Mehrotra's predictor-corrector with
-    Riccati sweeps, linear in N (1.6 ms per iteration at N = 1750, see the module docstring); the
+    Riccati sweeps, linear in N (see the module docstring for the time per iteration); the
     only QP solver here that takes soft state bounds (`SoftBounds`, slacks eliminated in the sweep)
     and stops on a step deadline. Compiled per problem shape with the system C compiler.
 
