@@ -305,9 +305,10 @@ def _record_solver_budgets(mpc) -> list[float]:
 
 
 def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation():
-    """deadline="cycle": the step's solve gets the period minus the median of the last preparations'
-    times (so that both fit in one period), at least a quarter of the period; before any preparation
-    the whole period."""
+    """deadline="cycle": the step's solve gets the period minus the time of its own preparation (the
+    prepare() call since the last step; without one, the median of the last preparations' times), so
+    that both fit in one period, at least a quarter of the period; before any preparation the whole
+    period."""
     ocp = msd_problem()
     mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="cycle")
     assert mpc.deadline == 0.2 and mpc.feedback_budget() == 0.2
@@ -316,23 +317,29 @@ def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation()
     mpc.update_z(supply=0.0)
     mpc.prepare()
     assert len(mpc._prepare_times) == 1 and 0.2 - mpc._prepare_times[0] == mpc.feedback_budget()
-    mpc._prepare_times.extend([0.15, 0.15])  # the median of three: 0.15
-    assert mpc.feedback_budget() == pytest.approx(0.05)
-    mpc._prepare_times.extend([0.5] * 5)  # preparations longer than the period: a quarter of it is left
-    assert mpc.feedback_budget() == pytest.approx(0.05)
+    mpc._prepare_times.extend([0.15, 0.15])  # the recent median is 0.15, but this step's own preparation counts
+    assert mpc.feedback_budget() == 0.2 - mpc._prepared_for
+    mpc._prepared_for = 0.12  # a long preparation of this step: the solver gets the rest of the period
     seen = _record_solver_budgets(mpc)
     mpc.step(np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]))
-    assert 0.0 < seen[0] <= 0.05
+    assert 0.0 < seen[-1] <= 0.08 + 1e-12
+    # no preparation since that step: the median of the last ones (0.15, 0.15 and the first)
+    assert mpc._prepared_for == 0.0 and mpc.feedback_budget() == pytest.approx(0.05)
+    mpc._prepare_times.extend([0.5] * 5)  # preparations longer than the period: a quarter of it is left
+    assert mpc.feedback_budget() == pytest.approx(0.05)
+    mpc.prepare()
+    mpc._prepared_for = 0.3
+    assert mpc.feedback_budget() == pytest.approx(0.05)
     with pytest.raises(pm.InvalidArgumentError, match="'cycle'"):
         pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="fast")
 
 
 
-@pytest.mark.parametrize("deadline, share", [("period", 0.0), ("cycle", 0.0), (0.05, 0.15), (None, None)])
+@pytest.mark.parametrize("deadline, share", [("period", 0.0), ("cycle", 0.1), (0.05, 0.15), (None, None)])
 def test_the_preparation_iterates_ahead_in_what_the_steps_budget_leaves_of_the_period(deadline, share):
     """StageIPM(iterate_ahead=True): the preparation's iterations at the predicted state end by its start
-    plus the period less a fixed deadline (none with "period", nor with "cycle", whose budget follows
-    the preparation's time); without a deadline they have no time limit (results independent of the
+    plus the period less a fixed deadline (none with "period"; half the period with "cycle", whose
+    step gets the rest); without a deadline they have no time limit (results independent of the
     machine). The QP solver gets that limit."""
     import time
 

@@ -124,9 +124,10 @@ class PassiveMPC:
     - `last_resort`: the law applied once the last plan has run out (a `LastResort`; None, the
       default: the problem's own, see `passivempc.fallback.default_last_resort`).
     - `deadline`: seconds from the call of `step` by which every in-loop solve returns, > 0
-      (`"period"`: the sampling period; `"cycle"`: the sampling period minus the time of the
-      preparation, the median of the last 15 `prepare()` calls, but at least a quarter of the period,
-      so that preparation and feedback together fit in one period; None, the default: no deadline,
+      (`"period"`: the sampling period; `"cycle"`: the sampling period minus the time of this
+      step's preparation (its `prepare()` call; without one since the last step, the median of the
+      last 15), but at least a quarter of the period, so that preparation and feedback together fit
+      in one period, the preparation iterating ahead in at most half of it; None, the default: no deadline,
       so that results do not depend on the machine's speed). A solve stopped by it has status
       `truncated` when its stopped QP left a feasible enough plan (see `SQP(truncated_tol=...)`),
       which is applied, else `deadline`, and the shifted plan is applied, as after a failure (once
@@ -325,14 +326,15 @@ class PassiveMPC:
         - `InvalidArgumentError`: if `x` or `z` is not finite, or the first state is outside a hard X.
         """
         t_call = time.perf_counter()
+        budget = self.feedback_budget()
         preparation, self._prepared_for = self._prepared_for, 0.0
-        step, t_solved = self._step(x, z, t_call)
+        step, t_solved = self._step(x, z, t_call, budget)
         self._last = dataclasses.replace(step, latency=time.perf_counter() - t_call, preparation=preparation)
         if t_solved is not None:
             self._after_times.append(t_call + self._last.latency - t_solved)
         return self._last
 
-    def _step(self, x, z, t_call: float) -> tuple[ControlStep, float | None]:
+    def _step(self, x, z, t_call: float, budget: float | None) -> tuple[ControlStep, float | None]:
         """`step` without its timing: the step and when its solve returned (None: no solve). It reads the
         previous step (`self._last`); `step` records the new one."""
         x, z = self.problem.check_point(x, self.z if z is None else z)
@@ -346,7 +348,6 @@ class PassiveMPC:
         if self.deadline is None:
             deadline = None
         else:  # the solver's deadline: the step's, less the controller's own work after the solve
-            budget = self.feedback_budget()
             deadline = t_call + budget - min(self._after_times.median(), 0.5 * budget)
         if self._plan is None:
             x = self.ocp.check_initial_state(x)
@@ -449,11 +450,12 @@ class PassiveMPC:
         also iterates on the QP at the predicted state when the last QPs were hard, so that the
         feedback has less left. With a deadline of d seconds shorter than the period they end by this
         call's start plus the period less d (5 ms of a 10 ms period with `deadline=0.005`); with
-        `deadline="period"` none is left, and with `"cycle"` none either, since that budget is the
-        period less the preparation's own time (a longer preparation would shrink the feedback's
-        budget, which then sends more iterations ahead: measured on the arm, a loop that lost every
-        plan to the deadline). The results are the same as without it to the QP's tolerances (to the
-        bit where nothing is iterated ahead). Solvers with nothing to prepare (IPOPT) ignore it, and so
+        `deadline="period"` none is left; with `"cycle"` they end by this call's start plus half the
+        period, and the next step gets the rest of the period after this call (a fixed share: a
+        share that followed the feedback's budget fed back on itself, measured on the arm, and
+        without iterations ahead the transient's QPs did not fit and the loop was lost in slow
+        sittings; BENCHMARKS.md, "Iterating ahead at the predicted state"). The results are the
+        same as without it to the QP's tolerances (to the bit where nothing is iterated ahead). Solvers with nothing to prepare (IPOPT) ignore it, and so
         does a controller with no plan to follow (before the first step, under the local feedback or
         the last resort). Takes no arguments.
         """
@@ -463,18 +465,20 @@ class PassiveMPC:
         if self.deadline is None:
             self.problem.instance.prepare(self._shifted())
         else:  # what it iterates ahead leaves the next step its budget (a solver that stops on time takes it)
-            share = 0.0 if self._cycle else max(self.sampling_period - self.deadline, 0.0)
+            share = 0.5 * self.sampling_period if self._cycle else max(self.sampling_period - self.deadline, 0.0)
             self.problem.instance.prepare(self._shifted(), deadline=t0 + share)
         self._prepared_for = time.perf_counter() - t0
         self._prepare_times.append(self._prepared_for)
 
     def feedback_budget(self) -> float | None:
         """The seconds the next `step` may take from its call (None: no deadline): `deadline`, or with
-        `deadline="cycle"` the period minus the (lower) median of the last preparations' times, at
-        least a quarter of the period."""
+        `deadline="cycle"` the period minus the time of the `prepare()` call made since the last step
+        (without one, the lower median of the last preparations' times), at least a quarter of the
+        period."""
         if self.deadline is None or not self._cycle or not self._prepare_times:
             return self.deadline
-        return max(self.deadline - self._prepare_times.median(), 0.25 * self.deadline)
+        prepared = self._prepared_for if self._prepared_for > 0.0 else self._prepare_times.median()
+        return max(self.deadline - prepared, 0.25 * self.deadline)
 
     def update_z(self, *, supply: float | None = None, outputs=None) -> float:
         """Carry z over the sampling period just applied (eq. (12), Theorem 2) and return the new z.
