@@ -278,9 +278,11 @@ static PMPC_INLINE double soft_step(const iter_t *s, long j, double r, double dt
  * sums its l terms in order, in a register: a column's chunks of four rows as one vector (unaligned
  * loads: the columns are 9 doubles apart), the rest one by one. The compiler's own vectorisation of
  * the plain loops unrolled the constant sizes into scalar code and shuffles; these vectors took the
- * time per iteration to 0.92 (BENCHMARKS.md, "A cheaper iteration"). */
+ * time per iteration to 0.92 (BENCHMARKS.md, "A cheaper iteration"); where the compiler targets
+ * AVX-512 (-march=native on such a CPU), chunks of eight first: 0.93 again. */
 #if defined(__GNUC__)
 typedef double v4d __attribute__((vector_size(32), aligned(8), may_alias));
+typedef double v8d __attribute__((vector_size(64), aligned(8), may_alias));
 #endif
 
 static PMPC_INLINE void mac(double *restrict out, int rows, int cols, const double *restrict M, int ldm, int inner, const double *restrict X, int ldx)
@@ -288,6 +290,13 @@ static PMPC_INLINE void mac(double *restrict out, int rows, int cols, const doub
     for (int j = 0; j < cols; ++j) {
         double *o = out + j * rows;
         int i = 0;
+#if defined(__GNUC__) && defined(__AVX512F__)
+        for (; i + 8 <= rows; i += 8) {
+            v8d acc = *(const v8d *)(o + i);
+            for (int l = 0; l < inner; ++l) acc += *(const v8d *)(M + l * ldm + i) * X[l + j * ldx];
+            *(v8d *)(o + i) = acc;
+        }
+#endif
 #if defined(__GNUC__)
         for (; i + 4 <= rows; i += 4) {
             v4d acc = *(const v4d *)(o + i);
