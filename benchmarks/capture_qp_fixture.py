@@ -20,7 +20,8 @@ Run it from the repository's root with its own environment:
 
 ``--all PATH`` also writes every QP of the run with the solver's outputs (large; not committed):
 two versions of ``_stage_ipm.c`` can be checked to give the same results on all of them
-(``benchmarks/ipm_sources.py``); with ``--out ''`` nothing else is written (no reference solves).
+(``benchmarks/ipm_sources.py``); with ``--out ''`` nothing else is written (no reference solves), and
+``--all-after SECONDS`` keeps only the QPs from that time on.
 
 The fixture's keys are ``<name>/<field>``; ``names`` lists the QPs. Fields: the data ``H g A B c
 lb ub d0 e eidx`` (layout of ``_stage_ipm.c``), ``multipliers0`` (the warm start the loop passed;
@@ -123,6 +124,7 @@ def main(argv=None) -> int:
     ap.add_argument("--intervals", type=int, default=175)
     ap.add_argument("--sampling-period", type=float, default=0.02)
     ap.add_argument("--all", default=None, help="also write every QP of the run, with the solver's outputs, here")
+    ap.add_argument("--all-after", type=float, default=0.0, help="--all keeps the QPs from this time on (seconds)")
     args = ap.parse_args(argv)
 
     import passivempc as pm
@@ -186,7 +188,8 @@ def main(argv=None) -> int:
     print(f"{len(captured)} QPs in {time.perf_counter() - t0:.1f} s")
 
     if args.all:
-        np.savez_compressed(args.all, **{f"{i}/{k}": np.asarray(v) for i, q in enumerate(captured) for k, v in q.items()})
+        kept = [q for q in captured if q["time"] >= args.all_after]
+        np.savez_compressed(args.all, **{f"{i}/{k}": np.asarray(v) for i, q in enumerate(kept) for k, v in q.items()})
     if not args.out:
         return 0  # --out '': the QPs of --all only, without the fixture's reference solves
 

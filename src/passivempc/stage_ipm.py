@@ -7,9 +7,9 @@ corrector interior point; each iteration is four sweeps over the stages (the bac
 factorisation, with the terminal equality through its Schur complement, fused with the
 predictor's backward substitution; the forward substitutions with the step lengths; the
 corrector's backward substitution) and one update pass, so the cost is linear in N: at N = 1750
-an iteration takes 0.54 of the time it took at commit 7e64aea (1.6-1.75 ms in the development
-machine's faster hours), with the small products on explicit vectors and each stage prefetching
-the next (BENCHMARKS.md, "A cheaper iteration"). Its sizes are compile-time
+an iteration takes 0.54-0.56 of the time it took at commit 7e64aea (1.6-1.75 ms in the
+development machine's faster hours), with the small products on explicit vectors and each stage
+prefetching the next (BENCHMARKS.md, "A cheaper iteration"). Its sizes are compile-time
 constants, so the library is compiled per problem shape with the system C compiler and cached
 like the generated CasADi code.
 
