@@ -438,22 +438,26 @@ static PMPC_INLINE void prefetch_w(const void *p, long bytes) { (void)p; (void)b
 #endif
 #define DB (long)sizeof(double)
 
+/* stage k's interval data (A_k, B_k, the residual c_k) and its entries of per-variable arrays */
+static PMPC_INLINE void prefetch_interval(const double *A, const double *B, const double *ct, long k)
+{
+    prefetch(A + k * NX * NX, NX * NX * DB);
+    prefetch(B + k * NX * NU, NX * NU * DB);
+    prefetch(ct + k * NX, NX * DB);
+}
+static PMPC_INLINE void prefetch_entries(const double *const *arrays, int count, long k)
+{
+    for (int a = 0; a < count; ++a) prefetch(arrays[a] + k * NS, NS * DB);
+}
+
 /* what the factorisation sweep reads and writes at stage k */
 static PMPC_INLINE void prefetch_factor_stage(const fact_t *f, const iter_t *s, const double *H, const double *g,
                                               const double *A, const double *B, const double *ct, long k)
 {
+    const double *entries[] = {g, s->v, s->tl, s->tu, s->ll, s->lu, s->rl, s->ru};
     prefetch(H + k * NS * NS, NS * NS * DB);
-    prefetch(A + k * NX * NX, NX * NX * DB);
-    prefetch(B + k * NX * NU, NX * NU * DB);
-    prefetch(ct + k * NX, NX * DB);
-    prefetch(g + k * NS, NS * DB);
-    prefetch(s->v + k * NS, NS * DB);
-    prefetch(s->tl + k * NS, NS * DB);
-    prefetch(s->tu + k * NS, NS * DB);
-    prefetch(s->ll + k * NS, NS * DB);
-    prefetch(s->lu + k * NS, NS * DB);
-    prefetch(s->rl + k * NS, NS * DB);
-    prefetch(s->ru + k * NS, NS * DB);
+    prefetch_interval(A, B, ct, k);
+    prefetch_entries(entries, 8, k);
     prefetch_w(f->P + k * SZ_P, SZ_P * DB);
     prefetch_w(f->Pi + k * SZ_PI, SZ_PI * DB);
     prefetch_w(f->K + k * SZ_K, SZ_K * DB);
@@ -463,37 +467,24 @@ static PMPC_INLINE void prefetch_factor_stage(const fact_t *f, const iter_t *s, 
 static PMPC_INLINE void prefetch_correct_stage(const fact_t *f, const iter_t *s, const double *A, const double *B,
                                                const double *ct, const double *pck, long k)
 {
-    prefetch(A + k * NX * NX, NX * NX * DB);
-    prefetch(B + k * NX * NU, NX * NU * DB);
-    prefetch(ct + k * NX, NX * DB);
+    const double *entries[] = {s->q, s->al, s->au, s->itl, s->itu};
+    prefetch_interval(A, B, ct, k);
     prefetch(pck + k * NX, NX * DB);
     prefetch(f->Pi + (k + 1) * SZ_PI, SZ_PI * DB);
     prefetch(f->K + k * SZ_K, SZ_K * DB);
-    prefetch(s->q + k * NS, NS * DB);
-    prefetch(s->al + k * NS, NS * DB);
-    prefetch(s->au + k * NS, NS * DB);
-    prefetch(s->itl + k * NS, NS * DB);
-    prefetch(s->itu + k * NS, NS * DB);
+    prefetch_entries(entries, 5, k);
 }
 
-/* what the forward sweep (with its ratio test) reads at stage k */
+/* what the forward sweep (with its ratio test) reads and writes at stage k */
 static PMPC_INLINE void prefetch_forward_stage(const fact_t *f, const iter_t *s, const double *A, const double *B,
                                                const double *ct, long k)
 {
-    prefetch(A + k * NX * NX, NX * NX * DB);
-    prefetch(B + k * NX * NU, NX * NU * DB);
-    prefetch(ct + k * NX, NX * DB);
+    const double *entries[] = {s->tl, s->tu, s->ll, s->lu, s->itl, s->itu, s->rl, s->ru};
+    prefetch_interval(A, B, ct, k);
     prefetch(f->K + k * SZ_K, SZ_K * DB);
     prefetch(f->G + k * SZ_G, SZ_G * DB);
+    prefetch_entries(entries, 8, k);
     prefetch_w(s->dv + k * NS, NS * DB);
-    prefetch(s->tl + k * NS, NS * DB);
-    prefetch(s->tu + k * NS, NS * DB);
-    prefetch(s->ll + k * NS, NS * DB);
-    prefetch(s->lu + k * NS, NS * DB);
-    prefetch(s->itl + k * NS, NS * DB);
-    prefetch(s->itu + k * NS, NS * DB);
-    prefetch(s->rl + k * NS, NS * DB);
-    prefetch(s->ru + k * NS, NS * DB);
     prefetch_w(s->al + k * NS, NS * DB);
     prefetch_w(s->au + k * NS, NS * DB);
 }
