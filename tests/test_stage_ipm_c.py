@@ -791,7 +791,8 @@ def test_iterations_ahead_solve_the_same_qp_on_the_arm(name, ahead, arm_solver):
     its iterations ahead at d0 = 0 leave (its multipliers large, complementarity at its floor) the
     Newton system is too ill-conditioned for the tight stationarity tolerance, which then wanders
     above it (1e-2 to 2e-1 against 1.5e-6); depending on rounding (the compiler's fused
-    multiply-adds; 1 and 3 iterations ahead converge at commit 7e64aea, 2 do not) the feedback
+    multiply-adds; 1 and 3 iterations ahead converged at commit 7e64aea, 2 did not; at 367e535
+    3 does, 1 and 2 do not) the feedback
     converges or ends at max_iter with complementarity and the residuals met, never reporting a
     solution it has not reached."""
     q = QPS[name]
