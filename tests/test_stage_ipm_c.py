@@ -430,10 +430,17 @@ def test_long_horizon_agrees_with_an_active_set_solver(long_qp):
 
 
 def test_common_step_length_path(arm_solver):
+    """One step length for primal and dual (split_steps=False) reaches the reference solution too.
+
+    At optimality_tol 1e-8 rather than the fixture's 5e-9: with common lengths this QP's
+    stationarity falls below 1e-8 (relative) in 12-14 iterations and then wanders at
+    complementarity's floor, so that meeting 5e-9 took 27, 28 or 93 iterations depending on the
+    build's rounding (the compiler's fused multiply-adds, 4- or 8-wide vectors)."""
     q = QPS["transient15"]
     N, nx, nu = (int(x) for x in q["dims"])
-    split = arm_solver.solve(*_data(q), settings=FIXTURE_SETTINGS)
-    common = arm_solver.solve(*_data(q), settings=FIXTURE_SETTINGS.replace(split_steps=False))
+    settings = FIXTURE_SETTINGS.replace(optimality_tol=1e-8)
+    split = arm_solver.solve(*_data(q), settings=settings)
+    common = arm_solver.solve(*_data(q), settings=settings.replace(split_steps=False))
     assert split.ok and common.ok and split.iterations != common.iterations
     assert _cost_matches(q, common, N, nx, nu)
     assert np.max(np.abs(common.step - q["ref_step"])) <= STEP_RTOL * max(1.0, float(np.max(np.abs(q["ref_step"]))))
