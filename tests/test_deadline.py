@@ -131,6 +131,56 @@ def test_a_second_qp_without_time_leaves_the_first_qps_plan(monkeypatch):
     assert np.max(np.abs(two.stage_costs - own)) <= 1e-12 * max(1.0, np.max(np.abs(own)))
 
 
+def test_a_truncated_second_qp_whose_plan_breaks_z_leaves_the_first_qps_plan(monkeypatch):
+    """With two QPs per step, a second QP stopped by the deadline at a feasible point (truncated) whose
+    plan then violates z <= beta with the nonlinear z-dynamics gives way to the first QP's plan (a
+    valid real-time iteration), not the shifted plan: the step equals the one-QP step, its plan and
+    the stage costs returned with it. Made deterministic: the second QP reports the deadline's stop
+    and the post-processing after it reports z~ above beta."""
+    import dataclasses
+
+    ocp = msd_problem()
+    x, z = np.array([0.2, 0.1]), 0.0
+    results = {}
+    for name, iterations in (("one", 1), ("two", 2)):
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(), rti_iterations=iterations))
+        mpc.start(np.zeros(2))
+        mpc.step(np.zeros(2))  # the cold first solve
+        mpc.update_z(supply=0.0)
+        inst = mpc.problem.instance
+        calls = {"qp": 0, "post": 0}
+        solve, post = inst.qp_solver.solve, inst.linearization.post
+
+        def stopped(qp, warm=None, *, converge, time_limit=None, prepared=None):
+            res = solve(qp, warm, converge=converge, time_limit=time_limit, prepared=prepared)
+            calls["qp"] += 1
+            if calls["qp"] == 2:  # the second QP: stopped by the deadline, residual within truncated_tol
+                res = dataclasses.replace(res, ok=False, timed_out=True, residual=0.0)
+            return res
+
+        def breaking_z(w, dw, costates, p):
+            w2, lz, stats, costs = post(w, dw, costates, p)
+            calls["post"] += 1
+            if calls["post"] == 2:
+                stats = np.array(stats, dtype=float, copy=True)
+                stats[2] = 0.5  # (max z~ - beta) / beta
+                calls["second plan"] = w2.copy()
+            return w2, lz, stats, costs
+
+        monkeypatch.setattr(inst.qp_solver, "solve", stopped)
+        monkeypatch.setattr(inst.linearization, "post", breaking_z)
+        results[name] = inst.solve(mpc.problem.layout.parameters(x, z), mpc.warm_start, deadline=1e6)
+        monkeypatch.undo()
+        assert calls["qp"] == iterations
+        second = calls.get("second plan")
+    one, two = results["one"], results["two"]
+    assert not np.array_equal(second, one.w)  # the second QP moved the plan: the check below can fail
+    assert one.status is pm.SolveStatus.SUCCESS
+    assert two.status is pm.SolveStatus.SUCCESS and "whose plan violates z <= beta" in two.message, two.message
+    np.testing.assert_array_equal(two.w, one.w)
+    np.testing.assert_array_equal(two.stage_costs, one.stage_costs)
+
+
 def _capped(mpc, monkeypatch, cap):
     """Make every real-time QP of `mpc` stop after `cap` interior-point iterations as if its deadline
     had come (the C time limit reads the real clock; this is the same stop, made deterministic)."""
