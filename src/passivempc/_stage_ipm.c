@@ -32,9 +32,9 @@
  * NX, NU and NE are compile-time constants (-D flags) so that the small dense loops unroll.
  * Matrices are column-major (as CasADi stores them); Pi_k and G_k are stored transposed (NE x NX,
  * NE x NU), so that their products, like all the sweeps' small products (mac), run down contiguous
- * columns on 4-wide vectors (GCC/Clang vector extensions; plain loops elsewhere). Each stage of a
- * sweep prefetches the next stage's lines. Both are measured in BENCHMARKS.md ("A cheaper
- * iteration"). The caller owns all memory: the work
+ * columns on 4-wide vectors (8-wide first where the compiler targets AVX-512; GCC/Clang vector
+ * extensions, plain loops with other compilers). Each stage of a backward or forward sweep
+ * prefetches the next stage's lines. Both are measured in BENCHMARKS.md ("A cheaper iteration"). The caller owns all memory: the work
  * array has pmpc_ipm_work_size(N) doubles. The interface (settings, info, status) is in
  * _stage_ipm.h.
  */
@@ -422,7 +422,9 @@ static PMPC_NOINLINE void first_back(const fact_t *f, iter_t *s, const double *H
 
 /* Prefetching: the sweeps stream a dozen arrays at once, more than the hardware prefetchers follow
  * well (the backward sweeps run against the addresses); each stage asks for the next one's lines
- * while it computes. On the arm at N = 1750 this took 9 % off the time per iteration. */
+ * while it computes. On the arm at N = 1750 this took the time per iteration to 0.79 (BENCHMARKS.md,
+ * "A cheaper iteration"); the ascending sweeps of the checks (residuals, stationarity, costates)
+ * gained nothing from it. */
 #if defined(__GNUC__)
 static PMPC_INLINE void prefetch(const void *p, long bytes)
 {
