@@ -47,9 +47,12 @@ def source_of(rev: str) -> str:
 
 
 def load_qps(path: str) -> list[dict]:
+    """The real-time QPs of an npz of ``capture_qp_fixture.py``: its ``--all`` file (keys ``<i>/<field>``)
+    or the fixture itself (keys ``<name>/<field>``, the names in ``names``)."""
     z = np.load(path)
-    count = 1 + max(int(k.split("/")[0]) for k in z.files)
-    qps = [{k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(f"{i}/")} for i in range(count)]
+    prefixes = ([str(n) for n in z["names"]] if "names" in z.files else
+                [str(i) for i in range(1 + max(int(k.split("/")[0]) for k in z.files))])
+    qps = [{k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(f"{name}/")} for name in prefixes]
     return [q for q in qps if bool(q["real_time"])]
 
 
@@ -80,9 +83,26 @@ def rel(a, b) -> float:
     return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
 
 
+def compare(qps: list[dict], versions, repeats: int):
+    """Solve every QP with each version ((source text, flags) pairs), alternating, `repeats` rounds:
+    (best times, 2 x len(qps) in seconds; per version and QP (status, iterations, step, multipliers, costates))."""
+    solvers = [solver_for(source, flags, qps[0]) for source, flags in versions]
+    best = np.full((2, len(qps)), np.inf)
+    results: list[list] = [[None] * len(qps), [None] * len(qps)]
+    for r in range(repeats):
+        for i, q in enumerate(qps):
+            st = settings_of(q)
+            for j in ((0, 1) if (r + i) % 2 == 0 else (1, 0)):
+                t, res = solve(solvers[j], q, st)
+                best[j, i] = min(best[j, i], t)
+                if r == 0:
+                    results[j][i] = (res.status, res.iterations, res.step.copy(), res.multipliers.copy(), res.costates.copy())
+    return best, results
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--qps", required=True, help="the npz of capture_qp_fixture.py --all")
+    ap.add_argument("--qps", required=True, help="an npz of capture_qp_fixture.py (its --all file or the fixture)")
     ap.add_argument("--base", default="HEAD", help="git revision of the first version ('.': the working tree)")
     ap.add_argument("--new", default=".", help="git revision of the second version ('.': the working tree)")
     ap.add_argument("--base-flags", default=" ".join(DEFAULT_FLAGS))
@@ -95,18 +115,10 @@ def main(argv=None) -> int:
         qps = qps[: args.limit]
     if not qps:
         raise SystemExit(f"{args.qps} has no real-time QPs")
+    if args.repeats < 1:
+        ap.error(f"--repeats={args.repeats}: give at least 1")
     versions = [(args.base, tuple(args.base_flags.split())), (args.new, tuple(args.new_flags.split()))]
-    solvers = [solver_for(source_of(rev), flags, qps[0]) for rev, flags in versions]
-    best = np.full((2, len(qps)), np.inf)
-    results: list[list] = [[None] * len(qps), [None] * len(qps)]
-    for r in range(args.repeats):
-        for i, q in enumerate(qps):
-            st = settings_of(q)
-            for j in ((0, 1) if (r + i) % 2 == 0 else (1, 0)):
-                t, res = solve(solvers[j], q, st)
-                best[j, i] = min(best[j, i], t)
-                if r == 0:
-                    results[j][i] = (res.status, res.iterations, res.step.copy(), res.multipliers.copy(), res.costates.copy())
+    best, results = compare(qps, [(source_of(rev), flags) for rev, flags in versions], args.repeats)
     its = np.array([results[0][i][1] for i in range(len(qps))])
     for j, (rev, flags) in enumerate(versions):
         per = best[j].sum() / max(1, its.sum()) * 1e3

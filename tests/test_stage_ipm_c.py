@@ -888,3 +888,27 @@ def test_a_step_far_inside_the_bounds_is_taken_in_full(small_solver):
     # with a bound in the way the step stops short of it, inside by the fraction tau
     tight = small_solver.solve(**_small(3, box=0.05), settings=IPMSettings(max_iter=1))
     assert 0.0 < tight.residual < tight.initial_residual and tight.residual > 1e-3 * tight.initial_residual
+
+
+def test_the_source_comparison_finds_a_changed_solver_and_only_that():
+    """benchmarks/ipm_sources.py: two builds of the same source solve the fixture's real-time QPs
+    alike to the bit; a source whose fraction to the boundary is changed (a different algorithm) is
+    reported with other iteration counts. Both are compiled from source text, as the script does
+    for git revisions."""
+    spec = importlib.util.spec_from_file_location("ipm_sources", ROOT / "benchmarks" / "ipm_sources.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    qps = tool.load_qps(str(FIXTURE))
+    assert qps and all(bool(q["real_time"]) for q in qps)
+    source = tool.source_of(".")
+    assert source == stage_ipm_source()
+    flags = ("-O3", "-march=native")
+    best, same = tool.compare(qps, [(source, flags), (source, flags)], 1)
+    assert best.shape == (2, len(qps)) and np.all(np.isfinite(best)) and np.all(best > 0)
+    for a, b in zip(*same):
+        assert a[:2] == b[:2] and all(np.array_equal(x, y) for x, y in zip(a[2:], b[2:]))
+    line = "const double tau = dmax(settings->boundary_fraction_min, 1.0 - mu);"
+    assert source.count(line) == 1
+    changed = source.replace(line, "const double tau = 0.5;")
+    _, other = tool.compare(qps, [(source, flags), (changed, flags)], 1)
+    assert any(a[1] != b[1] for a, b in zip(*other))
