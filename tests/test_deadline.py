@@ -101,6 +101,16 @@ def test_a_deadline_needs_a_solver_that_stops_on_time():
     assert pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="period").deadline == 0.2
 
 
+def _after_cold_solve(rti_iterations: int):
+    """A controller on the mass-spring-damper with `rti_iterations` QPs per real-time step, after its
+    cold first solve (the next solve is a real-time one)."""
+    mpc = pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(), rti_iterations=rti_iterations))
+    mpc.start(np.zeros(2))
+    mpc.step(np.zeros(2))  # the cold first solve
+    mpc.update_z(supply=0.0)
+    return mpc
+
+
 def test_a_second_qp_without_time_leaves_the_first_qps_plan(monkeypatch):
     """With two QPs per step, a deadline that leaves no time for the second returns the plan of the
     first (a valid real-time iteration, z <= beta held), not the shifted plan: equal to the one-QP
@@ -108,14 +118,10 @@ def test_a_second_qp_without_time_leaves_the_first_qps_plan(monkeypatch):
     fits (its C time limit is the seconds left, read on the real clock) and the second does not."""
     import passivempc.sqp as sqp_module
 
-    ocp = msd_problem()
     x, z = np.array([0.2, 0.1]), 0.0
     results = {}
     for name, iterations in (("one", 1), ("two", 2)):
-        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(), rti_iterations=iterations))
-        mpc.start(np.zeros(2))
-        mpc.step(np.zeros(2))  # the cold first solve
-        mpc.update_z(supply=0.0)
+        mpc = _after_cold_solve(iterations)
         inst = mpc.problem.instance
         guess = mpc.warm_start
         clock = iter(np.arange(0.0, 1e4, 1.0))
@@ -139,14 +145,10 @@ def test_a_truncated_second_qp_whose_plan_breaks_z_leaves_the_first_qps_plan(mon
     and the post-processing after it reports z~ above beta."""
     import dataclasses
 
-    ocp = msd_problem()
     x, z = np.array([0.2, 0.1]), 0.0
     results = {}
     for name, iterations in (("one", 1), ("two", 2)):
-        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(), rti_iterations=iterations))
-        mpc.start(np.zeros(2))
-        mpc.step(np.zeros(2))  # the cold first solve
-        mpc.update_z(supply=0.0)
+        mpc = _after_cold_solve(iterations)
         inst = mpc.problem.instance
         calls = {"qp": 0, "post": 0}
         solve, post = inst.qp_solver.solve, inst.linearization.post
