@@ -422,8 +422,9 @@ def test_a_real_time_plans_stage_costs_are_its_own(arm_ocp):
     """The plan's stage costs come from the SQP's step after its last QP (decoding does not integrate
     the horizon again): in closed loops with one QP per call and with two QPs per call under a tight
     deadline (which stops some QPs in the transient, how many depends on the machine's speed; the
-    path that returns the first QP's plan is checked on a fixed clock in test_deadline.py's
-    test_a_second_qp_without_time_leaves_the_first_qps_plan), every applied plan's stage costs are
+    paths that return the first QP's plan are checked deterministically in test_deadline.py's
+    test_a_second_qp_without_time_leaves_the_first_qps_plan and
+    test_a_truncated_second_qp_whose_plan_breaks_z_leaves_the_first_qps_plan), every applied plan's stage costs are
     the layout's evaluation of its w, and each step's predicted cost is their sum over the applied
     intervals."""
     for solver, deadline in ((SQP(qp=StageIPM()), None), (SQP(qp=StageIPM(), rti_iterations=2), 0.001)):

@@ -455,9 +455,10 @@ class PassiveMPC:
         share that followed the feedback's budget fed back on itself, measured on the arm, and
         without iterations ahead the transient's QPs did not fit and the loop was lost in slow
         sittings; BENCHMARKS.md, "Iterating ahead at the predicted state"). The results are the
-        same as without it to the QP's tolerances (to the bit where nothing is iterated ahead). Solvers with nothing to prepare (IPOPT) ignore it, and so
-        does a controller with no plan to follow (before the first step, under the local feedback or
-        the last resort). Takes no arguments.
+        same as without it to the QP's tolerances (to the bit where nothing is iterated ahead).
+        Solvers with nothing to prepare (IPOPT) ignore it, and so does a controller with no plan to
+        follow (before the first step, under the local feedback or the last resort). Takes no
+        arguments.
         """
         if self._plan is None or self._local or (self._last is not None and self._last.plan_exhausted):
             return

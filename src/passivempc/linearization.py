@@ -143,9 +143,11 @@ class SQPLinearization:
         z_excess = (ca.mmax(z_nl[1:]) - float(beta if np.isfinite(beta) else 1e300)) / scale
         step = ca.mmax(ca.fabs(w2 - w)) / (1 + ca.mmax(ca.fabs(w2)))
         lz_new = ca.reshape(lam, nx, N)[n, :]
-        cost = ca.sum2(L1) if not lay.soft else ca.sum2(L1) + ca.sum2(lay.soft_penalties(w2))
+        # the stage costs (they do not depend on z), with soft X each interval's penalty added once
+        pen = lay.soft_penalties(w2) if lay.soft else None
+        cost = ca.sum2(L1) if pen is None else ca.sum2(L1) + ca.sum2(pen)
         stats = ca.vertcat(gap, ca.mmax(viol), z_excess, cost, step)
-        costs = L1 if not lay.soft else L1 + lay.soft_penalties(w2)  # the stage costs do not depend on z
+        costs = L1 if pen is None else L1 + pen
         post = ca.Function("sqp_post", [w, dw, lam, p], [w2, lz_new, stats, ca.densify(costs)], ["w", "dw", "lam", "p"],
                            ["w_next", "lz", "stats", "stage_costs"])
         return lin, ev, dense, post
