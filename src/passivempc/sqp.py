@@ -277,7 +277,7 @@ class SQPInstance:
             return  # the next solve converges from scratch: nothing to prepare
         t0 = time.perf_counter()
         mem, lay = self._memory, self.layout
-        w = np.clip(np.asarray(w0, dtype=float).reshape(-1), self._lbw, self._ubw)
+        w = self._project(w0)
         shift = lay.nearest_shift(mem.w, w)
         lz = self._curvature_multipliers(mem, shift)
         qp = self.linearization.qp(w, lz, None)
@@ -288,6 +288,10 @@ class SQPInstance:
         limit = None if deadline is None else deadline - time.perf_counter()
         token = None if prepare_qp is None else prepare_qp(qp, warm, converge=False, time_limit=limit)
         self._prepared = (np.array(w0, dtype=float, copy=True), mem, w, shift, lz, qp, warm, token, time.perf_counter() - t0)
+
+    def _project(self, w0) -> np.ndarray:
+        """w0 projected onto the bounds of w (np.clip's result; minimum of maximum takes 0.4 of its time)."""
+        return np.minimum(np.maximum(np.asarray(w0, dtype=float).reshape(-1), self._lbw), self._ubw)
 
     def measure(self, w, p):
         """(w with z replaced by the nonlinear z~, [max gap, max bound violation, (max z~ - beta)/beta, cost, step])."""
@@ -336,7 +340,7 @@ class SQPInstance:
             _, _, w, shift, lz, prepared_qp, warm, token, prepared_time = prepared
         else:
             # the warm start is projected onto the bounds (a QP step from outside may not exist)
-            w = np.clip(w0, self._lbw, self._ubw)
+            w = self._project(w0)
             shift = None if mem is None else lay.nearest_shift(mem.w, w)
             lz = self._curvature_multipliers(mem, shift)
             prepared_qp, token, prepared_time = None, None, 0.0

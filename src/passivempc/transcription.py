@@ -418,7 +418,10 @@ class Layout:
         """The number of intervals d by which plan `w` starts later than plan `previous`: the
         node of `previous` nearest to w's initial state."""
         s0 = np.asarray(w, dtype=float).reshape(-1)[: self.nx]
-        return int(np.argmin(np.max(np.abs(self.node_states(previous) - s0), axis=1)))
+        # the distances as nx rows of N (a copy): the max over the short axis of the (N, nx) view
+        # took 3.5 times as long at N = 1750
+        gaps = (self.node_states(previous) - s0).T.copy()
+        return int(np.argmin(np.abs(gaps, out=gaps).max(axis=0)))
 
     def shift_variables(self, v, d: int) -> np.ndarray:
         """A vector with one entry per entry of w (bound multipliers, say) shifted by d intervals like
@@ -473,15 +476,17 @@ class Layout:
         equilibrium) and z stays constant (the supply vanishes there), exactly as the NLP has it.
         With a terminal set the tail applies the local feedback instead (Remark 1).
         """
-        S, U = self.split(w)
-        S_new = np.empty_like(S)
-        U_new = np.empty_like(U)
-        keep = self.N - d
-        S_new[: keep + 1], U_new[:keep] = S[d:], U[d:]
-        for k in range(keep, self.N):
-            U_new[k] = self.ocp.tail_input(S_new[k, : self.n])
-            S_new[k + 1] = self.advance(S_new[k], U_new[k])[0]
-        return self.join(S_new, U_new)
+        w = np.asarray(w, dtype=float).reshape(-1)
+        ns, nx, n, N = self.stage, self.nx, self.n, self.N
+        out = np.empty_like(w)
+        # s_d, u_d, ..., u_{N-1}, s_N move to the front in one block (w stores s_k, u_k by interval)
+        out[: (N - d) * ns + nx] = w[d * ns :]
+        for k in range(N - d, N):
+            s_k = out[k * ns : k * ns + nx]
+            u_k = self.ocp.tail_input(s_k[:n])
+            out[k * ns + nx : (k + 1) * ns] = u_k
+            out[(k + 1) * ns : (k + 1) * ns + nx] = self.advance(s_k, u_k)[0]
+        return out
 
     def advance(self, s, u) -> tuple[np.ndarray, float]:
         """One interval of `step` (RK4 of [x; z] under the constant input u) on numbers: (s_next, cost)."""
