@@ -326,19 +326,28 @@ def test_one_slow_post_processing_does_not_take_the_time_of_later_qps():
     assert len(inst._post_times) == 2 and inst._post_times.median() < 1e3
 
 
-def test_a_loop_with_a_deadline_runs_with_the_objects_before_it_frozen():
-    """simulate keeps the objects made before a real-time loop (controller, compiled code, first plan)
-    out of the garbage collector's scans while it runs, and gives them back at the end; a loop without
-    a deadline leaves the collector alone."""
+def test_a_loop_runs_with_the_objects_before_it_frozen_and_gives_them_back():
+    """simulate keeps the objects made before the loop (controller, compiled code, first plan) out of
+    the garbage collector's scans while it runs, with or without a deadline, and gives them back at
+    the end, also when the run stops early."""
     import gc
 
     ocp = msd_problem()
-    for deadline, frozen_inside in ((1e3, True), (None, False)):
+    for deadline in (1e3, None):
         mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline=deadline)
         seen = []
         pm.simulate(mpc, ocp.model, [0.0, 0.0], 0.6, progress=lambda k, K, t, step: seen.append(gc.get_freeze_count()))
-        assert (seen[0] == 0) and all((n > 0) == frozen_inside for n in seen[1:]), seen
+        assert seen[0] == 0 and all(n > 0 for n in seen[1:]), seen
         assert gc.get_freeze_count() == 0
+
+    def stop_at_the_second(k, K, t, step):
+        if k == 1:
+            raise KeyboardInterrupt
+
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()))
+    with pytest.raises(KeyboardInterrupt) as info:
+        pm.simulate(mpc, ocp.model, [0.0, 0.0], 0.6, progress=stop_at_the_second)
+    assert len(info.value.partial_result.t) == 2 and gc.get_freeze_count() == 0
 
 
 def _record_solver_budgets(mpc) -> list[float]:

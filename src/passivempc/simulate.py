@@ -172,9 +172,10 @@ def simulate(
     `ClosedLoopResult` of every completed step with `completed=False` and `stop_reason` naming the
     time, the state and the cause.
 
-    With a controller deadline (`PassiveMPC(deadline=...)`) the loop is run as a real-time one: after
-    the first (cold) solve, the objects made so far are moved out of the garbage collector's scans
-    (`gc.freeze()`, undone at the end), so that a full collection does not pause a step.
+    The loop runs as a real-time one: after the first (cold) solve, the objects made so far are moved
+    out of the garbage collector's scans (`gc.freeze()`, undone at the end), so that a full
+    collection does not pause a step (on the arm at N = 1750 one took 14 ms, 1.4 times the period).
+    It changes no result, only when memory is scanned.
 
     **Parameters**
 
@@ -259,10 +260,10 @@ def simulate(
     frozen = False
     try:
         for k in range(K):
-            if k == 1 and getattr(controller, "deadline", None) is not None:
-                # a loop with a deadline: the objects made so far (the controller, its compiled code, the
-                # first plan) leave the garbage collector's scans, whose full passes paused a step of the
-                # arm at N = 1750 by about 13 ms (BENCHMARKS.md "Deadlines")
+            if k == 1:
+                # the objects made so far (the controller, its compiled code, the first plan) leave the
+                # garbage collector's scans, whose full passes paused a step of the arm at N = 1750 by
+                # 13-14 ms (BENCHMARKS.md "Deadlines", "The deadline settings in a fast sitting")
                 gc.collect()
                 gc.freeze()
                 frozen = True
