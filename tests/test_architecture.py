@@ -113,15 +113,27 @@ def test_layout_shifts_plans_and_multipliers_by_the_same_intervals():
     ocp = msd_problem(intervals=12)
     layout = pm.OCPSolver(ocp).layout
     w = np.random.default_rng(3).standard_normal(layout.size)
-    for d in (1, 3):
+    S0, U0 = layout.split(w)
+    for d in (0, 1, 3, layout.N):
         shifted = layout.shift(w, d)
-        assert layout.nearest_shift(w, shifted) == d
+        # the plan's intervals d.. move to the front; the tail is the tail input rolled out by RK4
+        Ss, Us = layout.split(shifted)
+        np.testing.assert_array_equal(Ss[: layout.N - d + 1], S0[d:])
+        np.testing.assert_array_equal(Us[: layout.N - d], U0[d:])
+        for k in range(layout.N - d, layout.N):
+            np.testing.assert_array_equal(Us[k], ocp.tail_input(Ss[k, : layout.n]))
+            np.testing.assert_array_equal(Ss[k + 1], layout.advance(Ss[k], Us[k])[0])
+        if 0 < d < layout.N:
+            assert layout.nearest_shift(w, shifted) == d
         v = layout.shift_variables(w, d)
         S, U = layout.split(v)
-        S0, U0 = layout.split(w)
         np.testing.assert_array_equal(S[: layout.N - d], S0[d : layout.N])
         np.testing.assert_array_equal(U[: layout.N - d], U0[d:])
         assert not U[layout.N - d :].any() and np.array_equal(S[-1], S0[-1])
+    with pytest.raises(pm.InvalidArgumentError, match=r"shift\(d=13\)"):
+        layout.shift(w, layout.N + 1)
+    with pytest.raises(pm.DimensionError, match=r"shift\(w=...\) has 3 entries"):
+        layout.shift(np.zeros(3), 1)
     assert np.array_equal(w[layout.z_index], layout.split(w)[0][:, -1])
     assert np.array_equal(w[layout.terminal_index], layout.split(w)[0][-1, :-1])
 

@@ -478,6 +478,10 @@ class Layout:
         """
         w = np.asarray(w, dtype=float).reshape(-1)
         ns, nx, n, N = self.stage, self.nx, self.n, self.N
+        if w.size != self.size:
+            raise DimensionError(f"shift(w=...) has {w.size} entries; a plan of this problem has {self.size} (layout.size)")
+        if not (isinstance(d, (int, np.integer)) and 0 <= d <= N):
+            raise InvalidArgumentError(f"shift(d={d!r}): give a whole number of intervals from 0 to N = {N}")
         out = np.empty_like(w)
         # s_d, u_d, ..., u_{N-1}, s_N move to the front in one block (w stores s_k, u_k by interval)
         out[: (N - d) * ns + nx] = w[d * ns :]
