@@ -148,13 +148,17 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
         return statistics([c[key] * 1e3 for c in warm if c[key] is not None], percentiles=(95, 99))
 
     sqp = np.array([c["sqp"] for c in warm])
-    # steps whose call (or cycle) took longer than the period; "paused": the solver's feedback took
-    # more than 1 ms longer on the wall clock than on its thread's CPU clock (the VM paused it)
+    # steps whose call (or cycle) took longer than the period; "paused": the solver's feedback (or its
+    # preparation and feedback) took more than 1 ms longer on the wall clock than on its thread's CPU
+    # clock (the process was held off the core)
     latency, cycle = res.latency[1:], res.latency[1:] + res.preparation_time[1:]
-    paused = np.array([c["feedback"] - c["feedback_cpu"] > 1e-3 for c in warm]) if len(warm) == latency.size else None
-    over = latency > sampling_period
-    overruns = {"latency": int(over.sum()), "cycle": int((cycle > sampling_period).sum()),
-                "latency_paused": None if paused is None else int((over & paused).sum())}
+    same = len(warm) == latency.size
+    paused = np.array([c["feedback"] - c["feedback_cpu"] > 1e-3 for c in warm]) if same else None
+    cycle_paused = np.array([c["solve"] - c["cpu"] > 1e-3 for c in warm]) if same else None
+    over, cycle_over = latency > sampling_period, cycle > sampling_period
+    overruns = {"latency": int(over.sum()), "cycle": int(cycle_over.sum()),
+                "latency_paused": None if paused is None else int((over & paused).sum()),
+                "cycle_paused": None if cycle_paused is None else int((cycle_over & cycle_paused).sum())}
     return {
         "mode": label, "solver": repr(solver), "steps": int(res.steps), "wall_time_s": wall, "cpu_share": cpu / wall,
         "solve_ms": ms("solve"), "preparation_ms": ms("preparation"), "feedback_ms": ms("feedback"),
@@ -237,7 +241,7 @@ def _line(r: dict) -> str:
             f"cycle median {r['cycle_ms']['median']:.2f} p99 {r['cycle_ms']['p99']:.2f}  "
             f"CPU ms median {c['median']:.2f} p99 {c['p99']:.2f} max {c['max']:.2f} (share {r['cpu_share']:.2f})  QPs/step {r['sqp_iterations']['mean']:.2f} "
             f"(>1: {r['sqp_iterations']['share_above_1'] * 100:.0f} %)  fallbacks {r['fallbacks']} (deadline {r['deadline_steps']})  "
-            f"truncated {r['truncated_steps']}  over the period: latency {o['latency']} ({o['latency_paused']} paused), cycle {o['cycle']}  "
+            f"truncated {r['truncated_steps']}  over the period: latency {o['latency']} ({o['latency_paused']} paused), cycle {o['cycle']} ({o['cycle_paused']} paused)  "
             f"wall {r['wall_time_s']:.1f} s")
 
 
