@@ -221,6 +221,9 @@ def test_bench_command_writes_the_comparison(tmp_path, capsys):
     assert rti["qp_iterations"]["median"] >= 1 and rows["ipopt"]["qp_iterations"] is None
     assert rti["preparation_time_s"]["median"] > 0 and rti["feedback_time_s"]["median"] > 0
     assert rti["compared_steps"] == 3 and rti["fallbacks"] == 0 and rti["max_z_over_beta"] > 0
+    # the periods over the period: none exactly when the longest cycle fits; held off: some of them
+    over, held = rti["cycles_over_period"], rti["cycles_over_period_held_off"]
+    assert (over == 0) == (rti["cycle_time_s"]["max"] <= 0.02) and 0 <= held <= over <= 3
     assert data["machine"]["nproc"] >= 1 and data["machine"]["versions"]["casadi"].startswith("3.")
     assert "sqp-rti" in capsys.readouterr().out
 

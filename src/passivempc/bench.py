@@ -53,25 +53,31 @@ class _Recorder:
         self.solver = solver
         self.name = solver.name
         self.results: list = []
+        self.cpu: list[float] = []  # per solve: its thread's CPU seconds, with the preparation before it
         self.instance = None
 
     def build(self, nlp, layout):
-        self.instance = _RecordingInstance(self.solver.build(nlp, layout), self.results)
+        self.instance = _RecordingInstance(self.solver.build(nlp, layout), self.results, self.cpu)
         return self.instance
 
 
 class _RecordingInstance:
     """A built solver that records its results and forwards the rest of the protocol unchanged."""
 
-    def __init__(self, inner, results: list):
+    def __init__(self, inner, results: list, cpu: list | None = None):
         self.inner = inner
         self.results = results
+        self.cpu = [] if cpu is None else cpu
+        self._prepared_cpu = 0.0
         self.warm_start_multipliers = inner.warm_start_multipliers
         self.compile_report = inner.compile_report
         self.supports_deadline = inner.supports_deadline
 
     def solve(self, p, w0, **kw):
+        c0 = time.thread_time()
         r = self.inner.solve(p, w0, **kw)
+        self.cpu.append(time.thread_time() - c0 + self._prepared_cpu)
+        self._prepared_cpu = 0.0
         self.results.append(r)
         return r
 
@@ -79,7 +85,9 @@ class _RecordingInstance:
         self.inner.reset()
 
     def prepare(self, w0, *, deadline: float | None = None) -> None:
+        c0 = time.thread_time()
         self.inner.prepare(w0, deadline=deadline)
+        self._prepared_cpu = time.thread_time() - c0
 
     @property
     def memory(self):
@@ -148,6 +156,11 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     prep = [r.preparation_time for r in warm if r.preparation_time is not None]
     feedback = [r.feedback_time for r in warm if r.feedback_time is not None]
     beta = ocp.passivity.beta
+    cycle = res.latency[1:] + res.preparation_time[1:]
+    held_off = None  # counted where every step made exactly one solve (no cold re-try, no local feedback)
+    if len(rec.cpu) == len(results) and len(warm) == cycle.size:
+        held = np.array(solve) - np.array(rec.cpu[1:]) > 1e-3
+        held_off = int(np.sum((cycle > sampling_period) & held))
     z_all = np.append(res.z, res.z_final)
     costs = _interval_costs(res, ocp)
     info = {}
@@ -162,7 +175,12 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         # the controller's step call (what the plant waits for: the feedback and the controller's own
         # work on the plan) and the controller's computing time per period (prepare() and step())
         "latency_s": _stats(res.latency[1:]),
-        "cycle_time_s": _stats(res.latency[1:] + res.preparation_time[1:]),
+        "cycle_time_s": _stats(cycle),
+        # the periods whose prepare() and step() took longer than the period, and of those the ones in
+        # which the solver took more than 1 ms longer on the wall clock than on its thread's CPU clock
+        # (the process was held off the core: the machine's time, not the solver's)
+        "cycles_over_period": int(np.sum(cycle > sampling_period)),
+        "cycles_over_period_held_off": held_off,
         "iterations": {"median": float(np.median([r.iterations for r in warm])) if warm else None,
                        "max": int(max((r.iterations for r in warm), default=0))},
         "qp_iterations": _qp_iterations(warm),
@@ -214,6 +232,7 @@ def _ms(v):
 
 def format_table(runs: list[dict]) -> str:
     head = (f"{'solver':<13} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'fdbk99':>7} {'lat99':>7} "
+            f"{'cycmax':>7} {'over':>9} "
             f"{'iters':>5} {'cost':>11} {'/ipopt':>8} {'viol':>8} {'z/beta':>8} {'fail':>4} {'dl':>4} {'tr':>4} {'fb':>4}")
     lines = [head, "-" * len(head)]
     for s in runs:
@@ -222,15 +241,21 @@ def format_table(runs: list[dict]) -> str:
         fb = (s.get("feedback_time_s") or {}).get("median")
         fb99 = (s.get("feedback_time_s") or {}).get("p99")
         lat99 = (s.get("latency_s") or {}).get("p99")
+        cycmax = (s.get("cycle_time_s") or {}).get("max")
+        over, held = s.get("cycles_over_period"), s.get("cycles_over_period_held_off")
+        over_text = "-" if over is None else f"{over}" + ("" if held is None else f" ({held})")
         ratio = s.get("cost_ratio_to_ipopt")
         viol = max(s["max_state_violation"], s["max_input_violation"])
         lines.append(
             f"{s['solver']:<13} {s['steps']:>5} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['p99']):>8} {_ms(st['max']):>8} "
-            f"{_ms(prep):>7} {_ms(fb):>7} {_ms(fb99):>7} {_ms(lat99):>7} {s['iterations']['median'] or 0:>5.0f} {s['applied_cost']:>11.6g} "
+            f"{_ms(prep):>7} {_ms(fb):>7} {_ms(fb99):>7} {_ms(lat99):>7} {_ms(cycmax):>7} {over_text:>9} "
+            f"{s['iterations']['median'] or 0:>5.0f} {s['applied_cost']:>11.6g} "
             f"{'-' if ratio is None else f'{ratio:.5f}':>8} {viol:>8.2g} {s['max_z_over_beta']:>8.5f} {s['failed_solves']:>4} {s.get('deadline_steps', 0):>4} {s.get('truncated_steps', 0):>4} {s['fallbacks']:>4}"
         )
     lines.append("times in ms per sampling instant (first, cold solve excluded); /ipopt: cost ratio over IPOPT's steps; "
-                 "fdbk99: feedback p99; lat99: p99 of the controller's step call (measurement to inputs); fail: failed solves, dl: steps stopped by the deadline (shifted plan), "
+                 "fdbk99: feedback p99; lat99: p99 of the controller's step call (measurement to inputs); cycmax: the longest prepare() and step() "
+                 "of one period; over: periods whose prepare() and step() took longer than the period (in brackets: of those, the ones "
+                 "the process was held off the core, wall over CPU time by more than 1 ms); fail: failed solves, dl: steps stopped by the deadline (shifted plan), "
                  "tr: steps whose QP the deadline stopped at a feasible point (its plan applied), fb: fallbacks (fail and dl)")
     return "\n".join(lines)
 
