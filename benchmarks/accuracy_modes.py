@@ -103,29 +103,22 @@ class _Recorder:
 
 
 class _RecordingInstance(_BenchRecordingInstance):
-    """The bench's forwarding instance, recording per-call numbers (and CPU times) instead of results."""
+    """The bench's forwarding instance (which times each solve and the preparation before it on the
+    thread's CPU clock), recording per-call numbers instead of results."""
 
     def __init__(self, inner, calls: list):
-        super().__init__(inner, calls)
+        super().__init__(inner, [])
         self.calls = calls
-        self._prepare_cpu = 0.0
 
     def solve(self, p, w0, **kw):
-        c0 = time.thread_time()
-        r = self.inner.solve(p, w0, **kw)
-        cpu = time.thread_time() - c0
+        r = super().solve(p, w0, **kw)
+        prepare_cpu, cpu = self.cpu[-1]
         self.calls.append({
             "solve": r.solve_time, "preparation": r.preparation_time, "feedback": r.feedback_time,
-            "cpu": cpu + self._prepare_cpu, "feedback_cpu": cpu, "sqp": r.iterations, "qp": r.qp_iterations or 0,
+            "cpu": cpu + prepare_cpu, "feedback_cpu": cpu, "sqp": r.iterations, "qp": r.qp_iterations or 0,
             "ok": r.status.ok, "status": r.status.value,
         })
-        self._prepare_cpu = 0.0
         return r
-
-    def prepare(self, w0, *, deadline=None) -> None:
-        c0 = time.thread_time()
-        self.inner.prepare(w0, deadline=deadline)
-        self._prepare_cpu = time.thread_time() - c0
 
 
 def run_mode(label: str, solver, *, intervals: int, sampling_period: float, steps: int, recover_after: int | None = 1,

@@ -31,15 +31,20 @@ ROOT = Path(__file__).resolve().parent.parent
 FILES = ("src/passivempc/_stage_ipm.c", "src/passivempc/_stage_ipm.h")
 
 
-def source_of(rev: str) -> str:
-    """The solver's one translation unit (the header inlined) at git revision `rev`, or of the working tree ('.')."""
+def file_at(rev: str, path: str) -> str:
+    """The text of the repository's file `path` at git revision `rev`, or in the working tree ('.')."""
     if rev == ".":
-        c, h = ((ROOT / f).read_text() for f in FILES)
-    elif rev.endswith(".c"):
-        c, h = Path(rev).read_text(), (ROOT / FILES[1]).read_text()
+        return (ROOT / path).read_text()
+    return subprocess.run(["git", "show", f"{rev}:{path}"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
+
+
+def source_of(rev: str) -> str:
+    """The solver's one translation unit (the header inlined) at git revision `rev`, of the working
+    tree ('.'), or of a ``.c`` file (with the working tree's header)."""
+    if rev.endswith(".c"):
+        c, h = Path(rev).read_text(), file_at(".", FILES[1])
     else:
-        c, h = (subprocess.run(["git", "show", f"{rev}:{f}"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
-                for f in FILES)
+        c, h = (file_at(rev, f) for f in FILES)
     include = '#include "_stage_ipm.h"\n'
     if include not in c:
         raise SystemExit(f"{rev}: _stage_ipm.c does not include _stage_ipm.h")

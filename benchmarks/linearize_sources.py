@@ -13,7 +13,7 @@ of their outputs, and per version the median and best time.
 from __future__ import annotations
 
 import argparse
-import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -23,16 +23,15 @@ import passivempc as pm
 import passivempc.linearization as lin
 from passivempc.models import paper_problem
 
-ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ipm_sources import file_at  # noqa: E402  (a repository file at a revision, shared with ipm_sources.py)
+
 FILE = "src/passivempc/_linearize.c"
 
 
 def source_of(rev: str) -> str:
-    if rev == ".":
-        return (ROOT / FILE).read_text()
-    if rev.endswith(".c"):
-        return Path(rev).read_text()
-    return subprocess.run(["git", "show", f"{rev}:{FILE}"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
+    """The driver's source at git revision `rev`, in the working tree ('.') or in a ``.c`` file."""
+    return Path(rev).read_text() if rev.endswith(".c") else file_at(rev, FILE)
 
 
 def controller(source: str, intervals: int) -> pm.PassiveMPC:

@@ -53,7 +53,7 @@ class _Recorder:
         self.solver = solver
         self.name = solver.name
         self.results: list = []
-        self.cpu: list[float] = []  # per solve: its thread's CPU seconds, with the preparation before it
+        self.cpu: list[tuple[float, float]] = []  # per solve: its thread's CPU seconds in the preparation before it and in it
         self.instance = None
 
     def build(self, nlp, layout):
@@ -76,7 +76,7 @@ class _RecordingInstance:
     def solve(self, p, w0, **kw):
         c0 = time.thread_time()
         r = self.inner.solve(p, w0, **kw)
-        self.cpu.append(time.thread_time() - c0 + self._prepared_cpu)
+        self.cpu.append((self._prepared_cpu, time.thread_time() - c0))
         self._prepared_cpu = 0.0
         self.results.append(r)
         return r
@@ -159,7 +159,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     cycle = res.latency[1:] + res.preparation_time[1:]
     held_off = None  # counted where every step made exactly one solve (no cold re-try, no local feedback)
     if len(rec.cpu) == len(results) and len(warm) == cycle.size:
-        held = np.array(solve) - np.array(rec.cpu[1:]) > 1e-3
+        held = np.array(solve) - np.array([p + q for p, q in rec.cpu[1:]]) > 1e-3
         held_off = int(np.sum((cycle > sampling_period) & held))
     z_all = np.append(res.z, res.z_final)
     costs = _interval_costs(res, ocp)
