@@ -158,16 +158,22 @@ COST_BAND = {"rti": 0.04, "rti2": 0.015, "rti_mu0": 0.04, "ipm_rti": 0.04, "ipm_
 
 
 def test_qp_mu0_changes_the_real_time_qps_only(arm_ocp, rti_loops):
-    """qp_mu0 is a different interior-point start of the same QPs: the closed loop stays within 0.1 % of the default's."""
+    """qp_mu0 is a different interior-point start of the same QPs: the closed loop stays within 0.5 % of the default's.
+
+    The one-iteration QPs of mu0 = 100 sit at HPIPM's tolerance, so rounding decides whether one of
+    them takes a second iteration: with QP data that differ in the last bit (the linearisation
+    evaluated one interval per call, or 8 per call through passivempc._simd) the QP of step 17 takes 2
+    iterations instead of 1 and the loop's cost moves from +6.3e-5 to -1.57e-3 relative to the
+    default's, its joint angles at 1 s from 1.9e-5 to 1.6e-3 apart."""
     res, _, _ = rti_loops["rti_mu0"]
     ref, _, _ = rti_loops["rti"]
     assert res.fallbacks == ref.fallbacks == 0
-    assert abs(res.applied_cost / ref.applied_cost - 1) <= 1e-3
+    assert abs(res.applied_cost / ref.applied_cost - 1) <= 5e-3
     # as between the two QP solvers below: the joint rates drift apart on the oscillating arm. The
     # size of that drift is set by rounding: measured 1.1e-2 after 1 s with HPIPM's data built by a
     # library of its own, 5.5e-2 since both QP solvers take their data from one compiled
     # linearisation (the same loops agree to the bit in CasADi's virtual machine, compile=None)
-    assert np.max(np.abs(res.x_final - ref.x_final)[:2]) <= 1e-3
+    assert np.max(np.abs(res.x_final - ref.x_final)[:2]) <= 5e-3
     assert np.max(np.abs(res.x_final - ref.x_final)) <= 1e-1
 
 

@@ -1,8 +1,10 @@
 /* The SQP's linearisation of all intervals into the stage QP's arrays. Appended to the CasADi-generated
  * code of `sqp_lin` (the linearisation of one interval, dense outputs) in one translation unit.
  *
- * sqp_lin(s_k, u_k, lz_k) -> (F_k, L_k, A_k, B_k, H_k, g_k) is called for each interval with its
- * outputs written straight into the QP's arrays (the layout of _stage_ipm.c: the H_k, A_k, B_k and
+ * sqp_lin(s_k, u_k, lz_k) -> (F_k, L_k, A_k, B_k, H_k, g_k) is evaluated for each interval with its
+ * outputs written straight into the QP's arrays (PMPC_SIMD_WIDTH intervals per call through its SIMD form
+ * where passivempc._simd emitted one before this file: 0.64 against 1.68 ms at N = 1750 in one sitting,
+ * BENCHMARKS "The linearisation across intervals") (the layout of _stage_ipm.c: the H_k, A_k, B_k and
  * g_k blocks one after the other). Through a mapped CasADi function the same data went through work
  * vectors, the addition of a constant regularisation matrix of the horizon's size and copies into
  * the outputs, which took longer than the intervals' own linearisation (measured at N = 1750: 1.3 ms
@@ -13,6 +15,19 @@
  * and the stage costs summed in the same order.
  */
 
+/* Where the SIMD form of sqp_lin and sqp_ev (passivempc._simd, emitted before this file with the
+ * strides of the layouts below: s_k and u_k every nx + nu doubles, lz_k every one; F_k every nx in a
+ * buffer of PMPC_LIN_LANES x nx doubles, L_k every one, A_k, B_k, H_k and g_k every block) exists,
+ * the drivers evaluate PMPC_SIMD_WIDTH intervals per call. */
+#if defined(PMPC_SIMD_SQP_LIN_SIMD) || defined(PMPC_SIMD_SQP_EV_SIMD)
+#define PMPC_LIN_LANES PMPC_SIMD_WIDTH
+#else
+#define PMPC_LIN_LANES 1
+#endif
+
+/* intervals per evaluation (1: the scalar generated code) */
+int pmpc_lin_lanes(void) { return PMPC_LIN_LANES; }
+
 /* the work one call needs: pointers (sqp_lin's arguments and results), integers and doubles
  * (sqp_lin's work and one F_k) */
 void pmpc_lin_work_size(long nx, long *n_ptr, long *n_int, long *n_real)
@@ -21,7 +36,7 @@ void pmpc_lin_work_size(long nx, long *n_ptr, long *n_int, long *n_real)
     sqp_lin_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
     *n_ptr = (long)(sz_arg + sz_res);
     *n_int = (long)sz_iw;
-    *n_real = (long)sz_w + nx;
+    *n_real = (long)sz_w + PMPC_LIN_LANES * nx;
 }
 
 /* The QP data at plan w (N intervals of nx states and nu inputs) with z-multipliers lz (N values):
@@ -39,6 +54,26 @@ int pmpc_lin_dense(long N, long nx, long nu, const double *w, const double *lz, 
     casadi_real **res = (casadi_real **)(ptrs + sz_arg);
     casadi_real *F = reals + sz_w;
     const long ns = nx + nu, nv = N * ns + nx;
+#ifdef PMPC_SIMD_SQP_LIN_SIMD
+    (void)arg;
+    (void)res;
+    (void)ints;
+    for (long k0 = 0; k0 < N; k0 += PMPC_SIMD_WIDTH) {
+        const int lanes = (int)(N - k0 < PMPC_SIMD_WIDTH ? N - k0 : PMPC_SIMD_WIDTH);
+        const double *vin[3] = {w + k0 * ns, w + k0 * ns + nx, lz + k0};
+        double *vout[6] = {F, L + k0, A + k0 * nx * nx, B + k0 * nx * nu, H + k0 * ns * ns, g + k0 * ns};
+        if (lanes == PMPC_SIMD_WIDTH)
+            pmpc_simd_sqp_lin(vin, vout);
+        else
+            pmpc_simd_sqp_lin_tail(vin, vout, lanes);
+        for (int l = 0; l < lanes; ++l) {
+            const long k = k0 + l;
+            double *Hk = H + k * ns * ns;
+            for (long i = 0; i < ns; ++i) Hk[i + i * ns] += reg;
+            for (long i = 0; i < nx; ++i) c[k * nx + i] = F[l * nx + i] - w[k * ns + ns + i];
+        }
+    }
+#else
     for (long k = 0; k < N; ++k) {
         const double *wk = w + k * ns;
         double *Hk = H + k * ns * ns;
@@ -55,6 +90,7 @@ int pmpc_lin_dense(long N, long nx, long nu, const double *w, const double *lz, 
         for (long i = 0; i < ns; ++i) Hk[i + i * ns] += reg;
         for (long i = 0; i < nx; ++i) c[k * nx + i] = F[i] - wk[ns + i];
     }
+#endif
     double *HN = H + N * ns * ns;
     for (long j = 0; j < nx * nx; ++j) HN[j] = 0.0;
     for (long i = 0; i < nx; ++i) HN[i + i * nx] = reg;
@@ -89,7 +125,7 @@ void pmpc_post_work_size(long N, long nx, long *n_ptr, long *n_int, long *n_real
     sqp_ev_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
     *n_ptr = (long)(sz_arg + sz_res);
     *n_int = (long)sz_iw;
-    *n_real = (long)sz_w + nx + 2 * N;
+    *n_real = (long)sz_w + PMPC_LIN_LANES * nx + 2 * N;
 }
 
 /* In: w, dw (nv), lam (N nx, the dynamics' multipliers), p (nx: x and z), the hard bounds lbw, ubw
@@ -109,7 +145,7 @@ int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const
     sqp_ev_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
     const casadi_real **arg = (const casadi_real **)ptrs;
     casadi_real **res = (casadi_real **)(ptrs + sz_arg);
-    casadi_real *F = reals + sz_w, *dz = F + nx, *L = dz + N;
+    casadi_real *F = reals + sz_w, *dz = F + PMPC_LIN_LANES * nx, *L = dz + N;
     const long ns = nx + nu, nv = N * ns + nx, n = nx - 1;
     for (long i = 0; i < nv; ++i) {
         double v = w[i] + dw[i];
@@ -117,6 +153,26 @@ int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const
         w2[i] = v > ubw[i] ? ubw[i] : v;
     }
     double gap = 0.0;
+#ifdef PMPC_SIMD_SQP_EV_SIMD
+    (void)arg;
+    (void)res;
+    (void)ints;
+    for (long k0 = 0; k0 < N; k0 += PMPC_SIMD_WIDTH) {
+        const int lanes = (int)(N - k0 < PMPC_SIMD_WIDTH ? N - k0 : PMPC_SIMD_WIDTH);
+        const double *vin[2] = {w2 + k0 * ns, w2 + k0 * ns + nx};
+        double *vout[2] = {F, L + k0};
+        if (lanes == PMPC_SIMD_WIDTH)
+            pmpc_simd_sqp_ev(vin, vout);
+        else
+            pmpc_simd_sqp_ev_tail(vin, vout, lanes);
+        for (int l = 0; l < lanes; ++l) {
+            const long k = k0 + l;
+            const double *sk = w2 + k * ns, *sk1 = sk + ns, *Fk = F + l * nx;
+            dz[k] = Fk[n] - sk[n];
+            for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(Fk[i] - sk1[i]));
+        }
+    }
+#else
     for (long k = 0; k < N; ++k) {
         const double *sk = w2 + k * ns, *sk1 = sk + ns;
         arg[0] = sk;
@@ -127,6 +183,7 @@ int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const
         dz[k] = F[n] - sk[n];
         for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(F[i] - sk1[i]));
     }
+#endif
     for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(w2[i] - p[i]));
     for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(w2[N * ns + i] - xbar[i]));
     /* z~ replaces z at every node (w1's z, clipped, was sqp_ev's input above) */

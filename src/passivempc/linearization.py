@@ -24,6 +24,7 @@ import numpy as np
 
 from ._codegen import CompileOptions, CompileReport, compile_functions, direct_callables
 from ._errors import InvalidArgumentError
+from ._simd import simd_source
 from .qp import QPStructure, StageQP
 from .transcription import Layout
 
@@ -87,7 +88,12 @@ class SQPLinearization:
         if compile is not None:
             # one interval's linearisation and evaluation, with the drivers that linearise every interval
             # straight into the QP's arrays and take the step after a QP (_linearize.c)
-            _, self.compile_report = compile_functions([lin, ev], compile, prefix="pmpc_sqp", extra_source=linearize_source())
+            # the SIMD forms with the drivers' strides (_linearize.c): per interval s, u every stage, lz every one;
+            # F into a buffer of nx per lane, L every one, then A, B, H and g every block
+            ns, nx, m = layout.nx + layout.m, layout.nx, layout.m
+            simd = simd_source(lin, (ns, ns, 1), (nx, 1, nx * nx, nx * m, ns * ns, ns)) + simd_source(ev, (ns, ns), (nx, 1))
+            extra = simd + linearize_source()
+            _, self.compile_report = compile_functions([lin, ev], compile, prefix="pmpc_sqp", extra_source=extra)
         # the compiled drivers called directly (ctypes), else the mapped functions in CasADi's virtual
         # machine (the same numbers): through CasADi's Function call the post step took 3.6 ms more at
         # N = 1750, and as a compiled mapped function 0.78 ms, twice the driver's time
@@ -188,7 +194,8 @@ class CompiledLinearization:
 
     `__call__(w, lz)` returns the QP data in the order and shapes of the mapped CasADi function
     `sqp_prep_dense` (H, g, A, B, c, lb, ub, f), equal to its compiled form to the last bit or two
-    (the compiler fuses multiply-adds differently once the interval's code is inlined into the map);
+    (the compiler fuses multiply-adds differently once the interval's code is inlined into the map,
+    or written on vector types: `lanes` intervals per evaluation, `passivempc._simd`);
     the arrays are allocated once and overwritten by each call (copy them to keep a result).
     """
 
@@ -201,6 +208,7 @@ class CompiledLinearization:
         self._lower = np.ascontiguousarray(qp_lower, dtype=float)
         self._upper = np.ascontiguousarray(qp_upper, dtype=float)
         self._ptrs, self._ints, self._reals = _driver_work(self._lib.pmpc_lin_work_size, nx)
+        self.lanes = int(self._lib.pmpc_lin_lanes())  # intervals per evaluation: passivempc._simd.WIDTH, or 1 (scalar)
         self._stage_costs = np.zeros(N)
         # the shapes of the mapped function's outputs (column vectors)
         self.outputs = [np.zeros((n, 1), order="F") for n in (N * ns * ns + nx * nx, nv, N * nx * nx, N * nx * nu, N * nx, nv, nv, 1)]
