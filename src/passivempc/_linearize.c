@@ -3,8 +3,8 @@
  *
  * sqp_lin(s_k, u_k, lz_k) -> (F_k, L_k, A_k, B_k, H_k, g_k) is evaluated for each interval with its
  * outputs written straight into the QP's arrays (PMPC_SIMD_WIDTH intervals per call through its SIMD form
- * where passivempc._simd emitted one before this file: 0.64 against 1.68 ms at N = 1750 in one sitting,
- * BENCHMARKS "The linearisation across intervals") (the layout of _stage_ipm.c: the H_k, A_k, B_k and
+ * where passivempc._simd emitted one before this file: at N = 1750 0.34-0.43 against 0.80-0.92 ms alone,
+ * 0.60 against 0.79-1.11 ms in the closed loop, BENCHMARKS "The linearisation across intervals") (the layout of _stage_ipm.c: the H_k, A_k, B_k and
  * g_k blocks one after the other). Through a mapped CasADi function the same data went through work
  * vectors, the addition of a constant regularisation matrix of the horizon's size and copies into
  * the outputs, which took longer than the intervals' own linearisation (measured at N = 1750: 1.3 ms
