@@ -117,3 +117,30 @@ def test_the_arms_linearisation_runs_several_intervals_per_evaluation(arm_ocp):
             assert np.max(np.abs(ours - ref)) <= 1e-13 * max(1.0, np.max(np.abs(ref))), k
         Hours = H[k * ns * ns:(k + 1) * ns * ns, 0].reshape(ns, ns, order="F") - lin.regularization * np.eye(ns)
         assert np.max(np.abs(Hours - Hk)) <= 1e-13 * max(1.0, np.max(np.abs(Hk))), k
+
+
+def test_without_a_simd_form_the_driver_evaluates_interval_by_interval(arm_ocp, monkeypatch):
+    """A model whose stage functions have no SIMD form (here: none emitted) compiles the scalar
+    drivers (`lanes` 1), which give the SIMD drivers' QP data and post step to the last bit or two."""
+    import passivempc.linearization as linearization
+
+    nlp, layout = pm.MultipleShooting().transcribe(arm_ocp)
+    rng = np.random.default_rng(9)
+    w = layout.initial_guess(np.zeros(8), 0.0) + 0.05 * rng.standard_normal(layout.size)
+    lz = rng.uniform(-0.5, 1.0, layout.N)
+    dw = 0.1 * rng.standard_normal(layout.size)
+    lam = rng.standard_normal(layout.nx * layout.N)
+    p = layout.parameters(0.01 * rng.standard_normal(8), 0.3)
+    results = []
+    for emit in (True, False):
+        if not emit:
+            monkeypatch.setattr(linearization, "simd_source", lambda *args, **kwargs: "")
+        lin = SQP(qp=StageIPM()).build(nlp, layout).linearization
+        assert lin._prep.lanes == (_simd.WIDTH if emit else 1)
+        results.append(([o.copy() for o in lin._prep(w, lz)], lin.post(w, dw, lam, p)))
+    (qp_simd, post_simd), (qp_scalar, post_scalar) = results
+    for a, b in zip(qp_simd + list(post_simd), qp_scalar + list(post_scalar)):
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        finite = np.isfinite(b)
+        assert np.array_equal(finite, np.isfinite(a))
+        assert np.max(np.abs(a[finite] - b[finite]), initial=0.0) <= 1e-13 * max(1.0, np.max(np.abs(b[finite]), initial=0.0))
