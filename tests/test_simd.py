@@ -99,8 +99,12 @@ def test_the_arms_linearisation_runs_several_intervals_per_evaluation(arm_ocp):
     evaluation of one interval."""
     nlp, layout = pm.MultipleShooting().transcribe(arm_ocp)
     lin = SQP(qp=StageIPM()).build(nlp, layout).linearization
-    assert lin._prep.lanes == _simd.WIDTH
+    assert lin._prep.lanes == lin.lanes == _simd.WIDTH
     assert layout.N % _simd.WIDTH != 0
+    # what summary.json and the benchmarks record
+    assert pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=SQP(qp=StageIPM())).problem.compile_summary["linearisation_lanes"] == _simd.WIDTH
+    assert "linearisation_lanes" not in pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=pm.Ipopt()).problem.compile_summary
+    assert SQP(qp=StageIPM(), compile=None).build(nlp, layout).linearization.lanes is None
     one, _ = _stage_functions(layout)
     rng = np.random.default_rng(5)
     w = layout.initial_guess(np.zeros(8), 0.0) + 0.05 * rng.standard_normal(layout.size)

@@ -104,6 +104,12 @@ class SQPLinearization:
         else:
             self._prep, self._post = direct_callables([dense, post], None)
 
+    @property
+    def lanes(self) -> int | None:
+        """Intervals per call of the compiled linearisation: `passivempc._simd.WIDTH` with the stage
+        functions' SIMD form, 1 with CasADi's scalar code, None in CasADi's virtual machine."""
+        return getattr(self._prep, "lanes", None)
+
     def _build(self) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
         """(one interval's linearisation, its evaluation, the horizon's linearisation as one mapped
         function, the post step as one mapped function)."""

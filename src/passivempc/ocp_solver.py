@@ -118,8 +118,14 @@ class OCPSolver:
 
     @property
     def compile_summary(self) -> dict:
-        """`compile_summary` of the reports: whether compiled code is in use and, if not, why and what it costs."""
-        return compile_summary(self.compile_reports)
+        """`compile_summary` of the reports: whether compiled code is in use and, if not, why and what it
+        costs; with an SQP also `linearisation_lanes`, the intervals per call of its compiled
+        linearisation (8 with the SIMD form, 1 with the scalar code, None uncompiled)."""
+        out = compile_summary(self.compile_reports)
+        linearization = getattr(self.instance, "linearization", None)
+        if linearization is not None:
+            out["linearisation_lanes"] = linearization.lanes
+        return out
 
     def check_point(self, x, z) -> tuple[np.ndarray, float]:
         """(x, z) as a state vector and a float.
