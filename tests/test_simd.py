@@ -90,6 +90,8 @@ def test_a_function_without_a_simd_form_gets_none():
     f = _probe()
     with pytest.raises(ValueError, match="give a positive stride for each of its 2 inputs and 2 outputs"):
         _simd.simd_source(f, (3,), (4, 2))
+    with pytest.raises(ValueError, match="must not overlap"):
+        _simd.simd_source(f, (3, 1), (3, 2))
 
 
 def test_the_arms_linearisation_runs_several_intervals_per_evaluation(arm_ocp):

@@ -163,6 +163,10 @@ def simd_source(f: ca.Function, arg_strides: Sequence[int], res_strides: Sequenc
     if len(arg_strides) != f.n_in() or len(res_strides) != f.n_out() or min(arg_strides + res_strides) < 1:
         raise ValueError(f"simd_source({f.name()!r}): give a positive stride for each of its {f.n_in()} inputs and "
                          f"{f.n_out()} outputs; got {arg_strides} and {res_strides}")
+    sizes = [f.nnz_in(i) for i in range(f.n_in())] + [f.nnz_out(i) for i in range(f.n_out())]
+    if any(st < n for st, n in zip(arg_strides + res_strides, sizes)):
+        raise ValueError(f"simd_source({f.name()!r}): the strides {arg_strides} and {res_strides} are shorter than the "
+                         f"inputs' and outputs' sizes {sizes}; one interval's entries must not overlap the next's")
     name = name or f"pmpc_simd_{f.name()}"
     body = []
     offsets = [sum(f.nnz_out(j) for j in range(i)) for i in range(f.n_out())]  # of each output in `out`
