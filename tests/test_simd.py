@@ -23,9 +23,9 @@ void drive(long n, int block, const double *x, const double *y, double *o1, doub
         const int lanes = (int)(n - k0 < block ? n - k0 : block);
         const double *arg[2] = {x + 3 * k0, y + k0};
         double *res[2] = {o1 + 4 * k0, o2 + 2 * k0};
-        if (lanes == block)
-            pmpc_simd_probe(arg, res);
-        else
+        if (block == PMPC_SIMD_WIDTH)
+            pmpc_simd_probe_lanes(arg, res, lanes);
+        else  /* block 1: every point through the tail */
             pmpc_simd_probe_tail(arg, res, lanes);
     }
 }
@@ -67,12 +67,15 @@ def test_several_points_per_evaluation_give_the_scalar_functions_values(probe_li
     y[0] = 0.0  # sign(0), the comparison's both sides
     o1 = np.full((n + 1, 4), 7.0)
     o2 = np.full((n + 1, 2), 7.0)
-    lib.drive(n, _simd.WIDTH, x.ctypes.data, y.ctypes.data, o1.ctypes.data, o2.ctypes.data)
-    for k in range(n):
-        r1, r2 = (np.asarray(v, dtype=float).ravel() for v in f(x[k], y[k]))
-        assert np.allclose(o1[k], r1, rtol=1e-14, atol=1e-15), k
-        assert np.allclose(o2[k], r2, rtol=1e-14, atol=1e-15), k
-    assert np.all(o1[n] == 7.0) and np.all(o2[n] == 7.0)
+    for block in (_simd.WIDTH, 1):  # blocks of WIDTH (a partial last one), and one point per tail call
+        o1[:] = 7.0
+        o2[:] = 7.0
+        lib.drive(n, block, x.ctypes.data, y.ctypes.data, o1.ctypes.data, o2.ctypes.data)
+        for k in range(n):
+            r1, r2 = (np.asarray(v, dtype=float).ravel() for v in f(x[k], y[k]))
+            assert np.allclose(o1[k], r1, rtol=1e-14, atol=1e-15), (block, k)
+            assert np.allclose(o2[k], r2, rtol=1e-14, atol=1e-15), (block, k)
+        assert np.all(o1[n] == 7.0) and np.all(o2[n] == 7.0)
 
 
 def test_a_function_without_a_simd_form_gets_none():

@@ -2,10 +2,10 @@
  * code of `sqp_lin` (the linearisation of one interval, dense outputs) in one translation unit.
  *
  * sqp_lin(s_k, u_k, lz_k) -> (F_k, L_k, A_k, B_k, H_k, g_k) is evaluated for each interval with its
- * outputs written straight into the QP's arrays (PMPC_SIMD_WIDTH intervals per call through its SIMD form
- * where passivempc._simd emitted one before this file: at N = 1750 0.34-0.43 against 0.80-0.92 ms alone,
- * 0.60 against 0.79-1.11 ms in the closed loop, BENCHMARKS "The linearisation across intervals") (the layout of _stage_ipm.c: the H_k, A_k, B_k and
- * g_k blocks one after the other). Through a mapped CasADi function the same data went through work
+ * outputs written straight into the QP's arrays (the layout of _stage_ipm.c: the H_k, A_k, B_k and
+ * g_k blocks one after the other), PMPC_SIMD_WIDTH intervals per call where passivempc._simd emitted
+ * its SIMD form before this file (at N = 1750 0.34-0.43 against 0.80-0.92 ms alone, 0.60 against
+ * 0.79-1.11 ms in the closed loop: BENCHMARKS "The linearisation across intervals"). Through a mapped CasADi function the same data went through work
  * vectors, the addition of a constant regularisation matrix of the horizon's size and copies into
  * the outputs, which took longer than the intervals' own linearisation (measured at N = 1750: 1.3 ms
  * against 0.68 ms here). The results are the same but for the last bit or two of some entries: the same
@@ -27,6 +27,9 @@
 
 /* intervals per evaluation (1: the scalar generated code) */
 int pmpc_lin_lanes(void) { return PMPC_LIN_LANES; }
+
+/* the intervals of the block that starts at interval k0 of N */
+static inline int pmpc_block_lanes(long N, long k0) { return (int)(N - k0 < PMPC_LIN_LANES ? N - k0 : PMPC_LIN_LANES); }
 
 /* the work one call needs: pointers (sqp_lin's arguments and results), integers and doubles
  * (sqp_lin's work and one F_k) */
@@ -59,13 +62,10 @@ int pmpc_lin_dense(long N, long nx, long nu, const double *w, const double *lz, 
     (void)res;
     (void)ints;
     for (long k0 = 0; k0 < N; k0 += PMPC_SIMD_WIDTH) {
-        const int lanes = (int)(N - k0 < PMPC_SIMD_WIDTH ? N - k0 : PMPC_SIMD_WIDTH);
+        const int lanes = pmpc_block_lanes(N, k0);
         const double *vin[3] = {w + k0 * ns, w + k0 * ns + nx, lz + k0};
         double *vout[6] = {F, L + k0, A + k0 * nx * nx, B + k0 * nx * nu, H + k0 * ns * ns, g + k0 * ns};
-        if (lanes == PMPC_SIMD_WIDTH)
-            pmpc_simd_sqp_lin(vin, vout);
-        else
-            pmpc_simd_sqp_lin_tail(vin, vout, lanes);
+        pmpc_simd_sqp_lin_lanes(vin, vout, lanes);
         for (int l = 0; l < lanes; ++l) {
             const long k = k0 + l;
             double *Hk = H + k * ns * ns;
@@ -158,13 +158,10 @@ int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const
     (void)res;
     (void)ints;
     for (long k0 = 0; k0 < N; k0 += PMPC_SIMD_WIDTH) {
-        const int lanes = (int)(N - k0 < PMPC_SIMD_WIDTH ? N - k0 : PMPC_SIMD_WIDTH);
+        const int lanes = pmpc_block_lanes(N, k0);
         const double *vin[2] = {w2 + k0 * ns, w2 + k0 * ns + nx};
         double *vout[2] = {F, L + k0};
-        if (lanes == PMPC_SIMD_WIDTH)
-            pmpc_simd_sqp_ev(vin, vout);
-        else
-            pmpc_simd_sqp_ev_tail(vin, vout, lanes);
+        pmpc_simd_sqp_ev_lanes(vin, vout, lanes);
         for (int l = 0; l < lanes; ++l) {
             const long k = k0 + l;
             const double *sk = w2 + k * ns, *sk1 = sk + ns, *Fk = F + l * nx;

@@ -13,6 +13,7 @@ The emitted functions, for strides given when emitting (compile-time constants),
 
     static void <name>(const double *const *arg, double *const *res)             WIDTH intervals
     static void <name>_tail(const double *const *arg, double *const *res, int lanes)   fewer
+    static void <name>_lanes(const double *const *arg, double *const *res, int lanes)  either
 
 read entry j of input i for lane l at `arg[i][l * arg_strides[i] + j]` and write entry j of output
 i to `res[i][l * res_strides[i] + j]`, for lanes 0 .. lanes - 1 (1 <= lanes <= WIDTH; in the tail the
@@ -117,7 +118,8 @@ def _sincos_pairs(f: ca.Function) -> dict[int, int]:
 
 def _tail(name: str, f: ca.Function, arg_strides: list[int], res_strides: list[int]) -> list[str]:
     """`<name>_tail(arg, res, lanes)`: the inputs of `lanes` intervals copied into a block of WIDTH
-    (the lanes beyond repeat lane 0), one evaluation into a scratch block, its first lanes copied out."""
+    (the lanes beyond repeat lane 0), one evaluation into a scratch block, its first lanes copied out;
+    and `<name>_lanes`, which calls `<name>` for a whole block and the tail for fewer."""
     def size(stride, nnz):
         return (WIDTH - 1) * stride + nnz
     ins = [(i, arg_strides[i], f.nnz_in(i)) for i in range(f.n_in())]
@@ -140,6 +142,8 @@ def _tail(name: str, f: ca.Function, arg_strides: list[int], res_strides: list[i
     ]
     lines += [f"        for (int j = 0; j < {n}; ++j) res[{i}][l * {st} + j] = out{i}[l * {st} + j];" for i, st, n in outs]
     lines += ["    }", "}"]
+    lines += [f"static void {name}_lanes(const double *const *arg, double *const *res, int lanes)",
+              f"{{ if (lanes == PMPC_SIMD_WIDTH) {name}(arg, res); else {name}_tail(arg, res, lanes); }}"]
     return lines
 
 

@@ -108,7 +108,7 @@ class SQPLinearization:
     def lanes(self) -> int | None:
         """Intervals per call of the compiled linearisation: `passivempc._simd.WIDTH` with the stage
         functions' SIMD form, 1 with CasADi's scalar code, None in CasADi's virtual machine."""
-        return getattr(self._prep, "lanes", None)
+        return self._prep.lanes if isinstance(self._prep, CompiledLinearization) else None
 
     def _build(self) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
         """(one interval's linearisation, its evaluation, the horizon's linearisation as one mapped
