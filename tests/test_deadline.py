@@ -510,6 +510,118 @@ def test_the_c_solver_reports_when_its_last_iteration_ended(tmp_path):
     assert none.iterations == 0 and none.last_iteration_end == 0.0
 
 
+def _limits(seconds: float) -> np.ndarray:
+    """Time limits from a thousandth of `seconds` to twice it, geometric (some inside each iteration)."""
+    return seconds * np.geomspace(1e-3, 2.0, 60)
+
+
+def _same_iterate(a, b):
+    """The same iterate and multipliers (to the bit) and costates (to rounding: a step's costates are
+    applied in the next factorisation sweep or at the end, two inlined copies of one formula that
+    the compiler may contract differently, an ulp apart)."""
+    for name in ("step", "multipliers"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    for name in ("costates", "terminal"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-13, atol=1e-15, err_msg=name)
+
+
+def test_an_iteration_past_the_time_limit_is_given_up_and_leaves_the_iterate_before_it(tmp_path):
+    """The sweeps read the clock: an iteration still running when the limit passes is given up, and
+    the result is the iterate before it, what the solve stopped by max_iter after as many
+    iterations returns (iterate and multipliers to the bit, costates to rounding). Over limits from below one iteration
+    to above the solve, some fall inside an iteration (the first has no mean to be checked against
+    before it), and those are given up after their limit."""
+    import time
+
+    data = _random_qp(np.random.default_rng(2), N=2000)
+    solver = StageIPMSolver(2000, 3, 1, [], compile=pm.CompileOptions(cache_dir=tmp_path))
+    settings = IPMSettings(tol=1e-8, optimality_tol=1e-8)
+    t0 = time.perf_counter()
+    free = solver.solve(**data, settings=settings)
+    seconds = time.perf_counter() - t0
+    assert free.status == QPStatus.CONVERGED and free.iterations > 3 and free.abandoned_at == 0.0
+    before_any = solver.solve(**data, settings=settings.replace(time_limit=1e-12))
+    given_up = 0
+    for limit in _limits(seconds):
+        res = solver.solve(**data, settings=settings.replace(time_limit=float(limit)))
+        if res.status == QPStatus.CONVERGED:
+            _same_iterate(res, free)
+            assert res.abandoned_at == 0.0
+            continue
+        assert res.status == QPStatus.TIME_LIMIT
+        ref = (before_any if res.iterations == 0 else
+               solver.solve(**data, settings=settings.replace(max_iter=res.iterations)))
+        _same_iterate(res, ref)
+        if res.abandoned_at > 0.0:
+            given_up += 1
+            assert res.abandoned_at > limit and res.abandoned_at >= res.last_iteration_end
+    assert given_up > 0
+
+
+#: the solver built with a clock that counts its readings, exp(n / 8) - 1 at the n-th (see _stage_ipm.c)
+TEST_CLOCK = 8
+
+
+def _test_clock_solver(N, tmp_path):
+    from passivempc._stage_ipm_lib import DEFAULT_FLAGS
+
+    return StageIPMSolver(N, 3, 1, [], flags=(*DEFAULT_FLAGS, f"-DPMPC_TEST_CLOCK={TEST_CLOCK}"),
+                          compile=pm.CompileOptions(cache_dir=tmp_path))
+
+
+def test_every_point_where_an_iteration_can_be_given_up_leaves_the_iterate_before_it(tmp_path):
+    """With the counting clock every reading is a point where a limit can fall: a limit at each of
+    them in turn gives up every iteration at every clock check of its four sweeps (the factorisation
+    sweep's with the last step's costates half applied), and each result is the solve stopped by
+    max_iter after as many iterations."""
+    N = 640  # ten clock checks per sweep
+    data = _random_qp(np.random.default_rng(4), N=N)
+    solver = _test_clock_solver(N, tmp_path)
+    settings = IPMSettings(tol=1e-8, optimality_tol=1e-8)
+    refs = {0: solver.solve(**data, settings=settings.replace(time_limit=1e-300))}
+    assert refs[0].status == QPStatus.TIME_LIMIT and refs[0].iterations == 0
+    given_up = set()
+    for n in range(1, 5000):
+        limit = float(np.expm1(n / TEST_CLOCK))
+        res = solver.solve(**data, settings=settings.replace(time_limit=limit))
+        if res.status == QPStatus.CONVERGED:
+            break
+        assert res.status == QPStatus.TIME_LIMIT
+        k = res.iterations
+        if k not in refs:
+            refs[k] = solver.solve(**data, settings=settings.replace(max_iter=k))
+        _same_iterate(res, refs[k])
+        if res.abandoned_at > 0.0:
+            assert res.abandoned_at > limit
+            given_up.add(k)
+    else:
+        raise AssertionError("no limit let the QP converge")
+    assert res.iterations > 4 and given_up >= set(range(1, res.iterations - 1))
+
+
+def test_an_iteration_ahead_past_the_preparation_s_limit_is_given_up(tmp_path):
+    """The same for a preparation's iterations ahead: one given up leaves the preparation of as many
+    iterations ahead as it completed, and the feedback finishes both alike."""
+    N = 640
+    data = _random_qp(np.random.default_rng(3), N=N)
+    d0 = data.pop("d0")
+    solver = _test_clock_solver(N, tmp_path)
+    settings = IPMSettings(tol=1e-8, optimality_tol=1e-8)
+    given_up = set()
+    for n in range(1, 5000):
+        p = solver.prepare(**data, settings=settings, ahead_iterations=50, time_limit=float(np.expm1(n / TEST_CLOCK)))
+        ahead, abandoned, converged = p.ahead, p.abandoned_at, p.ahead_converged
+        res = solver.solve(**data, d0=d0, settings=settings, prepared=p)
+        q = solver.prepare(**data, settings=settings, ahead_iterations=ahead)
+        assert q.ahead == ahead and q.abandoned_at == 0.0
+        _same_iterate(res, solver.solve(**data, d0=d0, settings=settings, prepared=q))
+        if abandoned > 0.0:
+            given_up.add(ahead)
+        if converged:
+            break
+    assert ahead > 4 and given_up >= set(range(1, ahead - 1))
+
+
 def test_a_time_limited_qp_keeps_back_the_measured_time_after_its_last_iteration(monkeypatch):
     """StageIPM measures per call the time from the end of its last iteration to its return; a time
     limit passes the C solver the limit less the median of the last 15 (at most half the limit)."""

@@ -70,6 +70,13 @@ static inline double dmin(double a, double b) { return a < b ? a : b; }
 
 static long nv_of(long N) { return N * NS + NX; }
 
+/* A sweep that finds the clock past the time limit gives up its iteration (see ipm): ABANDONED, an
+ * internal code (never a status). It reads the clock every ABANDON_STRIDE stages (about 30 ns a
+ * read, against some 20-40 us of work between them on the arm at N = 1750), only under a limit. */
+#define ABANDONED (-1)
+#define ABANDON_STRIDE 64
+
+#ifndef PMPC_TEST_CLOCK
 /* seconds on the monotonic clock */
 static double now_s(void)
 {
@@ -77,6 +84,25 @@ static double now_s(void)
     clock_gettime(CLOCK_MONOTONIC, &t);
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
+#define TEST_CLOCK_START()
+#else
+/* For tests only (-DPMPC_TEST_CLOCK=R): a clock counting its own readings since the call began,
+ * exp(n / R) - 1 at the n-th, so that each iteration takes many times the time of those before it
+ * and a time limit falls at a reproducible point of a sweep. Not reentrant. */
+static long test_clock_reads;
+static double now_s(void) { return expm1((double)test_clock_reads++ / (double)(PMPC_TEST_CLOCK)); }
+#define TEST_CLOCK_START() (test_clock_reads = 0)
+#endif
+
+/* whether a sweep at stage k gives up its iteration: every ABANDON_STRIDE stages, the clock against
+ * the limit (out of line and cold, so that the sweeps' own code stays as it was) */
+#if defined(__GNUC__)
+static __attribute__((noinline, cold)) int clock_past(double at) { return now_s() > at; }
+#define ABANDON(k, at) (((k) & (ABANDON_STRIDE - 1)) == 0 && (at) < INFINITY && __builtin_expect(clock_past(at), 0))
+#else
+static int clock_past(double at) { return now_s() > at; }
+#define ABANDON(k, at) (((k) & (ABANDON_STRIDE - 1)) == 0 && (at) < INFINITY && clock_past(at))
+#endif
 
 void pmpc_ipm_dims(int *nx, int *nu, int *ne)
 {
@@ -494,10 +520,11 @@ static PMPC_INLINE void prefetch_forward_stage(const fact_t *f, const iter_t *s,
 /* The predictor, fused into one backward sweep: per stage the barrier terms (prep_stage), the
  * Riccati factorisation with that diagonal added to H, and the backward substitution of the
  * predictor's right-hand side. P_{k+1} c_k is kept in pck for the corrector's sweep.
- * 0 on success, 2 if some Fuu is not positive definite, 3 if -S is not. */
+ * 0 on success, 2 if some Fuu is not positive definite, 3 if -S is not, ABANDONED if the clock
+ * passed abandon_at (the last step's costates are applied then, nothing else is of use). */
 static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
                           const double *ct, double rs, const int *eidx, double *pvec, double *pck, double *esn,
-                          costate_t *cs, double *pi, double *nu, int with_first)
+                          costate_t *cs, double *pi, double *nu, int with_first, double abandon_at)
 {
     const long N = f->N;
     const int lazy = cs->pending;
@@ -520,6 +547,14 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
     for (int j = 0; j < SZ_PI; ++j) PiN[j] = 0.0;
     for (int j = 0; j < NE; ++j) EL(PiN, j, eidx[j], NE) = 1.0;
     for (long k = N - 1; k >= 0; --k) {
+        if (ABANDON(k, abandon_at)) {
+            /* the last step's costates of stages k-1 .. 0 (their P and Pi are the last sweep's still):
+             * as if the sweep had not begun */
+            if (lazy)
+                for (long j = k - 1; j >= 0; --j) costate_stage(f, pvec, s->dv, cs, j, pi);
+            cs->pending = 0;
+            return ABANDONED;
+        }
         const double *Hk = H + k * NS * NS, *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
         const double *P1 = f->P + (k + 1) * SZ_P, *PiT1 = f->Pi + (k + 1) * SZ_PI, *p1 = pvec + (k + 1) * NX;
         double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
@@ -632,8 +667,8 @@ static PMPC_INLINE void correct_q(iter_t *s, long i0, int n, double smu)
     }
 }
 
-static void correct_backward(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct, double rs,
-                             double smu, double *pvec, const double *pck, double *esn)
+static PMPC_NOINLINE int correct_backward(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct, double rs,
+                            double smu, double *pvec, const double *pck, double *esn, double abandon_at)
 {
     const long N = f->N;
     double h[NX];
@@ -641,6 +676,7 @@ static void correct_backward(const fact_t *f, iter_t *s, const double *A, const 
     for (int i = 0; i < NX; ++i) pvec[N * NX + i] = s->q[N * NS + i];
     for (int j = 0; j < NE; ++j) esn[j] = 0.0;
     for (long k = N - 1; k >= 0; --k) {
+        if (ABANDON(k, abandon_at)) return ABANDONED;
         const double *p1 = pvec + (k + 1) * NX, *pc = pck + k * NX;
         if (k > 0) prefetch_correct_stage(f, s, A, B, ct, pck, k - 1);
         correct_q(s, k * NS, NS, smu);
@@ -648,6 +684,7 @@ static void correct_backward(const fact_t *f, iter_t *s, const double *A, const 
         back_stage(k, A + k * NX * NX, B + k * NX * NU, f->K + k * SZ_K, f->L + k * SZ_L, f->Pi + (k + 1) * SZ_PI,
                    s->q + k * NS, h, ct + k * NX, rs, s->dv + k * NS, esn, pvec + k * NX);
     }
+    return 0;
 }
 
 /* step lengths to the boundary (fraction 1) and, for the predictor, the sums that give the
@@ -718,14 +755,17 @@ static PMPC_INLINE void ratio_stage(iter_t *s, long i0, int n, double rs, int co
 }
 
 /* The forward sweep with the terminal multiplier nu known: states and inputs of the step (s_0 = 0),
- * and per stage the step lengths of its slacks and multipliers (ratio_stage). */
-static void forward(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct, double rs,
-                    const double *nu, int corrector, double smu, ratio_t *r)
+ * and per stage the step lengths of its slacks and multipliers (ratio_stage); 0, or ABANDONED.
+ * Inlined into ipm, and correct_backward not, by attribute: left to the compiler, the choice
+ * flipped with ipm's size (the time-limit checks), and with it the rounding of the results. */
+static PMPC_INLINE int forward(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct, double rs,
+                   const double *nu, int corrector, double smu, ratio_t *r, double abandon_at)
 {
     const long N = f->N;
     double x[NX], xn[NX];
     for (int i = 0; i < NX; ++i) x[i] = 0.0;
     for (long k = 0; k < N; ++k) {
+        if (ABANDON(k, abandon_at)) return ABANDONED;
         const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
         const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
         double *dvk = s->dv + k * NS;
@@ -752,6 +792,7 @@ static void forward(const fact_t *f, iter_t *s, const double *A, const double *B
     }
     for (int i = 0; i < NX; ++i) s->dv[N * NS + i] = x[i];
     ratio_stage(s, N * NS, NX, rs, corrector, smu, r);
+    return 0;
 }
 
 /* one bound's step by the corrector's direction; returns the new t lambda */
@@ -916,9 +957,11 @@ static double soft_start(iter_t *s, long i, long j, double gap, double tfloor, d
 
 /* what a call did, into info (which may be NULL) */
 static void report(pmpc_ipm_info *info, int iterations, int status, double mu, double stationarity, double residual,
-                   double gradient_scale, long constraints, double initial_residual, double last_iteration_end)
+                   double gradient_scale, long constraints, double initial_residual, double last_iteration_end,
+                   double abandoned_at)
 {
     if (!info) return;
+    info->abandoned_at = abandoned_at;
     info->iterations = iterations;
     info->status = status;
     info->mu = mu;
@@ -960,9 +1003,11 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     const double big = settings->infinity;
     const double width_min = settings->slack_width_min, width_max = settings->slack_width_max;
     const double time_limit = settings->time_limit;
+    TEST_CLOCK_START();
     const double t_start = now_s();
     double t_iterations = 0.0; /* when the first iteration began */
     double t_last_end = 0.0;   /* when the last iteration ended, from t_start */
+    double t_abandoned = 0.0;  /* when an iteration past the time limit was given up, from t_start (0: none) */
     fact_t f;
     iter_t s;
     double *w = work;
@@ -1008,11 +1053,16 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     const int ahead = phase == PHASE_PREPARE ? settings->ahead_iterations : 0;
     const double ahead_seconds = (isfinite(pr->iteration_seconds) && pr->iteration_seconds > 0.0) ? pr->iteration_seconds : 0.0;
     const double fact_seconds = (phase == PHASE_PREPARE && isfinite(pr->seconds) && pr->seconds > 0.0) ? pr->seconds : 0.0;
+    /* an iteration still running when the clock passes this is given up (a preparation's: before the
+     * factorisation it leaves, timed by the last one): its start's iterate, multipliers and costates
+     * are the result, as if it had not been begun. The check before each iteration uses the mean
+     * iteration time; this bounds what an iteration longer than the mean can add. */
+    const double abandon_at = time_limit > 0.0 ? t_start + time_limit - fact_seconds : INFINITY;
     int prep_status = 0;
     if (phase == PHASE_FEEDBACK) {
         /* the set-up is the preparation's; only s_0 and the first interval's residual are new */
         if (pr->magic != PREP_MAGIC || pr->N != N) {
-            report(info, 0, PMPC_IPM_NOT_PREPARED, 0.0, -1.0, 0.0, 0.0, 0, 0.0, 0.0);
+            report(info, 0, PMPC_IPM_NOT_PREPARED, 0.0, -1.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0);
             return PMPC_IPM_NOT_PREPARED;
         }
         pr->magic = 0; /* a preparation serves one feedback */
@@ -1153,7 +1203,8 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 for (int j = 0; j < NE; ++j) esn[j] = pr->esn[j];
                 first_back(&f, &s, H, g, A, B, ct, rs, pvec, pck, esn);
             }
-        } else fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1);
+        } else fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1, abandon_at);
+        if (fs == ABANDONED) goto abandon;
         if (fs) { status = prep_status = fs; break; }
         for (int j = 0; j < NE; ++j) {
             ets[j] = rs * et[j];
@@ -1162,7 +1213,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         if (NE > 0) chol_solve(f.S, NE, nua, 1);
         /* affine step: lengths, and the complementarity it would reach (for the centring) */
         ratio_t ra = {1.0, 1.0, 0.0, 0.0, 0.0};
-        forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra);
+        if (forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra, abandon_at)) goto abandon;
         if (!split) ra.ap = ra.ad = dmin(ra.ap, ra.ad);
         /* the centring from the complementarity of the affine step, taken with the shorter of its two
          * lengths: with the primal length 3e-4 and the dual 0.999 the split lengths predicted a
@@ -1173,7 +1224,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         if (sigma > settings->centering_max) sigma = settings->centering_max;
         /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
         const double smu = dmax(sigma * mu, dmin(mu, settings->mu_target_fraction * tol_opt));
-        correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn);
+        if (correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn, abandon_at)) goto abandon;
         for (int j = 0; j < NE; ++j) cst.nu[j] = esn[j] - ets[j];
         if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
         /* fraction to the boundary; 0.9 rather than 0.99 while mu > 0.01: over 47 real-time QPs of the
@@ -1184,7 +1235,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
          * gaps shrank at most tenfold per iteration while mu > 0.1) */
         const double tau = dmax(settings->boundary_fraction_min, 1.0 - mu);
         ratio_t rc = {1.0 / tau, 1.0 / tau, 0.0, 0.0, 0.0};
-        forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc);
+        if (forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc, abandon_at)) goto abandon;
         double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
         if (!split) ap = ad = dmin(ap, ad);
         if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);
@@ -1202,6 +1253,13 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         res_eq *= 1.0 - ap;
         exact = 0;
         t_last_end = now_s() - t_start;
+        continue;
+    abandon:
+        /* the iterate is still the last iteration's (update is the one writer of v, lam and the
+         * slacks); the last step's costates were applied before the factorisation sweep was left */
+        t_abandoned = now_s() - t_start;
+        status = PMPC_IPM_TIME_LIMIT;
+        break;
     }
 prepare_end:
     if (phase == PHASE_PREPARE) {
@@ -1217,7 +1275,7 @@ prepare_end:
             } else res_eq = res_rest0; /* none taken: as without iterations ahead */
             const double t0 = now_s();
             fs = PMPC_IPM_NOT_FINITE;
-            if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0);
+            if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0, INFINITY);
             pr->seconds = now_s() - t0;
         }
         pr->status = fs;
@@ -1235,14 +1293,14 @@ prepare_end:
         }
         pr->N = N;
         pr->magic = PREP_MAGIC;
-        report(info, it, fs, mu, -1.0, res_eq, gscale, ncon, res_rest0, t_last_end);
+        report(info, it, fs, mu, -1.0, res_eq, gscale, ncon, res_rest0, t_last_end, t_abandoned);
         return fs;
     }
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
     if (status != 2 && status != 3) costates(&f, pvec, s.dv, &cst, pi, nu);
     /* the multipliers of fixed variables from their rows, not the drifted pair */
     if (fixed && status != 2 && status != 3) stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 1);
-    report(info, it, status, mu, res_stat, res_eq, gscale, ncon, res_start, t_last_end);
+    report(info, it, status, mu, res_stat, res_eq, gscale, ncon, res_start, t_last_end, t_abandoned);
     return status;
 }
 

@@ -46,7 +46,8 @@ typedef enum pmpc_ipm_status {
     PMPC_IPM_NOT_FINITE = 4,            /* NaN or infinity in the iterate (or in the data) */
     PMPC_IPM_INFEASIBLE = 5,            /* complementarity grows by divergence_factor while the residuals stay */
     PMPC_IPM_STALLED = 6,               /* stall_iterations primal steps below stall_step in a row, residuals above tol */
-    PMPC_IPM_TIME_LIMIT = 7,            /* stopped before an iteration that would end after time_limit */
+    PMPC_IPM_TIME_LIMIT = 7,            /* stopped before an iteration that would end after time_limit, or gave
+                                           up one still running when it passed (info->abandoned_at) */
     PMPC_IPM_NOT_PREPARED = 8           /* pmpc_ipm_feedback without a preparation of this work array */
 } pmpc_ipm_status;
 
@@ -71,7 +72,9 @@ typedef struct pmpc_ipm_settings {
     double mu_target_fraction;     /* the centring target is at least min(mu, mu_target_fraction * optimality_tol) */
     double mu_start_min;           /* the reference for divergence: max(mu_0, mu_start_min) */
     double time_limit;             /* seconds for the solve, 0: none; before each iteration the solver stops if the
-                                      time so far plus the mean iteration time would pass it (CLOCK_MONOTONIC) */
+                                      time so far plus the mean iteration time would pass it, and an iteration
+                                      still running when it passes is given up, the iterate left as before it
+                                      (the sweeps read the clock every 64 stages; CLOCK_MONOTONIC) */
     int ahead_iterations;          /* pmpc_ipm_prepare only: iterations at the predicted state d0 = 0 before the
                                       factorisation it leaves for the feedback (0, the default: none) */
 } pmpc_ipm_settings;
@@ -88,6 +91,8 @@ typedef struct pmpc_ipm_info {
     double initial_residual; /* the max residual of the equalities and bounds at the start (the zero step) */
     double last_iteration_end; /* seconds from the call's start to the end of its last iteration (0: none taken);
                                   what the call spent after it (convergence check, costates) is the rest */
+    double abandoned_at;   /* seconds from the call's start at which an iteration still running when the
+                              time limit passed was given up (0: none); its start's iterate is the result */
 } pmpc_ipm_info;
 
 /* The sizes the library was compiled for. */

@@ -63,7 +63,7 @@ _MESSAGES = {
     QPStatus.INFEASIBLE: "the QP looks infeasible (bound multipliers diverge while the residuals stay)",
     QPStatus.STALLED: "stalled: stall_iterations primal steps below stall_step in a row (5 and 1e-3 by default) with the residuals "
                       "above the tolerance (infeasible or nearly so)",
-    QPStatus.TIME_LIMIT: "time limit: stopped before an iteration that would end after it",
+    QPStatus.TIME_LIMIT: "time limit: stopped before an iteration that would end after it, or in one when it passed",
     QPStatus.NOT_PREPARED: "feedback without a preparation of this solver's work array",
 }
 # the messages by code (the binding's former table)
@@ -91,7 +91,9 @@ class IPMSettings:
     mu)^centering_exponent). `mu_target_fraction`: the centring target is at least min(mu,
     mu_target_fraction * optimality_tol). `time_limit`: seconds for the solve (0: none);
     before each iteration the solver stops (TIME_LIMIT) if the time so far plus the mean
-    iteration time would pass it. `ahead_iterations`: for a preparation (`StageIPMSolver.prepare`)
+    iteration time would pass it, and an iteration still running when it passes is given up
+    (its sweeps read the clock every 64 stages), the result the iterate before it
+    (`StageQPResult.abandoned_at`). `ahead_iterations`: for a preparation (`StageIPMSolver.prepare`)
     only, the interior-point iterations it may take at the predicted state d0 = 0 before the
     factorisation it leaves for the feedback (0: none; see `_stage_ipm.h`); they stop early once
     complementarity and the residuals are below the tolerances, or before one that, with the
@@ -199,7 +201,7 @@ class _Info(ctypes.Structure):
     _fields_ = [
         ("iterations", ctypes.c_int), ("status", ctypes.c_int), ("mu", ctypes.c_double), ("stationarity", ctypes.c_double),
         ("residual", ctypes.c_double), ("gradient_scale", ctypes.c_double), ("constraints", ctypes.c_long),
-        ("initial_residual", ctypes.c_double), ("last_iteration_end", ctypes.c_double),
+        ("initial_residual", ctypes.c_double), ("last_iteration_end", ctypes.c_double), ("abandoned_at", ctypes.c_double),
     ]
 
 
@@ -218,6 +220,7 @@ class StageQPResult:
     gradient_scale: float = 1.0  # stationarity is relative to it
     initial_residual: float = float("nan")  # the residual at the start (the zero step)
     last_iteration_end: float = 0.0  # seconds from the C call's start to the end of its last iteration (0: none)
+    abandoned_at: float = 0.0  # seconds from the C call's start at which an iteration past the time limit was given up (0: none)
     ahead_iterations: int = 0  # of `iterations`, those its preparation took at the predicted state (d0 = 0)
 
     @property
@@ -243,6 +246,7 @@ class PreparedQP:
     used: bool = False
     ahead: int = 0  # the iterations taken at the predicted state d0 = 0 (settings.ahead_iterations)
     ahead_converged: bool = False  # whether they stopped below the tolerances (complementarity, residuals)
+    abandoned_at: float = 0.0  # seconds into the preparation at which an iteration ahead past its limit was given up (0: none)
 
 
 def stage_ipm_source() -> str:
@@ -409,6 +413,7 @@ class StageIPMSolver:
             data=(H, g, A, B, c, lb, ub, e, soft_linear, soft_quadratic), arrays=arrays, soft=soft, v=v, lam=lam,
             settings=settings, status=None if code == 0 else QPStatus(code), ahead=ahead,
             ahead_converged=ahead > 0 and code == 0 and info.mu <= settings.optimality_tol and info.residual <= settings.tol,
+            abandoned_at=float(info.abandoned_at),
         )
         return self._prepared
 
@@ -477,7 +482,7 @@ class StageIPMSolver:
             costates=self._pi.reshape(self.N, self.nx).copy(), terminal=self._nu[: self.ne].copy(),
             mu=float(info.mu), stationarity=float(info.stationarity), residual=float(info.residual),
             message=status.message, gradient_scale=float(info.gradient_scale), initial_residual=float(info.initial_residual),
-            last_iteration_end=float(info.last_iteration_end),
+            last_iteration_end=float(info.last_iteration_end), abandoned_at=float(info.abandoned_at),
         )
 
     def _arguments(self, H, g, A, B, c, lb, ub, d0, e, multipliers0, settings, soft_linear, soft_quadratic):

@@ -264,7 +264,9 @@ class StageIPMInstance:
             lower=res.multipliers[:nv], upper=res.multipliers[nv:], timed_out=res.status == QPStatus.TIME_LIMIT,
             residual=res.residual, initial_residual=res.initial_residual, ahead_iterations=res.ahead_iterations,
         )
-        if res.iterations > res.ahead_iterations:  # the feedback's own iterations (its last_iteration_end)
+        # the feedback's own iterations: what followed the last one's end (not after an iteration given up
+        # at the limit, whose part-iteration lies between that end and the return)
+        if res.iterations > res.ahead_iterations and res.abandoned_at == 0.0:
             self._tails.append(time.perf_counter() - t_enter - res.last_iteration_end)
         return out
 
