@@ -152,6 +152,11 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
     overruns = {"latency": int(over.sum()), "cycle": int(cycle_over.sum()),
                 "latency_paused": None if paused is None else int((over & paused).sum()),
                 "cycle_paused": None if cycle_paused is None else int((cycle_over & cycle_paused).sum())}
+    if mpc.deadline is not None and deadline != "cycle":
+        # a fixed deadline: the step calls that returned after it, and by how much at most
+        past = latency - mpc.deadline
+        overruns["past_deadline"] = int((past > 0).sum())
+        overruns["past_deadline_max_ms"] = float(max(past.max(), 0.0) * 1e3)
     return {
         "mode": label, "solver": repr(solver), "steps": int(res.steps), "wall_time_s": wall, "cpu_share": cpu / wall,
         "solve_ms": ms("solve"), "preparation_ms": ms("preparation"), "feedback_ms": ms("feedback"),
@@ -235,6 +240,7 @@ def _line(r: dict) -> str:
             f"CPU ms median {c['median']:.2f} p99 {c['p99']:.2f} max {c['max']:.2f} (share {r['cpu_share']:.2f})  QPs/step {r['sqp_iterations']['mean']:.2f} "
             f"(>1: {r['sqp_iterations']['share_above_1'] * 100:.0f} %)  fallbacks {r['fallbacks']} (deadline {r['deadline_steps']})  "
             f"truncated {r['truncated_steps']}  over the period: latency {o['latency']} ({o['latency_paused']} paused), cycle {o['cycle']} ({o['cycle_paused']} paused)  "
+            + (f"past the deadline {o['past_deadline']} (at most {o['past_deadline_max_ms']:.2f} ms)  " if "past_deadline" in o else "") +
             f"wall {r['wall_time_s']:.1f} s")
 
 

@@ -525,12 +525,11 @@ def _same_iterate(a, b):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-13, atol=1e-15, err_msg=name)
 
 
-def test_an_iteration_past_the_time_limit_is_given_up_and_leaves_the_iterate_before_it(tmp_path):
-    """The sweeps read the clock: an iteration still running when the limit passes is given up, and
-    the result is the iterate before it, what the solve stopped by max_iter after as many
-    iterations returns (iterate and multipliers to the bit, costates to rounding). Over limits from below one iteration
-    to above the solve, some fall inside an iteration (the first has no mean to be checked against
-    before it), and those are given up after their limit."""
+def test_a_qp_stopped_by_a_real_time_limit_returns_the_iterate_of_its_completed_iterations(tmp_path):
+    """On the real clock, over limits from below one iteration to above the solve: every result
+    is the solve stopped by max_iter after as many iterations (the iterate and multipliers to the
+    bit, costates to rounding), whether the limit stopped it before an iteration or in one
+    (`abandoned_at`, after the limit); the first iteration is never given up."""
     import time
 
     data = _random_qp(np.random.default_rng(2), N=2000)
@@ -541,7 +540,7 @@ def test_an_iteration_past_the_time_limit_is_given_up_and_leaves_the_iterate_bef
     seconds = time.perf_counter() - t0
     assert free.status == QPStatus.CONVERGED and free.iterations > 3 and free.abandoned_at == 0.0
     before_any = solver.solve(**data, settings=settings.replace(time_limit=1e-12))
-    given_up = 0
+    assert before_any.iterations == 0 and before_any.abandoned_at == 0.0
     for limit in _limits(seconds):
         res = solver.solve(**data, settings=settings.replace(time_limit=float(limit)))
         if res.status == QPStatus.CONVERGED:
@@ -552,10 +551,7 @@ def test_an_iteration_past_the_time_limit_is_given_up_and_leaves_the_iterate_bef
         ref = (before_any if res.iterations == 0 else
                solver.solve(**data, settings=settings.replace(max_iter=res.iterations)))
         _same_iterate(res, ref)
-        if res.abandoned_at > 0.0:
-            given_up += 1
-            assert res.abandoned_at > limit and res.abandoned_at >= res.last_iteration_end
-    assert given_up > 0
+        assert res.abandoned_at == 0.0 or (res.abandoned_at > limit and res.iterations >= 1)
 
 
 #: the solver built with a clock that counts its readings, exp(n / 8) - 1 at the n-th (see _stage_ipm.c)
@@ -571,9 +567,9 @@ def _test_clock_solver(N, tmp_path):
 
 def test_every_point_where_an_iteration_can_be_given_up_leaves_the_iterate_before_it(tmp_path):
     """With the counting clock every reading is a point where a limit can fall: a limit at each of
-    them in turn gives up every iteration at every clock check of its four sweeps (the factorisation
-    sweep's with the last step's costates half applied), and each result is the solve stopped by
-    max_iter after as many iterations."""
+    them in turn gives up every iteration but the first at every clock check of its four sweeps (the
+    factorisation sweep's with the last step's costates half applied), and each result is the solve
+    stopped by max_iter after as many iterations."""
     N = 640  # ten clock checks per sweep
     data = _random_qp(np.random.default_rng(4), N=N)
     solver = _test_clock_solver(N, tmp_path)
@@ -596,12 +592,14 @@ def test_every_point_where_an_iteration_can_be_given_up_leaves_the_iterate_befor
             given_up.add(k)
     else:
         raise AssertionError("no limit let the QP converge")
-    assert res.iterations > 4 and given_up >= set(range(1, res.iterations - 1))
+    # every iteration but the first (which takes d0 in) and the last (too short a window: it ends
+    # within the clock readings after its last check)
+    assert res.iterations > 4 and given_up == set(range(1, res.iterations - 1)) | (given_up & {res.iterations - 1})
 
 
 def test_an_iteration_ahead_past_the_preparation_s_limit_is_given_up(tmp_path):
-    """The same for a preparation's iterations ahead: one given up leaves the preparation of as many
-    iterations ahead as it completed, and the feedback finishes both alike."""
+    """The same for a preparation's iterations ahead, the first too: one given up leaves the
+    preparation of as many iterations ahead as it completed, and the feedback finishes both alike."""
     N = 640
     data = _random_qp(np.random.default_rng(3), N=N)
     d0 = data.pop("d0")
@@ -619,7 +617,7 @@ def test_an_iteration_ahead_past_the_preparation_s_limit_is_given_up(tmp_path):
             given_up.add(ahead)
         if converged:
             break
-    assert ahead > 4 and given_up >= set(range(1, ahead - 1))
+    assert ahead > 4 and given_up >= set(range(0, ahead - 1))  # the first iteration ahead too
 
 
 def test_a_time_limited_qp_keeps_back_the_measured_time_after_its_last_iteration(monkeypatch):

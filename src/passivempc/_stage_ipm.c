@@ -1053,10 +1053,15 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     const int ahead = phase == PHASE_PREPARE ? settings->ahead_iterations : 0;
     const double ahead_seconds = (isfinite(pr->iteration_seconds) && pr->iteration_seconds > 0.0) ? pr->iteration_seconds : 0.0;
     const double fact_seconds = (phase == PHASE_PREPARE && isfinite(pr->seconds) && pr->seconds > 0.0) ? pr->seconds : 0.0;
-    /* an iteration still running when the clock passes this is given up (a preparation's: before the
+    /* An iteration still running when the clock passes this is given up (a preparation's: before the
      * factorisation it leaves, timed by the last one): its start's iterate, multipliers and costates
      * are the result, as if it had not been begun. The check before each iteration uses the mean
-     * iteration time; this bounds what an iteration longer than the mean can add. */
+     * iteration time; this bounds what an iteration longer than the mean can add. Not the first
+     * iteration of a solve or feedback, which has no mean to be checked against and is the one that
+     * takes d0 in: given up, a step on a machine too slow for one iteration in its limit would never
+     * take its measurement in (on the arm at N = 1750 with a 5 ms deadline in a slow stretch every
+     * step after the first ended on the deadline, BENCHMARKS.md "Giving up an iteration at the limit").
+     * A preparation's iterations ahead can all be given up (the feedback takes their work on). */
     const double abandon_at = time_limit > 0.0 ? t_start + time_limit - fact_seconds : INFINITY;
     int prep_status = 0;
     if (phase == PHASE_FEEDBACK) {
@@ -1196,6 +1201,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
             if (t - t_start + mean > time_limit) { status = PMPC_IPM_TIME_LIMIT; break; }
         }
 
+        const double give_up_at = (it > 0 || phase == PHASE_PREPARE) ? abandon_at : INFINITY;
         int fs;
         if (it == 0 && phase == PHASE_FEEDBACK) {
             fs = pr->status;
@@ -1203,7 +1209,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 for (int j = 0; j < NE; ++j) esn[j] = pr->esn[j];
                 first_back(&f, &s, H, g, A, B, ct, rs, pvec, pck, esn);
             }
-        } else fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1, abandon_at);
+        } else fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1, give_up_at);
         if (fs == ABANDONED) goto abandon;
         if (fs) { status = prep_status = fs; break; }
         for (int j = 0; j < NE; ++j) {
@@ -1213,7 +1219,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         if (NE > 0) chol_solve(f.S, NE, nua, 1);
         /* affine step: lengths, and the complementarity it would reach (for the centring) */
         ratio_t ra = {1.0, 1.0, 0.0, 0.0, 0.0};
-        if (forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra, abandon_at)) goto abandon;
+        if (forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra, give_up_at)) goto abandon;
         if (!split) ra.ap = ra.ad = dmin(ra.ap, ra.ad);
         /* the centring from the complementarity of the affine step, taken with the shorter of its two
          * lengths: with the primal length 3e-4 and the dual 0.999 the split lengths predicted a
@@ -1224,7 +1230,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         if (sigma > settings->centering_max) sigma = settings->centering_max;
         /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
         const double smu = dmax(sigma * mu, dmin(mu, settings->mu_target_fraction * tol_opt));
-        if (correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn, abandon_at)) goto abandon;
+        if (correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn, give_up_at)) goto abandon;
         for (int j = 0; j < NE; ++j) cst.nu[j] = esn[j] - ets[j];
         if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
         /* fraction to the boundary; 0.9 rather than 0.99 while mu > 0.01: over 47 real-time QPs of the
@@ -1235,7 +1241,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
          * gaps shrank at most tenfold per iteration while mu > 0.1) */
         const double tau = dmax(settings->boundary_fraction_min, 1.0 - mu);
         ratio_t rc = {1.0 / tau, 1.0 / tau, 0.0, 0.0, 0.0};
-        if (forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc, abandon_at)) goto abandon;
+        if (forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc, give_up_at)) goto abandon;
         double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
         if (!split) ap = ad = dmin(ap, ad);
         if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);

@@ -74,7 +74,8 @@ typedef struct pmpc_ipm_settings {
     double time_limit;             /* seconds for the solve, 0: none; before each iteration the solver stops if the
                                       time so far plus the mean iteration time would pass it, and an iteration
                                       still running when it passes is given up, the iterate left as before it
-                                      (the sweeps read the clock every 64 stages; CLOCK_MONOTONIC) */
+                                      (the sweeps read the clock every 64 stages; not the first iteration of a
+                                      solve or feedback, which takes d0 in; CLOCK_MONOTONIC) */
     int ahead_iterations;          /* pmpc_ipm_prepare only: iterations at the predicted state d0 = 0 before the
                                       factorisation it leaves for the feedback (0, the default: none) */
 } pmpc_ipm_settings;

@@ -93,7 +93,8 @@ class IPMSettings:
     before each iteration the solver stops (TIME_LIMIT) if the time so far plus the mean
     iteration time would pass it, and an iteration still running when it passes is given up
     (its sweeps read the clock every 64 stages), the result the iterate before it
-    (`StageQPResult.abandoned_at`). `ahead_iterations`: for a preparation (`StageIPMSolver.prepare`)
+    (`StageQPResult.abandoned_at`); not the first iteration of a solve or feedback, the one that
+    takes d0 in (a preparation's iterations ahead can all be given up). `ahead_iterations`: for a preparation (`StageIPMSolver.prepare`)
     only, the interior-point iterations it may take at the predicted state d0 = 0 before the
     factorisation it leaves for the feedback (0: none; see `_stage_ipm.h`); they stop early once
     complementarity and the residuals are below the tolerances, or before one that, with the
