@@ -1008,6 +1008,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     double t_iterations = 0.0; /* when the first iteration began */
     double t_last_end = 0.0;   /* when the last iteration ended, from t_start */
     double t_abandoned = 0.0;  /* when an iteration past the time limit was given up, from t_start (0: none) */
+    double t_begun = 0.0;      /* when the last iteration began (absolute) */
     fact_t f;
     iter_t s;
     double *w = work;
@@ -1166,6 +1167,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
              * first one's cost: the last preparation's mean; the factorisation's: the last one's) */
             const double t = now_s();
             if (it == 0) t_iterations = t;
+            t_begun = t;
             const double mean = it > 0 ? (t - t_iterations) / it : ahead_seconds;
             if (time_limit > 0.0 && t - t_start + mean + (fact_seconds > 0.0 ? fact_seconds : mean) > time_limit) break;
         } else if (it > 0 && mu <= tol_opt && res_eq <= tol) {
@@ -1279,6 +1281,9 @@ prepare_end:
                 rs = 1.0;
                 pr->iteration_seconds = (t_start + t_last_end - t_iterations) / it;
             } else res_eq = res_rest0; /* none taken: as without iterations ahead */
+            /* an iteration given up took at least its time until then: the next preparation's estimate
+             * (else a mean from faster minutes would keep beginning iterations that are given up) */
+            if (t_abandoned > 0.0) pr->iteration_seconds = dmax(pr->iteration_seconds, t_start + t_abandoned - t_begun);
             const double t0 = now_s();
             fs = PMPC_IPM_NOT_FINITE;
             if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0, INFINITY);

@@ -319,9 +319,11 @@ class SQPInstance:
         `SQP.accepts_truncated` and its plan holds z <= beta (the plan is applied), else DEADLINE
         (the controller applies the shifted plan); a later QP of the call that is stopped leaves the
         plan of the QPs before it. StageIPM keeps back from its limit what follows its last iteration
-        (its convergence check and its own return, the median of its last 15 calls). The call returns
-        after the deadline only by the error of these estimates (an iteration longer than the mean, a
-        post-processing longer than the median) or by a pause of the machine. Measured on the arm at
+        (its convergence check and its own return, the median of its last 15 calls), and gives up an
+        iteration still running at its limit (not a call's first, which takes the measurement in).
+        The call returns after the deadline only by the error of these estimates (a first iteration
+        that does not fit, a convergence check or post-processing longer than its median) or by a
+        pause of the machine. Measured on the arm at
         N = 1750 (BENCHMARKS.md "Deadline accuracy"), the solver's feedback used at most 9.6 ms of
         CPU for a 10 ms step deadline and at most 6.4 ms for a 5 ms one."""
         opts, lay = self.options, self.layout
