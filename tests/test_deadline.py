@@ -565,13 +565,18 @@ def _test_clock_solver(N, tmp_path):
                           compile=pm.CompileOptions(cache_dir=tmp_path))
 
 
-def test_every_point_where_an_iteration_can_be_given_up_leaves_the_iterate_before_it(tmp_path):
+@pytest.mark.parametrize("soft", [False, True], ids=["hard", "soft"])
+def test_every_point_where_an_iteration_can_be_given_up_leaves_the_iterate_before_it(tmp_path, soft):
     """With the counting clock every reading is a point where a limit can fall: a limit at each of
     them in turn gives up every iteration but the first at every clock check of its four sweeps (the
     factorisation sweep's with the last step's costates half applied), and each result is the solve
-    stopped by max_iter after as many iterations."""
+    stopped by max_iter after as many iterations; with soft bounds too (their eliminated slacks are
+    part of the iterate)."""
     N = 640  # ten clock checks per sweep
     data = _random_qp(np.random.default_rng(4), N=N)
+    if soft:  # the bounds of every other variable soft
+        nv = data["g"].size
+        data.update(soft_linear=np.where(np.arange(nv) % 2 == 0, 0.5, 0.0), soft_quadratic=np.full(nv, 0.1))
     solver = _test_clock_solver(N, tmp_path)
     settings = IPMSettings(tol=1e-8, optimality_tol=1e-8)
     refs = {0: solver.solve(**data, settings=settings.replace(time_limit=1e-300))}
