@@ -144,6 +144,7 @@ void pmpc_ipm_default_settings(pmpc_ipm_settings *st)
     st->mu_start_min = 1.0;
     st->time_limit = 0.0;
     st->ahead_iterations = 0;
+    st->threads = 1;
 }
 
 /* per-stage storage of the factorisation */
@@ -181,7 +182,7 @@ long pmpc_ipm_work_size(long N)
 }
 
 /* in-place lower Cholesky of an n x n column-major matrix; 0 on success */
-static int chol(double *M, int n)
+static PMPC_INLINE int chol(double *M, int n)
 {
     for (int j = 0; j < n; ++j) {
         double d = EL(M, j, j, n);
@@ -220,7 +221,7 @@ static void chol_solve(const double *L, int n, double *X, int ncol)
 /* The inverse of the lower Cholesky factor of an SPD n x n matrix, in place; 0 on success. With it,
  * the per-stage solves with Fuu are multiplications (a division per entry cost about an eighth of
  * an interior-point iteration at NU = 2). */
-static int chol_inv(double *M, int n)
+static PMPC_INLINE int chol_inv(double *M, int n)
 {
     if (chol(M, n)) return 1;
     for (int j = 0; j < n; ++j) {
@@ -517,14 +518,205 @@ static PMPC_INLINE void prefetch_forward_stage(const fact_t *f, const iter_t *s,
     prefetch_w(s->au + k * NS, NS * DB);
 }
 
+/* S -= G' Fuu^{-1} G = W' W with W = Li G (one stage's share of the terminal Schur complement) */
+static PMPC_INLINE void terminal_schur(fact_t *f, const double *Lk, const double *Gk)
+{
+    double W[NU * (NE > 0 ? NE : 1)];
+    for (int j = 0; j < NE; ++j)
+        for (int i = 0; i < NU; ++i) {
+            double t = 0.0;
+            for (int l = 0; l <= i; ++l) t += EL(Lk, i, l, NU) * EL(Gk, j, l, NE);
+            EL(W, i, j, NU) = t;
+        }
+    for (int j = 0; j < NE; ++j)
+        for (int l = 0; l < NU; ++l) {
+            const double a = EL(W, l, j, NU);
+            for (int i = 0; i < NE; ++i) EL(f->S, i, j, NE) -= EL(W, l, i, NU) * a;
+        }
+}
+
+/* A helper thread for the factorisation sweep (settings->threads = 2). The sweep's critical path is
+ * the Riccati recursion of P_k and K_k; what follows from K_k and L_k without feeding back into it,
+ * the predictor's backward substitution (P_{k+1} c_k, the input step's feedforward, p_k), G_k, S and
+ * the terminal sensitivity Pi_k, the helper takes stage by stage behind the caller, which publishes
+ * its progress every 8 stages (helper_stage: the same operations in the same order per accumulator
+ * as the one-thread sweep, so the results agree to rounding). One helper per process, started on
+ * first use (again in a forked child), spinning about 50 us after a sweep, then asleep on a
+ * condition variable; a call that finds it busy (another thread's solve) sweeps alone. On the arm
+ * at N = 1750: 0.87 of the time per iteration (BENCHMARKS.md, "A second thread for the
+ * factorisation"). */
+#if defined(__GNUC__) && (defined(__unix__) || defined(__APPLE__)) && !defined(__STDC_NO_ATOMICS__)
+#define PMPC_HELPER 1
+#include <pthread.h>
+#include <stdatomic.h>
+#include <unistd.h>
+
+#if defined(__x86_64__) || defined(__i386__)
+#define CPU_RELAX() __builtin_ia32_pause()
+#elif defined(__aarch64__)
+#define CPU_RELAX() __asm__ __volatile__("yield")
+#else
+#define CPU_RELAX() __asm__ __volatile__("" ::: "memory")
+#endif
+
+typedef struct {
+    pid_t pid;                 /* the process that started the thread (0: none) */
+    pthread_t thread;
+    pthread_mutex_t busy;      /* held by the sweep that uses the helper */
+    pthread_mutex_t mu;
+    pthread_cond_t cv;
+    _Atomic long generation;   /* a new sweep for the helper */
+    _Atomic long progress;     /* the caller's: stages >= progress have K, L and P_{k+1} */
+    _Atomic int cancel, idle;
+    /* the sweep */
+    fact_t *f;
+    const iter_t *s;
+    const double *A, *B, *ct;
+    double rs, *esn, *pvec, *pck;
+} helper_t;
+static helper_t helper;
+
+static double helper_clock(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+/* the helper's share of stage k (k = 0: G_0 and S only; stage 0's substitution is first_back's) */
+static void helper_stage(long k)
+{
+    fact_t *f = helper.f;
+    const double *Ak = helper.A + k * NX * NX, *Bk = helper.B + k * NX * NU, *ck = helper.ct + k * NX;
+    const double *PiT1 = f->Pi + (k + 1) * SZ_PI, *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L;
+    double *Gk = f->G + k * SZ_G;
+    if (k > 0) {
+        prefetch_interval(helper.A, helper.B, helper.ct, k - 1);
+        prefetch(helper.s->q + (k - 1) * NS, NS * DB);
+        prefetch_w(f->Pi + (k - 1) * SZ_PI, SZ_PI * DB);
+    }
+    memset(Gk, 0, sizeof(double) * SZ_G);
+    mac(Gk, NE, NU, PiT1, NE, NX, Bk, NX);
+    terminal_schur(f, Lk, Gk);
+    if (k == 0) return;
+    double h[NX], Acl[NX * NX];
+    double *pc = helper.pck + k * NX;
+    for (int i = 0; i < NX; ++i) pc[i] = 0.0;
+    mac(pc, NX, 1, f->P + (k + 1) * SZ_P, NX, NX, ck, NX);
+    for (int i = 0; i < NX; ++i) h[i] = helper.pvec[(k + 1) * NX + i] + helper.rs * pc[i];
+    back_stage(k, Ak, Bk, Kk, Lk, PiT1, helper.s->q + k * NS, h, ck, helper.rs, helper.s->dv + k * NS, helper.esn,
+               helper.pvec + k * NX);
+    memcpy(Acl, Ak, sizeof(Acl));
+    mac(Acl, NX, NX, Bk, NX, NU, Kk, NU);
+    double *PiTk = f->Pi + k * SZ_PI;
+    memset(PiTk, 0, sizeof(double) * SZ_PI);
+    mac(PiTk, NE, NX, PiT1, NE, NX, Acl, NX);
+}
+
+static void *helper_main(void *arg)
+{
+    (void)arg;
+    long seen = 0;
+    for (;;) {
+        long g;
+        double spin_end = 0.0;
+        for (long spins = 0; (g = atomic_load_explicit(&helper.generation, memory_order_acquire)) == seen; ++spins) {
+            if ((spins & 255) == 0) {
+                const double t = helper_clock();
+                if (spins == 0) spin_end = t + 50e-6;
+                else if (t > spin_end) {
+                    pthread_mutex_lock(&helper.mu);
+                    while (atomic_load(&helper.generation) == seen) pthread_cond_wait(&helper.cv, &helper.mu);
+                    pthread_mutex_unlock(&helper.mu);
+                    continue;
+                }
+            }
+            CPU_RELAX();
+        }
+        seen = g;
+        for (long k = helper.f->N - 1; k >= 0;) {
+            long p;
+            while ((p = atomic_load_explicit(&helper.progress, memory_order_acquire)) > k) {
+                if (atomic_load_explicit(&helper.cancel, memory_order_relaxed)) goto done;
+                CPU_RELAX();
+            }
+            for (; k >= p; --k) helper_stage(k);
+        }
+    done:
+        atomic_store_explicit(&helper.idle, 1, memory_order_release);
+    }
+    return NULL;
+}
+
+/* the helper for one sweep, started if need be; 0 if busy (another thread's sweep) or not started */
+static int helper_begin(fact_t *f, const iter_t *s, const double *A, const double *B, const double *ct, double rs,
+                        double *esn, double *pvec, double *pck)
+{
+    if (helper.pid != getpid()) {  /* none yet, or the parent's (a forked child has no thread) */
+        helper_t fresh = {0};
+        helper = fresh;
+        pthread_mutex_init(&helper.busy, NULL);
+        pthread_mutex_init(&helper.mu, NULL);
+        pthread_cond_init(&helper.cv, NULL);
+        atomic_store(&helper.idle, 1);
+        pthread_attr_t attr;
+        pthread_attr_init(&attr);
+        pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+        const int failed = pthread_create(&helper.thread, &attr, helper_main, NULL);
+        pthread_attr_destroy(&attr);
+        if (failed) return 0;
+        helper.pid = getpid();
+    }
+    if (pthread_mutex_trylock(&helper.busy)) return 0;
+    helper.f = f; helper.s = s; helper.A = A; helper.B = B; helper.ct = ct;
+    helper.rs = rs; helper.esn = esn; helper.pvec = pvec; helper.pck = pck;
+    atomic_store(&helper.progress, f->N);
+    atomic_store(&helper.cancel, 0);
+    atomic_store(&helper.idle, 0);
+    atomic_fetch_add_explicit(&helper.generation, 1, memory_order_release);
+    pthread_mutex_lock(&helper.mu);
+    pthread_cond_signal(&helper.cv);
+    pthread_mutex_unlock(&helper.mu);
+    return 1;
+}
+
+static PMPC_INLINE void helper_publish(long k) { atomic_store_explicit(&helper.progress, k, memory_order_release); }
+
+/* wait for the helper to finish the sweep (cancel: to stop where it is) and release it */
+static void helper_end(int cancel)
+{
+    if (cancel) atomic_store(&helper.cancel, 1);
+    while (!atomic_load_explicit(&helper.idle, memory_order_acquire)) CPU_RELAX();
+    pthread_mutex_unlock(&helper.busy);
+}
+#endif
+
+int pmpc_ipm_max_threads(void)
+{
+#if defined(PMPC_HELPER) && NE > 0
+    return 2;
+#else
+    return 1;
+#endif
+}
+
 /* The predictor, fused into one backward sweep: per stage the barrier terms (prep_stage), the
  * Riccati factorisation with that diagonal added to H, and the backward substitution of the
  * predictor's right-hand side. P_{k+1} c_k is kept in pck for the corrector's sweep.
  * 0 on success, 2 if some Fuu is not positive definite, 3 if -S is not, ABANDONED if the clock
  * passed abandon_at (the last step's costates are applied then, nothing else is of use). */
-static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
-                          const double *ct, double rs, const int *eidx, double *pvec, double *pck, double *esn,
-                          costate_t *cs, double *pi, double *nu, int with_first, double abandon_at)
+#ifdef PMPC_HELPER
+#define HELPER_PUBLISH(k) (par ? helper_publish(k) : (void)0)
+#define HELPER_END(cancel) (par ? helper_end(cancel) : (void)0)
+#else
+#define HELPER_PUBLISH(k) ((void)0)
+#define HELPER_END(cancel) ((void)0)
+#endif
+/* factor_predict's sweep, alone (par = 0) or with the helper begun (par = 1): inlined twice, so that
+ * each has its own code without a branch on par */
+static PMPC_INLINE int factor_sweep(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
+                                    const double *ct, double rs, const int *eidx, double *pvec, double *pck, double *esn,
+                                    costate_t *cs, double *pi, double *nu, int with_first, double abandon_at, const int par)
 {
     const long N = f->N;
     const int lazy = cs->pending;
@@ -548,6 +740,7 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
     for (int j = 0; j < NE; ++j) EL(PiN, j, eidx[j], NE) = 1.0;
     for (long k = N - 1; k >= 0; --k) {
         if (ABANDON(k, abandon_at)) {
+            HELPER_END(1);
             /* the last step's costates of stages k-1 .. 0 (their P and Pi are the last sweep's still):
              * as if the sweep had not begun */
             if (lazy)
@@ -586,37 +779,34 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
                 EL(Fuu, i, j, NU) = t + 0.5 * (t1 + t2);
             }
         memcpy(Lk, Fuu, sizeof(Fuu));
-        if (chol_inv(Lk, NU)) return 2;
+        if (chol_inv(Lk, NU)) {
+            HELPER_END(1);
+            return 2;
+        }
         /* K = -Fuu^{-1} Fux (NU x NX), and its transpose */
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NU; ++i) EL(Kk, i, j, NU) = -EL(FuxT, j, i, NX);
         fuu_solve(Lk, Kk, NX);
-        /* G = B' Pi_{k+1} (stored as G' = Pi_{k+1}' B); S -= G' Fuu^{-1} G = W' W with W = Li G */
-        memset(Gk, 0, sizeof(double) * SZ_G);
-        mac(Gk, NE, NU, PiT1, NE, NX, Bk, NX);
-        {
-            double W[NU * (NE > 0 ? NE : 1)];
-            for (int j = 0; j < NE; ++j)
-                for (int i = 0; i < NU; ++i) {
-                    double t = 0.0;
-                    for (int l = 0; l <= i; ++l) t += EL(Lk, i, l, NU) * EL(Gk, j, l, NE);
-                    EL(W, i, j, NU) = t;
-                }
-            for (int j = 0; j < NE; ++j)
-                for (int l = 0; l < NU; ++l) {
-                    const double a = EL(W, l, j, NU);
-                    for (int i = 0; i < NE; ++i) EL(f->S, i, j, NE) -= EL(W, l, i, NU) * a;
-                }
+        if (!par) {
+            /* G = B' Pi_{k+1} (stored as G' = Pi_{k+1}' B); S -= G' Fuu^{-1} G = W' W with W = Li G */
+            memset(Gk, 0, sizeof(double) * SZ_G);
+            mac(Gk, NE, NU, PiT1, NE, NX, Bk, NX);
+            terminal_schur(f, Lk, Gk);
         }
         /* s_0 is fixed: P_0 and Pi_0 are not needed, and stage 0's backward substitution, the one
          * part of the sweep that depends on s_0, is first_back's */
-        if (k == 0) break;
-        /* the predictor's backward substitution at this stage */
-        double *pc = pck + k * NX;
-        for (int i = 0; i < NX; ++i) pc[i] = 0.0;
-        mac(pc, NX, 1, P1, NX, NX, ck, NX);
-        for (int i = 0; i < NX; ++i) h[i] = p1[i] + rs * pc[i];
-        back_stage(k, Ak, Bk, Kk, Lk, PiT1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX);
+        if (k == 0) {
+            HELPER_PUBLISH(0);
+            break;
+        }
+        if (!par) {
+            /* the predictor's backward substitution at this stage */
+            double *pc = pck + k * NX;
+            for (int i = 0; i < NX; ++i) pc[i] = 0.0;
+            mac(pc, NX, 1, P1, NX, NX, ck, NX);
+            for (int i = 0; i < NX; ++i) h[i] = p1[i] + rs * pc[i];
+            back_stage(k, Ak, Bk, Kk, Lk, PiT1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX);
+        }
         /* P_k = Fxx + diag(sg_x) + Fux' K, symmetrised */
         double *Pk = f->P + k * SZ_P;
         memcpy(Pk, Fxx, sizeof(Fxx));
@@ -628,6 +818,10 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
                 EL(Pk, i, j, NX) = t;
                 EL(Pk, j, i, NX) = t;
             }
+        if (par) {  /* the rest of the stage is the helper's */
+            if ((k & 7) == 0) HELPER_PUBLISH(k);
+            continue;
+        }
         /* Pi_k = (A + B K)' Pi_{k+1}, stored as Pi_k' = Pi_{k+1}' (A + B K) */
         memcpy(Acl, Ak, sizeof(Acl));
         mac(Acl, NX, NX, Bk, NX, NU, Kk, NU);
@@ -635,12 +829,40 @@ static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g
         memset(PiTk, 0, sizeof(double) * SZ_PI);
         mac(PiTk, NE, NX, PiT1, NE, NX, Acl, NX);
     }
+    HELPER_END(0);
     cs->pending = 0;
     /* -S is positive definite when the terminal constraint is controllable */
     for (int j = 0; j < NE * NE; ++j) f->S[j] = -f->S[j];
     if (NE > 0 && chol(f->S, NE)) return 3;
     if (with_first) first_back(f, s, H, g, A, B, ct, rs, pvec, pck, esn);
     return 0;
+}
+#undef HELPER_PUBLISH
+#undef HELPER_END
+
+#ifdef PMPC_HELPER
+/* the sweep with the helper, out of line (beside the one-thread sweep in factor_predict it made that
+ * one 2-4 % slower) */
+static PMPC_NOINLINE int factor_sweep_helped(fact_t *f, iter_t *s, const double *H, const double *g, const double *A,
+                                             const double *B, const double *ct, double rs, const int *eidx, double *pvec,
+                                             double *pck, double *esn, costate_t *cs, double *pi, double *nu,
+                                             int with_first, double abandon_at)
+{
+    return factor_sweep(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, pi, nu, with_first, abandon_at, 1);
+}
+#endif
+
+static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
+                          const double *ct, double rs, const int *eidx, double *pvec, double *pck, double *esn,
+                          costate_t *cs, double *pi, double *nu, int with_first, double abandon_at, int threads)
+{
+#ifdef PMPC_HELPER
+    if (threads > 1 && NE > 0 && helper_begin(f, s, A, B, ct, rs, esn, pvec, pck))
+        return factor_sweep_helped(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, pi, nu, with_first, abandon_at);
+#else
+    (void)threads;
+#endif
+    return factor_sweep(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, pi, nu, with_first, abandon_at, 0);
 }
 
 /* Mehrotra's corrector: the complementarity target smu - dt_aff dlambda_aff enters the right-hand
@@ -1211,7 +1433,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 for (int j = 0; j < NE; ++j) esn[j] = pr->esn[j];
                 first_back(&f, &s, H, g, A, B, ct, rs, pvec, pck, esn);
             }
-        } else fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1, give_up_at);
+        } else fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1, give_up_at, settings->threads);
         if (fs == ABANDONED) goto abandon;
         if (fs) { status = prep_status = fs; break; }
         for (int j = 0; j < NE; ++j) {
@@ -1286,7 +1508,7 @@ prepare_end:
             if (t_abandoned > 0.0) pr->iteration_seconds = dmax(pr->iteration_seconds, t_start + t_abandoned - t_begun);
             const double t0 = now_s();
             fs = PMPC_IPM_NOT_FINITE;
-            if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0, INFINITY);
+            if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0, INFINITY, settings->threads);
             pr->seconds = now_s() - t0;
         }
         pr->status = fs;

@@ -78,6 +78,8 @@ typedef struct pmpc_ipm_settings {
                                       solve or feedback, which takes d0 in; CLOCK_MONOTONIC) */
     int ahead_iterations;          /* pmpc_ipm_prepare only: iterations at the predicted state d0 = 0 before the
                                       factorisation it leaves for the feedback (0, the default: none) */
+    int threads;                   /* 1 (the default), or 2: the factorisation sweep shares its work with a helper
+                                      thread (pmpc_ipm_max_threads: 1 where the library has none) */
 } pmpc_ipm_settings;
 
 /* What the solve did. */
@@ -98,6 +100,9 @@ typedef struct pmpc_ipm_info {
 
 /* The sizes the library was compiled for. */
 void pmpc_ipm_dims(int *nx, int *nu, int *ne);
+
+/* The largest settings->threads this library uses (2 with POSIX threads and NE > 0, else 1). */
+int pmpc_ipm_max_threads(void);
 
 /* sizeof(pmpc_ipm_settings) and sizeof(pmpc_ipm_info): a binding checks its mirror of the structs. */
 void pmpc_ipm_struct_sizes(long *settings_bytes, long *info_bytes);

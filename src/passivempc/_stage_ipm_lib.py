@@ -98,7 +98,10 @@ class IPMSettings:
     only, the interior-point iterations it may take at the predicted state d0 = 0 before the
     factorisation it leaves for the feedback (0: none; see `_stage_ipm.h`); they stop early once
     complementarity and the residuals are below the tolerances, or before one that, with the
-    factorisation, would pass `time_limit`.
+    factorisation, would pass `time_limit`. `threads`: 1, or 2 for a helper thread that takes the
+    factorisation sweep's backward substitution and terminal sensitivity beside its Riccati
+    recursion (the results agree with one thread's to rounding; `StageIPMSolver.max_threads` is 1
+    without a terminal equality).
     """
 
     tol: float = 1e-8
@@ -121,6 +124,7 @@ class IPMSettings:
     mu_start_min: float = 1.0
     time_limit: float = 0.0
     ahead_iterations: int = 0
+    threads: int = 1
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -130,7 +134,7 @@ class IPMSettings:
                     raise InvalidArgumentError(f"IPMSettings({f.name}={value!r}) must be True or False")
                 object.__setattr__(self, f.name, bool(value))
             elif f.type in ("int", int):
-                minimum = 1 if f.name == "stall_iterations" else 0
+                minimum = 1 if f.name in ("stall_iterations", "threads") else 0
                 if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
                     raise InvalidArgumentError(f"IPMSettings({f.name}={value!r}) must be an integer >= {minimum}")
                 object.__setattr__(self, f.name, int(value))
@@ -149,6 +153,8 @@ class IPMSettings:
             raise InvalidArgumentError(
                 f"IPMSettings(slack_width_min={self.slack_width_min!r}, slack_width_max={self.slack_width_max!r}): the minimum exceeds the maximum"
             )
+        if self.threads > 2:
+            raise InvalidArgumentError(f"IPMSettings(threads={self.threads!r}): use 1, or 2 (a helper thread for the factorisation)")
         for name in ("boundary_fraction_min",):
             if not getattr(self, name) < 1.0:
                 raise InvalidArgumentError(f"IPMSettings({name}={getattr(self, name)!r}) must be < 1")
@@ -269,7 +275,8 @@ def build_library(nx: int, nu: int, ne: int, *, flags: Sequence[str] = DEFAULT_F
     """Compile (or find in the cache) the library for one shape without loading it."""
     compile = CompileOptions() if compile is None else compile
     opts = CompileOptions(compiler=compile.compiler, flags=tuple(flags), cache_dir=compile.cache_dir, timeout=compile.timeout)
-    return compile_library(stage_ipm_source(), opts, prefix="pmpc_ipm", extra_flags=dims_flags(nx, nu, ne))
+    # -pthread: the factorisation's helper thread (IPMSettings.threads = 2)
+    return compile_library(stage_ipm_source(), opts, prefix="pmpc_ipm", extra_flags=(*dims_flags(nx, nu, ne), "-pthread"))
 
 
 def _load(library: Path | str, nx: int, nu: int, ne: int) -> ctypes.CDLL:
@@ -383,6 +390,9 @@ class StageIPMSolver:
             getattr(lib, name).argtypes = argtypes
         self._solve, self._prepare, self._feedback = lib.pmpc_ipm_solve, lib.pmpc_ipm_prepare, lib.pmpc_ipm_feedback
         self._zero_d0 = np.zeros(nx)
+        lib.pmpc_ipm_max_threads.restype = ctypes.c_int
+        lib.pmpc_ipm_max_threads.argtypes = []
+        self.max_threads = int(lib.pmpc_ipm_max_threads())  # the largest IPMSettings.threads this library uses
         self._prepared: PreparedQP | None = None  # the preparation the work array holds
         self._work = np.zeros(work)
         self._eidx1 = np.zeros(self._ne1, dtype=np.intc)
@@ -492,6 +502,10 @@ class StageIPMSolver:
             settings = IPMSettings()
         elif not isinstance(settings, IPMSettings):
             raise InvalidArgumentError(f"StageIPMSolver.solve(settings={settings!r}) must be an IPMSettings")
+        if settings.threads > self.max_threads:
+            raise InvalidArgumentError(
+                f"IPMSettings(threads={settings.threads}): this library has no helper thread "
+                f"({'no terminal equality to share the factorisation with' if self.ne == 0 else 'no POSIX threads'}); use threads=1")
         nv = self.nv
         names = ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")
         arrays = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (H, g, A, B, c, lb, ub, d0, e)]

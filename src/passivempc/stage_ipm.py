@@ -99,12 +99,18 @@ class StageIPM:
       transient's hard QPs no longer keep the plant waiting. The QP's solution is the same to the
       real-time tolerances (not to the bit); where the last QP needed one iteration (after the
       transient) nothing changes. Default True.
+    - `threads`: 1 (the default), or 2: a helper thread takes the part of each factorisation sweep
+      that does not feed back into its Riccati recursion (the predictor's backward substitution,
+      the terminal sensitivity and Schur complement), stage by stage behind it. On the arm at N =
+      1750 an interior-point iteration then takes about 0.87 of the time; the results agree with one
+      thread's to rounding (5e-14). The helper spins about 50 us after each sweep, then sleeps; it
+      needs a core of its own: leave it at 1 where the cores are busy (a campaign's workers).
 
     **Raises**
 
     - `InvalidArgumentError`: if a tolerance, floor, `infinity`, `divergence_factor` or
-      `stall_step` is not > 0, `max_iter` or `stall_iterations` is not an integer >= 1, or
-      `boundary_fraction_min` is not in (0, 1).
+      `stall_step` is not > 0, `max_iter` or `stall_iterations` is not an integer >= 1,
+      `boundary_fraction_min` is not in (0, 1), or `threads` is not 1 or 2.
     """
 
     tol: float = 1e-6
@@ -125,6 +131,7 @@ class StageIPM:
     stall_iterations: int = 5
     boundary_fraction_min: float = 0.9
     iterate_ahead: bool = True
+    threads: int = 1
     name: str = field(default="stage-ipm", init=False)
     label: ClassVar[str] = "StageIPM"
     supports_soft_bounds: ClassVar[bool] = True  # the slacks are eliminated inside the solver
@@ -144,6 +151,8 @@ class StageIPM:
             )
         if not isinstance(self.iterate_ahead, bool):
             raise InvalidArgumentError(f"StageIPM(iterate_ahead={self.iterate_ahead!r}); use True or False")
+        if self.threads not in (1, 2) or isinstance(self.threads, bool):
+            raise InvalidArgumentError(f"StageIPM(threads={self.threads!r}); use 1, or 2 for a helper thread in the factorisation")
         if not isinstance(self.flags, tuple):
             object.__setattr__(self, "flags", tuple(self.flags))
 
@@ -171,7 +180,7 @@ class StageIPM:
 
 # the StageIPM fields passed unchanged to the C solver's settings
 _PASSED = {"max_iter", "verbose", "split_steps", "infinity", "divergence_factor", "stall_step", "stall_iterations",
-           "boundary_fraction_min"}
+           "boundary_fraction_min", "threads"}
 
 
 class StageIPMInstance:

@@ -1,0 +1,193 @@
+"""StageIPM's helper thread for the factorisation sweep (IPMSettings.threads = 2, StageIPM(threads=2)).
+
+The helper takes the sweep's backward substitution, G, S and the terminal sensitivity stage by
+stage behind the caller's Riccati recursion, with the same operations in the same order per
+accumulator: the results are the one-thread solver's to rounding, which these tests hold it to
+through every path that ends a sweep early (a failed factorisation, an iteration
+given up at its limit), with two Python threads solving at once (one sweeps alone) and in a
+forked child (whose helper is the parent's no longer)."""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+
+import numpy as np
+import pytest
+
+import passivempc as pm
+from passivempc._codegen import CompileOptions
+from passivempc._errors import InvalidArgumentError
+from passivempc._stage_ipm_lib import DEFAULT_FLAGS, IPMSettings, QPStatus, StageIPMSolver
+
+from conftest import msd_problem
+from test_stage_ipm_c import QPS, _data, _random_stage_qp
+
+N, NX, NU, NE = 300, 4, 2, 3  # 300 stages: the caller publishes every 8, the helper follows
+
+
+def _qp(seed, box=1.0, n=N):
+    """A random stage QP of n stages whose dynamics contract (the Riccati recursion stays bounded)."""
+    rng = np.random.default_rng(seed)
+    data = _random_stage_qp(rng, n, NX, NU, NE, box=box)
+    A = [0.95 * np.eye(NX) + 0.03 * rng.standard_normal((NX, NX)) for _ in range(n)]
+    data["A"] = np.concatenate([a.ravel(order="F") for a in A])
+    data["c"] = 0.1 * data["c"]
+    return data
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return CompileOptions(cache_dir=tmp_path_factory.mktemp("helper_cache"))
+
+
+@pytest.fixture(scope="module")
+def solver(cache):
+    s = StageIPMSolver(N, NX, NU, np.arange(NE), compile=cache)
+    if s.max_threads < 2:
+        pytest.skip("this build of the solver has no helper thread (no POSIX threads)")
+    return s
+
+
+def _same(a, b):
+    """The same status and iterations, and the same solution to within the solver's tolerance (1e-8):
+    the helper's copy of the stage code may be compiled with other fused multiply-adds than the
+    caller's (on the arm's shape with GCC 12 the two agree to the bit; on this test's 4 states the
+    steps 1.6e-12 apart, a costate 2.7e-9, a multiplier 6.7e-9)."""
+    assert a.status == b.status and a.iterations == b.iterations
+    for name in ("step", "multipliers", "costates", "terminal"):
+        x, y = getattr(a, name), getattr(b, name)
+        np.testing.assert_allclose(x, y, rtol=1e-8, atol=1e-8 * max(1.0, float(np.max(np.abs(y)))), err_msg=name)
+
+
+def test_two_threads_solve_the_random_qps_as_one(solver):
+    for seed in range(5):
+        for box in (0.2, 1.0):
+            data = _qp(seed, box)
+            one = solver.solve(**data, settings=IPMSettings())
+            two = solver.solve(**data, settings=IPMSettings(threads=2))
+            assert one.status is QPStatus.CONVERGED and one.iterations > 3
+            _same(two, one)
+
+
+def test_two_threads_solve_the_arm_s_qps_as_one(cache):
+    q = QPS["cold"]
+    n, nx, nu = (int(x) for x in q["dims"])
+    arm = StageIPMSolver(n, nx, nu, q["eidx"], compile=cache)
+    if arm.max_threads < 2:
+        pytest.skip("no helper thread in this build")
+    for name, q in QPS.items():
+        settings = IPMSettings(tol=1e-9, optimality_tol=5e-9, max_iter=100)
+        _same(arm.solve(*_data(q), settings=settings.replace(threads=2)), arm.solve(*_data(q), settings=settings))
+
+
+def test_a_preparation_and_its_feedback_with_two_threads(solver):
+    data = _qp(7)
+    d0 = data.pop("d0") + 0.01
+    for ahead in (0, 2):
+        results = []
+        for threads in (1, 2):
+            st = IPMSettings(threads=threads)
+            p = solver.prepare(**data, settings=st, ahead_iterations=ahead)
+            results.append(solver.solve(**data, d0=d0, settings=st, prepared=p))
+        _same(results[1], results[0])
+
+
+def test_a_failed_factorisation_stops_the_helper_and_the_next_solve_uses_it_again(solver):
+    data = _qp(0)
+    ns = NX + NU
+    H = data["H"].copy()
+    k = N // 3  # the helper is still behind the caller when stage k fails
+    block = H[k * ns * ns:(k + 1) * ns * ns].reshape(ns, ns, order="F")
+    block[NX:, NX:] -= 50.0 * np.eye(NU)
+    H[k * ns * ns:(k + 1) * ns * ns] = block.ravel(order="F")
+    failed = solver.solve(**dict(data, H=H), settings=IPMSettings(threads=2))
+    assert failed.status is QPStatus.FACTORIZATION_FAILED
+    _same(solver.solve(**data, settings=IPMSettings(threads=2)), solver.solve(**data, settings=IPMSettings()))
+
+
+def test_iterations_given_up_at_every_clock_check_with_the_helper(cache):
+    """The counting clock of tests/test_deadline.py: limits at every reading in turn give up the
+    factorisation sweep (the helper with it) at each of its checks; each result is one thread's."""
+    clocked = StageIPMSolver(640, NX, NU, np.arange(NE), flags=(*DEFAULT_FLAGS, "-DPMPC_TEST_CLOCK=8"), compile=cache)
+    if clocked.max_threads < 2:
+        pytest.skip("no helper thread in this build")
+    data = _qp(5, n=640)
+    given_up = 0
+    for n in range(1, 5000):
+        st = IPMSettings(time_limit=float(np.expm1(n / 8)))
+        two = clocked.solve(**data, settings=st.replace(threads=2))
+        _same(two, clocked.solve(**data, settings=st))
+        given_up += two.abandoned_at > 0.0
+        if two.status is QPStatus.CONVERGED:
+            break
+    assert two.status is QPStatus.CONVERGED and given_up > 0
+
+
+def test_two_python_threads_solving_at_once_get_one_thread_s_results(solver, cache):
+    """The helper serves one sweep at a time; a solve that finds it busy sweeps alone, with the same results."""
+    qps = [_qp(seed) for seed in range(4)]
+    expected = [solver.solve(**q, settings=IPMSettings()) for q in qps]
+    solvers = [solver, StageIPMSolver(N, NX, NU, np.arange(NE), compile=cache)]
+    errors = []
+
+    def work(s):
+        try:
+            for _ in range(3):
+                for q, e in zip(qps, expected):
+                    _same(s.solve(**q, settings=IPMSettings(threads=2)), e)
+        except Exception as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(s,)) for s in solvers]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert not any(t.is_alive() for t in threads) and not errors, errors
+
+
+def _child(queue, cache_dir):
+    s = StageIPMSolver(N, NX, NU, np.arange(NE), compile=CompileOptions(cache_dir=cache_dir))
+    r = s.solve(**_qp(3), settings=IPMSettings(threads=2))
+    queue.put((int(r.status), r.iterations, r.step.tobytes()))
+
+
+def test_a_forked_child_starts_its_own_helper(solver, cache):
+    """The parent's helper thread is not in a forked child: the child's first helped sweep starts its own."""
+    parent = solver.solve(**_qp(3), settings=IPMSettings(threads=2))  # the parent's helper is running
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(queue, cache.cache_dir))
+    proc.start()
+    proc.join(timeout=120)
+    if proc.is_alive():
+        proc.kill()
+        pytest.fail("the forked child's solve with threads=2 did not return")
+    status, iterations, step = queue.get(timeout=10)
+    assert (status, iterations) == (int(parent.status), parent.iterations)
+    np.testing.assert_array_equal(np.frombuffer(step), parent.step)  # the same build, the same helper code
+
+
+def test_threads_are_validated(cache):
+    with pytest.raises(InvalidArgumentError, match="threads=3"):
+        IPMSettings(threads=3)
+    with pytest.raises(InvalidArgumentError, match="threads=0"):
+        IPMSettings(threads=0)
+    with pytest.raises(InvalidArgumentError, match=r"StageIPM\(threads=4\)"):
+        pm.StageIPM(threads=4)
+    no_terminal = StageIPMSolver(20, 3, 1, [], compile=cache)
+    assert no_terminal.max_threads == 1
+    data = _random_stage_qp(np.random.default_rng(0), 20, 3, 1, 0, box=0.5)
+    with pytest.raises(InvalidArgumentError, match="threads=2.*use threads=1"):
+        no_terminal.solve(**data, settings=IPMSettings(threads=2))
+
+
+def test_the_closed_loop_with_stage_ipm_threads_2_is_the_one_thread_loop():
+    ocp = msd_problem()
+    runs = []
+    for threads in (1, 2):
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(threads=threads)))
+        runs.append(pm.simulate(mpc, ocp.model, [0.0, 0.0], 2.0))
+    assert runs[0].applied_cost == runs[1].applied_cost and runs[0].steps == runs[1].steps == 10
+    np.testing.assert_array_equal(runs[0].u_fine, runs[1].u_fine)
