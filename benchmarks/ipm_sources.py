@@ -4,7 +4,8 @@ The QPs come from ``benchmarks/capture_qp_fixture.py --all PATH`` (every QP of a
 with the settings the loop solved it with). Each version is compiled from a git revision's
 ``src/passivempc/_stage_ipm.c`` and ``_stage_ipm.h`` (``--base REV``, default HEAD), from the
 working tree (``--new``, the default ``.``) or from a ``.c`` file (with the working tree's header); ``--base-flags``/``--new-flags`` set their compiler
-flags (default ``-O3 -march=native``). Every real-time QP is solved by both, the two alternating
+flags (default ``-O3 -march=native``) and ``--base-threads``/``--new-threads`` their
+``IPMSettings.threads`` (default 1; 2: the factorisation's helper thread). Every real-time QP is solved by both, the two alternating
 solve by solve (``--repeats`` rounds, best time kept), so that a machine's slow and fast minutes
 fall on both alike. Printed: per version the total of the best times, the time per interior-point
 iteration and its ratio; and how far apart the results are (status, iterations, the largest
@@ -13,6 +14,7 @@ relative difference of step and multipliers), so a faster version is checked to 
     .venv/bin/python benchmarks/capture_qp_fixture.py --intervals 1750 --sampling-period 0.01 \\
         --duration 1.0 --out '' --all qps1750.npz
     .venv/bin/python benchmarks/ipm_sources.py --qps qps1750.npz --base HEAD --new .
+    .venv/bin/python benchmarks/ipm_sources.py --qps qps1750.npz --base HEAD --new HEAD --new-threads 2
 """
 
 from __future__ import annotations
@@ -64,7 +66,8 @@ def load_qps(path: str) -> list[dict]:
 def solver_for(source: str, flags: tuple[str, ...], q: dict) -> StageIPMSolver:
     N, nx, nu = (int(x) for x in q["dims"])
     eidx = [int(i) for i in q["eidx"]]
-    rep = compile_library(source, CompileOptions(flags=flags), prefix="pmpc_ipm", extra_flags=dims_flags(nx, nu, len(eidx)))
+    rep = compile_library(source, CompileOptions(flags=flags), prefix="pmpc_ipm",
+                          extra_flags=(*dims_flags(nx, nu, len(eidx)), "-pthread"))
     if not rep.compiled:
         raise SystemExit(rep.message)
     return StageIPMSolver.from_library(rep.library, N, nx, nu, eidx)
@@ -88,9 +91,10 @@ def rel(a, b) -> float:
     return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
 
 
-def compare(qps: list[dict], versions, repeats: int):
-    """Solve every QP with each version ((source text, flags) pairs), alternating, `repeats` rounds:
-    (best times, 2 x len(qps) in seconds; per version and QP (status, iterations, step, multipliers, costates))."""
+def compare(qps: list[dict], versions, repeats: int, threads=(1, 1)):
+    """Solve every QP with each version ((source text, flags) pairs; `threads` their IPMSettings.threads),
+    alternating, `repeats` rounds: (best times, 2 x len(qps) in seconds; per version and QP (status,
+    iterations, step, multipliers, costates))."""
     solvers = [solver_for(source, flags, qps[0]) for source, flags in versions]
     best = np.full((2, len(qps)), np.inf)
     results: list[list] = [[None] * len(qps), [None] * len(qps)]
@@ -98,7 +102,7 @@ def compare(qps: list[dict], versions, repeats: int):
         for i, q in enumerate(qps):
             st = settings_of(q)
             for j in ((0, 1) if (r + i) % 2 == 0 else (1, 0)):
-                t, res = solve(solvers[j], q, st)
+                t, res = solve(solvers[j], q, st if threads[j] == 1 else st.replace(threads=threads[j]))
                 best[j, i] = min(best[j, i], t)
                 if r == 0:
                     results[j][i] = (res.status, res.iterations, res.step.copy(), res.multipliers.copy(), res.costates.copy())
@@ -112,6 +116,8 @@ def main(argv=None) -> int:
     ap.add_argument("--new", default=".", help="git revision of the second version ('.': the working tree)")
     ap.add_argument("--base-flags", default=" ".join(DEFAULT_FLAGS))
     ap.add_argument("--new-flags", default=" ".join(DEFAULT_FLAGS))
+    ap.add_argument("--base-threads", type=int, default=1, help="IPMSettings.threads of the first version (1 or 2)")
+    ap.add_argument("--new-threads", type=int, default=1, help="IPMSettings.threads of the second version (1 or 2)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--limit", type=int, default=0, help="only the first so many real-time QPs (0: all)")
     args = ap.parse_args(argv)
@@ -123,11 +129,12 @@ def main(argv=None) -> int:
     if args.repeats < 1:
         ap.error(f"--repeats={args.repeats}: give at least 1")
     versions = [(args.base, tuple(args.base_flags.split())), (args.new, tuple(args.new_flags.split()))]
-    best, results = compare(qps, [(source_of(rev), flags) for rev, flags in versions], args.repeats)
+    threads = (args.base_threads, args.new_threads)
+    best, results = compare(qps, [(source_of(rev), flags) for rev, flags in versions], args.repeats, threads)
     its = np.array([results[0][i][1] for i in range(len(qps))])
     for j, (rev, flags) in enumerate(versions):
         per = best[j].sum() / max(1, its.sum()) * 1e3
-        print(f"{rev:>12} {' '.join(flags):<28} total {best[j].sum() * 1e3:9.1f} ms, {per:.3f} ms per iteration "
+        print(f"{rev:>12} {' '.join(flags):<28} threads {threads[j]}  total {best[j].sum() * 1e3:9.1f} ms, {per:.3f} ms per iteration "
               f"(median per QP {np.median(best[j] / np.maximum(1, its)) * 1e3:.3f})")
     print(f"ratio new/base: total {best[1].sum() / best[0].sum():.3f}, median per QP {np.median(best[1] / best[0]):.3f}")
     status = sum(results[0][i][0] != results[1][i][0] for i in range(len(qps)))
