@@ -560,7 +560,7 @@ static PMPC_INLINE void terminal_schur(fact_t *f, const double *Lk, const double
 #endif
 
 typedef struct {
-    pid_t pid;                 /* the process that started the thread (0: none) */
+    _Atomic pid_t started;     /* the process that started the thread (0: none) */
     pthread_t thread;
     pthread_mutex_t busy;      /* held by the sweep that uses the helper */
     pthread_mutex_t mu;
@@ -575,6 +575,7 @@ typedef struct {
     double rs, *esn, *pvec, *pck;
 } helper_t;
 static helper_t helper;
+static pthread_mutex_t helper_start = PTHREAD_MUTEX_INITIALIZER;  /* two first calls at once start one */
 
 static double helper_clock(void)
 {
@@ -652,20 +653,25 @@ static void *helper_main(void *arg)
 static int helper_begin(fact_t *f, const iter_t *s, const double *A, const double *B, const double *ct, double rs,
                         double *esn, double *pvec, double *pck)
 {
-    if (helper.pid != getpid()) {  /* none yet, or the parent's (a forked child has no thread) */
-        helper_t fresh = {0};
-        helper = fresh;
-        pthread_mutex_init(&helper.busy, NULL);
-        pthread_mutex_init(&helper.mu, NULL);
-        pthread_cond_init(&helper.cv, NULL);
-        atomic_store(&helper.idle, 1);
-        pthread_attr_t attr;
-        pthread_attr_init(&attr);
-        pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
-        const int failed = pthread_create(&helper.thread, &attr, helper_main, NULL);
-        pthread_attr_destroy(&attr);
-        if (failed) return 0;
-        helper.pid = getpid();
+    const pid_t pid = getpid();
+    if (atomic_load(&helper.started) != pid) {  /* none yet, or the parent's (a forked child has no thread) */
+        pthread_mutex_lock(&helper_start);
+        if (atomic_load(&helper.started) != pid) {
+            helper_t fresh = {0};
+            helper = fresh;
+            pthread_mutex_init(&helper.busy, NULL);
+            pthread_mutex_init(&helper.mu, NULL);
+            pthread_cond_init(&helper.cv, NULL);
+            atomic_store(&helper.idle, 1);
+            pthread_attr_t attr;
+            pthread_attr_init(&attr);
+            pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+            const int failed = pthread_create(&helper.thread, &attr, helper_main, NULL);
+            pthread_attr_destroy(&attr);
+            if (!failed) atomic_store(&helper.started, pid);
+        }
+        pthread_mutex_unlock(&helper_start);
+        if (atomic_load(&helper.started) != pid) return 0;
     }
     if (pthread_mutex_trylock(&helper.busy)) return 0;
     helper.f = f; helper.s = s; helper.A = A; helper.B = B; helper.ct = ct;

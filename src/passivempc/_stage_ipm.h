@@ -28,7 +28,8 @@
  *   pi   N nx (out: the multipliers of the dynamics)       nu  ne (out: of the terminal equality)
  *   work pmpc_ipm_work_size(N) doubles, owned by the caller (no allocation inside)
  *
- * The solver is reentrant: all state lives in the arguments.
+ * The solver is reentrant: all state lives in the arguments (but the one helper thread per process
+ * of settings->threads = 2, which serves one call at a time: a call that finds it busy sweeps alone).
  */
 #ifndef PMPC_STAGE_IPM_H
 #define PMPC_STAGE_IPM_H
