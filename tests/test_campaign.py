@@ -309,3 +309,18 @@ def test_a_soft_state_bounds_variant_is_parsed_recorded_and_applied():
     spec = CampaignSpec("dc-motor", samples=1, variants=(v,))
     ocp, _, _ = _controller(spec, v)
     assert ocp.soft_state_bounds is v.soft_state_bounds
+
+
+def test_a_campaign_with_the_helper_thread_in_every_worker_is_warned_about(tmp_path, monkeypatch):
+    """StageIPM(threads=2) in a campaign's parallel workers: each helper takes another worker's core."""
+    class Stop(Exception):
+        pass
+
+    def no_cluster(workers):
+        raise Stop
+
+    monkeypatch.setattr(cp, "_local_cluster", no_cluster)
+    spec = cp.CampaignSpec("dc-motor", samples=1, seed=7, duration=1.0, passivity_samples=300, passivity_trajectories=2,
+                           variants=(cp.Variant("threads", solver="sqp-ipm-rti-threads"), cp.Variant("one", solver="sqp-ipm-rti")))
+    with pytest.warns(RuntimeWarning, match="variants threads solve with a helper thread"), pytest.raises(Stop):
+        cp.run_campaign(spec, tmp_path / "c", workers=2, preflight=False, progress=False)

@@ -50,6 +50,7 @@ import time
 import threading
 import traceback
 import uuid
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from ._errors import InvalidArgumentError
-from .registry import SOLVER_NAMES
+from .registry import SOLVER_NAMES, solver_from_name
 from .sets import Box
 
 __all__ = [
@@ -601,7 +602,6 @@ def parse_variant(text: str, example: str, default_solver: str = "ipopt") -> Var
 def _controller(spec: CampaignSpec, variant: Variant):
     """This process's controller for `variant` (built once, reused across samples)."""
     from .controller import PassiveMPC
-    from .registry import solver_from_name
 
     # one controller per thread: a worker with several threads never shares a controller's loop state
     key = json.dumps([threading.get_ident(), spec.example, spec.problem_sizes(), spec.run_sampling_period, variant.settings()],
@@ -1004,6 +1004,12 @@ def run_campaign(
                     "passivity, or leave it out (--variants / --variant)"
                 ) from exc
     preflight_s = time.perf_counter() - t_pre
+    threaded = sorted({v.name for v in spec.variants if getattr(getattr(solver_from_name(v.solver), "qp", None), "threads", 1) > 1})
+    if threaded and workers != 0:
+        warnings.warn(
+            f"variants {', '.join(threaded)} solve with a helper thread (StageIPM(threads=2)) in every worker: with one "
+            "worker per core the helpers take the cores of other workers (the campaign runs slower, not faster); use "
+            "sqp-ipm-rti for a campaign, or workers = half the cores", RuntimeWarning, stacklevel=2)
     _prepare(out, spec, resume)
     stored = _stored(out, spec)
     names = [v.name for v in spec.variants]
