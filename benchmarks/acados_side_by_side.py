@@ -6,7 +6,8 @@ Both controllers solve the same P(x, z) of ``paper_problem`` (T = 3.5 s, N inter
 shooting with one step per interval on [x; z], the RK4 cost quadrature, x in X and z <= beta = 1000 at
 nodes 1..N, u in U, x_N = x_bar) with one Gauss-Newton SQP iteration per sampling instant, on the same
 plant (the "real" arm integrated by passivempc's CVODES ``Plant``, 1e-10), from rest, z measured
-(eq. 12). passivempc runs ``SQP(mode="rti", qp=StageIPM())`` (``sqp-ipm-rti``); acados runs SQP_RTI
+(eq. 12). passivempc runs ``SQP(mode="rti", qp=StageIPM())`` (``sqp-ipm-rti``; ``--solver
+sqp-ipm-rti-threads``: with the factorisation's helper thread); acados runs SQP_RTI
 with HPIPM, the ERK integrator (4 stages, 1 step), a NONLINEAR_LS cost whose residual is the RK4
 cost quadrature (so its Gauss-Newton Hessian is passivempc's) and z <= beta as a state bound.
 Both apply the d = delta / (T/N) inputs of the plan inside a sampling period, shift the plan by d
@@ -143,16 +144,16 @@ class AcadosController:
 
 # ---------------------------------------------------------------------------------------- passivempc side
 class PassiveController:
-    """passivempc's ``sqp-ipm-rti`` with the same interface."""
+    """passivempc's real-time SQP (a registered name, ``sqp-ipm-rti`` by default) with the same interface."""
 
-    name = "passivempc-sqp-ipm-rti"
-
-    def __init__(self, ocp, sampling_period, recover_after):
+    def __init__(self, ocp, sampling_period, recover_after, solver="sqp-ipm-rti"):
         import passivempc as pm
         from passivempc.bench import _Recorder  # records every SolverResult (preparation/feedback split, QP iterations)
 
+        self.name = f"passivempc-{solver}"
+        self.solver = pm.solver_from_name(solver)
         t0 = time.perf_counter()
-        self.recorder = _Recorder(pm.SQP(mode="rti", qp=pm.StageIPM()))
+        self.recorder = _Recorder(self.solver)
         self.mpc = pm.PassiveMPC(ocp, sampling_period=sampling_period, solver=self.recorder, recover_after=recover_after)
         self.build_time = time.perf_counter() - t0
 
@@ -350,6 +351,8 @@ def main(argv=None) -> int:
                     help="delta (default 0.01 s, or one interval T/N where that is longer: 0.02 s at N = 175)")
     ap.add_argument("--steps", type=int, default=500, help="sampling instants per run (default 500: 5 s)")
     ap.add_argument("--runs", type=int, default=1, help="runs per controller, alternating (default 1)")
+    ap.add_argument("--solver", default="sqp-ipm-rti", choices=("sqp-ipm-rti", "sqp-ipm-rti-threads"),
+                    help="passivempc's real-time preset (default sqp-ipm-rti)")
     ap.add_argument("--recover-after", default="none", help="passivempc's recover_after: none (default) or an integer")
     ap.add_argument("--qp-solver", default="PARTIAL_CONDENSING_HPIPM", help="acados qp_solver (FULL_CONDENSING_HPIPM makes a dense QP)")
     ap.add_argument("--cond-n", type=int, default=None,
@@ -420,7 +423,7 @@ def main(argv=None) -> int:
         except Skip as exc:
             return skip(str(exc))
         print(f"acados solver built in {acados.build_time:.1f} s ({acados_options['build_dir']})", file=sys.stderr)
-        passive = PassiveController(ocp, args.sampling_period, recover_after)
+        passive = PassiveController(ocp, args.sampling_period, recover_after, args.solver)
         plant_model = flexible_joint_robot(REAL_PARAMS)
         plant = Plant(plant_model, ocp.interval, supply_rate=passive.mpc.supply_rate)
         out = {
@@ -429,7 +432,7 @@ def main(argv=None) -> int:
             "acados_versions": hello["versions"],
             "settings": {"intervals": args.intervals, "horizon": args.horizon, "sampling_period": args.sampling_period,
                          "steps_per_sample": d, "steps": args.steps, "runs": args.runs, "plant": "REAL_PARAMS (CVODES 1e-10)",
-                         "z_update": "measured", "passivempc": {"solver": "SQP(mode='rti', qp=StageIPM())", "recover_after": recover_after},
+                         "z_update": "measured", "passivempc": {"solver": repr(passive.solver), "recover_after": recover_after},
                          "acados": acados.options, "acados_build_time_s": acados.build_time,
                          "passivempc_build_time_s": passive.build_time},
             "model_check": check,
