@@ -76,14 +76,17 @@ static long nv_of(long N) { return N * NS + NX; }
 #define ABANDONED (-1)
 #define ABANDON_STRIDE 64
 
-#ifndef PMPC_TEST_CLOCK
 /* seconds on the monotonic clock */
-static double now_s(void)
+static double monotonic_s(void)
 {
     struct timespec t;
     clock_gettime(CLOCK_MONOTONIC, &t);
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
+
+/* the solver's clock (time limits, the times it reports) */
+#ifndef PMPC_TEST_CLOCK
+static double now_s(void) { return monotonic_s(); }
 #define TEST_CLOCK_START()
 #else
 /* For tests only (-DPMPC_TEST_CLOCK=R): a clock counting its own readings since the call began,
@@ -535,6 +538,35 @@ static PMPC_INLINE void terminal_schur(fact_t *f, const double *Lk, const double
         }
 }
 
+/* The part of the factorisation sweep's stage k that follows from K_k, L_k and P_{k+1} without
+ * feeding back into the Riccati recursion (the one-thread sweep's, or the helper's): G_k = B'
+ * Pi_{k+1} (stored as G' = Pi_{k+1}' B) and its share of S; for k > 0 the predictor's backward
+ * substitution (h = p_{k+1} + rs P_{k+1} c_k, P_{k+1} c_k kept in pck) and Pi_k = (A + B K)' Pi_{k+1}
+ * (stored as Pi_k' = Pi_{k+1}' (A + B K)). s_0 is fixed: P_0 and Pi_0 are not needed, and stage 0's
+ * backward substitution, the one part of the sweep that depends on s_0, is first_back's. */
+static PMPC_INLINE void stage_share(fact_t *f, const iter_t *s, const double *A, const double *B, const double *ct,
+                                    double rs, double *esn, double *pvec, double *pck, long k)
+{
+    const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
+    const double *PiT1 = f->Pi + (k + 1) * SZ_PI, *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L;
+    double *Gk = f->G + k * SZ_G;
+    memset(Gk, 0, sizeof(double) * SZ_G);
+    mac(Gk, NE, NU, PiT1, NE, NX, Bk, NX);
+    terminal_schur(f, Lk, Gk);
+    if (k == 0) return;
+    double h[NX], Acl[NX * NX];
+    double *pc = pck + k * NX;
+    for (int i = 0; i < NX; ++i) pc[i] = 0.0;
+    mac(pc, NX, 1, f->P + (k + 1) * SZ_P, NX, NX, ck, NX);
+    for (int i = 0; i < NX; ++i) h[i] = pvec[(k + 1) * NX + i] + rs * pc[i];
+    back_stage(k, Ak, Bk, Kk, Lk, PiT1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX);
+    memcpy(Acl, Ak, sizeof(Acl));
+    mac(Acl, NX, NX, Bk, NX, NU, Kk, NU);
+    double *PiTk = f->Pi + k * SZ_PI;
+    memset(PiTk, 0, sizeof(double) * SZ_PI);
+    mac(PiTk, NE, NX, PiT1, NE, NX, Acl, NX);
+}
+
 /* A helper thread for the factorisation sweep (settings->threads = 2). The sweep's critical path is
  * the Riccati recursion of P_k and K_k; what follows from K_k and L_k without feeding back into it,
  * the predictor's backward substitution (P_{k+1} c_k, the input step's feedforward, p_k), G_k, S and
@@ -577,41 +609,15 @@ typedef struct {
 static helper_t helper;
 static pthread_mutex_t helper_start = PTHREAD_MUTEX_INITIALIZER;  /* two first calls at once start one */
 
-static double helper_clock(void)
-{
-    struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
-    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
-}
-
-/* the helper's share of stage k (k = 0: G_0 and S only; stage 0's substitution is first_back's) */
+/* the helper's share of stage k */
 static void helper_stage(long k)
 {
-    fact_t *f = helper.f;
-    const double *Ak = helper.A + k * NX * NX, *Bk = helper.B + k * NX * NU, *ck = helper.ct + k * NX;
-    const double *PiT1 = f->Pi + (k + 1) * SZ_PI, *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L;
-    double *Gk = f->G + k * SZ_G;
     if (k > 0) {
         prefetch_interval(helper.A, helper.B, helper.ct, k - 1);
         prefetch(helper.s->q + (k - 1) * NS, NS * DB);
-        prefetch_w(f->Pi + (k - 1) * SZ_PI, SZ_PI * DB);
+        prefetch_w(helper.f->Pi + (k - 1) * SZ_PI, SZ_PI * DB);
     }
-    memset(Gk, 0, sizeof(double) * SZ_G);
-    mac(Gk, NE, NU, PiT1, NE, NX, Bk, NX);
-    terminal_schur(f, Lk, Gk);
-    if (k == 0) return;
-    double h[NX], Acl[NX * NX];
-    double *pc = helper.pck + k * NX;
-    for (int i = 0; i < NX; ++i) pc[i] = 0.0;
-    mac(pc, NX, 1, f->P + (k + 1) * SZ_P, NX, NX, ck, NX);
-    for (int i = 0; i < NX; ++i) h[i] = helper.pvec[(k + 1) * NX + i] + helper.rs * pc[i];
-    back_stage(k, Ak, Bk, Kk, Lk, PiT1, helper.s->q + k * NS, h, ck, helper.rs, helper.s->dv + k * NS, helper.esn,
-               helper.pvec + k * NX);
-    memcpy(Acl, Ak, sizeof(Acl));
-    mac(Acl, NX, NX, Bk, NX, NU, Kk, NU);
-    double *PiTk = f->Pi + k * SZ_PI;
-    memset(PiTk, 0, sizeof(double) * SZ_PI);
-    mac(PiTk, NE, NX, PiT1, NE, NX, Acl, NX);
+    stage_share(helper.f, helper.s, helper.A, helper.B, helper.ct, helper.rs, helper.esn, helper.pvec, helper.pck, k);
 }
 
 static void *helper_main(void *arg)
@@ -623,7 +629,7 @@ static void *helper_main(void *arg)
         double spin_end = 0.0;
         for (long spins = 0; (g = atomic_load_explicit(&helper.generation, memory_order_acquire)) == seen; ++spins) {
             if ((spins & 255) == 0) {
-                const double t = helper_clock();
+                const double t = monotonic_s();  /* the real clock, also under PMPC_TEST_CLOCK */
                 if (spins == 0) spin_end = t + 50e-6;
                 else if (t > spin_end) {
                     pthread_mutex_lock(&helper.mu);
@@ -730,8 +736,7 @@ static PMPC_INLINE int factor_sweep(fact_t *f, iter_t *s, const double *H, const
         for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
         costate_stage(f, pvec, s->dv, cs, N - 1, pi);
     }
-    double Fxx[NX * NX], FuxT[NX * NU], Fuu[NU * NU], PA[NX * NX], PB[NX * NU], At[NX * NX];
-    double Acl[NX * NX], sg[NS], h[NX];
+    double Fxx[NX * NX], FuxT[NX * NU], Fuu[NU * NU], PA[NX * NX], PB[NX * NU], At[NX * NX], sg[NS];
     /* terminal: P_N = H_N + diag(sg_N), p_N = q_N, Pi_N = E' (stored as E) */
     double *PN = f->P + N * SZ_P;
     const double *HN = H + N * NS * NS;
@@ -754,9 +759,8 @@ static PMPC_INLINE int factor_sweep(fact_t *f, iter_t *s, const double *H, const
             cs->pending = 0;
             return ABANDONED;
         }
-        const double *Hk = H + k * NS * NS, *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
-        const double *P1 = f->P + (k + 1) * SZ_P, *PiT1 = f->Pi + (k + 1) * SZ_PI, *p1 = pvec + (k + 1) * NX;
-        double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
+        const double *Hk = H + k * NS * NS, *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *P1 = f->P + (k + 1) * SZ_P;
+        double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L;
         if (k > 0) prefetch_factor_stage(f, s, H, g, A, B, ct, k - 1);
         if (lazy && k > 0) costate_stage(f, pvec, s->dv, cs, k - 1, pi);
         prep_stage(s, k * NS, NS, Hk, g + k * NS, rs, sg);
@@ -793,25 +797,10 @@ static PMPC_INLINE int factor_sweep(fact_t *f, iter_t *s, const double *H, const
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NU; ++i) EL(Kk, i, j, NU) = -EL(FuxT, j, i, NX);
         fuu_solve(Lk, Kk, NX);
-        if (!par) {
-            /* G = B' Pi_{k+1} (stored as G' = Pi_{k+1}' B); S -= G' Fuu^{-1} G = W' W with W = Li G */
-            memset(Gk, 0, sizeof(double) * SZ_G);
-            mac(Gk, NE, NU, PiT1, NE, NX, Bk, NX);
-            terminal_schur(f, Lk, Gk);
-        }
-        /* s_0 is fixed: P_0 and Pi_0 are not needed, and stage 0's backward substitution, the one
-         * part of the sweep that depends on s_0, is first_back's */
-        if (k == 0) {
-            HELPER_PUBLISH(0);
+        if (k == 0) {  /* no P_0: stage 0 ends with its share */
+            if (par) HELPER_PUBLISH(0);
+            else stage_share(f, s, A, B, ct, rs, esn, pvec, pck, 0);
             break;
-        }
-        if (!par) {
-            /* the predictor's backward substitution at this stage */
-            double *pc = pck + k * NX;
-            for (int i = 0; i < NX; ++i) pc[i] = 0.0;
-            mac(pc, NX, 1, P1, NX, NX, ck, NX);
-            for (int i = 0; i < NX; ++i) h[i] = p1[i] + rs * pc[i];
-            back_stage(k, Ak, Bk, Kk, Lk, PiT1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX);
         }
         /* P_k = Fxx + diag(sg_x) + Fux' K, symmetrised */
         double *Pk = f->P + k * SZ_P;
@@ -824,16 +813,8 @@ static PMPC_INLINE int factor_sweep(fact_t *f, iter_t *s, const double *H, const
                 EL(Pk, i, j, NX) = t;
                 EL(Pk, j, i, NX) = t;
             }
-        if (par) {  /* the rest of the stage is the helper's */
-            if ((k & 7) == 0) HELPER_PUBLISH(k);
-            continue;
-        }
-        /* Pi_k = (A + B K)' Pi_{k+1}, stored as Pi_k' = Pi_{k+1}' (A + B K) */
-        memcpy(Acl, Ak, sizeof(Acl));
-        mac(Acl, NX, NX, Bk, NX, NU, Kk, NU);
-        double *PiTk = f->Pi + k * SZ_PI;
-        memset(PiTk, 0, sizeof(double) * SZ_PI);
-        mac(PiTk, NE, NX, PiT1, NE, NX, Acl, NX);
+        if (!par) stage_share(f, s, A, B, ct, rs, esn, pvec, pck, k);
+        else if ((k & 7) == 0) HELPER_PUBLISH(k);  /* the rest of the stage is the helper's */
     }
     HELPER_END(0);
     cs->pending = 0;
