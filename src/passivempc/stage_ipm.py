@@ -102,8 +102,9 @@ class StageIPM:
     - `threads`: 1 (the default), or 2: a helper thread takes the part of each factorisation sweep
       that does not feed back into its Riccati recursion (the predictor's backward substitution,
       the terminal sensitivity and Schur complement), stage by stage behind it. On the arm at N =
-      1750 an interior-point iteration then takes about 0.87 of the time; the results agree with one
-      thread's to rounding (5e-14). The helper spins about 50 us after each sweep, then sleeps; it
+      1750 an interior-point iteration then takes 0.83-0.98 of the time; the results are one
+      thread's (to the bit on the arm's QPs, to rounding where the compiler fuses the helper's copy
+      of the stage code otherwise). The helper spins about 50 us after each sweep, then sleeps; it
       needs a core of its own: leave it at 1 where the cores are busy (a campaign's workers).
 
     **Raises**
