@@ -1,11 +1,12 @@
-"""StageIPM's helper thread for the factorisation sweep (IPMSettings.threads = 2, StageIPM(threads=2)).
+"""StageIPM's horizon split on two threads (IPMSettings.threads = 2, StageIPM(threads=2)).
 
-The helper takes the sweep's backward substitution, G, S and the terminal sensitivity stage by
-stage behind the caller's Riccati recursion, with the same operations in the same order per
-accumulator: the results are the one-thread solver's to rounding, which these tests hold it to
-through every path that ends a sweep early (a failed factorisation, an iteration
-given up at its limit), with two Python threads solving at once (one sweeps alone) and in a
-forked child (whose helper is the parent's no longer)."""
+Each sweep's stages [0, m) go to a helper thread, [m, N) stay with the caller, and the halves meet
+in a small dense system at s_m (see "The horizon split" in _stage_ipm.c): the same Newton step in
+another order, so the results are the one-thread solver's to its tolerances, which these tests
+hold it to, and where the helper is busy (another Python thread's solve) the caller sweeps both
+halves itself, to the same results to the bit. Also through every path that ends a sweep early (a
+failed factorisation in either half, an iteration given up at its limit) and in a forked child
+(whose helper is the parent's no longer)."""
 
 from __future__ import annotations
 
@@ -49,21 +50,27 @@ def solver(cache):
     return s
 
 
-def _same(a, b):
-    """The same status, and the same iterates to within the solver's tolerance (1e-8): the helper's
-    copy of the stage code may be compiled with other fused multiply-adds than the caller's (on the
-    arm's shape with GCC 12 the two agree to the bit; on this test's 4 states the steps 1.6e-12
-    apart, a costate 2.7e-9, a multiplier 6.7e-9). Where that rounding decides a convergence test
-    the other way (a QP whose last iterations creep at 1e-9), the two stop an iteration or two
-    apart on the same solution: then to 1e-3."""
+def _same(a, b, apart=3):
+    """The same status, and the same iterates to within the solver's tolerance (1e-8): the split
+    computes the Newton step in another order (on the random QPs the steps 1e-15 apart after five
+    iterations, on the arm's real-time QPs at N = 1750 1.3e-12). Where that rounding decides a
+    convergence test the other way (a QP whose last iterations creep at the stationarity's rounding
+    floor), the two stop up to `apart` iterations apart on the same solution: then to 1e-3."""
     assert a.status == b.status
     if a.iterations == b.iterations:
         for name in ("step", "multipliers", "costates", "terminal"):
             x, y = getattr(a, name), getattr(b, name)
             np.testing.assert_allclose(x, y, rtol=1e-8, atol=1e-8 * max(1.0, float(np.max(np.abs(y)))), err_msg=name)
     else:
-        assert abs(a.iterations - b.iterations) <= 2 and a.status is QPStatus.CONVERGED
+        assert abs(a.iterations - b.iterations) <= apart and a.status is QPStatus.CONVERGED
         np.testing.assert_allclose(a.step, b.step, rtol=0, atol=1e-3 * max(1.0, float(np.max(np.abs(b.step)))))
+
+
+def _bitwise(a, b):
+    """The same result to the bit (status, iterations, iterate, multipliers, costates)."""
+    assert (a.status, a.iterations) == (b.status, b.iterations)
+    for name in ("step", "multipliers", "costates", "terminal"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
 def test_two_threads_solve_the_random_qps_as_one(solver):
@@ -84,7 +91,11 @@ def test_two_threads_solve_the_arm_s_qps_as_one(cache):
         pytest.skip("no helper thread in this build")
     for name, q in QPS.items():
         settings = IPMSettings(tol=1e-9, optimality_tol=5e-9, max_iter=100)
-        _same(arm.solve(*_data(q), settings=settings.replace(threads=2)), arm.solve(*_data(q), settings=settings))
+        # "transient15" ends at complementarity 5e-10 with its stationarity (about 1e-6 of its
+        # gradient scale) hovering around the tolerance: one thread converges after 13 iterations,
+        # the split after 10 or 21 (which, depends on how the compiler fused its arithmetic)
+        _same(arm.solve(*_data(q), settings=settings.replace(threads=2)), arm.solve(*_data(q), settings=settings),
+              apart=10 if name == "transient15" else 3)
 
 
 def test_a_preparation_and_its_feedback_with_two_threads(solver):
@@ -99,11 +110,11 @@ def test_a_preparation_and_its_feedback_with_two_threads(solver):
         _same(results[1], results[0])
 
 
-def test_a_failed_factorisation_stops_the_helper_and_the_next_solve_uses_it_again(solver):
+@pytest.mark.parametrize("k", [N // 3, 2 * N // 3], ids=["helper-half", "caller-half"])
+def test_a_failed_factorisation_stops_the_helper_and_the_next_solve_uses_it_again(solver, k):
     data = _qp(0)
     ns = NX + NU
     H = data["H"].copy()
-    k = N // 3  # the helper is still behind the caller when stage k fails
     block = H[k * ns * ns:(k + 1) * ns * ns].reshape(ns, ns, order="F")
     block[NX:, NX:] -= 50.0 * np.eye(NU)
     H[k * ns * ns:(k + 1) * ns * ns] = block.ravel(order="F")
@@ -113,27 +124,39 @@ def test_a_failed_factorisation_stops_the_helper_and_the_next_solve_uses_it_agai
 
 
 def test_iterations_given_up_at_every_clock_check_with_the_helper(cache):
-    """The counting clock of tests/test_deadline.py: limits at every reading in turn give up the
-    factorisation sweep (the helper with it) at each of its checks; each result is one thread's."""
+    """The counting clock of tests/test_deadline.py (read by the caller only, in its half): limits
+    at every reading in turn give up each sweep at each of its checks, the helper's half with it
+    (which then applies its share of the last step's costates); each result is the solve with two
+    threads stopped by max_iter after as many iterations, the iterate and multipliers to the bit."""
     clocked = StageIPMSolver(640, NX, NU, np.arange(NE), flags=(*DEFAULT_FLAGS, "-DPMPC_TEST_CLOCK=8"), compile=cache)
     if clocked.max_threads < 2:
         pytest.skip("no helper thread in this build")
     data = _qp(5, n=640)
+    st = IPMSettings(threads=2)
+    refs = {}
     given_up = 0
     for n in range(1, 5000):
-        st = IPMSettings(time_limit=float(np.expm1(n / 8)))
-        two = clocked.solve(**data, settings=st.replace(threads=2))
-        _same(two, clocked.solve(**data, settings=st))
-        given_up += two.abandoned_at > 0.0
+        two = clocked.solve(**data, settings=st.replace(time_limit=float(np.expm1(n / 8))))
         if two.status is QPStatus.CONVERGED:
             break
+        assert two.status is QPStatus.TIME_LIMIT
+        k = two.iterations
+        if k not in refs:
+            refs[k] = clocked.solve(**data, settings=st.replace(max_iter=k))
+        for name in ("step", "multipliers"):
+            np.testing.assert_array_equal(getattr(two, name), getattr(refs[k], name), err_msg=name)
+        for name in ("costates", "terminal"):
+            np.testing.assert_allclose(getattr(two, name), getattr(refs[k], name), rtol=1e-13, atol=1e-15, err_msg=name)
+        given_up += two.abandoned_at > 0.0
     assert two.status is QPStatus.CONVERGED and given_up > 0
+    _same(two, clocked.solve(**data, settings=IPMSettings()))
 
 
-def test_two_python_threads_solving_at_once_get_one_thread_s_results(solver, cache):
-    """The helper serves one sweep at a time; a solve that finds it busy sweeps alone, with the same results."""
+def test_two_python_threads_solving_at_once_get_the_same_results(solver, cache):
+    """The helper serves one solve at a time; a solve that finds it busy sweeps both halves itself,
+    with the same results to the bit."""
     qps = [_qp(seed) for seed in range(4)]
-    expected = [solver.solve(**q, settings=IPMSettings()) for q in qps]
+    expected = [solver.solve(**q, settings=IPMSettings(threads=2)) for q in qps]
     solvers = [solver, StageIPMSolver(N, NX, NU, np.arange(NE), compile=cache)]
     errors = []
 
@@ -141,7 +164,7 @@ def test_two_python_threads_solving_at_once_get_one_thread_s_results(solver, cac
         try:
             for _ in range(3):
                 for q, e in zip(qps, expected):
-                    _same(s.solve(**q, settings=IPMSettings(threads=2)), e)
+                    _bitwise(s.solve(**q, settings=IPMSettings(threads=2)), e)
         except Exception as exc:  # noqa: BLE001 - reported below
             errors.append(exc)
 
@@ -190,10 +213,12 @@ def test_threads_are_validated(cache):
 
 
 def test_the_closed_loop_with_stage_ipm_threads_2_is_the_one_thread_loop():
+    """The same closed loop to rounding (its QPs solved to their tolerances either way)."""
     ocp = msd_problem()
     runs = []
     for threads in (1, 2):
         mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(threads=threads)))
         runs.append(pm.simulate(mpc, ocp.model, [0.0, 0.0], 2.0))
-    assert runs[0].applied_cost == runs[1].applied_cost and runs[0].steps == runs[1].steps == 10
-    np.testing.assert_array_equal(runs[0].u_fine, runs[1].u_fine)
+    assert runs[0].steps == runs[1].steps == 10
+    assert runs[1].applied_cost == pytest.approx(runs[0].applied_cost, rel=1e-9)
+    np.testing.assert_allclose(runs[1].u_fine, runs[0].u_fine, rtol=0, atol=1e-7)

@@ -172,16 +172,20 @@ typedef struct {
     int ahead;               /* the iterations taken at the predicted state d0 = 0 (settings->ahead_iterations) */
     double iteration_seconds; /* the mean time of the last preparation's iterations ahead (0: none yet) */
     double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1];
+    long split_m;            /* the horizon split's (0: none) */
+    double esnl[NX];         /* its lower half's s_m^0 */
 } prep_t;
 #define PREP_MAGIC 0x70726570L
 enum { PHASE_SOLVE = 0, PHASE_PREPARE = 1, PHASE_FEEDBACK = 2 };
+
+static long split_work(long N);
 
 long pmpc_ipm_work_size(long N)
 {
     long nv = nv_of(N);
     /* P, Pi for k = 1..N; K, L, G for k = 0..N-1; ten per-variable arrays, six per soft bound (2 nv each),
      * three per-state, the bound mask (one byte per variable) */
-    return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G) + 10 * nv + 12 * nv + 3 * (N + 1) * NX + nv / 8 + 1 + NE * NE + 64 + (long)(sizeof(prep_t) / sizeof(double)) + 1;
+    return (N + 1) * (SZ_P + SZ_PI) + N * (SZ_K + SZ_L + SZ_G) + 10 * nv + 12 * nv + 3 * (N + 1) * NX + nv / 8 + 1 + NE * NE + 64 + split_work(N) + (long)(sizeof(prep_t) / sizeof(double)) + 1;
 }
 
 /* in-place lower Cholesky of an n x n column-major matrix; 0 on success */
@@ -347,27 +351,22 @@ static PMPC_INLINE void mac(double *restrict out, int rows, int cols, const doub
  * + Pi_{k+1} nu. The Newton step does not use them, so they are applied lazily: stage by stage in
  * the next factorisation sweep just before that stage's P and Pi are overwritten (the memory is
  * read there anyway), or in one pass when convergence is checked or the solve ends. */
-typedef struct { int pending; double api; double nu[NE > 0 ? NE : 1]; } costate_t;
+typedef struct { int pending; double api; double nu[NE > 0 ? NE : 1]; double nul[NX]; } costate_t;
 
-static PMPC_INLINE void costate_stage(const fact_t *f, const double *pvec, const double *dv, const costate_t *cs, long k, double *pi)
+/* stage k's costate from the factorisation f of its half (ne: NE, or NX for a split's lower half, whose
+ * terminal multiplier is nuv = cs->nul) */
+static PMPC_INLINE void costate_stage(const fact_t *f, const double *pvec, const double *dv, double api, const double *nuv,
+                                      const int ne, long k, double *pi)
 {
     double o[NX];
     for (int i = 0; i < NX; ++i) o[i] = pvec[(k + 1) * NX + i];
     mac(o, NX, 1, f->P + (k + 1) * SZ_P, NX, NX, dv + (k + 1) * NS, NX);
-    const double *PiT1 = f->Pi + (k + 1) * SZ_PI;
+    const double *PiT1 = f->Pi + (k + 1) * NX * ne;
     for (int i = 0; i < NX; ++i) {
         double t = o[i];
-        for (int j = 0; j < NE; ++j) t += EL(PiT1, j, i, NE) * cs->nu[j];
-        pi[k * NX + i] += cs->api * (t - pi[k * NX + i]);
+        for (int j = 0; j < ne; ++j) t += EL(PiT1, j, i, ne) * nuv[j];
+        pi[k * NX + i] += api * (t - pi[k * NX + i]);
     }
-}
-
-static void costates(const fact_t *f, const double *pvec, const double *dv, costate_t *cs, double *pi, double *nu)
-{
-    if (!cs->pending) return;
-    for (long k = 0; k < f->N; ++k) costate_stage(f, pvec, dv, cs, k, pi);
-    for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
-    cs->pending = 0;
 }
 
 /* The variables of one stage (i0 .. i0 + ns - 1): 1/slacks, the barrier diagonal sg and the
@@ -409,7 +408,7 @@ static PMPC_INLINE void prep_stage(iter_t *s, long i0, int ns, const double *Hk,
  * the nu = 0 solution, so that one forward sweep suffices) and, for k > 0, p_k. */
 static PMPC_INLINE void back_stage(long k, const double *Ak, const double *Bk, const double *Kk, const double *Lk,
                                    const double *PiT1, const double *qk, const double *h, const double *ck, double rs,
-                                   double *dvk, double *esn, double *pk)
+                                   double *dvk, double *esn, double *pk, const int ne)
 {
     double fu[NU], k0[NU], bk[NX];
     for (int i = 0; i < NU; ++i) {
@@ -422,10 +421,10 @@ static PMPC_INLINE void back_stage(long k, const double *Ak, const double *Bk, c
     for (int i = 0; i < NU; ++i) dvk[NX + i] = k0[i];
     for (int i = 0; i < NX; ++i) bk[i] = rs * ck[i];
     mac(bk, NX, 1, Bk, NX, NU, k0, NU);
-    double t[NE > 0 ? NE : 1];
-    for (int j = 0; j < NE; ++j) t[j] = 0.0;
-    mac(t, NE, 1, PiT1, NE, NX, bk, NX);
-    for (int j = 0; j < NE; ++j) esn[j] += t[j];
+    double t[NX];
+    for (int j = 0; j < ne; ++j) t[j] = 0.0;
+    mac(t, ne, 1, PiT1, ne, NX, bk, NX);
+    for (int j = 0; j < ne; ++j) esn[j] += t[j];
     if (k == 0) return;
     for (int i = 0; i < NX; ++i) {
         double t = qk[i];
@@ -439,15 +438,27 @@ static PMPC_INLINE void back_stage(long k, const double *Ak, const double *Bk, c
  * sweep that depends on the initial state s_0 = d0 (through H_0's coupling of s_0 and u_0 and the
  * residual of the first interval): q_0 (prep_stage again, which recomputes its barrier terms to the
  * same values), P_1 c_0 and the input step's feedforward. Not inlined, like dynamics_residual. */
-static PMPC_NOINLINE void first_back(const fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
-                       const double *ct, double rs, double *pvec, double *pck, double *esn)
+static PMPC_INLINE void first_back_n(const fact_t *f, iter_t *s, const double *H, const double *g, const double *A,
+                                     const double *B, const double *ct, double rs, double *pvec, double *pck, double *esn,
+                                     const int ne)
 {
     double sg[NS], h[NX];
     prep_stage(s, 0, NS, H, g, rs, sg);
     for (int i = 0; i < NX; ++i) pck[i] = 0.0;
     mac(pck, NX, 1, f->P + SZ_P, NX, NX, ct, NX);
     for (int i = 0; i < NX; ++i) h[i] = pvec[NX + i] + rs * pck[i];
-    back_stage(0, A, B, f->K, f->L, f->Pi + SZ_PI, s->q, h, ct, rs, s->dv, esn, pvec);
+    back_stage(0, A, B, f->K, f->L, f->Pi + NX * ne, s->q, h, ct, rs, s->dv, esn, pvec, ne);
+}
+static PMPC_NOINLINE void first_back(const fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
+                       const double *ct, double rs, double *pvec, double *pck, double *esn)
+{
+    first_back_n(f, s, H, g, A, B, ct, rs, pvec, pck, esn, NE);
+}
+/* the same for a split's lower half (its own P_1, Pi_1 of NX columns, p and s_m^0) */
+static PMPC_NOINLINE void first_back_lower(const fact_t *f, iter_t *s, const double *H, const double *g, const double *A,
+                                           const double *B, const double *ct, double rs, double *pvec, double *pck, double *esn)
+{
+    first_back_n(f, s, H, g, A, B, ct, rs, pvec, pck, esn, NX);
 }
 
 /* Prefetching: the sweeps stream a dozen arrays at once, more than the hardware prefetchers follow
@@ -484,37 +495,37 @@ static PMPC_INLINE void prefetch_entries(const double *const *arrays, int count,
 
 /* what the factorisation sweep reads and writes at stage k */
 static PMPC_INLINE void prefetch_factor_stage(const fact_t *f, const iter_t *s, const double *H, const double *g,
-                                              const double *A, const double *B, const double *ct, long k)
+                                              const double *A, const double *B, const double *ct, long k, const int ne)
 {
     const double *entries[] = {g, s->v, s->tl, s->tu, s->ll, s->lu, s->rl, s->ru};
     prefetch(H + k * NS * NS, NS * NS * DB);
     prefetch_interval(A, B, ct, k);
     prefetch_entries(entries, 8, k);
     prefetch_w(f->P + k * SZ_P, SZ_P * DB);
-    prefetch_w(f->Pi + k * SZ_PI, SZ_PI * DB);
+    prefetch_w(f->Pi + k * NX * ne, NX * ne * DB);
     prefetch_w(f->K + k * SZ_K, SZ_K * DB);
 }
 
 /* what the corrector's backward substitution reads at stage k */
 static PMPC_INLINE void prefetch_correct_stage(const fact_t *f, const iter_t *s, const double *A, const double *B,
-                                               const double *ct, const double *pck, long k)
+                                               const double *ct, const double *pck, long k, const int ne)
 {
     const double *entries[] = {s->q, s->al, s->au, s->itl, s->itu};
     prefetch_interval(A, B, ct, k);
     prefetch(pck + k * NX, NX * DB);
-    prefetch(f->Pi + (k + 1) * SZ_PI, SZ_PI * DB);
+    prefetch(f->Pi + (k + 1) * NX * ne, NX * ne * DB);
     prefetch(f->K + k * SZ_K, SZ_K * DB);
     prefetch_entries(entries, 5, k);
 }
 
 /* what the forward sweep (with its ratio test) reads and writes at stage k */
 static PMPC_INLINE void prefetch_forward_stage(const fact_t *f, const iter_t *s, const double *A, const double *B,
-                                               const double *ct, long k)
+                                               const double *ct, long k, const int ne)
 {
     const double *entries[] = {s->tl, s->tu, s->ll, s->lu, s->itl, s->itu, s->rl, s->ru};
     prefetch_interval(A, B, ct, k);
     prefetch(f->K + k * SZ_K, SZ_K * DB);
-    prefetch(f->G + k * SZ_G, SZ_G * DB);
+    prefetch(f->G + k * NU * ne, NU * ne * DB);
     prefetch_entries(entries, 8, k);
     prefetch_w(s->dv + k * NS, NS * DB);
     prefetch_w(s->al + k * NS, NS * DB);
@@ -522,19 +533,19 @@ static PMPC_INLINE void prefetch_forward_stage(const fact_t *f, const iter_t *s,
 }
 
 /* S -= G' Fuu^{-1} G = W' W with W = Li G (one stage's share of the terminal Schur complement) */
-static PMPC_INLINE void terminal_schur(fact_t *f, const double *Lk, const double *Gk)
+static PMPC_INLINE void terminal_schur(fact_t *f, const double *Lk, const double *Gk, const int ne)
 {
-    double W[NU * (NE > 0 ? NE : 1)];
-    for (int j = 0; j < NE; ++j)
+    double W[NU * NX];
+    for (int j = 0; j < ne; ++j)
         for (int i = 0; i < NU; ++i) {
             double t = 0.0;
-            for (int l = 0; l <= i; ++l) t += EL(Lk, i, l, NU) * EL(Gk, j, l, NE);
+            for (int l = 0; l <= i; ++l) t += EL(Lk, i, l, NU) * EL(Gk, j, l, ne);
             EL(W, i, j, NU) = t;
         }
-    for (int j = 0; j < NE; ++j)
+    for (int j = 0; j < ne; ++j)
         for (int l = 0; l < NU; ++l) {
             const double a = EL(W, l, j, NU);
-            for (int i = 0; i < NE; ++i) EL(f->S, i, j, NE) -= EL(W, l, i, NU) * a;
+            for (int i = 0; i < ne; ++i) EL(f->S, i, j, ne) -= EL(W, l, i, NU) * a;
         }
 }
 
@@ -545,224 +556,82 @@ static PMPC_INLINE void terminal_schur(fact_t *f, const double *Lk, const double
  * (stored as Pi_k' = Pi_{k+1}' (A + B K)). s_0 is fixed: P_0 and Pi_0 are not needed, and stage 0's
  * backward substitution, the one part of the sweep that depends on s_0, is first_back's. */
 static PMPC_INLINE void stage_share(fact_t *f, const iter_t *s, const double *A, const double *B, const double *ct,
-                                    double rs, double *esn, double *pvec, double *pck, long k)
+                                    double rs, double *esn, double *pvec, double *pck, long k, const int ne)
 {
     const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
-    const double *PiT1 = f->Pi + (k + 1) * SZ_PI, *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L;
-    double *Gk = f->G + k * SZ_G;
-    memset(Gk, 0, sizeof(double) * SZ_G);
-    mac(Gk, NE, NU, PiT1, NE, NX, Bk, NX);
-    terminal_schur(f, Lk, Gk);
+    const double *PiT1 = f->Pi + (k + 1) * NX * ne, *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L;
+    double *Gk = f->G + k * NU * ne;
+    memset(Gk, 0, sizeof(double) * NU * ne);
+    mac(Gk, ne, NU, PiT1, ne, NX, Bk, NX);
+    terminal_schur(f, Lk, Gk, ne);
     if (k == 0) return;
     double h[NX], Acl[NX * NX];
     double *pc = pck + k * NX;
     for (int i = 0; i < NX; ++i) pc[i] = 0.0;
     mac(pc, NX, 1, f->P + (k + 1) * SZ_P, NX, NX, ck, NX);
     for (int i = 0; i < NX; ++i) h[i] = pvec[(k + 1) * NX + i] + rs * pc[i];
-    back_stage(k, Ak, Bk, Kk, Lk, PiT1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX);
+    back_stage(k, Ak, Bk, Kk, Lk, PiT1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX, ne);
     memcpy(Acl, Ak, sizeof(Acl));
     mac(Acl, NX, NX, Bk, NX, NU, Kk, NU);
-    double *PiTk = f->Pi + k * SZ_PI;
-    memset(PiTk, 0, sizeof(double) * SZ_PI);
-    mac(PiTk, NE, NX, PiT1, NE, NX, Acl, NX);
+    double *PiTk = f->Pi + k * NX * ne;
+    memset(PiTk, 0, sizeof(double) * NX * ne);
+    mac(PiTk, ne, NX, PiT1, ne, NX, Acl, NX);
 }
 
-/* A helper thread for the factorisation sweep (settings->threads = 2). The sweep's critical path is
- * the Riccati recursion of P_k and K_k; what follows from K_k and L_k without feeding back into it,
- * the predictor's backward substitution (P_{k+1} c_k, the input step's feedforward, p_k), G_k, S and
- * the terminal sensitivity Pi_k, the helper takes stage by stage behind the caller, which publishes
- * its progress every 8 stages (helper_stage: the same operations in the same order per accumulator
- * as the one-thread sweep, so the results agree to rounding). One helper per process, started on
- * first use (again in a forked child), spinning about 50 us after a sweep, then asleep on a
- * condition variable; a call that finds it busy (another thread's solve) sweeps alone. On the arm
- * at N = 1750: 0.87 of the time per iteration (BENCHMARKS.md, "A second thread for the
- * factorisation"). */
-#if defined(__GNUC__) && (defined(__unix__) || defined(__APPLE__)) && !defined(__STDC_NO_ATOMICS__)
-#define PMPC_HELPER 1
-#include <pthread.h>
-#include <stdatomic.h>
-#include <unistd.h>
+/* whether a sweep at stage k gives up its iteration: on the caller, the clock (ABANDON); on the
+ * helper thread, the caller's request (every 8 stages: the helper never reads the clock, whose test
+ * version counts its readings) */
+#define GIVE_UP(k, at, on_helper) ((on_helper) ? (((k) & 7) == 0 && helper_cancelled()) : ABANDON(k, at))
+static int helper_cancelled(void);
 
-#if defined(__x86_64__) || defined(__i386__)
-#define CPU_RELAX() __builtin_ia32_pause()
-#elif defined(__aarch64__)
-#define CPU_RELAX() __asm__ __volatile__("yield")
-#else
-#define CPU_RELAX() __asm__ __volatile__("" ::: "memory")
-#endif
-
-typedef struct {
-    _Atomic pid_t started;     /* the process that started the thread (0: none) */
-    pthread_t thread;
-    pthread_mutex_t busy;      /* held by the sweep that uses the helper */
-    pthread_mutex_t mu;
-    pthread_cond_t cv;
-    _Atomic long generation;   /* a new sweep for the helper */
-    _Atomic long progress;     /* the caller's: stages >= progress have K, L and P_{k+1} */
-    _Atomic int cancel, idle;
-    /* the sweep */
-    fact_t *f;
-    const iter_t *s;
-    const double *A, *B, *ct;
-    double rs, *esn, *pvec, *pck;
-} helper_t;
-static helper_t helper;
-static pthread_mutex_t helper_start = PTHREAD_MUTEX_INITIALIZER;  /* two first calls at once start one */
-
-/* the helper's share of stage k */
-static void helper_stage(long k)
-{
-    if (k > 0) {
-        prefetch_interval(helper.A, helper.B, helper.ct, k - 1);
-        prefetch(helper.s->q + (k - 1) * NS, NS * DB);
-        prefetch_w(helper.f->Pi + (k - 1) * SZ_PI, SZ_PI * DB);
-    }
-    stage_share(helper.f, helper.s, helper.A, helper.B, helper.ct, helper.rs, helper.esn, helper.pvec, helper.pck, k);
-}
-
-static void *helper_main(void *arg)
-{
-    (void)arg;
-    long seen = 0;
-    for (;;) {
-        long g;
-        double spin_end = 0.0;
-        for (long spins = 0; (g = atomic_load_explicit(&helper.generation, memory_order_acquire)) == seen; ++spins) {
-            if ((spins & 255) == 0) {
-                const double t = monotonic_s();  /* the real clock, also under PMPC_TEST_CLOCK */
-                if (spins == 0) spin_end = t + 50e-6;
-                else if (t > spin_end) {
-                    pthread_mutex_lock(&helper.mu);
-                    while (atomic_load(&helper.generation) == seen) pthread_cond_wait(&helper.cv, &helper.mu);
-                    pthread_mutex_unlock(&helper.mu);
-                    continue;
-                }
-            }
-            CPU_RELAX();
-        }
-        seen = g;
-        for (long k = helper.f->N - 1; k >= 0;) {
-            long p;
-            while ((p = atomic_load_explicit(&helper.progress, memory_order_acquire)) > k) {
-                if (atomic_load_explicit(&helper.cancel, memory_order_relaxed)) goto done;
-                CPU_RELAX();
-            }
-            for (; k >= p; --k) helper_stage(k);
-        }
-    done:
-        atomic_store_explicit(&helper.idle, 1, memory_order_release);
-    }
-    return NULL;
-}
-
-/* the helper for one sweep, started if need be; 0 if busy (another thread's sweep) or not started */
-static int helper_begin(fact_t *f, const iter_t *s, const double *A, const double *B, const double *ct, double rs,
-                        double *esn, double *pvec, double *pck)
-{
-    const pid_t pid = getpid();
-    if (atomic_load(&helper.started) != pid) {  /* none yet, or the parent's (a forked child has no thread) */
-        pthread_mutex_lock(&helper_start);
-        if (atomic_load(&helper.started) != pid) {
-            helper_t fresh = {0};
-            helper = fresh;
-            pthread_mutex_init(&helper.busy, NULL);
-            pthread_mutex_init(&helper.mu, NULL);
-            pthread_cond_init(&helper.cv, NULL);
-            atomic_store(&helper.idle, 1);
-            pthread_attr_t attr;
-            pthread_attr_init(&attr);
-            pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
-            const int failed = pthread_create(&helper.thread, &attr, helper_main, NULL);
-            pthread_attr_destroy(&attr);
-            if (!failed) atomic_store(&helper.started, pid);
-        }
-        pthread_mutex_unlock(&helper_start);
-        if (atomic_load(&helper.started) != pid) return 0;
-    }
-    if (pthread_mutex_trylock(&helper.busy)) return 0;
-    helper.f = f; helper.s = s; helper.A = A; helper.B = B; helper.ct = ct;
-    helper.rs = rs; helper.esn = esn; helper.pvec = pvec; helper.pck = pck;
-    atomic_store(&helper.progress, f->N);
-    atomic_store(&helper.cancel, 0);
-    atomic_store(&helper.idle, 0);
-    atomic_fetch_add_explicit(&helper.generation, 1, memory_order_release);
-    pthread_mutex_lock(&helper.mu);
-    pthread_cond_signal(&helper.cv);
-    pthread_mutex_unlock(&helper.mu);
-    return 1;
-}
-
-static PMPC_INLINE void helper_publish(long k) { atomic_store_explicit(&helper.progress, k, memory_order_release); }
-
-/* wait for the helper to finish the sweep (cancel: to stop where it is) and release it */
-static void helper_end(int cancel)
-{
-    if (cancel) atomic_store(&helper.cancel, 1);
-    while (!atomic_load_explicit(&helper.idle, memory_order_acquire)) CPU_RELAX();
-    pthread_mutex_unlock(&helper.busy);
-}
-#endif
-
-int pmpc_ipm_max_threads(void)
-{
-#if defined(PMPC_HELPER) && NE > 0
-    return 2;
-#else
-    return 1;
-#endif
-}
-
-/* The predictor, fused into one backward sweep: per stage the barrier terms (prep_stage), the
+/* One factorisation sweep over the stages hi-1 .. lo: per stage the barrier terms (prep_stage), the
  * Riccati factorisation with that diagonal added to H, and the backward substitution of the
- * predictor's right-hand side. P_{k+1} c_k is kept in pck for the corrector's sweep.
- * 0 on success, 2 if some Fuu is not positive definite, 3 if -S is not, ABANDONED if the clock
- * passed abandon_at (the last step's costates are applied then, nothing else is of use). */
-#ifdef PMPC_HELPER
-#define HELPER_PUBLISH(k) (par ? helper_publish(k) : (void)0)
-#define HELPER_END(cancel) (par ? helper_end(cancel) : (void)0)
-#else
-#define HELPER_PUBLISH(k) ((void)0)
-#define HELPER_END(cancel) ((void)0)
-#endif
-/* factor_predict's sweep, alone (par = 0) or with the helper begun (par = 1): inlined twice, so that
- * each has its own code without a branch on par */
-static PMPC_INLINE int factor_sweep(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
+ * predictor's right-hand side (stage_share). P_{k+1} c_k is kept in pck for the corrector's sweep.
+ * The whole horizon is lo = 0, hi = N, ne = NE, from the terminal stage: P_N = H_N + diag(sg_N),
+ * p_N = q_N, Pi_N = E' (stored as E). A split's halves (threads = 2, see "The horizon split") are
+ * [m, N) the same way and [0, m) with ne = NX from P_m = 0, p_m = 0 and Pi_m = I (its own arrays):
+ * the lower half's solution is affine in the multiplier of s_m = xi. The last step's costates of
+ * the half (pending in cs, its terminal multiplier nuv) are applied stage by stage on the way, just
+ * before that stage's P and Pi are overwritten. 0 on success, 2 if some Fuu is not positive
+ * definite, ABANDONED if the clock passed abandon_at (on the helper: the caller asked it to stop);
+ * the half's pending costates are applied then, nothing else is of use. */
+static PMPC_INLINE int factor_range(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
                                     const double *ct, double rs, const int *eidx, double *pvec, double *pck, double *esn,
-                                    costate_t *cs, double *pi, double *nu, int with_first, double abandon_at, const int par)
+                                    const costate_t *cs, const double *nuv, double *pi, long lo, long hi, const int ne,
+                                    double abandon_at, int on_helper)
 {
     const long N = f->N;
     const int lazy = cs->pending;
-    if (lazy) {
-        for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
-        costate_stage(f, pvec, s->dv, cs, N - 1, pi);
-    }
+    if (lazy) costate_stage(f, pvec, s->dv, cs->api, nuv, ne, hi - 1, pi);
     double Fxx[NX * NX], FuxT[NX * NU], Fuu[NU * NU], PA[NX * NX], PB[NX * NU], At[NX * NX], sg[NS];
-    /* terminal: P_N = H_N + diag(sg_N), p_N = q_N, Pi_N = E' (stored as E) */
-    double *PN = f->P + N * SZ_P;
-    const double *HN = H + N * NS * NS;
-    prep_stage(s, N * NS, NX, HN, g + N * NS, rs, sg);
-    for (int j = 0; j < NX; ++j)
-        for (int i = 0; i < NX; ++i) EL(PN, i, j, NX) = EL(HN, i, j, NX) + (i == j ? sg[i] : 0.0);
-    for (int i = 0; i < NX; ++i) pvec[N * NX + i] = s->q[N * NS + i];
-    for (int j = 0; j < NE * NE; ++j) f->S[j] = 0.0;
-    for (int j = 0; j < NE; ++j) esn[j] = 0.0;
-    double *PiN = f->Pi + N * SZ_PI;
-    for (int j = 0; j < SZ_PI; ++j) PiN[j] = 0.0;
-    for (int j = 0; j < NE; ++j) EL(PiN, j, eidx[j], NE) = 1.0;
-    for (long k = N - 1; k >= 0; --k) {
-        if (ABANDON(k, abandon_at)) {
-            HELPER_END(1);
-            /* the last step's costates of stages k-1 .. 0 (their P and Pi are the last sweep's still):
+    double *Phi = f->P + hi * SZ_P, *PiT = f->Pi + hi * NX * ne;
+    for (int j = 0; j < ne * ne; ++j) f->S[j] = 0.0;
+    for (int j = 0; j < ne; ++j) esn[j] = 0.0;
+    for (int j = 0; j < NX * ne; ++j) PiT[j] = 0.0;
+    if (hi == N) {
+        const double *HN = H + N * NS * NS;
+        prep_stage(s, N * NS, NX, HN, g + N * NS, rs, sg);
+        for (int j = 0; j < NX; ++j)
+            for (int i = 0; i < NX; ++i) EL(Phi, i, j, NX) = EL(HN, i, j, NX) + (i == j ? sg[i] : 0.0);
+        for (int i = 0; i < NX; ++i) pvec[N * NX + i] = s->q[N * NS + i];
+        for (int j = 0; j < ne; ++j) EL(PiT, j, eidx[j], ne) = 1.0;
+    } else {
+        for (int j = 0; j < SZ_P; ++j) Phi[j] = 0.0;
+        for (int i = 0; i < NX; ++i) pvec[hi * NX + i] = 0.0;
+        for (int j = 0; j < ne; ++j) EL(PiT, j, j, ne) = 1.0;
+    }
+    for (long k = hi - 1; k >= lo; --k) {
+        if (GIVE_UP(k, abandon_at, on_helper)) {
+            /* the last step's costates of stages k-1 .. lo (their P and Pi are the last sweep's still):
              * as if the sweep had not begun */
             if (lazy)
-                for (long j = k - 1; j >= 0; --j) costate_stage(f, pvec, s->dv, cs, j, pi);
-            cs->pending = 0;
+                for (long j = k - 1; j >= lo; --j) costate_stage(f, pvec, s->dv, cs->api, nuv, ne, j, pi);
             return ABANDONED;
         }
         const double *Hk = H + k * NS * NS, *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *P1 = f->P + (k + 1) * SZ_P;
         double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L;
-        if (k > 0) prefetch_factor_stage(f, s, H, g, A, B, ct, k - 1);
-        if (lazy && k > 0) costate_stage(f, pvec, s->dv, cs, k - 1, pi);
+        if (k > lo) prefetch_factor_stage(f, s, H, g, A, B, ct, k - 1, ne);
+        if (lazy && k > lo) costate_stage(f, pvec, s->dv, cs->api, nuv, ne, k - 1, pi);
         prep_stage(s, k * NS, NS, Hk, g + k * NS, rs, sg);
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NX; ++i) EL(At, j, i, NX) = EL(Ak, i, j, NX);
@@ -789,17 +658,13 @@ static PMPC_INLINE int factor_sweep(fact_t *f, iter_t *s, const double *H, const
                 EL(Fuu, i, j, NU) = t + 0.5 * (t1 + t2);
             }
         memcpy(Lk, Fuu, sizeof(Fuu));
-        if (chol_inv(Lk, NU)) {
-            HELPER_END(1);
-            return 2;
-        }
+        if (chol_inv(Lk, NU)) return 2;
         /* K = -Fuu^{-1} Fux (NU x NX), and its transpose */
         for (int j = 0; j < NX; ++j)
             for (int i = 0; i < NU; ++i) EL(Kk, i, j, NU) = -EL(FuxT, j, i, NX);
         fuu_solve(Lk, Kk, NX);
         if (k == 0) {  /* no P_0: stage 0 ends with its share */
-            if (par) HELPER_PUBLISH(0);
-            else stage_share(f, s, A, B, ct, rs, esn, pvec, pck, 0);
+            stage_share(f, s, A, B, ct, rs, esn, pvec, pck, 0, ne);
             break;
         }
         /* P_k = Fxx + diag(sg_x) + Fux' K, symmetrised */
@@ -813,43 +678,27 @@ static PMPC_INLINE int factor_sweep(fact_t *f, iter_t *s, const double *H, const
                 EL(Pk, i, j, NX) = t;
                 EL(Pk, j, i, NX) = t;
             }
-        if (!par) stage_share(f, s, A, B, ct, rs, esn, pvec, pck, k);
-        else if ((k & 7) == 0) HELPER_PUBLISH(k);  /* the rest of the stage is the helper's */
+        stage_share(f, s, A, B, ct, rs, esn, pvec, pck, k, ne);
     }
-    HELPER_END(0);
+    return 0;
+}
+
+/* the one-thread sweep over the whole horizon (see factor_predict) */
+static int factor_whole(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
+                        const double *ct, double rs, const int *eidx, double *pvec, double *pck, double *esn,
+                        costate_t *cs, double *pi, double *nu, int with_first, double abandon_at)
+{
+    if (cs->pending)
+        for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
+    const int r = factor_range(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, cs->nu, pi, 0, f->N, NE, abandon_at, 0);
+    if (r == ABANDONED) cs->pending = 0;
+    if (r) return r;
     cs->pending = 0;
     /* -S is positive definite when the terminal constraint is controllable */
     for (int j = 0; j < NE * NE; ++j) f->S[j] = -f->S[j];
     if (NE > 0 && chol(f->S, NE)) return 3;
     if (with_first) first_back(f, s, H, g, A, B, ct, rs, pvec, pck, esn);
     return 0;
-}
-#undef HELPER_PUBLISH
-#undef HELPER_END
-
-#ifdef PMPC_HELPER
-/* the sweep with the helper, out of line (beside the one-thread sweep in factor_predict it made that
- * one 2-4 % slower) */
-static PMPC_NOINLINE int factor_sweep_helped(fact_t *f, iter_t *s, const double *H, const double *g, const double *A,
-                                             const double *B, const double *ct, double rs, const int *eidx, double *pvec,
-                                             double *pck, double *esn, costate_t *cs, double *pi, double *nu,
-                                             int with_first, double abandon_at)
-{
-    return factor_sweep(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, pi, nu, with_first, abandon_at, 1);
-}
-#endif
-
-static int factor_predict(fact_t *f, iter_t *s, const double *H, const double *g, const double *A, const double *B,
-                          const double *ct, double rs, const int *eidx, double *pvec, double *pck, double *esn,
-                          costate_t *cs, double *pi, double *nu, int with_first, double abandon_at, int threads)
-{
-#ifdef PMPC_HELPER
-    if (threads > 1 && NE > 0 && helper_begin(f, s, A, B, ct, rs, esn, pvec, pck))
-        return factor_sweep_helped(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, pi, nu, with_first, abandon_at);
-#else
-    (void)threads;
-#endif
-    return factor_sweep(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, pi, nu, with_first, abandon_at, 0);
 }
 
 /* Mehrotra's corrector: the complementarity target smu - dt_aff dlambda_aff enters the right-hand
@@ -876,24 +725,34 @@ static PMPC_INLINE void correct_q(iter_t *s, long i0, int n, double smu)
     }
 }
 
+/* The corrector's backward substitution over the stages hi-1 .. lo with the factorisation of their
+ * half (the whole horizon: lo = 0, hi = N, ne = NE; a split's lower half: p_m = 0, ne = NX). */
+static PMPC_INLINE int correct_range(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct,
+                                     double rs, double smu, double *pvec, const double *pck, double *esn, long lo, long hi,
+                                     const int ne, double abandon_at, int on_helper)
+{
+    double h[NX];
+    if (hi == f->N) {
+        correct_q(s, hi * NS, NX, smu);
+        for (int i = 0; i < NX; ++i) pvec[hi * NX + i] = s->q[hi * NS + i];
+    }
+    for (int j = 0; j < ne; ++j) esn[j] = 0.0;
+    for (long k = hi - 1; k >= lo; --k) {
+        if (GIVE_UP(k, abandon_at, on_helper)) return ABANDONED;
+        const double *p1 = pvec + (k + 1) * NX, *pc = pck + k * NX;
+        if (k > lo) prefetch_correct_stage(f, s, A, B, ct, pck, k - 1, ne);
+        correct_q(s, k * NS, NS, smu);
+        for (int i = 0; i < NX; ++i) h[i] = p1[i] + rs * pc[i];
+        back_stage(k, A + k * NX * NX, B + k * NX * NU, f->K + k * SZ_K, f->L + k * SZ_L, f->Pi + (k + 1) * NX * ne,
+                   s->q + k * NS, h, ct + k * NX, rs, s->dv + k * NS, esn, pvec + k * NX, ne);
+    }
+    return 0;
+}
+
 static PMPC_NOINLINE int correct_backward(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct, double rs,
                             double smu, double *pvec, const double *pck, double *esn, double abandon_at)
 {
-    const long N = f->N;
-    double h[NX];
-    correct_q(s, N * NS, NX, smu);
-    for (int i = 0; i < NX; ++i) pvec[N * NX + i] = s->q[N * NS + i];
-    for (int j = 0; j < NE; ++j) esn[j] = 0.0;
-    for (long k = N - 1; k >= 0; --k) {
-        if (ABANDON(k, abandon_at)) return ABANDONED;
-        const double *p1 = pvec + (k + 1) * NX, *pc = pck + k * NX;
-        if (k > 0) prefetch_correct_stage(f, s, A, B, ct, pck, k - 1);
-        correct_q(s, k * NS, NS, smu);
-        for (int i = 0; i < NX; ++i) h[i] = p1[i] + rs * pc[i];
-        back_stage(k, A + k * NX * NX, B + k * NX * NU, f->K + k * SZ_K, f->L + k * SZ_L, f->Pi + (k + 1) * SZ_PI,
-                   s->q + k * NS, h, ct + k * NX, rs, s->dv + k * NS, esn, pvec + k * NX);
-    }
-    return 0;
+    return correct_range(f, s, A, B, ct, rs, smu, pvec, pck, esn, 0, f->N, NE, abandon_at, 0);
 }
 
 /* step lengths to the boundary (fraction 1) and, for the predictor, the sums that give the
@@ -963,31 +822,33 @@ static PMPC_INLINE void ratio_stage(iter_t *s, long i0, int n, double rs, int co
     }
 }
 
-/* The forward sweep with the terminal multiplier nu known: states and inputs of the step (s_0 = 0),
- * and per stage the step lengths of its slacks and multipliers (ratio_stage); 0, or ABANDONED.
- * Inlined into ipm, and correct_backward not, by attribute: left to the compiler, the choice
- * flipped with ipm's size (the time-limit checks), and with it the rounding of the results. */
-static PMPC_INLINE int forward(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct, double rs,
-                   const double *nu, int corrector, double smu, ratio_t *r, double abandon_at)
+/* The forward sweep over the stages lo .. hi-1 with its half's terminal multiplier nuv known (the
+ * whole horizon: lo = 0, hi = N, ne = NE; a split's halves: [0, m) with ne = NX and nuv its
+ * multiplier of s_m = xi, [m, N) from x = xi): states and inputs of the step (s_0 = 0), and per stage
+ * the step lengths of its slacks and multipliers (ratio_stage), the terminal stage's too where hi =
+ * N; 0, or ABANDONED. */
+static PMPC_INLINE int forward_range(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct,
+                                     double rs, const double *nuv, const double *x0, long lo, long hi, const int ne,
+                                     int corrector, double smu, ratio_t *r, double abandon_at, int on_helper)
 {
     const long N = f->N;
     double x[NX], xn[NX];
-    for (int i = 0; i < NX; ++i) x[i] = 0.0;
-    for (long k = 0; k < N; ++k) {
-        if (ABANDON(k, abandon_at)) return ABANDONED;
+    for (int i = 0; i < NX; ++i) x[i] = x0 ? x0[i] : 0.0;
+    for (long k = lo; k < hi; ++k) {
+        if (GIVE_UP(k, abandon_at, on_helper)) return ABANDONED;
         const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU, *ck = ct + k * NX;
-        const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * SZ_G;
+        const double *Kk = f->K + k * SZ_K, *Lk = f->L + k * SZ_L, *Gk = f->G + k * NU * ne;
         double *dvk = s->dv + k * NS;
         double u[NU], gn[NU];
-        if (k + 1 < N) prefetch_forward_stage(f, s, A, B, ct, k + 1);
+        if (k + 1 < hi) prefetch_forward_stage(f, s, A, B, ct, k + 1, ne);
         for (int i = 0; i < NU; ++i) {
             double t = 0.0;
-            for (int j = 0; j < NE; ++j) t += EL(Gk, j, i, NE) * nu[j];
+            for (int j = 0; j < ne; ++j) t += EL(Gk, j, i, ne) * nuv[j];
             gn[i] = t;
         }
-        if (NE > 0) fuu_solve(Lk, gn, 1);
+        if (ne > 0) fuu_solve(Lk, gn, 1);
         for (int i = 0; i < NU; ++i) {
-            double t = dvk[NX + i] - (NE > 0 ? gn[i] : 0.0);
+            double t = dvk[NX + i] - (ne > 0 ? gn[i] : 0.0);
             for (int l = 0; l < NX; ++l) t += EL(Kk, i, l, NU) * x[l];
             u[i] = t;
         }
@@ -999,9 +860,20 @@ static PMPC_INLINE int forward(const fact_t *f, iter_t *s, const double *A, cons
         mac(xn, NX, 1, Bk, NX, NU, u, NU);
         memcpy(x, xn, sizeof(x));
     }
-    for (int i = 0; i < NX; ++i) s->dv[N * NS + i] = x[i];
-    ratio_stage(s, N * NS, NX, rs, corrector, smu, r);
+    if (hi == N) {
+        for (int i = 0; i < NX; ++i) s->dv[N * NS + i] = x[i];
+        ratio_stage(s, N * NS, NX, rs, corrector, smu, r);
+    }
     return 0;
+}
+
+/* The one-thread forward sweep. Inlined into ipm, and correct_backward not, by attribute: left to
+ * the compiler, the choice flipped with ipm's size (the time-limit checks), and with it the
+ * rounding of the results. */
+static PMPC_INLINE int forward(const fact_t *f, iter_t *s, const double *A, const double *B, const double *ct, double rs,
+                   const double *nu, int corrector, double smu, ratio_t *r, double abandon_at)
+{
+    return forward_range(f, s, A, B, ct, rs, nu, NULL, 0, f->N, NE, corrector, smu, r, abandon_at, 0);
 }
 
 /* one bound's step by the corrector's direction; returns the new t lambda */
@@ -1054,6 +926,379 @@ static double update(iter_t *s, long nv, double ap, double ad, double rs, double
         if (b & 2) m += bound_update(&s->tu[ii], &s->lu[ii], s->itu[ii], -d + rs * s->ru[ii], s->au[ii], ap, ad, smu);
     }
     return m;
+}
+
+/* The horizon split (settings->threads = 2). The Riccati recursion is sequential in k, so a second
+ * core cannot share one sweep's stages; it can take half of the horizon. Stages [m, N) are
+ * factorised as before, from the terminal stage; stages [0, m) as a QP of their own whose end s_m is
+ * fixed to an unknown xi by a multiplier nul (its own terminal sensitivity of NX columns, Pi_m = I,
+ * and S_L = -sum G_k' Fuu_k^{-1} G_k: the lower half's s_m = esn_L + S_L nul). The halves meet in
+ * NX + NE equations: nul is the upper half's costate at m, p_m + P_m xi + Pi_m nu, and the terminal
+ * equality reads E s_N = esn_U + Pi_m' xi + S_U nu = e:
+ *
+ *   [ I - S_L P_m   -S_L Pi_m ] [ xi ]   [ esn_L + S_L p_m ]
+ *   [ Pi_m'          S_U      ] [ nu ] = [ e - esn_U       ]
+ *
+ * (dense, NC = NX + NE, LU with partial pivoting, factorised once per sweep and solved for the
+ * predictor and the corrector). The forward sweeps of the halves then run from s_0 = 0 and from
+ * s_m = xi, the costates of the lower half from its own P, p and Pi with nul. It is the same Newton
+ * step, computed in another order: the results equal the one-thread solver's to its tolerances,
+ * not to the bit. The caller sweeps the upper half while the helper thread sweeps the lower one;
+ * where the helper is busy (another thread's call) the caller sweeps both, one after the other, to
+ * the same results to the bit. */
+#define NC (2 * NX + NE)
+typedef struct {
+    long m;              /* the lower half is stages 0 .. m-1 (0: no split) */
+    int par;             /* the helper is this call's */
+    fact_t f;            /* the lower half's factorisation: its own P, Pi (NX x NX per stage), G (NX x NU) and
+                          * S (NX x NX); K and L are the upper half's arrays (stages < m) */
+    double *pvec;        /* its p_k, k = 0..m (p_m = 0) */
+    double *lu;          /* the coupling system's LU factors (NC x NC), row swaps in piv */
+    int *piv;
+    double esn[NX];      /* the lower half's s_m of nul = 0 */
+    double xi[NX];       /* s_m of the step */
+} split_t;
+
+/* the doubles of the work array a split of N stages takes (0 if N < 2) */
+static long split_work(long N)
+{
+    const long m = N / 2;
+    if (m < 1) return 0;
+    return (m + 1) * (SZ_P + NX * NX + NX) + m * NU * NX + NX * NX + NC * NC + NC / 2 + 1 + 8;
+}
+
+/* the coupling system's matrix and its LU factors; 0, or 3 if it is singular (or not finite) */
+static int coupling_factor(const fact_t *f, split_t *sp)
+{
+    const long m = sp->m;
+    const double *SL = sp->f.S, *Pm = f->P + m * SZ_P, *PiT = f->Pi + m * SZ_PI;
+    double *M = sp->lu;
+    for (int j = 0; j < NC * NC; ++j) M[j] = 0.0;
+    for (int j = 0; j < NX; ++j)
+        for (int i = 0; i < NX; ++i) {
+            EL(M, i, j, NC) = -EL(Pm, i, j, NX);
+            EL(M, NX + i, NX + j, NC) = -EL(SL, i, j, NX);
+        }
+    for (int i = 0; i < NX; ++i) {
+        EL(M, i, NX + i, NC) = 1.0;
+        EL(M, NX + i, i, NC) = 1.0;
+        for (int j = 0; j < NE; ++j) {
+            EL(M, i, 2 * NX + j, NC) = -EL(PiT, j, i, NE);
+            EL(M, 2 * NX + j, i, NC) = EL(PiT, j, i, NE);
+        }
+    }
+    for (int j = 0; j < NE; ++j)
+        for (int i = 0; i < NE; ++i) EL(M, 2 * NX + i, 2 * NX + j, NC) = EL(f->S, i, j, NE);
+    for (int c = 0; c < NC; ++c) {
+        int p = c;
+        double big = fabs(EL(M, c, c, NC));
+        for (int r = c + 1; r < NC; ++r)
+            if (fabs(EL(M, r, c, NC)) > big) {
+                big = fabs(EL(M, r, c, NC));
+                p = r;
+            }
+        if (!(big > 0.0) || !isfinite(big)) return 3;
+        sp->piv[c] = p;
+        if (p != c)
+            for (int j = 0; j < NC; ++j) {
+                const double t = EL(M, c, j, NC);
+                EL(M, c, j, NC) = EL(M, p, j, NC);
+                EL(M, p, j, NC) = t;
+            }
+        const double id = 1.0 / EL(M, c, c, NC);
+        for (int r = c + 1; r < NC; ++r) EL(M, r, c, NC) *= id;
+        for (int j = c + 1; j < NC; ++j) {
+            const double a = EL(M, c, j, NC);
+            if (a != 0.0)
+                for (int r = c + 1; r < NC; ++r) EL(M, r, j, NC) -= EL(M, r, c, NC) * a;
+        }
+    }
+    return 0;
+}
+
+/* xi (into sp->xi), nu and the lower half's multiplier nul of one right-hand side: the upper half's
+ * E s_N^0 (esn) and p (pvec), the lower half's s_m^0 (sp->esn), the terminal target ets */
+static void coupling_solve(const fact_t *f, split_t *sp, const double *esn, const double *pvec, const double *ets,
+                           double *nu, double *nul)
+{
+    const double *pm = pvec + sp->m * NX, *M = sp->lu;
+    double r[NC];
+    (void)f;
+    for (int i = 0; i < NX; ++i) {
+        r[i] = pm[i];
+        r[NX + i] = sp->esn[i];
+    }
+    for (int j = 0; j < NE; ++j) r[2 * NX + j] = ets[j] - esn[j];
+    /* the factorisation swapped whole rows (its multipliers too): all the swaps first, then L */
+    for (int c = 0; c < NC; ++c) {
+        const int p = sp->piv[c];
+        if (p != c) {
+            const double t = r[c];
+            r[c] = r[p];
+            r[p] = t;
+        }
+    }
+    for (int c = 0; c < NC; ++c)
+        for (int i = c + 1; i < NC; ++i) r[i] -= EL(M, i, c, NC) * r[c];
+    for (int c = NC - 1; c >= 0; --c) {
+        double t = r[c];
+        for (int j = c + 1; j < NC; ++j) t -= EL(M, c, j, NC) * r[j];
+        r[c] = t / EL(M, c, c, NC);
+    }
+    for (int i = 0; i < NX; ++i) {
+        sp->xi[i] = r[i];
+        nul[i] = r[NX + i];
+    }
+    for (int j = 0; j < NE; ++j) nu[j] = r[2 * NX + j];
+}
+
+/* the lower half's share of a sweep: on the helper thread, or on the caller after its own half */
+enum { JOB_FACTOR = 0, JOB_FORWARD = 1, JOB_CORRECT = 2 };
+typedef struct {
+    int kind;
+    split_t *sp;
+    iter_t *s;
+    const double *H, *g, *A, *B, *ct;
+    double rs;
+    double *pck;
+    const costate_t *cs;  /* JOB_FACTOR: the pending costates */
+    double *pi;
+    const double *nuv;    /* JOB_FORWARD: the lower half's multiplier */
+    int corrector;
+    double smu;
+    ratio_t r;            /* JOB_FORWARD: the ratio test's start, then its result */
+    double abandon_at;
+    int result;
+} lower_job_t;
+
+/* one copy for the helper and the caller (no clone per value of on_helper: its arithmetic would be
+ * compiled, and rounded, apart) */
+#if defined(__GNUC__) && !defined(__clang__)
+__attribute__((noinline, noclone))
+#else
+PMPC_NOINLINE
+#endif
+static int lower_run(lower_job_t *j, int on_helper)
+{
+    static const int no_terminal[NX];  /* the lower half's boundary is s_m, not s_N */
+    split_t *sp = j->sp;
+    switch (j->kind) {
+    case JOB_FACTOR:
+        return factor_range(&sp->f, j->s, j->H, j->g, j->A, j->B, j->ct, j->rs, no_terminal, sp->pvec, j->pck, sp->esn, j->cs,
+                            j->cs->nul, j->pi, 0, sp->m, NX, j->abandon_at, on_helper);
+    case JOB_FORWARD:
+        return forward_range(&sp->f, j->s, j->A, j->B, j->ct, j->rs, j->nuv, NULL, 0, sp->m, NX, j->corrector, j->smu,
+                             &j->r, j->abandon_at, on_helper);
+    default:
+        return correct_range(&sp->f, j->s, j->A, j->B, j->ct, j->rs, j->smu, sp->pvec, j->pck, sp->esn, 0, sp->m, NX,
+                             j->abandon_at, on_helper);
+    }
+}
+
+/* The helper thread: one per process, started on first use (again in a forked child). A call with
+ * threads = 2 takes it for its whole solve (a call that finds it taken sweeps both halves itself);
+ * meanwhile it spins between the call's sweeps, and after the call about 50 us more, then sleeps on
+ * a condition variable. */
+#if defined(__GNUC__) && (defined(__unix__) || defined(__APPLE__)) && !defined(__STDC_NO_ATOMICS__)
+#define PMPC_HELPER 1
+#include <pthread.h>
+#include <stdatomic.h>
+#include <unistd.h>
+
+#if defined(__x86_64__) || defined(__i386__)
+#define CPU_RELAX() __builtin_ia32_pause()
+#elif defined(__aarch64__)
+#define CPU_RELAX() __asm__ __volatile__("yield")
+#else
+#define CPU_RELAX() __asm__ __volatile__("" ::: "memory")
+#endif
+
+typedef struct {
+    _Atomic pid_t started;     /* the process that started the thread (0: none) */
+    pthread_t thread;
+    pthread_mutex_t busy;      /* held by the call that uses the helper */
+    pthread_mutex_t mu;
+    pthread_cond_t cv;
+    _Atomic long generation;   /* a new job */
+    _Atomic int cancel, idle, held;
+    lower_job_t *job;
+} helper_t;
+static helper_t helper;
+static pthread_mutex_t helper_start = PTHREAD_MUTEX_INITIALIZER;  /* two first calls at once start one */
+
+static int helper_cancelled(void) { return atomic_load_explicit(&helper.cancel, memory_order_relaxed); }
+
+static void *helper_main(void *arg)
+{
+    (void)arg;
+    long seen = 0;
+    for (;;) {
+        long g;
+        double spin_end = 0.0;
+        for (long spins = 0; (g = atomic_load_explicit(&helper.generation, memory_order_acquire)) == seen; ++spins) {
+            if ((spins & 255) == 0 && !atomic_load_explicit(&helper.held, memory_order_relaxed)) {
+                const double t = monotonic_s();  /* the real clock, also under PMPC_TEST_CLOCK */
+                if (spin_end == 0.0) spin_end = t + 50e-6;
+                else if (t > spin_end) {
+                    pthread_mutex_lock(&helper.mu);
+                    while (atomic_load(&helper.generation) == seen) pthread_cond_wait(&helper.cv, &helper.mu);
+                    pthread_mutex_unlock(&helper.mu);
+                    continue;
+                }
+            }
+            CPU_RELAX();
+        }
+        seen = g;
+        lower_job_t *j = helper.job;
+        j->result = lower_run(j, 1);
+        atomic_store_explicit(&helper.idle, 1, memory_order_release);
+    }
+    return NULL;
+}
+
+/* the helper for one call, started if need be; 0 if taken (another thread's call) or not started */
+static int helper_acquire(void)
+{
+    const pid_t pid = getpid();
+    if (atomic_load(&helper.started) != pid) {  /* none yet, or the parent's (a forked child has no thread) */
+        pthread_mutex_lock(&helper_start);
+        if (atomic_load(&helper.started) != pid) {
+            helper_t fresh = {0};
+            helper = fresh;
+            pthread_mutex_init(&helper.busy, NULL);
+            pthread_mutex_init(&helper.mu, NULL);
+            pthread_cond_init(&helper.cv, NULL);
+            atomic_store(&helper.idle, 1);
+            pthread_attr_t attr;
+            pthread_attr_init(&attr);
+            pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
+            const int failed = pthread_create(&helper.thread, &attr, helper_main, NULL);
+            pthread_attr_destroy(&attr);
+            if (!failed) atomic_store(&helper.started, pid);
+        }
+        pthread_mutex_unlock(&helper_start);
+        if (atomic_load(&helper.started) != pid) return 0;
+    }
+    if (pthread_mutex_trylock(&helper.busy)) return 0;
+    atomic_store(&helper.held, 1);
+    return 1;
+}
+
+static void helper_release(void)
+{
+    atomic_store(&helper.held, 0);
+    pthread_mutex_unlock(&helper.busy);
+}
+
+/* give the helper a job (it must be idle) */
+static void helper_post(lower_job_t *j)
+{
+    helper.job = j;
+    atomic_store(&helper.cancel, 0);
+    atomic_store(&helper.idle, 0);
+    atomic_fetch_add_explicit(&helper.generation, 1, memory_order_release);
+    pthread_mutex_lock(&helper.mu);
+    pthread_cond_signal(&helper.cv);
+    pthread_mutex_unlock(&helper.mu);
+}
+
+/* wait for the helper's job to end (cancel: ask it to stop where it is) */
+static void helper_wait(int cancel)
+{
+    if (cancel) atomic_store(&helper.cancel, 1);
+    while (!atomic_load_explicit(&helper.idle, memory_order_acquire)) CPU_RELAX();
+}
+#else
+static int helper_cancelled(void) { return 0; }
+static int helper_acquire(void) { return 0; }
+static void helper_release(void) {}
+static void helper_post(lower_job_t *j) { (void)j; }
+static void helper_wait(int cancel) { (void)cancel; }
+#endif
+
+int pmpc_ipm_max_threads(void)
+{
+#if defined(PMPC_HELPER) && NE > 0
+    return 2;
+#else
+    return 1;
+#endif
+}
+
+/* the lower half's job beside the caller's own half (whose result is mine: 0, 2 or ABANDONED);
+ * returns the job's */
+static int lower_beside(lower_job_t *j, int posted, int mine)
+{
+    if (posted) {
+        helper_wait(mine != 0);
+        return j->result;
+    }
+    return mine ? mine : lower_run(j, 0);
+}
+
+/* The factorisation sweep (and, with_first, stage 0's backward substitution): the whole horizon
+ * (factor_whole), or a split's halves and their coupling system. 0, 2, 3 or ABANDONED. */
+static int factor_predict(fact_t *f, split_t *sp, iter_t *s, const double *H, const double *g, const double *A,
+                          const double *B, const double *ct, double rs, const int *eidx, double *pvec, double *pck,
+                          double *esn, costate_t *cs, double *pi, double *nu, int with_first, double abandon_at)
+{
+    if (!sp->m) return factor_whole(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, pi, nu, with_first, abandon_at);
+    if (cs->pending)
+        for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
+    lower_job_t j = {JOB_FACTOR, sp, s, H, g, A, B, ct, rs, pck, cs, pi, NULL, 0, 0.0, {1.0, 1.0, 0.0, 0.0, 0.0}, abandon_at, 0};
+    if (sp->par) helper_post(&j);
+    const int r = factor_range(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, cs->nu, pi, sp->m, f->N, NE, abandon_at, 0);
+    const int rl = lower_beside(&j, sp->par, r);
+    if (r == 2 || rl == 2) return 2;
+    if (r == ABANDONED || rl == ABANDONED) {
+        /* the lower half's costates, where it has not begun (it applies them itself when it stops) */
+        if (!sp->par && r == ABANDONED && cs->pending)
+            for (long k = sp->m - 1; k >= 0; --k) costate_stage(&sp->f, sp->pvec, s->dv, cs->api, cs->nul, NX, k, pi);
+        cs->pending = 0;
+        return ABANDONED;
+    }
+    cs->pending = 0;
+    if (with_first) first_back_lower(&sp->f, s, H, g, A, B, ct, rs, sp->pvec, pck, sp->esn);
+    return coupling_factor(f, sp);
+}
+
+/* the forward sweeps of a split's halves, their ratio tests merged into *r; 0, or ABANDONED */
+static int forward_split(const fact_t *f, split_t *sp, iter_t *s, const double *A, const double *B, const double *ct,
+                         double rs, const double *nu, const double *nul, int corrector, double smu, ratio_t *r,
+                         double abandon_at)
+{
+    lower_job_t j = {JOB_FORWARD, sp, s, NULL, NULL, A, B, ct, rs, NULL, NULL, NULL, nul, corrector, smu, *r, abandon_at, 0};
+    if (sp->par) helper_post(&j);
+    ratio_t ru = *r;
+    const int e = forward_range(f, s, A, B, ct, rs, nu, sp->xi, sp->m, f->N, NE, corrector, smu, &ru, abandon_at, 0);
+    if (lower_beside(&j, sp->par, e) || e) return ABANDONED;
+    r->ap = dmin(j.r.ap, ru.ap);
+    r->ad = dmin(j.r.ad, ru.ad);
+    r->s_tdl = j.r.s_tdl + ru.s_tdl;
+    r->s_ldt = j.r.s_ldt + ru.s_ldt;
+    r->s_dd = j.r.s_dd + ru.s_dd;
+    return 0;
+}
+
+/* the corrector's backward substitution of a split's halves; 0, or ABANDONED */
+static int correct_split(const fact_t *f, split_t *sp, iter_t *s, const double *A, const double *B, const double *ct,
+                         double rs, double smu, double *pvec, double *pck, double *esn, double abandon_at)
+{
+    lower_job_t j = {JOB_CORRECT, sp, s, NULL, NULL, A, B, ct, rs, pck, NULL, NULL, NULL, 1, smu, {1.0, 1.0, 0.0, 0.0, 0.0}, abandon_at, 0};
+    if (sp->par) helper_post(&j);
+    const int e = correct_range(f, s, A, B, ct, rs, smu, pvec, pck, esn, sp->m, f->N, NE, abandon_at, 0);
+    return (lower_beside(&j, sp->par, e) || e) ? ABANDONED : 0;
+}
+
+/* all the last step's costates (and the terminal multiplier), where not applied yet */
+static void costates(const fact_t *f, const split_t *sp, const double *pvec, const double *dv, costate_t *cs, double *pi,
+                     double *nu)
+{
+    if (!cs->pending) return;
+    for (long k = 0; k < sp->m; ++k) costate_stage(&sp->f, sp->pvec, dv, cs->api, cs->nul, NX, k, pi);
+    for (long k = sp->m; k < f->N; ++k) costate_stage(f, pvec, dv, cs->api, cs->nu, NE, k, pi);
+    for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
+    cs->pending = 0;
 }
 
 /* the dynamics residual of interval k (into ct_k), and r raised to its max. Not inlined: a solve and a
@@ -1255,8 +1500,27 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     double *pck = w; w += (N + 1) * NX;
     unsigned char *bm = (unsigned char *)w; w += nv / 8 + 1;
     s.bm = bm;
+    /* the horizon split's arrays (threads = 2) */
+    split_t sp;
+    sp.m = 0;
+    sp.par = 0;
+    if (N / 2 >= 1) {
+        const long m = N / 2;
+        double *sw = w;
+        sp.f.N = N;
+        sp.pvec = sw; sw += (m + 1) * NX;
+        sp.f.P = sw; sw += (m + 1) * SZ_P;
+        sp.f.Pi = sw; sw += (m + 1) * NX * NX;
+        sp.f.G = sw; sw += m * NU * NX;
+        sp.f.S = sw; sw += NX * NX;
+        sp.lu = sw; sw += NC * NC;
+        sp.piv = (int *)sw;
+        sp.f.K = f.K;
+        sp.f.L = f.L;
+    }
+    w += split_work(N);
     prep_t *pr = (prep_t *)w;
-    double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1], ets[NE > 0 ? NE : 1], nua[NE > 0 ? NE : 1];
+    double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1], ets[NE > 0 ? NE : 1], nua[NE > 0 ? NE : 1], nual[NX];
     int fixed = 0, soft = 0;
     long ncon = 0;
     double gscale = 1.0, tlsum = 0.0, res_eq, res_zero = NAN;
@@ -1281,6 +1545,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
             return PMPC_IPM_NOT_PREPARED;
         }
         pr->magic = 0; /* a preparation serves one feedback */
+        sp.m = pr->split_m;
         fixed = pr->fixed;
         soft = pr->soft;
         ncon = pr->ncon;
@@ -1317,6 +1582,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 bm[i] |= (unsigned char)((bm[i] & 3) << 2);
                 soft = 1;
             }
+    if (settings->threads > 1 && NE > 0 && N / 2 >= 1) sp.m = N / 2;
     /* a preparation does not know s_0: it enters through first_back and the first interval's residual;
      * its iterations ahead take the predicted s_0 (d0 if given, else 0) */
     for (int i = 0; i < NX; ++i) v[i] = phase != PHASE_PREPARE ? d0[i] : (ahead > 0 && d0) ? d0[i] : 0.0;
@@ -1354,12 +1620,13 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     /* the costates start at zero, but after iterations ahead, where they are the preparation's (its
      * last factorisation applied them): the first step then moves them by its dual length too */
     const int costates_kept = phase == PHASE_FEEDBACK && pr->ahead > 0;
+    if (sp.m) sp.par = helper_acquire();
     if (!costates_kept) {
         for (long i = 0; i < N * NX; ++i) pi[i] = 0.0;
         for (int j = 0; j < NE; ++j) nu[j] = 0.0;
     }
     int status = PMPC_IPM_MAX_ITER, it = 0, exact = 1, stalled = 0;
-    costate_t cst = {0, 1.0, {0.0}};
+    costate_t cst = {0, 1.0, {0.0}, {0.0}};
     double rs = 1.0; /* the true linear residuals are rs * (rl, ru, ct, et) */
     double mu = ncon > 0 ? tlsum / ncon : 0.0, res_stat = -1.0;
     const double mu_start = dmax(mu, settings->mu_start_min), res_start = isnan(res_zero) ? res_eq : res_zero;
@@ -1387,12 +1654,12 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 exact = 1;
             }
             if (res_eq <= tol) {
-                costates(&f, pvec, s.dv, &cst, pi, nu);
+                costates(&f, &sp, pvec, s.dv, &cst, pi, nu);
                 res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 0);
                 if (soft) res_stat = dmax(res_stat, soft_stationarity(&s) * gscale);
             }
         } else if (it >= max_iter) {
-            costates(&f, pvec, s.dv, &cst, pi, nu);
+            costates(&f, &sp, pvec, s.dv, &cst, pi, nu);
             res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 0);
             if (soft) res_stat = dmax(res_stat, soft_stationarity(&s) * gscale);
         }
@@ -1418,19 +1685,24 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
             fs = pr->status;
             if (!fs) {
                 for (int j = 0; j < NE; ++j) esn[j] = pr->esn[j];
-                first_back(&f, &s, H, g, A, B, ct, rs, pvec, pck, esn);
+                if (sp.m) {
+                    for (int i = 0; i < NX; ++i) sp.esn[i] = pr->esnl[i];
+                    first_back_lower(&sp.f, &s, H, g, A, B, ct, rs, sp.pvec, pck, sp.esn);
+                } else first_back(&f, &s, H, g, A, B, ct, rs, pvec, pck, esn);
             }
-        } else fs = factor_predict(&f, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1, give_up_at, settings->threads);
+        } else fs = factor_predict(&f, &sp, &s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, &cst, pi, nu, 1, give_up_at);
         if (fs == ABANDONED) goto abandon;
         if (fs) { status = prep_status = fs; break; }
         for (int j = 0; j < NE; ++j) {
             ets[j] = rs * et[j];
             nua[j] = esn[j] - ets[j];
         }
-        if (NE > 0) chol_solve(f.S, NE, nua, 1);
+        if (sp.m) coupling_solve(&f, &sp, esn, pvec, ets, nua, nual);
+        else if (NE > 0) chol_solve(f.S, NE, nua, 1);
         /* affine step: lengths, and the complementarity it would reach (for the centring) */
         ratio_t ra = {1.0, 1.0, 0.0, 0.0, 0.0};
-        if (forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra, give_up_at)) goto abandon;
+        if (sp.m ? forward_split(&f, &sp, &s, A, B, ct, rs, nua, nual, 0, 0.0, &ra, give_up_at)
+                 : forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra, give_up_at)) goto abandon;
         if (!split) ra.ap = ra.ad = dmin(ra.ap, ra.ad);
         /* the centring from the complementarity of the affine step, taken with the shorter of its two
          * lengths: with the primal length 3e-4 and the dual 0.999 the split lengths predicted a
@@ -1441,9 +1713,11 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         if (sigma > settings->centering_max) sigma = settings->centering_max;
         /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
         const double smu = dmax(sigma * mu, dmin(mu, settings->mu_target_fraction * tol_opt));
-        if (correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn, give_up_at)) goto abandon;
+        if (sp.m ? correct_split(&f, &sp, &s, A, B, ct, rs, smu, pvec, pck, esn, give_up_at)
+                 : correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn, give_up_at)) goto abandon;
         for (int j = 0; j < NE; ++j) cst.nu[j] = esn[j] - ets[j];
-        if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
+        if (sp.m) coupling_solve(&f, &sp, esn, pvec, ets, cst.nu, cst.nul);
+        else if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
         /* fraction to the boundary; 0.9 rather than 0.99 while mu > 0.01: over 47 real-time QPs of the
          * arm's closed loop 294 iterations (the longest 9) against 305 before both changes and 311
          * (the longest 14) with the centring change alone. The lengths are min(1, tau alpha_max) with
@@ -1452,7 +1726,8 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
          * gaps shrank at most tenfold per iteration while mu > 0.1) */
         const double tau = dmax(settings->boundary_fraction_min, 1.0 - mu);
         ratio_t rc = {1.0 / tau, 1.0 / tau, 0.0, 0.0, 0.0};
-        if (forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc, give_up_at)) goto abandon;
+        if (sp.m ? forward_split(&f, &sp, &s, A, B, ct, rs, cst.nu, cst.nul, 1, smu, &rc, give_up_at)
+                 : forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc, give_up_at)) goto abandon;
         double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
         if (!split) ap = ad = dmin(ap, ad);
         if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);
@@ -1495,7 +1770,7 @@ prepare_end:
             if (t_abandoned > 0.0) pr->iteration_seconds = dmax(pr->iteration_seconds, t_start + t_abandoned - t_begun);
             const double t0 = now_s();
             fs = PMPC_IPM_NOT_FINITE;
-            if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0, INFINITY, settings->threads);
+            if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &sp, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0, INFINITY);
             pr->seconds = now_s() - t0;
         }
         pr->status = fs;
@@ -1511,13 +1786,17 @@ prepare_end:
             pr->et[j] = et[j];
             pr->esn[j] = esn[j];
         }
+        pr->split_m = sp.m;
+        for (int i = 0; i < NX; ++i) pr->esnl[i] = sp.m ? sp.esn[i] : 0.0;
+        if (sp.par) helper_release();
         pr->N = N;
         pr->magic = PREP_MAGIC;
         report(info, it, fs, mu, -1.0, res_eq, gscale, ncon, res_rest0, t_last_end, t_abandoned);
         return fs;
     }
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
-    if (status != 2 && status != 3) costates(&f, pvec, s.dv, &cst, pi, nu);
+    if (sp.par) helper_release();
+    if (status != 2 && status != 3) costates(&f, &sp, pvec, s.dv, &cst, pi, nu);
     /* the multipliers of fixed variables from their rows, not the drifted pair */
     if (fixed && status != 2 && status != 3) stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 1);
     report(info, it, status, mu, res_stat, res_eq, gscale, ncon, res_start, t_last_end, t_abandoned);
