@@ -60,7 +60,7 @@ def _same(a, b, apart=3):
     if a.iterations == b.iterations:
         for name in ("step", "multipliers", "costates", "terminal"):
             x, y = getattr(a, name), getattr(b, name)
-            np.testing.assert_allclose(x, y, rtol=1e-8, atol=1e-8 * max(1.0, float(np.max(np.abs(y)))), err_msg=name)
+            np.testing.assert_allclose(x, y, rtol=1e-8, atol=1e-8 * max(1.0, float(np.max(np.abs(y), initial=0.0))), err_msg=name)
     else:
         assert abs(a.iterations - b.iterations) <= apart and a.status is QPStatus.CONVERGED
         np.testing.assert_allclose(a.step, b.step, rtol=0, atol=1e-3 * max(1.0, float(np.max(np.abs(b.step)))))
@@ -205,11 +205,18 @@ def test_threads_are_validated(cache):
         IPMSettings(threads=0)
     with pytest.raises(InvalidArgumentError, match=r"StageIPM\(threads=4\)"):
         pm.StageIPM(threads=4)
-    no_terminal = StageIPMSolver(20, 3, 1, [], compile=cache)
-    assert no_terminal.max_threads == 1
-    data = _random_stage_qp(np.random.default_rng(0), 20, 3, 1, 0, box=0.5)
-    with pytest.raises(InvalidArgumentError, match="threads=2.*use threads=1"):
-        no_terminal.solve(**data, settings=IPMSettings(threads=2))
+
+
+def test_without_a_terminal_equality_the_split_solves_as_one_thread(cache):
+    """NE = 0 (a terminal set instead of x(T) = x_bar): the halves meet in s_m alone."""
+    no_terminal = StageIPMSolver(200, 3, 1, [], compile=cache)
+    if no_terminal.max_threads < 2:
+        pytest.skip("no helper thread in this build")
+    for seed in range(3):
+        data = _random_stage_qp(np.random.default_rng(seed), 200, 3, 1, 0, box=0.5)
+        one = no_terminal.solve(**data, settings=IPMSettings())
+        assert one.status is QPStatus.CONVERGED and one.iterations > 3
+        _same(no_terminal.solve(**data, settings=IPMSettings(threads=2)), one)
 
 
 def test_the_closed_loop_with_stage_ipm_threads_2_is_the_one_thread_loop():

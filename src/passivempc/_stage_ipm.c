@@ -21,7 +21,9 @@
  * stages; the terminal equality is handled by its multiplier nu: the solution is affine in nu
  * and the NE x NE Schur complement S = E dx_N/dnu = -sum_k G_k' Fuu_k^{-1} G_k (G_k = B_k' Pi_{k+1},
  * Pi_k = (A_k + B_k K_k)' Pi_{k+1}, Pi_N = E') is accumulated in the same backward sweep.
- * Mehrotra's predictor-corrector reuses the factorisation for both right-hand sides.
+ * Mehrotra's predictor-corrector reuses the factorisation for both right-hand sides. With
+ * settings->threads = 2 every sweep is split at m = N / 2 and a helper thread takes the stages
+ * before m ("The horizon split" below).
  *
  * A real-time step may split one solve in two calls (pmpc_ipm_prepare, pmpc_ipm_feedback): s_0 = d0
  * has no bounds and enters the first iteration only through stage 0's right-hand side (its share of
@@ -550,7 +552,7 @@ static PMPC_INLINE void terminal_schur(fact_t *f, const double *Lk, const double
 }
 
 /* The part of the factorisation sweep's stage k that follows from K_k, L_k and P_{k+1} without
- * feeding back into the Riccati recursion (the one-thread sweep's, or the helper's): G_k = B'
+ * feeding back into the Riccati recursion: G_k = B'
  * Pi_{k+1} (stored as G' = Pi_{k+1}' B) and its share of S; for k > 0 the predictor's backward
  * substitution (h = p_{k+1} + rs P_{k+1} c_k, P_{k+1} c_k kept in pck) and Pi_k = (A + B K)' Pi_{k+1}
  * (stored as Pi_k' = Pi_{k+1}' (A + B K)). s_0 is fixed: P_0 and Pi_0 are not needed, and stage 0's
@@ -1097,8 +1099,11 @@ static int lower_run(lower_job_t *j, int on_helper)
 
 /* The helper thread: one per process, started on first use (again in a forked child). A call with
  * threads = 2 takes it for its whole solve (a call that finds it taken sweeps both halves itself);
- * meanwhile it spins between the call's sweeps, and after the call about 50 us more, then sleeps on
- * a condition variable. */
+ * meanwhile it spins between the call's sweeps, and after the call 2 ms more, then sleeps on
+ * a condition variable: a real-time loop's preparation and feedback come within that of each
+ * other, and waking a sleeping thread cost about 0.16 ms per solve on the development VM (on 60
+ * one-iteration QPs 0.891 of the time with a 2 ms spin against 50 us, BENCHMARKS.md "Two threads:
+ * the horizon split"). */
 #if defined(__GNUC__) && (defined(__unix__) || defined(__APPLE__)) && !defined(__STDC_NO_ATOMICS__)
 #define PMPC_HELPER 1
 #include <pthread.h>
@@ -1138,7 +1143,7 @@ static void *helper_main(void *arg)
         for (long spins = 0; (g = atomic_load_explicit(&helper.generation, memory_order_acquire)) == seen; ++spins) {
             if ((spins & 255) == 0 && !atomic_load_explicit(&helper.held, memory_order_relaxed)) {
                 const double t = monotonic_s();  /* the real clock, also under PMPC_TEST_CLOCK */
-                if (spin_end == 0.0) spin_end = t + 50e-6;
+                if (spin_end == 0.0) spin_end = t + 2e-3;
                 else if (t > spin_end) {
                     pthread_mutex_lock(&helper.mu);
                     while (atomic_load(&helper.generation) == seen) pthread_cond_wait(&helper.cv, &helper.mu);
@@ -1218,7 +1223,7 @@ static void helper_wait(int cancel) { (void)cancel; }
 
 int pmpc_ipm_max_threads(void)
 {
-#if defined(PMPC_HELPER) && NE > 0
+#if defined(PMPC_HELPER)
     return 2;
 #else
     return 1;
@@ -1582,7 +1587,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 bm[i] |= (unsigned char)((bm[i] & 3) << 2);
                 soft = 1;
             }
-    if (settings->threads > 1 && NE > 0 && N / 2 >= 1) sp.m = N / 2;
+    if (settings->threads > 1 && N / 2 >= 1) sp.m = N / 2;
     /* a preparation does not know s_0: it enters through first_back and the first interval's residual;
      * its iterations ahead take the predicted s_0 (d0 if given, else 0) */
     for (int i = 0; i < NX; ++i) v[i] = phase != PHASE_PREPARE ? d0[i] : (ahead > 0 && d0) ? d0[i] : 0.0;

@@ -29,7 +29,8 @@
  *   work pmpc_ipm_work_size(N) doubles, owned by the caller (no allocation inside)
  *
  * The solver is reentrant: all state lives in the arguments (but the one helper thread per process
- * of settings->threads = 2, which serves one call at a time: a call that finds it busy sweeps alone).
+ * of settings->threads = 2, which serves one call at a time: a call that finds it taken sweeps both
+ * halves of its horizon itself, to the same results).
  */
 #ifndef PMPC_STAGE_IPM_H
 #define PMPC_STAGE_IPM_H
@@ -79,8 +80,10 @@ typedef struct pmpc_ipm_settings {
                                       solve or feedback, which takes d0 in; CLOCK_MONOTONIC) */
     int ahead_iterations;          /* pmpc_ipm_prepare only: iterations at the predicted state d0 = 0 before the
                                       factorisation it leaves for the feedback (0, the default: none) */
-    int threads;                   /* 1 (the default), or 2: the factorisation sweep shares its work with a helper
-                                      thread (pmpc_ipm_max_threads: 1 where the library has none) */
+    int threads;                   /* 1 (the default), or 2: each sweep is split at m = N / 2, a helper thread
+                                      takes the stages before m (the results equal one thread's to the
+                                      tolerances, not to the bit; pmpc_ipm_max_threads: 1 where the library
+                                      has no helper); a preparation and its feedback must agree on it */
 } pmpc_ipm_settings;
 
 /* What the solve did. */
@@ -102,7 +105,7 @@ typedef struct pmpc_ipm_info {
 /* The sizes the library was compiled for. */
 void pmpc_ipm_dims(int *nx, int *nu, int *ne);
 
-/* The largest settings->threads this library uses (2 with POSIX threads and NE > 0, else 1). */
+/* The largest settings->threads this library uses (2 with POSIX threads, else 1). */
 int pmpc_ipm_max_threads(void);
 
 /* sizeof(pmpc_ipm_settings) and sizeof(pmpc_ipm_info): a binding checks its mirror of the structs. */

@@ -98,10 +98,11 @@ class IPMSettings:
     only, the interior-point iterations it may take at the predicted state d0 = 0 before the
     factorisation it leaves for the feedback (0: none; see `_stage_ipm.h`); they stop early once
     complementarity and the residuals are below the tolerances, or before one that, with the
-    factorisation, would pass `time_limit`. `threads`: 1, or 2 for a helper thread that takes the
-    factorisation sweep's backward substitution and terminal sensitivity beside its Riccati
-    recursion (the results agree with one thread's to rounding; `StageIPMSolver.max_threads` is 1
-    without a terminal equality).
+    factorisation, would pass `time_limit`. `threads`: 1, or 2 to split every sweep at m = N // 2,
+    a helper thread taking the stages before m (the same Newton steps in another order: the
+    results agree with one thread's to the tolerances, not to the bit; `StageIPMSolver.max_threads`
+    is 1 where the library has no POSIX threads). A preparation and its feedback use the
+    preparation's.
     """
 
     tol: float = 1e-8
@@ -154,7 +155,7 @@ class IPMSettings:
                 f"IPMSettings(slack_width_min={self.slack_width_min!r}, slack_width_max={self.slack_width_max!r}): the minimum exceeds the maximum"
             )
         if self.threads > 2:
-            raise InvalidArgumentError(f"IPMSettings(threads={self.threads!r}): use 1, or 2 (a helper thread for the factorisation)")
+            raise InvalidArgumentError(f"IPMSettings(threads={self.threads!r}): use 1, or 2 (the horizon split between two threads)")
         for name in ("boundary_fraction_min",):
             if not getattr(self, name) < 1.0:
                 raise InvalidArgumentError(f"IPMSettings({name}={getattr(self, name)!r}) must be < 1")
@@ -275,7 +276,7 @@ def build_library(nx: int, nu: int, ne: int, *, flags: Sequence[str] = DEFAULT_F
     """Compile (or find in the cache) the library for one shape without loading it."""
     compile = CompileOptions() if compile is None else compile
     opts = CompileOptions(compiler=compile.compiler, flags=tuple(flags), cache_dir=compile.cache_dir, timeout=compile.timeout)
-    # -pthread: the factorisation's helper thread (IPMSettings.threads = 2)
+    # -pthread: the horizon split's helper thread (IPMSettings.threads = 2)
     return compile_library(stage_ipm_source(), opts, prefix="pmpc_ipm", extra_flags=(*dims_flags(nx, nu, ne), "-pthread"))
 
 
@@ -505,7 +506,7 @@ class StageIPMSolver:
         if settings.threads > self.max_threads:
             raise InvalidArgumentError(
                 f"IPMSettings(threads={settings.threads}): this library has no helper thread "
-                f"({'no terminal equality to share the factorisation with' if self.ne == 0 else 'no POSIX threads'}); use threads=1")
+                "(it was built without POSIX threads); use threads=1")
         nv = self.nv
         names = ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")
         arrays = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (H, g, A, B, c, lb, ub, d0, e)]

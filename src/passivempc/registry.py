@@ -9,8 +9,8 @@ Every name builds a public strategy object that can also be written out in Pytho
 `sqp-rti2`                `SQP(mode="rti", rti_iterations=2, qp=Hpipm())`
 `sqp`                     `SQP(mode="converged", qp=Hpipm())`: SQP to convergence
 `sqp-ipm-rti`             `SQP(mode="rti", qp=StageIPM())`: one iteration, the compiled Riccati IPM
-`sqp-ipm-rti-threads`     `SQP(mode="rti", qp=StageIPM(threads=2))`: the same with a helper thread in the
-                            factorisation (needs a second core; not for a campaign's busy workers)
+`sqp-ipm-rti-threads`     `SQP(mode="rti", qp=StageIPM(threads=2))`: the same with the horizon split between
+                            two threads (needs a second core; not for a campaign's busy workers)
 `sqp-ipm-rti2`            `SQP(mode="rti", rti_iterations=2, qp=StageIPM())`
 `sqp-ipm-rti-adaptive`    `SQP(mode="rti", rti_iterations=2, rti_gap_tol=5e-6, qp=StageIPM(rti_optimality_tol=1e-3))`:
                             a second QP only where the first leaves a dynamics gap >= 5e-6 (in the
@@ -35,7 +35,7 @@ SOLVER_NAMES: dict[str, str] = {
     "sqp-rti2": "real-time SQP, two QPs per step, HPIPM",
     "sqp": "SQP iterated to convergence, HPIPM",
     "sqp-ipm-rti": "real-time SQP, one QP per step, the compiled Riccati interior point (StageIPM)",
-    "sqp-ipm-rti-threads": "real-time SQP, one QP per step, StageIPM with a helper thread (a second core) in the factorisation",
+    "sqp-ipm-rti-threads": "real-time SQP, one QP per step, StageIPM with its horizon split between two threads (a second core)",
     "sqp-ipm-rti2": "real-time SQP, two QPs per step, StageIPM",
     "sqp-ipm-rti-adaptive": "real-time SQP, a second QP only where the first leaves a dynamics gap >= 5e-6, StageIPM",
     "sqp-ipm": "SQP iterated to convergence, StageIPM",

@@ -99,13 +99,15 @@ class StageIPM:
       transient's hard QPs no longer keep the plant waiting. The QP's solution is the same to the
       real-time tolerances (not to the bit); where the last QP needed one iteration (after the
       transient) nothing changes. Default True.
-    - `threads`: 1 (the default), or 2: a helper thread takes the part of each factorisation sweep
-      that does not feed back into its Riccati recursion (the predictor's backward substitution,
-      the terminal sensitivity and Schur complement), stage by stage behind it. On the arm at N =
-      1750 an interior-point iteration then takes 0.83-0.98 of the time; the results are one
-      thread's (to the bit on the arm's QPs, to rounding where the compiler fuses the helper's copy
-      of the stage code otherwise). The helper spins about 50 us after each sweep, then sleeps; it
-      needs a core of its own: leave it at 1 where the cores are busy (a campaign's workers).
+    - `threads`: 1 (the default), or 2: every sweep of the interior point is split at the middle of
+      the horizon, a helper thread taking the first half as a QP of its own whose end state is
+      fixed by a multiplier, the caller the second; the halves meet in a small dense system at the
+      split. On the arm at N = 1750 an interior-point iteration then takes 0.64 of the time (0.72
+      for QPs of one iteration, whose convergence check stays on one thread); the Newton steps are
+      the same computed in another order, so the results equal one thread's to the QP's
+      tolerances, not to the bit (1.3e-12 on the arm's real-time QPs). The helper spins while a
+      solve runs and 2 ms after it (a real-time loop's next call comes within that), then sleeps;
+      it needs a core of its own: leave it at 1 where the cores are busy (a campaign's workers).
 
     **Raises**
 
@@ -153,7 +155,7 @@ class StageIPM:
         if not isinstance(self.iterate_ahead, bool):
             raise InvalidArgumentError(f"StageIPM(iterate_ahead={self.iterate_ahead!r}); use True or False")
         if self.threads not in (1, 2) or isinstance(self.threads, bool):
-            raise InvalidArgumentError(f"StageIPM(threads={self.threads!r}); use 1, or 2 for a helper thread in the factorisation")
+            raise InvalidArgumentError(f"StageIPM(threads={self.threads!r}); use 1, or 2 to split the horizon between two threads")
         if not isinstance(self.flags, tuple):
             object.__setattr__(self, "flags", tuple(self.flags))
 
