@@ -1099,11 +1099,10 @@ static int lower_run(lower_job_t *j, int on_helper)
 
 /* The helper thread: one per process, started on first use (again in a forked child). A call with
  * threads = 2 takes it for its whole solve (a call that finds it taken sweeps both halves itself);
- * meanwhile it spins between the call's sweeps, and after the call 2 ms more, then sleeps on
- * a condition variable: a real-time loop's preparation and feedback come within that of each
- * other, and waking a sleeping thread cost about 0.16 ms per solve on the development VM (on 60
- * one-iteration QPs 0.891 of the time with a 2 ms spin against 50 us, BENCHMARKS.md "Two threads:
- * the horizon split"). */
+ * meanwhile it spins between the call's sweeps, and after the call about 50 us more, then sleeps
+ * on a condition variable. Waking it costs about 0.16 ms per solve on the development VM; a 2 ms
+ * spin after each call saved that on one-iteration QPs (0.891 of the time) but in the closed loop
+ * the process was held off the core more often (BENCHMARKS.md "Two threads: the horizon split"). */
 #if defined(__GNUC__) && (defined(__unix__) || defined(__APPLE__)) && !defined(__STDC_NO_ATOMICS__)
 #define PMPC_HELPER 1
 #include <pthread.h>
@@ -1143,7 +1142,7 @@ static void *helper_main(void *arg)
         for (long spins = 0; (g = atomic_load_explicit(&helper.generation, memory_order_acquire)) == seen; ++spins) {
             if ((spins & 255) == 0 && !atomic_load_explicit(&helper.held, memory_order_relaxed)) {
                 const double t = monotonic_s();  /* the real clock, also under PMPC_TEST_CLOCK */
-                if (spin_end == 0.0) spin_end = t + 2e-3;
+                if (spin_end == 0.0) spin_end = t + 50e-6;
                 else if (t > spin_end) {
                     pthread_mutex_lock(&helper.mu);
                     while (atomic_load(&helper.generation) == seen) pthread_cond_wait(&helper.cv, &helper.mu);

@@ -106,8 +106,8 @@ class StageIPM:
       for QPs of one iteration, whose convergence check stays on one thread); the Newton steps are
       the same computed in another order, so the results equal one thread's to the QP's
       tolerances, not to the bit (1.3e-12 on the arm's real-time QPs). The helper spins while a
-      solve runs and 2 ms after it (a real-time loop's next call comes within that), then sleeps;
-      it needs a core of its own: leave it at 1 where the cores are busy (a campaign's workers).
+      solve runs and about 50 us after it, then sleeps; it needs a core of its own: leave it at 1
+      where the cores are busy (a campaign's workers).
 
     **Raises**
 
