@@ -90,12 +90,12 @@ def test_two_threads_solve_the_arm_s_qps_as_one(cache):
     if arm.max_threads < 2:
         pytest.skip("no helper thread in this build")
     for name, q in QPS.items():
-        settings = IPMSettings(tol=1e-9, optimality_tol=5e-9, max_iter=100)
-        # "transient15" ends at complementarity 5e-10 with its stationarity (about 1e-6 of its
-        # gradient scale) hovering around the tolerance: one thread converges after 13 iterations,
-        # the split after 10 or 21 (which, depends on how the compiler fused its arithmetic)
-        _same(arm.solve(*_data(q), settings=settings.replace(threads=2)), arm.solve(*_data(q), settings=settings),
-              apart=10 if name == "transient15" else 3)
+        # "transient15" ends with its stationarity at a rounding floor near 5e-9 of its gradient
+        # scale (2-4e-5 at an active bound of stage 64, either way), so at 5e-9 it converges by
+        # luck: one thread after 13 iterations, the split after 24; at 1e-8 10 against 15; from 2e-8
+        # both after 10
+        settings = IPMSettings(tol=1e-9, optimality_tol=2e-8 if name == "transient15" else 5e-9, max_iter=100)
+        _same(arm.solve(*_data(q), settings=settings.replace(threads=2)), arm.solve(*_data(q), settings=settings))
 
 
 def test_a_preparation_and_its_feedback_with_two_threads(solver):

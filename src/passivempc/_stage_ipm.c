@@ -22,7 +22,7 @@
  * and the NE x NE Schur complement S = E dx_N/dnu = -sum_k G_k' Fuu_k^{-1} G_k (G_k = B_k' Pi_{k+1},
  * Pi_k = (A_k + B_k K_k)' Pi_{k+1}, Pi_N = E') is accumulated in the same backward sweep.
  * Mehrotra's predictor-corrector reuses the factorisation for both right-hand sides. With
- * settings->threads = 2 every sweep is split at m = N / 2 and a helper thread takes the stages
+ * settings->threads = 2 every sweep is split at m = 0.44 N and a helper thread takes the stages
  * before m ("The horizon split" below).
  *
  * A real-time step may split one solve in two calls (pmpc_ipm_prepare, pmpc_ipm_feedback): s_0 = d0
@@ -955,18 +955,25 @@ typedef struct {
     fact_t f;            /* the lower half's factorisation: its own P, Pi (NX x NX per stage), G (NX x NU) and
                           * S (NX x NX); K and L are the upper half's arrays (stages < m) */
     double *pvec;        /* its p_k, k = 0..m (p_m = 0) */
-    double *lu;          /* the coupling system's LU factors (NC x NC), row swaps in piv */
+    double *lu;          /* the coupling system's LU factors (NC x NC), row swaps in piv, then the matrix */
     int *piv;
     double esn[NX];      /* the lower half's s_m of nul = 0 */
     double xi[NX];       /* s_m of the step */
 } split_t;
 
-/* the doubles of the work array a split of N stages takes (0 if N < 2) */
+/* Where the horizon is split: the helper's part has fewer stages. With m = N / 2 the caller waited
+ * for the helper at the end of most sweeps (on the first second's 99 QPs at N = 1750 about 0.12 ms
+ * per iteration, 13 % of the solve); against m = N / 2, 0.47 N took 0.969 of the time and 0.44 N
+ * 0.929-0.989 in five comparisons, 0.41 N 0.979 of 0.44 N's (BENCHMARKS.md "Two threads: the
+ * horizon split"). 0: no split. */
+static long split_at(long N) { return N * 44 / 100; }
+
+/* the doubles of the work array a split of N stages takes (0 if there is none) */
 static long split_work(long N)
 {
-    const long m = N / 2;
+    const long m = split_at(N);
     if (m < 1) return 0;
-    return (m + 1) * (SZ_P + NX * NX + NX) + m * NU * NX + NX * NX + NC * NC + NC / 2 + 1 + 8;
+    return (m + 1) * (SZ_P + NX * NX + NX) + m * NU * NX + NX * NX + 2 * NC * NC + NC / 2 + 1 + 8;
 }
 
 /* the coupling system's matrix and its LU factors; 0, or 3 if it is singular (or not finite) */
@@ -991,6 +998,7 @@ static int coupling_factor(const fact_t *f, split_t *sp)
     }
     for (int j = 0; j < NE; ++j)
         for (int i = 0; i < NE; ++i) EL(M, 2 * NX + i, 2 * NX + j, NC) = EL(f->S, i, j, NE);
+    memcpy(M + NC * NC, M, sizeof(double) * NC * NC);
     for (int c = 0; c < NC; ++c) {
         int p = c;
         double big = fabs(EL(M, c, c, NC));
@@ -1018,20 +1026,10 @@ static int coupling_factor(const fact_t *f, split_t *sp)
     return 0;
 }
 
-/* xi (into sp->xi), nu and the lower half's multiplier nul of one right-hand side: the upper half's
- * E s_N^0 (esn) and p (pvec), the lower half's s_m^0 (sp->esn), the terminal target ets */
-static void coupling_solve(const fact_t *f, split_t *sp, const double *esn, const double *pvec, const double *ets,
-                           double *nu, double *nul)
+/* r = M^{-1} r with the coupling system's LU factors */
+static void lu_solve(const split_t *sp, double *r)
 {
-    const double *pm = pvec + sp->m * NX, *M = sp->lu;
-    double r[NC];
-    (void)f;
-    for (int i = 0; i < NX; ++i) {
-        r[i] = pm[i];
-        r[NX + i] = sp->esn[i];
-    }
-    for (int j = 0; j < NE; ++j) r[2 * NX + j] = ets[j] - esn[j];
-    /* the factorisation swapped whole rows (its multipliers too): all the swaps first, then L */
+    const double *M = sp->lu;
     for (int c = 0; c < NC; ++c) {
         const int p = sp->piv[c];
         if (p != c) {
@@ -1047,11 +1045,38 @@ static void coupling_solve(const fact_t *f, split_t *sp, const double *esn, cons
         for (int j = c + 1; j < NC; ++j) t -= EL(M, c, j, NC) * r[j];
         r[c] = t / EL(M, c, c, NC);
     }
+}
+
+/* xi (into sp->xi), nu and the lower half's multiplier nul of one right-hand side: the upper half's
+ * E s_N^0 (esn) and p (pvec), the lower half's s_m^0 (sp->esn), the terminal target ets; with one
+ * step of iterative refinement on the unfactorised matrix (kept beside its factors): on the arm's
+ * "transient15" QP at tolerance 1e-8 the split took 15 iterations with it, 20 without (one thread
+ * 10), at 5e-9 24 against none within 100 (one thread 13) */
+static void coupling_solve(const fact_t *f, split_t *sp, const double *esn, const double *pvec, const double *ets,
+                           double *nu, double *nul)
+{
+    const double *pm = pvec + sp->m * NX, *M0 = sp->lu + NC * NC;
+    double b[NC], r[NC], w[NC];
+    (void)f;
     for (int i = 0; i < NX; ++i) {
-        sp->xi[i] = r[i];
-        nul[i] = r[NX + i];
+        b[i] = pm[i];
+        b[NX + i] = sp->esn[i];
     }
-    for (int j = 0; j < NE; ++j) nu[j] = r[2 * NX + j];
+    for (int j = 0; j < NE; ++j) b[2 * NX + j] = ets[j] - esn[j];
+    for (int i = 0; i < NC; ++i) w[i] = b[i];
+    lu_solve(sp, w);
+    for (int i = 0; i < NC; ++i) {
+        double t = b[i];
+        for (int j = 0; j < NC; ++j) t -= EL(M0, i, j, NC) * w[j];
+        r[i] = t;
+    }
+    lu_solve(sp, r);
+    for (int i = 0; i < NC; ++i) w[i] += r[i];
+    for (int i = 0; i < NX; ++i) {
+        sp->xi[i] = w[i];
+        nul[i] = w[NX + i];
+    }
+    for (int j = 0; j < NE; ++j) nu[j] = w[2 * NX + j];
 }
 
 /* the lower half's share of a sweep: on the helper thread, or on the caller after its own half */
@@ -1508,8 +1533,8 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     split_t sp;
     sp.m = 0;
     sp.par = 0;
-    if (N / 2 >= 1) {
-        const long m = N / 2;
+    if (split_at(N) >= 1) {
+        const long m = split_at(N);
         double *sw = w;
         sp.f.N = N;
         sp.pvec = sw; sw += (m + 1) * NX;
@@ -1517,7 +1542,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         sp.f.Pi = sw; sw += (m + 1) * NX * NX;
         sp.f.G = sw; sw += m * NU * NX;
         sp.f.S = sw; sw += NX * NX;
-        sp.lu = sw; sw += NC * NC;
+        sp.lu = sw; sw += 2 * NC * NC;
         sp.piv = (int *)sw;
         sp.f.K = f.K;
         sp.f.L = f.L;
@@ -1586,7 +1611,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 bm[i] |= (unsigned char)((bm[i] & 3) << 2);
                 soft = 1;
             }
-    if (settings->threads > 1 && N / 2 >= 1) sp.m = N / 2;
+    if (settings->threads > 1) sp.m = split_at(N);
     /* a preparation does not know s_0: it enters through first_back and the first interval's residual;
      * its iterations ahead take the predicted s_0 (d0 if given, else 0) */
     for (int i = 0; i < NX; ++i) v[i] = phase != PHASE_PREPARE ? d0[i] : (ahead > 0 && d0) ? d0[i] : 0.0;

@@ -80,7 +80,7 @@ typedef struct pmpc_ipm_settings {
                                       solve or feedback, which takes d0 in; CLOCK_MONOTONIC) */
     int ahead_iterations;          /* pmpc_ipm_prepare only: iterations at the predicted state d0 = 0 before the
                                       factorisation it leaves for the feedback (0, the default: none) */
-    int threads;                   /* 1 (the default), or 2: each sweep is split at m = N / 2, a helper thread
+    int threads;                   /* 1 (the default), or 2: each sweep is split at m = 0.44 N, a helper thread
                                       takes the stages before m (the results equal one thread's to the
                                       tolerances, not to the bit; pmpc_ipm_max_threads: 1 where the library
                                       has no helper); a preparation and its feedback must agree on it */

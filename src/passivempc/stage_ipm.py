@@ -99,7 +99,7 @@ class StageIPM:
       transient's hard QPs no longer keep the plant waiting. The QP's solution is the same to the
       real-time tolerances (not to the bit); where the last QP needed one iteration (after the
       transient) nothing changes. Default True.
-    - `threads`: 1 (the default), or 2: every sweep of the interior point is split at the middle of
+    - `threads`: 1 (the default), or 2: every sweep of the interior point is split near the middle of
       the horizon, a helper thread taking the first half as a QP of its own whose end state is
       fixed by a multiplier, the caller the second; the halves meet in a small dense system at the
       split. On the arm at N = 1750 an interior-point iteration then takes 0.64 of the time (0.72
