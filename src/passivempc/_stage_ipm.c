@@ -913,10 +913,10 @@ static double soft_update(iter_t *s, long ii, double ap, double ad, double rs, d
 
 /* The step: v += ap dv, slacks by ap, multipliers by ad (the corrector's steps, recomputed from dv);
  * returns the new sum of t lambda. */
-static double update(iter_t *s, long nv, double ap, double ad, double rs, double smu)
+static double update_range(iter_t *s, long i0, long i1, double ap, double ad, double rs, double smu)
 {
     double m = 0.0;
-    for (long ii = 0; ii < nv; ++ii) {
+    for (long ii = i0; ii < i1; ++ii) {
         const unsigned char b = s->bm[ii];
         const double d = s->dv[ii];
         s->v[ii] += ap * d;
@@ -1079,8 +1079,18 @@ static void coupling_solve(const fact_t *f, split_t *sp, const double *esn, cons
     for (int j = 0; j < NE; ++j) nu[j] = w[2 * NX + j];
 }
 
-/* the lower half's share of a sweep: on the helper thread, or on the caller after its own half */
-enum { JOB_FACTOR = 0, JOB_FORWARD = 1, JOB_CORRECT = 2 };
+static double residuals_range(long N, const double *A, const double *B, const double *c, const double *lb,
+                              const double *ub, const double *e, const int *eidx, const iter_t *s, double *ct, double *et,
+                              int with_first, long k0, long k1);
+static double stationarity_range(long N, const double *H, const double *g, const double *v, const double *A,
+                                 const double *B, const int *eidx, double *ll, double *lu, const double *pi,
+                                 const double *nu, const unsigned char *bm, int fix, long k0, long k1);
+
+/* the lower half's share of a sweep or pass: on the helper thread, or on the caller after its own
+ * half (the passes over the variables and stages that are not sweeps, the update and the checks,
+ * split at the same stage) */
+enum { JOB_FACTOR = 0, JOB_FORWARD = 1, JOB_CORRECT = 2, JOB_UPDATE = 3, JOB_RESIDUALS = 4, JOB_COSTATES = 5,
+       JOB_STATIONARITY = 6 };
 typedef struct {
     int kind;
     split_t *sp;
@@ -1096,6 +1106,13 @@ typedef struct {
     ratio_t r;            /* JOB_FORWARD: the ratio test's start, then its result */
     double abandon_at;
     int result;
+    /* the passes: the update's step lengths, the residuals' and the stationarity's arrays */
+    double ap, ad;
+    const double *c, *lb, *ub, *e, *nu;
+    const int *eidx;
+    double *ctw, *et, *ll, *lu;
+    int with_first, fix;
+    double out;           /* the pass's max (residuals, stationarity) or sum (update) */
 } lower_job_t;
 
 /* one copy for the helper and the caller (no clone per value of on_helper: its arithmetic would be
@@ -1116,9 +1133,23 @@ static int lower_run(lower_job_t *j, int on_helper)
     case JOB_FORWARD:
         return forward_range(&sp->f, j->s, j->A, j->B, j->ct, j->rs, j->nuv, NULL, 0, sp->m, NX, j->corrector, j->smu,
                              &j->r, j->abandon_at, on_helper);
-    default:
+    case JOB_CORRECT:
         return correct_range(&sp->f, j->s, j->A, j->B, j->ct, j->rs, j->smu, sp->pvec, j->pck, sp->esn, 0, sp->m, NX,
                              j->abandon_at, on_helper);
+    case JOB_UPDATE:
+        j->out = update_range(j->s, 0, sp->m * NS, j->ap, j->ad, j->rs, j->smu);
+        return 0;
+    case JOB_RESIDUALS:
+        j->out = residuals_range(sp->f.N, j->A, j->B, j->c, j->lb, j->ub, j->e, j->eidx, j->s, j->ctw, j->et,
+                                 j->with_first, 0, sp->m);
+        return 0;
+    case JOB_COSTATES:
+        for (long k = 0; k < sp->m; ++k) costate_stage(&sp->f, sp->pvec, j->s->dv, j->cs->api, j->cs->nul, NX, k, j->pi);
+        return 0;
+    default:
+        j->out = stationarity_range(sp->f.N, j->H, j->g, j->s->v, j->A, j->B, j->eidx, j->ll, j->lu, j->pi, j->nu,
+                                    j->s->bm, j->fix, 0, sp->m);
+        return 0;
     }
 }
 
@@ -1274,7 +1305,8 @@ static int factor_predict(fact_t *f, split_t *sp, iter_t *s, const double *H, co
     if (!sp->m) return factor_whole(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, pi, nu, with_first, abandon_at);
     if (cs->pending)
         for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
-    lower_job_t j = {JOB_FACTOR, sp, s, H, g, A, B, ct, rs, pck, cs, pi, NULL, 0, 0.0, {1.0, 1.0, 0.0, 0.0, 0.0}, abandon_at, 0};
+    lower_job_t j = {.kind = JOB_FACTOR, .sp = sp, .s = s, .H = H, .g = g, .A = A, .B = B, .ct = ct, .rs = rs, .pck = pck,
+                     .cs = cs, .pi = pi, .abandon_at = abandon_at};
     if (sp->par) helper_post(&j);
     const int r = factor_range(f, s, H, g, A, B, ct, rs, eidx, pvec, pck, esn, cs, cs->nu, pi, sp->m, f->N, NE, abandon_at, 0);
     const int rl = lower_beside(&j, sp->par, r);
@@ -1296,7 +1328,8 @@ static int forward_split(const fact_t *f, split_t *sp, iter_t *s, const double *
                          double rs, const double *nu, const double *nul, int corrector, double smu, ratio_t *r,
                          double abandon_at)
 {
-    lower_job_t j = {JOB_FORWARD, sp, s, NULL, NULL, A, B, ct, rs, NULL, NULL, NULL, nul, corrector, smu, *r, abandon_at, 0};
+    lower_job_t j = {.kind = JOB_FORWARD, .sp = sp, .s = s, .A = A, .B = B, .ct = ct, .rs = rs, .nuv = nul,
+                     .corrector = corrector, .smu = smu, .r = *r, .abandon_at = abandon_at};
     if (sp->par) helper_post(&j);
     ratio_t ru = *r;
     const int e = forward_range(f, s, A, B, ct, rs, nu, sp->xi, sp->m, f->N, NE, corrector, smu, &ru, abandon_at, 0);
@@ -1313,21 +1346,61 @@ static int forward_split(const fact_t *f, split_t *sp, iter_t *s, const double *
 static int correct_split(const fact_t *f, split_t *sp, iter_t *s, const double *A, const double *B, const double *ct,
                          double rs, double smu, double *pvec, double *pck, double *esn, double abandon_at)
 {
-    lower_job_t j = {JOB_CORRECT, sp, s, NULL, NULL, A, B, ct, rs, pck, NULL, NULL, NULL, 1, smu, {1.0, 1.0, 0.0, 0.0, 0.0}, abandon_at, 0};
+    lower_job_t j = {.kind = JOB_CORRECT, .sp = sp, .s = s, .A = A, .B = B, .ct = ct, .rs = rs, .pck = pck, .smu = smu,
+                     .abandon_at = abandon_at};
     if (sp->par) helper_post(&j);
     const int e = correct_range(f, s, A, B, ct, rs, smu, pvec, pck, esn, sp->m, f->N, NE, abandon_at, 0);
     return (lower_beside(&j, sp->par, e) || e) ? ABANDONED : 0;
 }
 
 /* all the last step's costates (and the terminal multiplier), where not applied yet */
-static void costates(const fact_t *f, const split_t *sp, const double *pvec, const double *dv, costate_t *cs, double *pi,
-                     double *nu)
+static void costates(const fact_t *f, split_t *sp, const double *pvec, iter_t *s, costate_t *cs, double *pi, double *nu)
 {
     if (!cs->pending) return;
-    for (long k = 0; k < sp->m; ++k) costate_stage(&sp->f, sp->pvec, dv, cs->api, cs->nul, NX, k, pi);
-    for (long k = sp->m; k < f->N; ++k) costate_stage(f, pvec, dv, cs->api, cs->nu, NE, k, pi);
+    lower_job_t j = {.kind = JOB_COSTATES, .sp = sp, .s = s, .cs = cs, .pi = pi};
+    if (sp->m && sp->par) helper_post(&j);
+    for (long k = sp->m; k < f->N; ++k) costate_stage(f, pvec, s->dv, cs->api, cs->nu, NE, k, pi);
+    if (sp->m) lower_beside(&j, sp->par, 0);
     for (int j = 0; j < NE; ++j) nu[j] += cs->api * (cs->nu[j] - nu[j]);
     cs->pending = 0;
+}
+
+/* the step (update_range) of both halves; the sum of t lambda */
+static double update_all(split_t *sp, iter_t *s, long nv, double ap, double ad, double rs, double smu)
+{
+    if (!sp->m) return update_range(s, 0, nv, ap, ad, rs, smu);
+    lower_job_t j = {.kind = JOB_UPDATE, .sp = sp, .s = s, .rs = rs, .smu = smu, .ap = ap, .ad = ad};
+    if (sp->par) helper_post(&j);
+    const double upper = update_range(s, sp->m * NS, nv, ap, ad, rs, smu);
+    lower_beside(&j, sp->par, 0);
+    return j.out + upper;
+}
+
+/* the exact residuals (residuals_range) of both halves; their max */
+static double residuals_all(split_t *sp, long N, const double *A, const double *B, const double *c, const double *lb,
+                            const double *ub, const double *e, const int *eidx, iter_t *s, double *ct, double *et,
+                            int with_first)
+{
+    if (!sp->m) return residuals_range(N, A, B, c, lb, ub, e, eidx, s, ct, et, with_first, 0, N + 1);
+    lower_job_t j = {.kind = JOB_RESIDUALS, .sp = sp, .s = s, .A = A, .B = B, .c = c, .lb = lb, .ub = ub, .e = e,
+                     .eidx = eidx, .ctw = ct, .et = et, .with_first = with_first};
+    if (sp->par) helper_post(&j);
+    const double upper = residuals_range(N, A, B, c, lb, ub, e, eidx, s, ct, et, with_first, sp->m, N + 1);
+    lower_beside(&j, sp->par, 0);
+    return (isnan(upper) || isnan(j.out)) ? NAN : dmax(upper, j.out);
+}
+
+/* the stationarity (stationarity_range) of both halves; its max */
+static double stationarity_all(split_t *sp, long N, const double *H, const double *g, iter_t *s, const double *A,
+                               const double *B, const int *eidx, double *pi, const double *nu, int fix)
+{
+    if (!sp->m) return stationarity_range(N, H, g, s->v, A, B, eidx, s->ll, s->lu, pi, nu, s->bm, fix, 0, N + 1);
+    lower_job_t j = {.kind = JOB_STATIONARITY, .sp = sp, .s = s, .H = H, .g = g, .A = A, .B = B, .eidx = eidx,
+                     .ll = s->ll, .lu = s->lu, .pi = pi, .nu = nu, .fix = fix};
+    if (sp->par) helper_post(&j);
+    const double upper = stationarity_range(N, H, g, s->v, A, B, eidx, s->ll, s->lu, pi, nu, s->bm, fix, sp->m, N + 1);
+    lower_beside(&j, sp->par, 0);
+    return (isnan(upper) || isnan(j.out)) ? NAN : dmax(upper, j.out);
 }
 
 /* the dynamics residual of interval k (into ct_k), and r raised to its max. Not inlined: a solve and a
@@ -1350,36 +1423,40 @@ static PMPC_NOINLINE double dynamics_residual(long k, const double *A, const dou
 
 /* exact residuals of the primal iterate: bounds (rl, ru), dynamics (ct), terminal (et); their max
  * (without the first interval's, which depends on s_0, if with_first is 0) */
-static double residuals(long N, const double *A, const double *B, const double *c, const double *lb, const double *ub,
-                        const double *e, const int *eidx, const iter_t *s, double *ct, double *et, int with_first)
+static double residuals_range(long N, const double *A, const double *B, const double *c, const double *lb,
+                              const double *ub, const double *e, const int *eidx, const iter_t *s, double *ct, double *et,
+                              int with_first, long k0, long k1)
 {
-    const long nv = nv_of(N);
+    /* stages k0 .. k1 - 1: their variables and intervals; the terminal stage's where k1 = N + 1 */
+    const long nv = nv_of(N), i1 = k1 > N ? nv : k1 * NS;
     const double *v = s->v;
     double r = 0.0;
-    for (long i = 0; i < nv; ++i) {
+    for (long i = k0 * NS; i < i1; ++i) {
         const unsigned char b = s->bm[i];
         s->rl[i] = (b & 1) ? v[i] - lb[i] - s->tl[i] + ((b & 4) ? s->sg[i] : 0.0) : 0.0;
         s->ru[i] = (b & 2) ? ub[i] - v[i] - s->tu[i] + ((b & 8) ? s->sg[nv + i] : 0.0) : 0.0;
         r = dmax(r, dmax(fabs(s->rl[i]), fabs(s->ru[i])));
     }
-    for (long k = with_first ? 0 : 1; k < N; ++k) r = dynamics_residual(k, A, B, c, v, ct, r);
-    for (int j = 0; j < NE; ++j) {
-        et[j] = e[j] - v[N * NS + eidx[j]];
-        r = dmax(r, fabs(et[j]));
-    }
+    for (long k = (with_first || k0 > 0) ? k0 : 1; k < (k1 > N ? N : k1); ++k) r = dynamics_residual(k, A, B, c, v, ct, r);
+    if (k1 > N)
+        for (int j = 0; j < NE; ++j) {
+            et[j] = e[j] - v[N * NS + eidx[j]];
+            r = dmax(r, fabs(et[j]));
+        }
     return r;
 }
+
 
 /* max |H v + g - ll + lu + C' pi| over the free variables (s_0 excluded). A fixed variable (lb = ub,
  * bit 4 of the mask) is an equality: its row holds for the multiplier difference lu - ll alone, which
  * the interior point leaves to drift (both multipliers grow while their slacks vanish), so it is not
  * counted; with fix nonzero its multipliers are set from its row instead (ll, lu >= 0, one of them 0). */
-static double stationarity(long N, const double *H, const double *g, const double *v, const double *A, const double *B,
-                           const int *eidx, double *ll, double *lu, const double *pi, const double *nu,
-                           const unsigned char *bm, int fix)
+static double stationarity_range(long N, const double *H, const double *g, const double *v, const double *A,
+                                 const double *B, const int *eidx, double *ll, double *lu, const double *pi,
+                                 const double *nu, const unsigned char *bm, int fix, long k0, long k1)
 {
     double r = 0.0;
-    for (long k = 0; k <= N; ++k) {
+    for (long k = k0; k < k1; ++k) {
         const int ns = k < N ? NS : NX;
         const double *p1 = pi + k * NX;
         const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU;
@@ -1408,6 +1485,7 @@ static double stationarity(long N, const double *H, const double *g, const doubl
     }
     return r;
 }
+
 
 /* max over the soft bounds of |zq sg + zl - lambda - sm| / max(1, zl): the slacks' stationarity,
  * relative to their weight */
@@ -1575,6 +1653,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         }
         pr->magic = 0; /* a preparation serves one feedback */
         sp.m = pr->split_m;
+        if (sp.m) sp.par = helper_acquire();
         fixed = pr->fixed;
         soft = pr->soft;
         ncon = pr->ncon;
@@ -1612,6 +1691,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
                 soft = 1;
             }
     if (settings->threads > 1) sp.m = split_at(N);
+    if (sp.m) sp.par = helper_acquire();
     /* a preparation does not know s_0: it enters through first_back and the first interval's residual;
      * its iterations ahead take the predicted s_0 (d0 if given, else 0) */
     for (int i = 0; i < NX; ++i) v[i] = phase != PHASE_PREPARE ? d0[i] : (ahead > 0 && d0) ? d0[i] : 0.0;
@@ -1640,7 +1720,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
             tlsum += s.tu[i] * s.lu[i];
         } else { s.tu[i] = 1.0; s.lu[i] = 0.0; }
     }
-    res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et, phase == PHASE_SOLVE);
+    res_eq = residuals_all(&sp, N, A, B, c, lb, ub, e, eidx, &s, ct, et, phase == PHASE_SOLVE);
     }
     /* the zero step's residual without the first interval (a preparation's), then the iterations
      * ahead's with it, at the predicted s_0 */
@@ -1649,7 +1729,6 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     /* the costates start at zero, but after iterations ahead, where they are the preparation's (its
      * last factorisation applied them): the first step then moves them by its dual length too */
     const int costates_kept = phase == PHASE_FEEDBACK && pr->ahead > 0;
-    if (sp.m) sp.par = helper_acquire();
     if (!costates_kept) {
         for (long i = 0; i < N * NX; ++i) pi[i] = 0.0;
         for (int j = 0; j < NE; ++j) nu[j] = 0.0;
@@ -1678,18 +1757,18 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         } else if (it > 0 && mu <= tol_opt && res_eq <= tol) {
             if (!exact) {
                 /* confirm with the residuals computed from scratch */
-                res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et, 1);
+                res_eq = residuals_all(&sp, N, A, B, c, lb, ub, e, eidx, &s, ct, et, 1);
                 rs = 1.0;
                 exact = 1;
             }
             if (res_eq <= tol) {
-                costates(&f, &sp, pvec, s.dv, &cst, pi, nu);
-                res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 0);
+                costates(&f, &sp, pvec, &s, &cst, pi, nu);
+                res_stat = stationarity_all(&sp, N, H, g, &s, A, B, eidx, pi, nu, 0);
                 if (soft) res_stat = dmax(res_stat, soft_stationarity(&s) * gscale);
             }
         } else if (it >= max_iter) {
-            costates(&f, &sp, pvec, s.dv, &cst, pi, nu);
-            res_stat = stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 0);
+            costates(&f, &sp, pvec, &s, &cst, pi, nu);
+            res_stat = stationarity_all(&sp, N, H, g, &s, A, B, eidx, pi, nu, 0);
             if (soft) res_stat = dmax(res_stat, soft_stationarity(&s) * gscale);
         }
         if (verbose) fprintf(stderr, "ipm %3d mu %.3e res_eq %.3e res_stat %.3e\n", it, mu, res_eq, res_stat);
@@ -1764,7 +1843,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
          * while the residuals stay: measured on the arm's infeasible QPs, which otherwise take 20-30
          * iterations */
         stalled = (ap < settings->stall_step && res_eq > tol) ? stalled + 1 : 0;
-        tlsum = update(&s, nv, ap, ad, rs, smu);
+        tlsum = update_all(&sp, &s, nv, ap, ad, rs, smu);
         mu = ncon > 0 ? tlsum / ncon : 0.0;
         /* the first iteration's costates: the full-step values (there is no previous estimate, but after
          * iterations ahead) */
@@ -1790,7 +1869,7 @@ prepare_end:
         pr->seconds = 0.0;
         if (!fs) {
             if (it > 0) {
-                res_eq = residuals(N, A, B, c, lb, ub, e, eidx, &s, ct, et, 0);
+                res_eq = residuals_all(&sp, N, A, B, c, lb, ub, e, eidx, &s, ct, et, 0);
                 rs = 1.0;
                 pr->iteration_seconds = (t_start + t_last_end - t_iterations) / it;
             } else res_eq = res_rest0; /* none taken: as without iterations ahead */
@@ -1824,10 +1903,10 @@ prepare_end:
         return fs;
     }
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
-    if (sp.par) helper_release();
-    if (status != 2 && status != 3) costates(&f, &sp, pvec, s.dv, &cst, pi, nu);
+    if (status != 2 && status != 3) costates(&f, &sp, pvec, &s, &cst, pi, nu);
     /* the multipliers of fixed variables from their rows, not the drifted pair */
-    if (fixed && status != 2 && status != 3) stationarity(N, H, g, v, A, B, eidx, s.ll, s.lu, pi, nu, bm, 1);
+    if (fixed && status != 2 && status != 3) stationarity_all(&sp, N, H, g, &s, A, B, eidx, pi, nu, 1);
+    if (sp.par) helper_release();
     report(info, it, status, mu, res_stat, res_eq, gscale, ncon, res_start, t_last_end, t_abandoned);
     return status;
 }
