@@ -931,23 +931,26 @@ static double update_range(iter_t *s, long i0, long i1, double ap, double ad, do
 }
 
 /* The horizon split (settings->threads = 2). The Riccati recursion is sequential in k, so a second
- * core cannot share one sweep's stages; it can take half of the horizon. Stages [m, N) are
+ * core cannot share one sweep's stages; it can take part of the horizon. Stages [m, N) are
  * factorised as before, from the terminal stage; stages [0, m) as a QP of their own whose end s_m is
  * fixed to an unknown xi by a multiplier nul (its own terminal sensitivity of NX columns, Pi_m = I,
- * and S_L = -sum G_k' Fuu_k^{-1} G_k: the lower half's s_m = esn_L + S_L nul). The halves meet in
- * NX + NE equations: nul is the upper half's costate at m, p_m + P_m xi + Pi_m nu, and the terminal
- * equality reads E s_N = esn_U + Pi_m' xi + S_U nu = e:
+ * P_m = 0, p_m = 0, and S_L = -sum G_k' Fuu_k^{-1} G_k: the lower part's s_m = esn_L + S_L nul). The
+ * parts meet in 2 NX + NE equations: nul is the upper part's costate at m, p_m + P_m xi + Pi_m nu,
+ * the lower part's end is xi, and the terminal equality reads E s_N = esn_U + Pi_m' xi + S_U nu = e:
  *
- *   [ I - S_L P_m   -S_L Pi_m ] [ xi ]   [ esn_L + S_L p_m ]
- *   [ Pi_m'          S_U      ] [ nu ] = [ e - esn_U       ]
+ *   [ -P_m    I    -Pi_m ] [ xi  ]   [ p_m         ]
+ *   [  I     -S_L    0   ] [ nul ] = [ esn_L       ]
+ *   [  Pi_m'  0     S_U  ] [ nu  ]   [ e - esn_U   ]
  *
- * (dense, NC = NX + NE, LU with partial pivoting, factorised once per sweep and solved for the
- * predictor and the corrector). The forward sweeps of the halves then run from s_0 = 0 and from
- * s_m = xi, the costates of the lower half from its own P, p and Pi with nul. It is the same Newton
- * step, computed in another order: the results equal the one-thread solver's to its tolerances,
- * not to the bit. The caller sweeps the upper half while the helper thread sweeps the lower one;
- * where the helper is busy (another thread's call) the caller sweeps both, one after the other, to
- * the same results to the bit. */
+ * (dense, NC = 2 NX + NE, LU with partial pivoting, factorised once per sweep and solved, with one
+ * step of iterative refinement, for the predictor and the corrector; eliminating nul first, with
+ * the product S_L P_m, lost accuracy where the barrier terms make P_m large). The forward sweeps of
+ * the parts then run from s_0 = 0 and from s_m = xi, the costates of the lower part from its own P,
+ * p and Pi with nul; the update and the checks (residuals, costates, stationarity) are split at the
+ * same stage. It is the same Newton step, computed in another order: the results equal the
+ * one-thread solver's to its tolerances, not to the bit. The caller takes the upper part while the
+ * helper thread takes the lower one; where the helper is taken (another thread's call) the caller
+ * does both, one after the other, to the same results to the bit. */
 #define NC (2 * NX + NE)
 typedef struct {
     long m;              /* the lower half is stages 0 .. m-1 (0: no split) */

@@ -99,13 +99,15 @@ class StageIPM:
       transient's hard QPs no longer keep the plant waiting. The QP's solution is the same to the
       real-time tolerances (not to the bit); where the last QP needed one iteration (after the
       transient) nothing changes. Default True.
-    - `threads`: 1 (the default), or 2: every sweep of the interior point is split near the middle of
-      the horizon, a helper thread taking the first half as a QP of its own whose end state is
-      fixed by a multiplier, the caller the second; the halves meet in a small dense system at the
-      split. On the arm at N = 1750 an interior-point iteration then takes 0.64 of the time (0.72
-      for QPs of one iteration, whose convergence check stays on one thread); the Newton steps are
-      the same computed in another order, so the results equal one thread's to the QP's
-      tolerances, not to the bit (1.3e-12 on the arm's real-time QPs). The helper spins while a
+    - `threads`: 1 (the default), or 2: every sweep and pass of the interior point is split near
+      the middle of the horizon (at 0.44 N), a helper thread taking the first part as a QP of its
+      own whose end state is fixed by a multiplier, the caller the rest; the two meet in a small
+      dense system at the split. On the arm at N = 1750 a QP then takes about 0.61 of the time in
+      the transient and 0.63 after it (one-iteration QPs), more where the machine is slow; the
+      Newton steps are the same computed in another order, so the results equal one thread's to the
+      QP's tolerances, not to the bit (1.3e-12 on the arm's real-time QPs). Converged solves at
+      tolerances near their rounding floor can take more iterations (a transient QP at 1e-8: 15
+      against 10). The helper spins while a
       solve runs and about 50 us after it, then sleeps; it needs a core of its own: leave it at 1
       where the cores are busy (a campaign's workers).
 
