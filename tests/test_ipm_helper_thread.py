@@ -110,6 +110,20 @@ def test_a_preparation_and_its_feedback_with_two_threads(solver):
         _same(results[1], results[0])
 
 
+def test_soft_bounds_with_two_threads(solver):
+    """The passes split with the sweeps (the update, the residuals, the stationarity) over soft
+    bounds, whose slacks are eliminated per entry: the same solution as one thread's."""
+    nv = N * (NX + NU) + NX
+    idx = np.arange(nv)
+    for seed in range(3):
+        data = _qp(20 + seed, box=0.3)
+        data["soft_linear"] = np.where(idx % 3 == 0, 2.0, 0.0)
+        data["soft_quadratic"] = np.full(nv, 0.5)
+        one = solver.solve(**data, settings=IPMSettings())
+        assert one.status is QPStatus.CONVERGED and one.iterations > 3
+        _same(solver.solve(**data, settings=IPMSettings(threads=2)), one)
+
+
 @pytest.mark.parametrize("k", [N // 3, 2 * N // 3], ids=["helper-half", "caller-half"])
 def test_a_failed_factorisation_stops_the_helper_and_the_next_solve_uses_it_again(solver, k):
     data = _qp(0)

@@ -719,6 +719,12 @@ def test_prepare_then_feedback_with_an_initial_state_soft_and_fixed_entries(seed
     _same(whole, _prepared(solver, data, **kw))
     other = _prepared(solver, dict(data, d0=-data["d0"]), **kw)
     assert other.ok and np.max(np.abs(other.step - whole.step)) > 1e-3
+    if solver.max_threads > 1:  # the horizon split (m = 5 of 12) takes the fixed input's stage and some soft bounds
+        kw2 = dict(kw, settings=IPMSettings(threads=2))
+        for two in (solver.solve(**data, **kw2), _prepared(solver, data, **kw2)):
+            assert two.ok
+            for name in ("step", "multipliers", "costates", "terminal"):
+                np.testing.assert_allclose(getattr(two, name), getattr(whole, name), rtol=1e-7, atol=1e-7, err_msg=name)
 
 
 def _indefinite_small():
