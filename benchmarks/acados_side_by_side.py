@@ -7,7 +7,7 @@ shooting with one step per interval on [x; z], the RK4 cost quadrature, x in X a
 nodes 1..N, u in U, x_N = x_bar) with one Gauss-Newton SQP iteration per sampling instant, on the same
 plant (the "real" arm integrated by passivempc's CVODES ``Plant``, 1e-10), from rest, z measured
 (eq. 12). passivempc runs ``SQP(mode="rti", qp=StageIPM())`` (``sqp-ipm-rti``; ``--solver
-sqp-ipm-rti-threads``: with the factorisation's helper thread); acados runs SQP_RTI
+sqp-ipm-rti-threads``: with the QP's horizon split between two threads); acados runs SQP_RTI
 with HPIPM, the ERK integrator (4 stages, 1 step), a NONLINEAR_LS cost whose residual is the RK4
 cost quadrature (so its Gauss-Newton Hessian is passivempc's) and z <= beta as a state bound.
 Both apply the d = delta / (T/N) inputs of the plan inside a sampling period, shift the plan by d

@@ -5,7 +5,7 @@ with the settings the loop solved it with). Each version is compiled from a git 
 ``src/passivempc/_stage_ipm.c`` and ``_stage_ipm.h`` (``--base REV``, default HEAD), from the
 working tree (``--new``, the default ``.``) or from a ``.c`` file (with the working tree's header); ``--base-flags``/``--new-flags`` set their compiler
 flags (default ``-O3 -march=native``) and ``--base-threads``/``--new-threads`` their
-``IPMSettings.threads`` (default 1; 2: the factorisation's helper thread). Every real-time QP is solved by both, the two alternating
+``IPMSettings.threads`` (default 1; 2: the horizon split between two threads). Every real-time QP is solved by both, the two alternating
 solve by solve (``--repeats`` rounds, best time kept), so that a machine's slow and fast minutes
 fall on both alike. Printed: per version the total of the best times, the time per interior-point
 iteration and its ratio; and how far apart the results are (status, iterations, the largest
