@@ -37,6 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sampling-period", type=float, default=0.01)
     ap.add_argument("--duration", type=float, default=5.0, help="seconds of the closed loop (default 5)")
     ap.add_argument("--steps", default="51:", help="the sampling instants whose calls count, FIRST:LAST (1-based; default 51:, to the end)")
+    ap.add_argument("--threads", type=int, default=1, help="StageIPM(threads=...) (default 1; 2 splits the horizon between two threads)")
     ap.add_argument("--out", default=None, help="write the results as JSON here")
     args = ap.parse_args(argv)
     if args.duration <= 0:
@@ -51,7 +52,7 @@ def main(argv=None) -> int:
     from passivempc._threads import limit_threads
 
     limit_threads()
-    mpc = pm.PassiveMPC(paper_problem(intervals=args.intervals), sampling_period=args.sampling_period, solver=SQP(qp=StageIPM()))
+    mpc = pm.PassiveMPC(paper_problem(intervals=args.intervals), sampling_period=args.sampling_period, solver=SQP(qp=StageIPM(threads=args.threads)))
     inst = mpc.problem.instance
     times: dict[str, list[tuple[int, float]]] = collections.defaultdict(list)  # (sampling instant, seconds)
     last_args = {}

@@ -243,3 +243,54 @@ def test_the_closed_loop_with_stage_ipm_threads_2_is_the_one_thread_loop():
     assert runs[0].steps == runs[1].steps == 10
     assert runs[1].applied_cost == pytest.approx(runs[0].applied_cost, rel=1e-9)
     np.testing.assert_allclose(runs[1].u_fine, runs[0].u_fine, rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("n, grain", [(0, 16), (1, 16), (16, 16), (17, 16), (1750, 16), (100, 7)])
+def test_run_chunks_does_each_item_once_on_the_two_threads(solver, n, grain):
+    """`pmpc_ipm_run_chunks` (_stage_ipm.h): the helper (part 0) takes chunks of `grain` from the
+    front and the caller (part 1) from the back, one claim at a time, until each item is done once."""
+    import ctypes
+
+    calls = []
+    fn_type = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_long, ctypes.c_long)
+    record = fn_type(lambda ctx, part, lo, hi: calls.append((part, lo, hi)))
+    run = ctypes.cast(solver.chunk_runner, ctypes.CFUNCTYPE(ctypes.c_int, fn_type, ctypes.c_void_p, ctypes.c_long, ctypes.c_long))
+    helped = run(record, None, n, grain)
+    chunks = -(-n // grain)
+    assert helped == (chunks > 1)  # the helper is free here (no other solve holds it)
+    assert sorted((lo, hi) for _, lo, hi in calls) == [(lo, min(lo + grain, n)) for lo in range(0, n, grain)]
+    front = sorted(lo for part, lo, _ in calls if part == 0)
+    back = sorted((lo for part, lo, _ in calls if part == 1), reverse=True)
+    assert front == list(range(0, grain * len(front), grain))
+    assert back == [grain * (chunks - 1 - i) for i in range(len(back))]
+
+
+@pytest.mark.parametrize("emit", [True, False], ids=["simd", "scalar"])
+def test_the_linearisation_and_the_step_on_two_threads_are_the_one_thread_ones_to_the_bit(arm_ocp, monkeypatch, emit):
+    """With StageIPM(threads=2) the SQP's compiled linearisation and step after a QP share their loops
+    over the intervals with the solver's helper (`chunk_runner`): each chunk's intervals are
+    computed as by one thread and the sums over the horizon after the loop, so every array is the
+    same to the bit, a NaN in the step too (the SIMD drivers, and the scalar ones of a model without
+    a SIMD form; the arm's 175 intervals end in a partial chunk)."""
+    import passivempc.linearization as linearization
+
+    if not emit:
+        monkeypatch.setattr(linearization, "simd_source", lambda *args, **kwargs: "")
+    nlp, layout = pm.MultipleShooting().transcribe(arm_ocp)
+    rng = np.random.default_rng(11)
+    w = layout.initial_guess(np.zeros(8), 0.0) + 0.05 * rng.standard_normal(layout.size)
+    lz = rng.uniform(-0.5, 1.0, layout.N)
+    lam = rng.standard_normal(layout.nx * layout.N)
+    p = layout.parameters(0.01 * rng.standard_normal(8), 0.3)
+    steps = [0.1 * rng.standard_normal(layout.size) for _ in range(2)]
+    steps[1][layout.size // 3] = np.nan
+    results = {}
+    for threads in (1, 2):
+        lin = pm.SQP(qp=pm.StageIPM(threads=threads)).build(nlp, layout).linearization
+        if threads == 2 and lin.threads == 1:
+            pytest.skip("no helper thread in this build")
+        assert lin.threads == threads
+        results[threads] = [o.copy() for o in lin._prep(w, lz)] + [np.asarray(o) for dw in steps for o in lin.post(w, dw, lam, p)]
+    assert not np.isfinite(results[1][-2][0])  # the NaN reached the step's report
+    for a, b in zip(results[1], results[2]):
+        np.testing.assert_array_equal(a, b)

@@ -1093,7 +1093,32 @@ static double stationarity_range(long N, const double *H, const double *g, const
  * half (the passes over the variables and stages that are not sweeps, the update and the checks,
  * split at the same stage) */
 enum { JOB_FACTOR = 0, JOB_FORWARD = 1, JOB_CORRECT = 2, JOB_UPDATE = 3, JOB_RESIDUALS = 4, JOB_COSTATES = 5,
-       JOB_STATIONARITY = 6 };
+       JOB_STATIONARITY = 6, JOB_CHUNKS = 7 };
+
+/* pmpc_ipm_run_chunks's loop: the chunks of grain items of n, which the helper (part 0) takes from
+ * the front and the caller (part 1) from the back, one claim of the shared count each, until all are
+ * taken; since each claim takes one of the chunks left, the two ends never meet on one */
+typedef struct {
+    pmpc_ipm_chunk_fn fn;
+    void *ctx;
+    long n, grain, chunks;
+    long taken;  /* claims so far (atomic where there is a helper) */
+} chunks_t;
+
+static void chunks_take(chunks_t *c, int part)
+{
+    for (long own = 0;; ++own) {
+#if defined(__GNUC__)
+        const long t = __atomic_fetch_add(&c->taken, 1, __ATOMIC_RELAXED);
+#else
+        const long t = c->taken++;
+#endif
+        if (t >= c->chunks) return;
+        const long i = part == 0 ? own : c->chunks - 1 - own;
+        const long lo = i * c->grain, hi = lo + c->grain < c->n ? lo + c->grain : c->n;
+        c->fn(c->ctx, part, lo, hi);
+    }
+}
 typedef struct {
     int kind;
     split_t *sp;
@@ -1116,6 +1141,7 @@ typedef struct {
     double *ctw, *et, *ll, *lu;
     int with_first, fix;
     double out;           /* the pass's max (residuals, stationarity) or sum (update) */
+    chunks_t *chunks;     /* JOB_CHUNKS */
 } lower_job_t;
 
 /* one copy for the helper and the caller (no clone per value of on_helper: its arithmetic would be
@@ -1145,6 +1171,9 @@ static int lower_run(lower_job_t *j, int on_helper)
     case JOB_RESIDUALS:
         j->out = residuals_range(sp->f.N, j->A, j->B, j->c, j->lb, j->ub, j->e, j->eidx, j->s, j->ctw, j->et,
                                  j->with_first, 0, sp->m);
+        return 0;
+    case JOB_CHUNKS:
+        chunks_take(j->chunks, 0);
         return 0;
     case JOB_COSTATES:
         for (long k = 0; k < sp->m; ++k) costate_stage(&sp->f, sp->pvec, j->s->dv, j->cs->api, j->cs->nul, NX, k, j->pi);
@@ -1176,6 +1205,7 @@ static int lower_run(lower_job_t *j, int on_helper)
 #define CPU_RELAX() __asm__ __volatile__("" ::: "memory")
 #endif
 
+enum { HELPER_IDLE = 0, HELPER_POSTED = 1, HELPER_RUNNING = 2 };
 typedef struct {
     _Atomic pid_t started;     /* the process that started the thread (0: none) */
     pthread_t thread;
@@ -1183,7 +1213,7 @@ typedef struct {
     pthread_mutex_t mu;
     pthread_cond_t cv;
     _Atomic long generation;   /* a new job */
-    _Atomic int cancel, idle, held;
+    _Atomic int cancel, state, held;  /* state: HELPER_IDLE, HELPER_POSTED (a job not begun) or HELPER_RUNNING */
     lower_job_t *job;
 } helper_t;
 static helper_t helper;
@@ -1212,9 +1242,15 @@ static void *helper_main(void *arg)
             CPU_RELAX();
         }
         seen = g;
-        lower_job_t *j = helper.job;
-        j->result = lower_run(j, 1);
-        atomic_store_explicit(&helper.idle, 1, memory_order_release);
+        /* the job posted, unless the caller took it back (helper_take_back) before it began; a job
+         * posted after that one is the one run here (its pointer is read after the claim) */
+        int expect = HELPER_POSTED;
+        if (atomic_compare_exchange_strong_explicit(&helper.state, &expect, HELPER_RUNNING, memory_order_acquire,
+                                                    memory_order_relaxed)) {
+            lower_job_t *j = helper.job;
+            j->result = lower_run(j, 1);
+            atomic_store_explicit(&helper.state, HELPER_IDLE, memory_order_release);
+        }
     }
     return NULL;
 }
@@ -1231,7 +1267,7 @@ static int helper_acquire(void)
             pthread_mutex_init(&helper.busy, NULL);
             pthread_mutex_init(&helper.mu, NULL);
             pthread_cond_init(&helper.cv, NULL);
-            atomic_store(&helper.idle, 1);
+            atomic_store(&helper.state, HELPER_IDLE);
             pthread_attr_t attr;
             pthread_attr_init(&attr);
             pthread_attr_setdetachstate(&attr, PTHREAD_CREATE_DETACHED);
@@ -1258,7 +1294,7 @@ static void helper_post(lower_job_t *j)
 {
     helper.job = j;
     atomic_store(&helper.cancel, 0);
-    atomic_store(&helper.idle, 0);
+    atomic_store_explicit(&helper.state, HELPER_POSTED, memory_order_release);
     atomic_fetch_add_explicit(&helper.generation, 1, memory_order_release);
     pthread_mutex_lock(&helper.mu);
     pthread_cond_signal(&helper.cv);
@@ -1269,7 +1305,17 @@ static void helper_post(lower_job_t *j)
 static void helper_wait(int cancel)
 {
     if (cancel) atomic_store(&helper.cancel, 1);
-    while (!atomic_load_explicit(&helper.idle, memory_order_acquire)) CPU_RELAX();
+    while (atomic_load_explicit(&helper.state, memory_order_acquire) != HELPER_IDLE) CPU_RELAX();
+}
+
+/* end the helper's job: taken back if it has not begun (the helper then never touches it), else
+ * waited for */
+static void helper_take_back(void)
+{
+    int expect = HELPER_POSTED;
+    if (!atomic_compare_exchange_strong_explicit(&helper.state, &expect, HELPER_IDLE, memory_order_acq_rel,
+                                                 memory_order_acquire))
+        helper_wait(0);
 }
 #else
 static int helper_cancelled(void) { return 0; }
@@ -1277,6 +1323,7 @@ static int helper_acquire(void) { return 0; }
 static void helper_release(void) {}
 static void helper_post(lower_job_t *j) { (void)j; }
 static void helper_wait(int cancel) { (void)cancel; }
+static void helper_take_back(void) {}
 #endif
 
 int pmpc_ipm_max_threads(void)
@@ -1286,6 +1333,23 @@ int pmpc_ipm_max_threads(void)
 #else
     return 1;
 #endif
+}
+
+/* A loop of n independent items split in chunks of grain between the caller and the helper
+ * (_stage_ipm.h); 1 if the helper was free, 0 if the caller ran every chunk */
+int pmpc_ipm_run_chunks(pmpc_ipm_chunk_fn fn, void *ctx, long n, long grain)
+{
+    if (grain < 1) grain = 1;
+    chunks_t c = {.fn = fn, .ctx = ctx, .n = n, .grain = grain, .chunks = n > 0 ? (n + grain - 1) / grain : 0, .taken = 0};
+    const int par = c.chunks > 1 && helper_acquire();
+    lower_job_t j = {.kind = JOB_CHUNKS, .chunks = &c};
+    if (par) helper_post(&j);
+    chunks_take(&c, 1);
+    if (par) {
+        helper_take_back();  /* every chunk is taken: a helper that has not begun has nothing left */
+        helper_release();
+    }
+    return par;
 }
 
 /* the lower half's job beside the caller's own half (whose result is mine: 0, 2 or ABANDONED);

@@ -108,6 +108,18 @@ void pmpc_ipm_dims(int *nx, int *nu, int *ne);
 /* The largest settings->threads this library uses (2 with POSIX threads, else 1). */
 int pmpc_ipm_max_threads(void);
 
+/* A loop of n independent items on both threads: fn(ctx, part, lo, hi) is called for chunks [lo, hi) of
+ * grain items (the last may be shorter) until every item is done, by the helper thread with part = 0,
+ * taking chunks from the front, and by the caller with part = 1, from the back. fn must not depend on
+ * which part does a chunk, nor on their order, except through per-part work (such as a buffer per
+ * part) of its own. Where the helper is taken (another thread's solve) or there is none, the caller
+ * does every chunk; a helper that has not begun when the caller has taken the last chunk is not
+ * waited for. Returns 1 if the helper was free (it may have found every chunk taken), else 0. The
+ * SQP's linearisation and its step after a QP run on both threads this way with
+ * StageIPM(threads=2). */
+typedef void (*pmpc_ipm_chunk_fn)(void *ctx, int part, long lo, long hi);
+int pmpc_ipm_run_chunks(pmpc_ipm_chunk_fn fn, void *ctx, long n, long grain);
+
 /* sizeof(pmpc_ipm_settings) and sizeof(pmpc_ipm_info): a binding checks its mirror of the structs. */
 void pmpc_ipm_struct_sizes(long *settings_bytes, long *info_bytes);
 

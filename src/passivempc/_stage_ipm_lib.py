@@ -394,6 +394,9 @@ class StageIPMSolver:
         lib.pmpc_ipm_max_threads.restype = ctypes.c_int
         lib.pmpc_ipm_max_threads.argtypes = []
         self.max_threads = int(lib.pmpc_ipm_max_threads())  # the largest IPMSettings.threads this library uses
+        # the C address of pmpc_ipm_run_chunks (a loop over the horizon on the caller and the helper
+        # thread; see _stage_ipm.h), for the SQP's linearisation and step; None without a helper
+        self.chunk_runner: int | None = ctypes.cast(lib.pmpc_ipm_run_chunks, ctypes.c_void_p).value if self.max_threads > 1 else None
         self._prepared: PreparedQP | None = None  # the preparation the work array holds
         self._work = np.zeros(work)
         self._eidx1 = np.zeros(self._ne1, dtype=np.intc)

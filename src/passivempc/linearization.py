@@ -104,6 +104,20 @@ class SQPLinearization:
         else:
             self._prep, self._post = direct_callables([dense, post], None)
 
+    def share_threads(self, runner: int | None) -> None:
+        """Run the compiled linearisation's and step's loops over the intervals through `runner`, the C
+        address of a `pmpc_ipm_run_chunks` (the QP solver's `chunk_runner`: its helper thread takes
+        part; the results are the same to the bit), or on the calling thread alone (None). Without
+        compiled drivers (CasADi's virtual machine) there is nothing to share."""
+        for driver in (self._prep, self._post):
+            if isinstance(driver, (CompiledLinearization, CompiledPost)):
+                driver.runner = runner
+
+    @property
+    def threads(self) -> int:
+        """The threads the compiled linearisation and step take part of their loops on (see `share_threads`)."""
+        return 2 if isinstance(self._prep, CompiledLinearization) and self._prep.runner is not None else 1
+
     @property
     def lanes(self) -> int | None:
         """Intervals per call of the compiled linearisation: `passivempc._simd.WIDTH` with the stage
@@ -220,8 +234,9 @@ class CompiledLinearization:
         self.outputs = [np.zeros((n, 1), order="F") for n in (N * ns * ns + nx * nx, nv, N * nx * nx, N * nx * nu, N * nx, nv, nv, 1)]
         fn = self._lib.pmpc_lin_dense
         fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 2 + [ctypes.c_double] + [ctypes.c_void_p] * 14
+        fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 2 + [ctypes.c_double] + [ctypes.c_void_p] * 15
         self._fn = fn
+        self.runner: int | None = None  # a pmpc_ipm_run_chunks to share the intervals with (SQPLinearization.share_threads)
         self._n_in = (nv, N)
 
     def __call__(self, w: np.ndarray, lz: np.ndarray) -> list[np.ndarray]:
@@ -232,7 +247,8 @@ class CompiledLinearization:
                 raise InvalidArgumentError(f"sqp_prep_dense: {name} has {a.size} entries; expected {n}")
         ptr = lambda a: a.ctypes.data
         status = self._fn(*self._dims, ptr(w), ptr(lz), self._reg, ptr(self._lower), ptr(self._upper),
-                          *[ptr(o) for o in self.outputs], ptr(self._stage_costs), self._ptrs, ptr(self._ints), ptr(self._reals))
+                          *[ptr(o) for o in self.outputs], ptr(self._stage_costs), self._ptrs, ptr(self._ints), ptr(self._reals),
+                          self.runner)
         if status != 0:
             raise RuntimeError("sqp_prep_dense: the compiled linearisation reported an error")
         return self.outputs
@@ -262,8 +278,9 @@ class CompiledPost:
         self.outputs = [np.zeros((layout.size, 1), order="F"), np.zeros((1, N)), np.zeros((5, 1), order="F"), np.zeros((1, N))]
         fn = self._lib.pmpc_post
         fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 11
+        fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 12
         self._fn = fn
+        self.runner: int | None = None  # as CompiledLinearization.runner
 
     def __call__(self, w, dw, lam, p) -> list[np.ndarray]:
         inputs = []
@@ -275,7 +292,7 @@ class CompiledPost:
         ptr = lambda a: a.ctypes.data
         soft = [None] * 4 if self._soft is None else [ptr(a) for a in self._soft]
         status = self._fn(*self._dims, *[ptr(a) for a in inputs], *[ptr(b) for b in self._bounds], *self._beta, *soft,
-                          *[ptr(o) for o in self.outputs], self._ptrs, ptr(self._ints), ptr(self._reals))
+                          *[ptr(o) for o in self.outputs], self._ptrs, ptr(self._ints), ptr(self._reals), self.runner)
         if status != 0:
             raise RuntimeError("sqp_post: the compiled step reported an error")
         return self.outputs

@@ -106,6 +106,8 @@ class QPResult:
 class QPSolverInstance(Protocol):
     compile_report: CompileReport | None
     supports_time_limit: bool
+    # optional: the C address of a `pmpc_ipm_run_chunks` (`_stage_ipm.h`) that runs a loop over the
+    # horizon on the solver's threads, lent to the SQP's linearisation and step (StageIPM(threads=2)); None or absent: one thread
 
     def solve(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool, time_limit: float | None = None,
               prepared: object | None = None) -> QPResult:

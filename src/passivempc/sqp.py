@@ -240,6 +240,8 @@ class SQPInstance:
         self.linearization = SQPLinearization(layout, regularization=options.regularization, compile=options.compile)
         self.qp_solver = options.qp.build(self.linearization.structure, options.compile)
         self._qp_label = options.qp.label
+        # a QP solver with a helper thread (StageIPM(threads=2)) lends it to the linearisation and the step
+        self.linearization.share_threads(getattr(self.qp_solver, "chunk_runner", None))
         reports = [r for r in (self.linearization.compile_report, self.qp_solver.compile_report) if r is not None]
         # one report for the instance: the first one that did not compile, else the linearisation's
         self.compile_report: CompileReport | None = next((r for r in reports if not r.compiled), reports[0] if reports else None)

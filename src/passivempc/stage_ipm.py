@@ -207,6 +207,13 @@ class StageIPMInstance:
 
     supports_time_limit = True
 
+    @property
+    def chunk_runner(self) -> int | None:
+        """With `threads=2`, the C address of the compiled solver's `pmpc_ipm_run_chunks`, through which
+        the SQP's linearisation and its step after the QP share their loops over the intervals with the
+        solver's helper thread (results the same to the bit); None with one thread."""
+        return self._solver.chunk_runner if self.options.threads == 2 else None
+
     def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool,
                 time_limit: float | None = None, ahead_iterations: int | None = None) -> PreparedQP:
         """The part of `solve(qp, warm, converge=...)` that does not depend on `qp.d0` (the measured
