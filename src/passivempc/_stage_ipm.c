@@ -1089,11 +1089,21 @@ static double stationarity_range(long N, const double *H, const double *g, const
                                  const double *B, const int *eidx, double *ll, double *lu, const double *pi,
                                  const double *nu, const unsigned char *bm, int fix, long k0, long k1);
 
+/* the set-up of entries lo .. hi-1 (setup_range): which flags it found, its bounds, the largest
+ * gradient entry (from 1) and the sum of t lambda */
+typedef struct {
+    int fixed, soft;
+    long ncon;
+    double gscale, tlsum;
+} setup_t;
+static void setup_range(iter_t *s, long N, const double *g, const double *lb, const double *ub, const int *eidx,
+                        const pmpc_ipm_settings *st, long lo, long hi, setup_t *out);
+
 /* the lower half's share of a sweep or pass: on the helper thread, or on the caller after its own
  * half (the passes over the variables and stages that are not sweeps, the update and the checks,
  * split at the same stage) */
 enum { JOB_FACTOR = 0, JOB_FORWARD = 1, JOB_CORRECT = 2, JOB_UPDATE = 3, JOB_RESIDUALS = 4, JOB_COSTATES = 5,
-       JOB_STATIONARITY = 6, JOB_CHUNKS = 7 };
+       JOB_STATIONARITY = 6, JOB_CHUNKS = 7, JOB_SETUP = 8 };
 
 /* pmpc_ipm_run_chunks's loop: the chunks of grain items of n, which the helper (part 0) takes from
  * the front and the caller (part 1) from the back, one claim of the shared count each, until all are
@@ -1142,6 +1152,8 @@ typedef struct {
     int with_first, fix;
     double out;           /* the pass's max (residuals, stationarity) or sum (update) */
     chunks_t *chunks;     /* JOB_CHUNKS */
+    const pmpc_ipm_settings *st;  /* JOB_SETUP: the settings, and the set-up's result */
+    setup_t su;
 } lower_job_t;
 
 /* one copy for the helper and the caller (no clone per value of on_helper: its arithmetic would be
@@ -1174,6 +1186,9 @@ static int lower_run(lower_job_t *j, int on_helper)
         return 0;
     case JOB_CHUNKS:
         chunks_take(j->chunks, 0);
+        return 0;
+    case JOB_SETUP:
+        setup_range(j->s, sp->f.N, j->g, j->lb, j->ub, j->eidx, j->st, 0, sp->m * NS, &j->su);
         return 0;
     case JOB_COSTATES:
         for (long k = 0; k < sp->m; ++k) costate_stage(&sp->f, sp->pvec, j->s->dv, j->cs->api, j->cs->nul, NX, k, j->pi);
@@ -1583,6 +1598,80 @@ static double soft_start(iter_t *s, long i, long j, double gap, double tfloor, d
     return s->sg[j] * s->sm[j];
 }
 
+/* The set-up of entries lo .. hi-1 of the N-stage QP: which bounds exist (not for s_0, which is
+ * fixed, nor the fixed terminal entries), zero-width boxes (lb = ub: equalities, see stationarity),
+ * soft bounds (where a bound exists and the entry has a linear weight), the largest gradient entry
+ * but s_0's (from 1), and the slacks and bound multipliers' start (the slack floors relative to the
+ * width of the box, or 1 for a one-sided bound; the multipliers floored). s->v holds s_0 and the
+ * primal start, s->ll and s->lu the warm start. */
+static void setup_range(iter_t *s, long N, const double *g, const double *lb, const double *ub, const int *eidx,
+                        const pmpc_ipm_settings *st, long lo, long hi, setup_t *out)
+{
+    const double big = st->infinity, t_min = st->slack_min, lam_min = st->multiplier_min;
+    const double width_min = st->slack_width_min, width_max = st->slack_width_max;
+    const long nv = s->nv;
+    const double *v = s->v;
+    unsigned char *bm = (unsigned char *)s->bm;  /* the set-up is its one writer (the iterations read it) */
+    setup_t r = {0, 0, 0, 1.0, 0.0};
+    for (long i = lo; i < hi; ++i) bm[i] = (unsigned char)((lb[i] > -big && i >= NX) | ((ub[i] < big && i >= NX) << 1));
+    for (int j = 0; j < NE; ++j)
+        if (N * NS + eidx[j] >= lo && N * NS + eidx[j] < hi) bm[N * NS + eidx[j]] = 0;
+    for (long i = lo > NX ? lo : NX; i < hi; ++i)
+        if (bm[i] == 3 && ub[i] == lb[i]) {
+            bm[i] |= 16;
+            r.fixed = 1;
+        }
+    if (s->zl && s->zq)
+        for (long i = lo; i < hi; ++i)
+            if ((bm[i] & 3) && !(bm[i] & 16) && s->zl[i] > 0.0) {
+                bm[i] |= (unsigned char)((bm[i] & 3) << 2);
+                r.soft = 1;
+            }
+    for (long i = lo > NX ? lo : NX; i < hi; ++i) r.gscale = dmax(r.gscale, fabs(g[i]));
+    for (long i = lo; i < hi; ++i) {
+        const unsigned char b = bm[i];
+        double width = (b == 3) ? dmax(dmin(ub[i] - lb[i], width_max), width_min) : 1.0;
+        double tfloor = t_min * width;
+        if (b & 1) {
+            ++r.ncon;
+            s->ll[i] = dmax(s->ll[i], lam_min);
+            if (b & 4) {
+                r.tlsum += soft_start(s, i, i, v[i] - lb[i], tfloor, lam_min, s->ll[i], &s->tl[i]);
+                ++r.ncon;
+            } else s->tl[i] = dmax(v[i] - lb[i], tfloor);
+            r.tlsum += s->tl[i] * s->ll[i];
+        } else { s->tl[i] = 1.0; s->ll[i] = 0.0; }
+        if (b & 2) {
+            ++r.ncon;
+            s->lu[i] = dmax(s->lu[i], lam_min);
+            if (b & 8) {
+                r.tlsum += soft_start(s, i, nv + i, ub[i] - v[i], tfloor, lam_min, s->lu[i], &s->tu[i]);
+                ++r.ncon;
+            } else s->tu[i] = dmax(ub[i] - v[i], tfloor);
+            r.tlsum += s->tu[i] * s->lu[i];
+        } else { s->tu[i] = 1.0; s->lu[i] = 0.0; }
+    }
+    *out = r;
+}
+
+/* the set-up (setup_range) of both halves */
+static setup_t setup_all(split_t *sp, iter_t *s, long N, const double *g, const double *lb, const double *ub,
+                         const int *eidx, const pmpc_ipm_settings *st)
+{
+    setup_t upper;
+    if (!sp->m) {
+        setup_range(s, N, g, lb, ub, eidx, st, 0, s->nv, &upper);
+        return upper;
+    }
+    lower_job_t j = {.kind = JOB_SETUP, .sp = sp, .s = s, .g = g, .lb = lb, .ub = ub, .eidx = eidx, .st = st};
+    if (sp->par) helper_post(&j);
+    setup_range(s, N, g, lb, ub, eidx, st, sp->m * NS, s->nv, &upper);
+    lower_beside(&j, sp->par, 0);
+    setup_t r = {j.su.fixed | upper.fixed, j.su.soft | upper.soft, j.su.ncon + upper.ncon, dmax(j.su.gscale, upper.gscale),
+                 j.su.tlsum + upper.tlsum};
+    return r;
+}
+
 /* what a call did, into info (which may be NULL) */
 static void report(pmpc_ipm_info *info, int iterations, int status, double mu, double stationarity, double residual,
                    double gradient_scale, long constraints, double initial_residual, double last_iteration_end,
@@ -1625,11 +1714,8 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     const long nv = nv_of(N);
     const double tol = settings->tol;
     const int max_iter = settings->max_iter;
-    const double t_min = settings->slack_min, lam_min = settings->multiplier_min;
     const int verbose = settings->verbose != 0, split = settings->split_steps != 0;
     const double tol_opt = settings->optimality_tol;
-    const double big = settings->infinity;
-    const double width_min = settings->slack_width_min, width_max = settings->slack_width_max;
     const double time_limit = settings->time_limit;
     TEST_CLOCK_START();
     const double t_start = now_s();
@@ -1741,52 +1827,17 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
             res_zero = r;
         }
     } else {
-    /* which bounds exist: not for s_0 (fixed) nor the fixed terminal entries */
-    for (long i = 0; i < nv; ++i) bm[i] = (unsigned char)((lb[i] > -big && i >= NX) | ((ub[i] < big && i >= NX) << 1));
-    for (int j = 0; j < NE; ++j) bm[N * NS + eidx[j]] = 0;
-    /* zero-width boxes (lb = ub): equalities, see stationarity */
-    for (long i = NX; i < nv; ++i)
-        if (bm[i] == 3 && ub[i] == lb[i]) {
-            bm[i] |= 16;
-            fixed = 1;
-        }
-    /* soft bounds: where a bound exists and the entry has a linear weight */
-    if (soft_linear && soft_quadratic)
-        for (long i = 0; i < nv; ++i)
-            if ((bm[i] & 3) && !(bm[i] & 16) && soft_linear[i] > 0.0) {
-                bm[i] |= (unsigned char)((bm[i] & 3) << 2);
-                soft = 1;
-            }
     if (settings->threads > 1) sp.m = split_at(N);
     if (sp.m) sp.par = helper_acquire();
     /* a preparation does not know s_0: it enters through first_back and the first interval's residual;
      * its iterations ahead take the predicted s_0 (d0 if given, else 0) */
     for (int i = 0; i < NX; ++i) v[i] = phase != PHASE_PREPARE ? d0[i] : (ahead > 0 && d0) ? d0[i] : 0.0;
-    for (long i = NX; i < nv; ++i) gscale = dmax(gscale, fabs(g[i]));
-    for (long i = 0; i < nv; ++i) {
-        /* slack floors relative to the width of the box (or 1 for a one-sided bound) */
-        const unsigned char b = bm[i];
-        double width = (b == 3) ? dmax(dmin(ub[i] - lb[i], width_max), width_min) : 1.0;
-        double tfloor = t_min * width;
-        if (b & 1) {
-            ++ncon;
-            s.ll[i] = dmax(s.ll[i], lam_min);
-            if (b & 4) {
-                tlsum += soft_start(&s, i, i, v[i] - lb[i], tfloor, lam_min, s.ll[i], &s.tl[i]);
-                ++ncon;
-            } else s.tl[i] = dmax(v[i] - lb[i], tfloor);
-            tlsum += s.tl[i] * s.ll[i];
-        } else { s.tl[i] = 1.0; s.ll[i] = 0.0; }
-        if (b & 2) {
-            ++ncon;
-            s.lu[i] = dmax(s.lu[i], lam_min);
-            if (b & 8) {
-                tlsum += soft_start(&s, i, nv + i, ub[i] - v[i], tfloor, lam_min, s.lu[i], &s.tu[i]);
-                ++ncon;
-            } else s.tu[i] = dmax(ub[i] - v[i], tfloor);
-            tlsum += s.tu[i] * s.lu[i];
-        } else { s.tu[i] = 1.0; s.lu[i] = 0.0; }
-    }
+    const setup_t su = setup_all(&sp, &s, N, g, lb, ub, eidx, settings);
+    fixed = su.fixed;
+    soft = su.soft;
+    ncon = su.ncon;
+    gscale = su.gscale;
+    tlsum = su.tlsum;
     res_eq = residuals_all(&sp, N, A, B, c, lb, ub, e, eidx, &s, ct, et, phase == PHASE_SOLVE);
     }
     /* the zero step's residual without the first interval (a preparation's), then the iterations

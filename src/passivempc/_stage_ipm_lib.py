@@ -395,8 +395,10 @@ class StageIPMSolver:
         lib.pmpc_ipm_max_threads.argtypes = []
         self.max_threads = int(lib.pmpc_ipm_max_threads())  # the largest IPMSettings.threads this library uses
         # the C address of pmpc_ipm_run_chunks (a loop over the horizon on the caller and the helper
-        # thread; see _stage_ipm.h), for the SQP's linearisation and step; None without a helper
-        self.chunk_runner: int | None = ctypes.cast(lib.pmpc_ipm_run_chunks, ctypes.c_void_p).value if self.max_threads > 1 else None
+        # thread; see _stage_ipm.h), for the SQP's linearisation and step; None without a helper (or in
+        # an older version's source, which benchmarks/ipm_sources.py compiles with this binding)
+        has_runner = self.max_threads > 1 and hasattr(lib, "pmpc_ipm_run_chunks")
+        self.chunk_runner: int | None = ctypes.cast(lib.pmpc_ipm_run_chunks, ctypes.c_void_p).value if has_runner else None
         self._prepared: PreparedQP | None = None  # the preparation the work array holds
         self._work = np.zeros(work)
         self._eidx1 = np.zeros(self._ne1, dtype=np.intc)
