@@ -946,8 +946,8 @@ static double update_range(iter_t *s, long i0, long i1, double ap, double ad, do
  * step of iterative refinement, for the predictor and the corrector; eliminating nul first, with
  * the product S_L P_m, lost accuracy where the barrier terms make P_m large). The forward sweeps of
  * the parts then run from s_0 = 0 and from s_m = xi, the costates of the lower part from its own P,
- * p and Pi with nul; the update and the checks (residuals, costates, stationarity) are split at the
- * same stage. It is the same Newton step, computed in another order: the results equal the
+ * p and Pi with nul; the set-up, the update and the checks (residuals, costates, stationarity) are
+ * split at the same stage. It is the same Newton step, computed in another order: the results equal the
  * one-thread solver's to its tolerances, not to the bit. The caller takes the upper part while the
  * helper thread takes the lower one; where the helper is taken (another thread's call) the caller
  * does both, one after the other, to the same results to the bit. */
@@ -1100,8 +1100,8 @@ static void setup_range(iter_t *s, long N, const double *g, const double *lb, co
                         const pmpc_ipm_settings *st, long lo, long hi, setup_t *out);
 
 /* the lower half's share of a sweep or pass: on the helper thread, or on the caller after its own
- * half (the passes over the variables and stages that are not sweeps, the update and the checks,
- * split at the same stage) */
+ * half (the passes over the variables and stages that are not sweeps, the set-up, the update and
+ * the checks, split at the same stage); JOB_CHUNKS: pmpc_ipm_run_chunks's loop */
 enum { JOB_FACTOR = 0, JOB_FORWARD = 1, JOB_CORRECT = 2, JOB_UPDATE = 3, JOB_RESIDUALS = 4, JOB_COSTATES = 5,
        JOB_STATIONARITY = 6, JOB_CHUNKS = 7, JOB_SETUP = 8 };
 
