@@ -124,6 +124,28 @@ def test_soft_bounds_with_two_threads(solver):
         _same(solver.solve(**data, settings=IPMSettings(threads=2)), one)
 
 
+@pytest.mark.parametrize("part", ["helper", "caller"])
+def test_soft_bounds_and_a_fixed_input_in_one_part_only(solver, part):
+    """The set-up splits at m too: soft bounds and a zero-width box found by one part only are the
+    whole QP's (the flags of both parts joined), with the solution of one thread."""
+    ns, nv = NX + NU, N * (NX + NU) + NX
+    m = N * 44 // 100
+    stages = np.arange(1, m - 1) if part == "helper" else np.arange(m + 1, N)
+    data = _qp(40, box=0.3)
+    soft = stages[::3] * ns  # the first state of every third stage of that part
+    data["soft_linear"] = np.zeros(nv)
+    data["soft_linear"][soft] = 2.0
+    data["soft_quadratic"] = np.full(nv, 0.5)
+    fixed = stages[len(stages) // 2] * ns + NX  # an input with lb = ub
+    data["lb"][fixed] = data["ub"][fixed] = 0.05
+    one = solver.solve(**data, settings=IPMSettings())
+    assert one.status is QPStatus.CONVERGED and one.iterations > 3
+    assert np.any(np.abs(one.step[soft] - np.clip(one.step[soft], data["lb"][soft], data["ub"][soft])) > 1e-6)  # a soft bound is violated
+    two = solver.solve(**data, settings=IPMSettings(threads=2))
+    _same(two, one)
+    np.testing.assert_allclose(two.multipliers[[fixed, nv + fixed]], one.multipliers[[fixed, nv + fixed]], rtol=1e-6, atol=1e-8)
+
+
 @pytest.mark.parametrize("k", [N // 3, 2 * N // 3], ids=["helper-half", "caller-half"])
 def test_a_failed_factorisation_stops_the_helper_and_the_next_solve_uses_it_again(solver, k):
     data = _qp(0)
