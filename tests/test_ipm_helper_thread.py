@@ -92,8 +92,8 @@ def test_two_threads_solve_the_arm_s_qps_as_one(cache):
     for name, q in QPS.items():
         # "transient15" ends with its stationarity at a rounding floor near 5e-9 of its gradient
         # scale (2-4e-5 at an active bound of stage 64, either way), so at 5e-9 it converges by
-        # luck: one thread after 13 iterations, the split after 24; at 1e-8 10 against 15; from 2e-8
-        # both after 10
+        # luck: one thread after 13 iterations, the split after 24-48 (with the rounding of the
+        # build); at 1e-8 10 against 12-15; from 2e-8 both after 10
         settings = IPMSettings(tol=1e-9, optimality_tol=2e-8 if name == "transient15" else 5e-9, max_iter=100)
         _same(arm.solve(*_data(q), settings=settings.replace(threads=2)), arm.solve(*_data(q), settings=settings))
 

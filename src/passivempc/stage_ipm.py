@@ -106,7 +106,7 @@ class StageIPM:
       the transient and 0.63 after it (one-iteration QPs), more where the machine is slow; the
       Newton steps are the same computed in another order, so the results equal one thread's to the
       QP's tolerances, not to the bit (1.3e-12 on the arm's real-time QPs). Converged solves at
-      tolerances near their rounding floor can take more iterations (a transient QP at 1e-8: 15
+      tolerances near their rounding floor can take more iterations (a transient QP at 1e-8: 12-15
       against 10). The SQP lends the helper to its compiled linearisation and its step after the
       QP too (`chunk_runner`: their loops over the intervals in chunks from either end, results
       the same to the bit; at N = 1750 about 0.6 of their one-thread time). The helper spins while a
