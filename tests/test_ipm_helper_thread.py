@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import multiprocessing
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -285,6 +286,48 @@ def test_run_chunks_does_each_item_once_on_the_two_threads(solver, n, grain):
     back = sorted((lo for part, lo, _ in calls if part == 1), reverse=True)
     assert front == list(range(0, grain * len(front), grain))
     assert back == [grain * (chunks - 1 - i) for i in range(len(back))]
+
+
+def test_run_chunks_while_another_thread_solves_does_every_item_itself(solver):
+    """Where another Python thread's solve holds the helper, `pmpc_ipm_run_chunks` finds it taken and
+    the caller does every chunk (each item once); the solve's results are those of a lone solve."""
+    import ctypes
+
+    fn_type = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_long, ctypes.c_long)
+    run = ctypes.cast(solver.chunk_runner, ctypes.CFUNCTYPE(ctypes.c_int, fn_type, ctypes.c_void_p, ctypes.c_long, ctypes.c_long))
+    q = _qp(7)
+    expected = solver.solve(**q, settings=IPMSettings(threads=2))
+    stop, started, errors = threading.Event(), threading.Event(), []
+
+    def solve_on():
+        try:
+            while not stop.is_set():
+                _bitwise(solver.solve(**q, settings=IPMSettings(threads=2)), expected)
+                started.set()
+        except Exception as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+            started.set()
+
+    worker = threading.Thread(target=solve_on)
+    worker.start()
+    started.wait(60)
+    taken, until = 0, time.monotonic() + 60  # the worker holds the helper during most of its time
+    try:
+        while time.monotonic() < until:
+            calls = []
+            record = fn_type(lambda ctx, part, lo, hi: calls.append((part, lo, hi)))
+            helped = run(record, None, 100, 8)
+            assert sorted((lo, hi) for _, lo, hi in calls) == [(lo, min(lo + 8, 100)) for lo in range(0, 100, 8)]
+            if not helped:
+                taken += 1
+                assert {part for part, _, _ in calls} == {1}
+            if taken >= 3:
+                break
+    finally:
+        stop.set()
+        worker.join(120)
+    assert not errors, errors
+    assert taken >= 3  # the solves held the helper at some of the calls
 
 
 @pytest.mark.parametrize("emit", [True, False], ids=["simd", "scalar"])
