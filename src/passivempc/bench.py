@@ -230,8 +230,14 @@ def _ms(v):
     return "-" if v is None else f"{v * 1e3:.1f}"
 
 
+def _solver_width(rows: list[dict]) -> int:
+    """The solver column's width: the longest name (at least 13)."""
+    return max([13] + [len(r["solver"]) for r in rows])
+
+
 def format_table(runs: list[dict]) -> str:
-    head = (f"{'solver':<13} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'fdbk99':>7} {'lat99':>7} "
+    sw = _solver_width(runs)
+    head = (f"{'solver':<{sw}} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'fdbk99':>7} {'lat99':>7} "
             f"{'cycmax':>7} {'over':>9} "
             f"{'iters':>5} {'cost':>11} {'/ipopt':>8} {'viol':>8} {'z/beta':>8} {'fail':>4} {'dl':>4} {'tr':>4} {'fb':>4}")
     lines = [head, "-" * len(head)]
@@ -247,7 +253,7 @@ def format_table(runs: list[dict]) -> str:
         ratio = s.get("cost_ratio_to_ipopt")
         viol = max(s["max_state_violation"], s["max_input_violation"])
         lines.append(
-            f"{s['solver']:<13} {s['steps']:>5} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['p99']):>8} {_ms(st['max']):>8} "
+            f"{s['solver']:<{sw}} {s['steps']:>5} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['p99']):>8} {_ms(st['max']):>8} "
             f"{_ms(prep):>7} {_ms(fb):>7} {_ms(fb99):>7} {_ms(lat99):>7} {_ms(cycmax):>7} {over_text:>9} "
             f"{s['iterations']['median'] or 0:>5.0f} {s['applied_cost']:>11.6g} "
             f"{'-' if ratio is None else f'{ratio:.5f}':>8} {viol:>8.2g} {s['max_z_over_beta']:>8.5f} {s['failed_solves']:>4} {s.get('deadline_steps', 0):>4} {s.get('truncated_steps', 0):>4} {s['fallbacks']:>4}"
@@ -278,13 +284,14 @@ def scaling(solvers: list[str], *, sizes=(175, 350, 875, 1750, 3500), steps: int
 
 
 def format_scaling(rows: list[dict]) -> str:
-    head = f"{'N':>6} {'solver':<13} {'median':>8} {'p95':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'build s':>8} {'first s':>8}"
+    sw = _solver_width(rows)
+    head = f"{'N':>6} {'solver':<{sw}} {'median':>8} {'p95':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'build s':>8} {'first s':>8}"
     lines = [head, "-" * len(head)]
     for r in rows:
         st = r["solve_time_s"]
         prep = (r.get("preparation_time_s") or {}).get("median")
         fb = (r.get("feedback_time_s") or {}).get("median")
-        lines.append(f"{r['intervals']:>6} {r['solver']:<13} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['max']):>8} "
+        lines.append(f"{r['intervals']:>6} {r['solver']:<{sw}} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['max']):>8} "
                      f"{_ms(prep):>7} {_ms(fb):>7} {r['build_time_s']:>8.1f} {r['first_solve_s']:>8.2f}")
     return "\n".join(lines)
 
