@@ -1,6 +1,8 @@
 """Deadline-bounded real-time steps: a step that cannot finish in time applies the shifted plan,
 is logged as 'deadline' and counted apart from failures; no deadline changes nothing."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -488,10 +490,19 @@ def test_every_step_records_its_latency_and_the_preparation_before_it(tmp_path):
     assert np.all(res.latency + res.preparation_time >= res.solve_time)
     s = summarize(res, ocp)
     assert s["latency_s"]["max"] == pytest.approx(float(np.max(res.latency[1:])))
+    # the cycle (prepare() and step()) per period, and the periods it overran (here none: the
+    # mass-spring-damper's solves take milliseconds of the 0.2 s period)
+    cycle = res.latency[1:] + res.preparation_time[1:]
+    assert s["cycle_time_s"]["max"] == pytest.approx(float(np.max(cycle)))
+    assert s["cycle_time_s"]["max"] >= s["latency_s"]["max"]
+    assert s["cycles_over_period"] == 0
+    slow = dataclasses.replace(res, settings=dict(res.settings, sampling_period=float(np.median(cycle))))
+    assert summarize(slow, ocp)["cycles_over_period"] == int(np.sum(cycle > np.median(cycle))) > 0
     path = write_csv(res, tmp_path / "results.csv")
     with open(path) as fh:
         rows = list(csv.DictReader(fh))
     assert [float(r["latency_s"]) for r in rows] == pytest.approx(list(res.latency), abs=1e-6)
+    assert [float(r["preparation_s"]) for r in rows] == pytest.approx(list(res.preparation_time), abs=1e-6)
 
 
 def test_the_c_solver_reports_when_its_last_iteration_ended(tmp_path):

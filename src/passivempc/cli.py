@@ -348,6 +348,10 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
     if lat.get("median") is not None:
         lines.append(f"step latency         median {lat['median'] * 1e3:.1f} ms, p99 {lat['p99'] * 1e3:.1f} ms, max {lat['max'] * 1e3:.1f} ms "
                      "(measurement to inputs)")
+    cyc, over = summary.get("cycle_time_s") or {}, summary.get("cycles_over_period")
+    if cyc.get("median") is not None and over is not None:
+        lines.append(f"cycle                median {cyc['median'] * 1e3:.1f} ms, max {cyc['max'] * 1e3:.1f} ms, {over} of "
+                     f"{summary['steps'] - 1} over the sampling period (prepare and step)")
     lines += [
         f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['deadline_steps']} "
         f"stopped by the deadline, {summary.get('truncated_steps', 0)} truncated by it, {summary['fallbacks']} fallbacks)",

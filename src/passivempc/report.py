@@ -68,6 +68,17 @@ def statistics(values, percentiles: tuple[int, ...] = (95, 99)) -> dict[str, flo
     }
 
 
+def _cycles(result: ClosedLoopResult) -> dict:
+    """`cycle_time_s` (statistics of prepare() + step() per period after the first, None without
+    those times) and `cycles_over_period` (how many took longer than the sampling period)."""
+    if not result.latency.size or result.steps < 2:
+        return {"cycle_time_s": None, "cycles_over_period": None}
+    cycle = result.latency[1:] + result.preparation_time[1:]
+    period = result.settings.get("sampling_period")
+    return {"cycle_time_s": statistics(cycle),
+            "cycles_over_period": None if period is None else int(np.sum(cycle > period))}
+
+
 def summarize(
     result: ClosedLoopResult, ocp: PassiveOCP, *, solver=None, tolerance: float = 1e-2, certificate=None, extra: dict | None = None
 ) -> dict:
@@ -124,6 +135,9 @@ def summarize(
         # the controller's step call (measurement to inputs) and its prepare call before it
         "latency_s": statistics(result.latency[1:]) if result.latency.size else None,
         "preparation_time_s": statistics(result.preparation_time[1:]) if result.preparation_time.size else None,
+        # the controller's computing time per period (prepare() and step(), after the cold first solve) and
+        # the periods it took longer than the sampling period: what a hard real-time loop must keep at 0
+        **_cycles(result),
         "iterations": statistics(result.iterations[1:]),
         "steps": int(result.steps),
         "failed_solves": int(sum(s not in ("success", "acceptable", "local", "deadline", "truncated") for s in result.status)),
@@ -196,7 +210,8 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
     path = Path(path)
     steps = per_step(result)
     cols = [
-        "t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "latency_s", "iterations", "status", "fallback",
+        "t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "latency_s", "preparation_s", "iterations", "status",
+        "fallback",
         "stage_cost_applied", "supply", "output_sq", "input_sq", "z_increment", "candidate_mismatch", "candidate_residual",
     ]
     with path.open("w", newline="") as fh:
@@ -206,7 +221,9 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
             w.writerow(
                 [f"{result.t[k]:.6f}", *(repr(float(v)) for v in result.x[k]), *(repr(float(v)) for v in result.u[k]),
                  repr(float(result.z[k])), repr(float(result.V[k])), f"{result.solve_time[k]:.6f}",
-                 f"{result.latency[k]:.6f}" if result.latency.size else "", int(result.iterations[k]), result.status[k], int(result.fallback[k]),
+                 f"{result.latency[k]:.6f}" if result.latency.size else "",
+                 f"{result.preparation_time[k]:.6f}" if result.preparation_time.size else "",
+                 int(result.iterations[k]), result.status[k], int(result.fallback[k]),
                  repr(float(result.predicted_cost[k])), repr(float(steps["supply"][k])), repr(float(steps["output_sq"][k])),
                  repr(float(steps["input_sq"][k])), repr(float(steps["z_increment"][k])), repr(float(result.candidate_mismatch[k])),
                  repr(float(result.candidate_residual[k]))]
