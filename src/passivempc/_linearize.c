@@ -90,6 +90,15 @@ typedef struct {
     int err[PMPC_LIN_PARTS];
 } pmpc_lin_job_t;
 
+/* the QP's bounds of entries i0 .. i1-1: lb = qlb - w, ub = qub - w */
+static void pmpc_lin_bounds(const pmpc_lin_job_t *j, long i0, long i1)
+{
+    for (long i = i0; i < i1; ++i) {
+        j->lb[i] = j->qlb[i] - j->w[i];
+        j->ub[i] = j->qub[i] - j->w[i];
+    }
+}
+
 /* intervals lo .. hi-1 of the linearisation, and the bounds of their nodes */
 static void pmpc_lin_chunk(void *ctx, int part, long lo, long hi)
 {
@@ -129,10 +138,7 @@ static void pmpc_lin_chunk(void *ctx, int part, long lo, long hi)
         for (long i = 0; i < nx; ++i) j->c[k * nx + i] = F[i] - wk[ns + i];
     }
 #endif
-    for (long i = lo * ns; i < hi * ns; ++i) {
-        j->lb[i] = j->qlb[i] - w[i];
-        j->ub[i] = j->qub[i] - w[i];
-    }
+    pmpc_lin_bounds(j, lo * ns, hi * ns);
 }
 
 /* The QP data at plan w (N intervals of nx states and nu inputs) with z-multipliers lz (N values):
@@ -157,10 +163,7 @@ int pmpc_lin_dense(long N, long nx, long nu, const double *w, const double *lz, 
     for (long k = 0; k < nx * nx; ++k) HN[k] = 0.0;
     for (long i = 0; i < nx; ++i) HN[i + i * nx] = reg;
     for (long i = 0; i < nx; ++i) g[N * ns + i] = 0.0;
-    for (long i = N * ns; i < nv; ++i) {
-        lb[i] = qlb[i] - w[i];
-        ub[i] = qub[i] - w[i];
-    }
+    pmpc_lin_bounds(&j, N * ns, nv);  /* the terminal node's */
     double s = 0.0;
     for (long k = 0; k < N; ++k) s += L[k];
     *f = s;
@@ -207,26 +210,49 @@ typedef struct {
     double gap[PMPC_LIN_PARTS], viol[PMPC_LIN_PARTS], dmax[PMPC_LIN_PARTS], wmax[PMPC_LIN_PARTS];
 } pmpc_post_job_t;
 
-/* the projection of nodes lo .. hi-1 and their maxima but z's; intervals lo .. hi-1's F_k, L_k, dz_k and
- * gaps (node hi's states projected again here: the other part writes them) */
-static void pmpc_post_chunk(void *ctx, int part, long lo, long hi)
+/* the projection of entries i0 .. i1-1 into w2, and into the part's maxima the bound violations,
+ * |w2 - w| and |w2| of those entries but z's (z is replaced by z~ after the loop) */
+static void pmpc_post_project(pmpc_post_job_t *j, int part, long i0, long i1)
 {
-    pmpc_post_job_t *j = (pmpc_post_job_t *)ctx;
-    const pmpc_part_work_t *pw = &j->part[part];
-    const long nx = j->nx, nu = j->nu, ns = nx + nu, n = nx - 1;
-    const double *w = j->w, *dw = j->dw, *lbw = j->lbw, *ubw = j->ubw;
-    double *w2 = j->w2, *F = pw->F;
-    double viol = j->viol[part], dmax = j->dmax[part], wmax = j->wmax[part], gap = j->gap[part];
-    for (long i = lo * ns; i < hi * ns; ++i) {
-        const double v = pmpc_project(w, dw, lbw, ubw, i);
-        w2[i] = v;
-        if (i % ns != n) {  /* z's entries are replaced by z~ after the loop */
+    const long ns = j->nx + j->nu, n = j->nx - 1;
+    const double *w = j->w, *lbw = j->lbw, *ubw = j->ubw;
+    double viol = j->viol[part], dmax = j->dmax[part], wmax = j->wmax[part];
+    for (long i = i0; i < i1; ++i) {
+        const double v = pmpc_project(w, j->dw, lbw, ubw, i);
+        j->w2[i] = v;
+        if (i % ns != n) {
             viol = pmpc_max_nan(viol, lbw[i] - v);
             viol = pmpc_max_nan(viol, v - ubw[i]);
             dmax = pmpc_max_nan(dmax, fabs(v - w[i]));
             wmax = pmpc_max_nan(wmax, fabs(v));
         }
     }
+    j->viol[part] = viol;
+    j->dmax[part] = dmax;
+    j->wmax[part] = wmax;
+}
+
+/* the gap of interval k's states F_k (n of them) to node k+1's: from w2 inside the chunk, which ends
+ * at node hi; node hi's states projected again here (the other part writes them) */
+static inline double pmpc_post_gap(const pmpc_post_job_t *j, double gap, const double *Fk, long k, long hi)
+{
+    const long ns = j->nx + j->nu, n = j->nx - 1, i0 = (k + 1) * ns;
+    for (long i = 0; i < n; ++i) {
+        const double next = k + 1 < hi ? j->w2[i0 + i] : pmpc_project(j->w, j->dw, j->lbw, j->ubw, i0 + i);
+        gap = pmpc_max_nan(gap, fabs(Fk[i] - next));
+    }
+    return gap;
+}
+
+/* the projection of nodes lo .. hi-1 (pmpc_post_project); intervals lo .. hi-1's F_k, L_k, dz_k and gaps */
+static void pmpc_post_chunk(void *ctx, int part, long lo, long hi)
+{
+    pmpc_post_job_t *j = (pmpc_post_job_t *)ctx;
+    const pmpc_part_work_t *pw = &j->part[part];
+    const long nx = j->nx, nu = j->nu, ns = nx + nu, n = nx - 1;
+    double *w2 = j->w2, *F = pw->F;
+    double gap = j->gap[part];
+    pmpc_post_project(j, part, lo * ns, hi * ns);
 #ifdef PMPC_SIMD_SQP_EV_SIMD
     for (long k0 = lo; k0 < hi; k0 += PMPC_SIMD_WIDTH) {
         const int lanes = pmpc_block_lanes(hi, k0);
@@ -237,7 +263,7 @@ static void pmpc_post_chunk(void *ctx, int part, long lo, long hi)
             const long k = k0 + l;
             const double *sk = w2 + k * ns, *Fk = F + l * nx;
             j->dz[k] = Fk[n] - sk[n];
-            for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(Fk[i] - pmpc_project(w, dw, lbw, ubw, (k + 1) * ns + i)));
+            gap = pmpc_post_gap(j, gap, Fk, k, hi);
         }
     }
 #else
@@ -249,12 +275,9 @@ static void pmpc_post_chunk(void *ctx, int part, long lo, long hi)
         pw->res[1] = j->L + k;
         if (sqp_ev(pw->arg, pw->res, pw->iw, pw->w, 0)) j->err[part] = 1;
         j->dz[k] = F[n] - sk[n];
-        for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(F[i] - pmpc_project(w, dw, lbw, ubw, (k + 1) * ns + i)));
+        gap = pmpc_post_gap(j, gap, F, k, hi);
     }
 #endif
-    j->viol[part] = viol;
-    j->dmax[part] = dmax;
-    j->wmax[part] = wmax;
     j->gap[part] = gap;
 }
 
@@ -279,18 +302,9 @@ int pmpc_post(long N, long nx, long nu, const double *w, const double *dw, const
     for (int q = 0; q < PMPC_LIN_PARTS; ++q) j.part[q] = pmpc_part_work(q, sz_arg, sz_res, sz_iw, sz_w, nx, ptrs, ints, reals);
     pmpc_run_chunks(runner, pmpc_post_chunk, &j, N);
     if (j.err[0] || j.err[1]) return 1;
+    pmpc_post_project(&j, 1, N * ns, nv);  /* the terminal node, into the caller's part */
     double gap = pmpc_max_nan(j.gap[0], j.gap[1]), viol = pmpc_max_nan(j.viol[0], j.viol[1]);
     double dmax = pmpc_max_nan(j.dmax[0], j.dmax[1]), wmax = pmpc_max_nan(j.wmax[0], j.wmax[1]);
-    for (long i = N * ns; i < nv; ++i) {  /* the terminal node */
-        const double v = pmpc_project(w, dw, lbw, ubw, i);
-        w2[i] = v;
-        if (i % ns != n) {
-            viol = pmpc_max_nan(viol, lbw[i] - v);
-            viol = pmpc_max_nan(viol, v - ubw[i]);
-            dmax = pmpc_max_nan(dmax, fabs(v - w[i]));
-            wmax = pmpc_max_nan(wmax, fabs(v));
-        }
-    }
     for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(w2[i] - p[i]));
     for (long i = 0; i < n; ++i) gap = pmpc_max_nan(gap, fabs(w2[N * ns + i] - xbar[i]));
     /* z~ replaces z at every node (w1's z, clipped, was sqp_ev's input above) */

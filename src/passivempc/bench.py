@@ -30,7 +30,7 @@ from ._errors import InvalidArgumentError
 from ._codegen import cpu_model
 from ._threads import THREAD_VARIABLES, limit_threads
 from .registry import solver_from_name
-from .report import soft_bound_steps
+from .report import cycle_times, soft_bound_steps
 from .report import statistics as _stats
 
 __all__ = ["machine", "run_closed_loop", "compare", "scaling", "main", "format_table"]
@@ -156,7 +156,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     prep = [r.preparation_time for r in warm if r.preparation_time is not None]
     feedback = [r.feedback_time for r in warm if r.feedback_time is not None]
     beta = ocp.passivity.beta
-    cycle = res.latency[1:] + res.preparation_time[1:]
+    cycle = cycle_times(res)
     held_off = None  # counted where every step made exactly one solve (no cold re-try, no local feedback)
     if len(rec.cpu) == len(results) and len(warm) == cycle.size:
         held = np.array(solve) - np.array([p + q for p, q in rec.cpu[1:]]) > 1e-3

@@ -68,12 +68,18 @@ def statistics(values, percentiles: tuple[int, ...] = (95, 99)) -> dict[str, flo
     }
 
 
+def cycle_times(result: ClosedLoopResult) -> np.ndarray:
+    """The controller's computing time per period after the cold first solve: its prepare() and
+    step() calls (`ControlStep.preparation` + `ControlStep.latency`), in seconds."""
+    return result.latency[1:] + result.preparation_time[1:]
+
+
 def _cycles(result: ClosedLoopResult) -> dict:
-    """`cycle_time_s` (statistics of prepare() + step() per period after the first, None without
-    those times) and `cycles_over_period` (how many took longer than the sampling period)."""
+    """`cycle_time_s` (statistics of `cycle_times`, None without those times) and
+    `cycles_over_period` (how many took longer than the sampling period)."""
     if not result.latency.size or result.steps < 2:
         return {"cycle_time_s": None, "cycles_over_period": None}
-    cycle = result.latency[1:] + result.preparation_time[1:]
+    cycle = cycle_times(result)
     period = result.settings.get("sampling_period")
     return {"cycle_time_s": statistics(cycle),
             "cycles_over_period": None if period is None else int(np.sum(cycle > period))}
