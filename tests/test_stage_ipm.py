@@ -175,6 +175,30 @@ def test_replaying_the_closed_loops_qps_gives_the_same_iterations(tmp_path):
         assert 0 < r["per_iteration_s"] <= r["best_s"]
 
 
+def test_transient_steps_reports_each_steps_cycle_and_qp(tmp_path):
+    """benchmarks/transient_steps.py: one row per sampling instant after the cold one, whose cycle is
+    its preparation plus its step call, with the QP's iterations (those ahead among them) and its
+    residual where it stopped; the summary groups every row once."""
+    spec = importlib.util.spec_from_file_location("transient_steps", Path(__file__).parents[1] / "benchmarks" / "transient_steps.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out = tmp_path / "transient.json"
+    args = ["--intervals", "175", "--sampling-period", "0.02", "--duration", "0.2", "--deadline", "none", "--quiet", "--out", str(out)]
+    assert script.main(args) == 0
+    data = json.loads(out.read_text())
+    rows = data["steps"]
+    assert [r["step"] for r in rows] == list(range(1, 10))
+    for r in rows:
+        assert r["status"] == "success" and r["qps"] == 1
+        assert r["cycle_ms"] == pytest.approx(r["preparation_ms"] + r["latency_ms"])
+        assert 0 <= r["ahead_iterations"] < r["qp_iterations"]
+        assert r["qp_time_limit_ms"] is None  # no deadline
+        assert r["qp_residual"] <= 1e-4  # converged to StageIPM's rti_tol
+    assert sum(g["steps"] for g in data["summary"]) == len(rows)
+    with pytest.raises(SystemExit):
+        script.main(["--deadline", "-1"])
+
+
 def test_zero_width_input_box_converges(tmp_path):
     """An input fixed by lb = ub is an equality: the interior point converges (it used to run to the
     iteration limit while the two multipliers drifted apart), agrees with qpOASES, and reports the
