@@ -130,6 +130,13 @@ def test_layout_shifts_plans_and_multipliers_by_the_same_intervals():
         np.testing.assert_array_equal(S[: layout.N - d], S0[d : layout.N])
         np.testing.assert_array_equal(U[: layout.N - d], U0[d:])
         assert not U[layout.N - d :].any() and np.array_equal(S[-1], S0[-1])
+        # repeat_tail: the new last d intervals take the old last d intervals' entries
+        St, Ut = layout.split(layout.shift_variables(w, d, repeat_tail=True))
+        np.testing.assert_array_equal(St[: layout.N - d], S0[d : layout.N])
+        np.testing.assert_array_equal(Ut[: layout.N - d], U0[d:])
+        np.testing.assert_array_equal(St[layout.N - d : layout.N], S0[layout.N - d : layout.N])
+        np.testing.assert_array_equal(Ut[layout.N - d :], U0[layout.N - d :])
+        assert np.array_equal(St[-1], S0[-1])
     with pytest.raises(pm.InvalidArgumentError, match=r"shift\(d=13\)"):
         layout.shift(w, layout.N + 1)
     with pytest.raises(pm.DimensionError, match=r"shift\(w=...\) has 3 entries"):

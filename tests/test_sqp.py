@@ -288,6 +288,32 @@ def test_a_standalone_solve_leaves_the_real_time_loop_alone(arm_ocp):
     assert runs[1].applied_cost == pytest.approx(runs[0].applied_cost, rel=1e-12)
 
 
+def test_the_real_time_qp_starts_from_the_last_multipliers_shifted_with_the_tail_repeated(arm_ocp):
+    """The warm start of a real-time QP: the last QP's bound multipliers shifted by the plan's d
+    intervals, the d appended intervals taking those of the last QP's last d intervals (the tail
+    before the terminal constraint), the terminal node's kept."""
+    nlp, layout = pm.MultipleShooting().transcribe(arm_ocp)
+    inst = SQP(qp=StageIPM()).build(nlp, layout)
+    x0 = np.zeros(8)
+    first = inst.solve(layout.parameters(x0, 0.0), layout.initial_guess(x0, 0.0))
+    assert first.status.ok
+    mem = inst.memory
+    lower, upper = mem.lower.copy(), mem.upper.copy()
+    assert lower[: layout.N * layout.stage].any()  # something to shift
+    warm_starts = []
+    solve_qp = inst.qp_solver.solve
+    inst.qp_solver.solve = lambda qp, warm, **kw: (warm_starts.append(warm), solve_qp(qp, warm, **kw))[1]
+    d, ns, N = 3, layout.stage, layout.N
+    w0 = layout.shift(mem.w, d)
+    S = layout.split(mem.w)[0]
+    inst.solve(layout.parameters(S[d, : layout.n], S[d, layout.n]), w0)
+    warm = warm_starts[0]
+    for got, last in ((warm.lower, lower), (warm.upper, upper)):
+        np.testing.assert_array_equal(got[: (N - d) * ns], last[d * ns : N * ns])
+        np.testing.assert_array_equal(got[(N - d) * ns : N * ns], last[(N - d) * ns : N * ns])
+        np.testing.assert_array_equal(got[N * ns :], last[N * ns :])
+
+
 def test_every_solver_name_of_the_command_line_is_a_strategy_of_that_name():
     for name in pm.SOLVER_NAMES:
         solver = pm.solver_from_name(name)

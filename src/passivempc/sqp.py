@@ -306,10 +306,19 @@ class SQPInstance:
         return self.layout.shift_intervals(mem.lz, d)[None, :]
 
     def _warm_start(self, mem: SQPMemory | None, d: int | None) -> QPWarmStart | None:
-        """The last QP's bound multipliers, shifted by d intervals like the plan (None: a cold QP)."""
+        """The last QP's bound multipliers, shifted by d intervals like the plan (None: a cold QP).
+
+        The d intervals appended at the end take the multipliers of the last QP's last d intervals:
+        the shifted plan's new tail (the tail input from x_bar) has the old tail's place before the
+        terminal constraint, where a QP's inputs steer onto x_bar. On the arm at N = 1750 the
+        transient's QPs drive those inputs to their bounds (-997 of -1000); started from zero
+        multipliers there, the interior point took two or three steps of primal length 0.2-0.5
+        blocked by them, and the first second's QPs 398 iterations instead of 320 (BENCHMARKS.md,
+        "The tail's multipliers")."""
         if d is None or mem is None or mem.lower is None or not self.options.qp.uses_warm_start:
             return None
-        return QPWarmStart(self.layout.shift_variables(mem.lower, d), self.layout.shift_variables(mem.upper, d))
+        lay = self.layout
+        return QPWarmStart(lay.shift_variables(mem.lower, d, repeat_tail=True), lay.shift_variables(mem.upper, d, repeat_tail=True))
 
     def solve(self, p, w0, *, lam_g0=None, lam_w0=None, deadline: float | None = None) -> SolverResult:
         """One call: a real-time step (or, with no memory, a converging first solve).

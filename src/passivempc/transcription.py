@@ -423,14 +423,17 @@ class Layout:
         gaps = (self.node_states(previous) - s0).T.copy()
         return int(np.argmin(np.abs(gaps, out=gaps).max(axis=0)))
 
-    def shift_variables(self, v, d: int) -> np.ndarray:
+    def shift_variables(self, v, d: int, *, repeat_tail: bool = False) -> np.ndarray:
         """A vector with one entry per entry of w (bound multipliers, say) shifted by d intervals like
-        the plan: the dropped intervals' entries go, the last d intervals start at zero, the
-        terminal node's entries are kept."""
+        the plan: the dropped intervals' entries go, the last d intervals start at zero (with
+        `repeat_tail`: at the entries of the last d intervals before the shift, the same place
+        before the end of the horizon), the terminal node's entries are kept."""
         v = np.asarray(v, dtype=float).reshape(-1)
         out = np.zeros_like(v)
         ns, N = self.stage, self.N
         out[: (N - d) * ns] = v[d * ns : N * ns]
+        if repeat_tail:
+            out[(N - d) * ns : N * ns] = v[(N - d) * ns : N * ns]
         out[N * ns :] = v[N * ns :]
         return out
 
