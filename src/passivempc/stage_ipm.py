@@ -54,8 +54,9 @@ class StageIPM:
       the arm at N = 1750 over 3 s of closed loop: 2 interior-point iterations per step instead of
       3, closed-loop cost changed by -3e-5 (relative), same fallbacks.
     - `max_iter`: interior-point iterations per QP, an integer >= 1; default 100.
-    - `warm_start`: start the bound multipliers from the previous QP's, shifted like the plan (the
-      primal start is always the zero step at the shifted plan); default True.
+    - `warm_start`: start the bound multipliers from the previous QP's, shifted like the plan, the
+      intervals appended at the end taking those of the previous QP's last ones (the primal start
+      is always the zero step at the shifted plan); default True.
     - `slack_min`, `multiplier_min`: floors (> 0; default 1e-2 each) for the starting slacks
       (relative to the width of the box) and multipliers of a cold QP or one inside a converging
       SQP (an interior point must start inside; too small a floor stalls it at the boundary: on the
