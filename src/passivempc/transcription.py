@@ -418,9 +418,12 @@ class Layout:
         """The number of intervals d by which plan `w` starts later than plan `previous`: the
         node of `previous` nearest to w's initial state."""
         s0 = np.asarray(w, dtype=float).reshape(-1)[: self.nx]
-        # the distances as nx rows of N (a copy): the max over the short axis of the (N, nx) view
-        # took 3.5 times as long at N = 1750
-        gaps = (self.node_states(previous) - s0).T.copy()
+        # the distances as nx rows of N, written in one pass from the (nx, N) view of the nodes: the
+        # max over the short axis of the (N, nx) view took 3.5 times as long at N = 1750, and a
+        # difference of that view copied transposed 1.8 times
+        nodes = np.asarray(previous, dtype=float).reshape(-1)[: self.stage * self.N].reshape(self.N, self.stage).T[: self.nx]
+        gaps = np.empty((self.nx, self.N))
+        np.subtract(nodes, s0[:, None], out=gaps)
         return int(np.argmin(np.abs(gaps, out=gaps).max(axis=0)))
 
     def shift_variables(self, v, d: int, *, repeat_tail: bool = False) -> np.ndarray:
@@ -450,9 +453,10 @@ class Layout:
         already (the SQP's step after a QP); None: evaluated here (an RK4 pass over the horizon)."""
         S, U = self.split(w)
         model = self.ocp.model
-        # the node states column by column (CasADi's order); copies, as the compiled functions'
-        # outputs are buffers that the next call overwrites
-        y = np.array(self._outputs(np.ascontiguousarray(S[:, : self.n]).reshape(-1))[0], dtype=float).T
+        # the node states column by column (CasADi's order), a copy that is also the trajectory's x;
+        # y a copy, as the compiled functions' outputs are buffers that the next call overwrites
+        x = np.ascontiguousarray(S[:, : self.n])
+        y = np.array(self._outputs(x.reshape(-1))[0], dtype=float).T
         if stage_costs is None:
             L = np.array(self._stage_costs(np.asarray(w, dtype=float))[0], dtype=float).reshape(-1)
         else:
@@ -460,7 +464,7 @@ class Layout:
             if L.size != self.N:
                 raise DimensionError(f"stage_costs has {L.size} entries; plan w has N = {self.N} intervals (one cost each)")
         return Trajectory(
-            t=np.arange(self.N + 1) * self.dt, x=S[:, : self.n].copy(), u=U.copy(), y=y, z=S[:, self.n].copy(),
+            t=np.arange(self.N + 1) * self.dt, x=x, u=U.copy(), y=y, z=S[:, self.n].copy(),
             stage_costs=L, state_names=model.states, input_names=model.inputs,
         )
 
