@@ -199,6 +199,31 @@ def test_transient_steps_reports_each_steps_cycle_and_qp(tmp_path):
         script.main(["--deadline", "-1"])
 
 
+def test_slack_floor_sweep_counts_each_runs_qp_iterations(tmp_path):
+    """benchmarks/slack_floor_sweep.py: one row per floor and plant (the real arm and the drawn ones,
+    each drawn parameter within the spread of the nominal), the real-time QPs' iterations counted
+    after the cold solve; a floor's change reaches the QPs (a floor of 0.5 of the box width makes the
+    real arm's QPs take other iterations than 1e-4)."""
+    spec = importlib.util.spec_from_file_location("slack_floor_sweep", Path(__file__).parents[1] / "benchmarks" / "slack_floor_sweep.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out = tmp_path / "sweep.json"
+    args = ["--floors", "1e-4,0.5", "--plants", "1", "--spread", "0.3", "--intervals", "175", "--sampling-period", "0.02",
+            "--duration", "0.3", "--out", str(out)]
+    assert script.main(args) == 0
+    data = json.loads(out.read_text())
+    runs = data["runs"]
+    assert [(r["floor"], r["plant"]) for r in runs] == [(1e-4, "real"), (1e-4, "drawn 1"), (0.5, "real"), (0.5, "drawn 1")]
+    for r in runs:
+        assert r["qp_iterations"] >= 14 and 1 <= r["max_iterations"] and r["fallbacks"] == 0  # 14 real-time steps
+    drawn = dict(data["plants"])["drawn 1"]
+    nominal = pm.models.NOMINAL_PARAMS
+    assert all(abs(drawn[p] / nominal[p] - 1) <= 0.3 for p in ("me", "de", "lce", "k1", "k2", "b1", "b2"))
+    assert runs[0]["qp_iterations"] != runs[2]["qp_iterations"]
+    with pytest.raises(SystemExit):
+        script.main(["--floors", "0"])
+
+
 def test_zero_width_input_box_converges(tmp_path):
     """An input fixed by lb = ub is an equality: the interior point converges (it used to run to the
     iteration limit while the two multipliers drifted apart), agrees with qpOASES, and reports the
