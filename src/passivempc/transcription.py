@@ -410,17 +410,13 @@ class Layout:
         V = ca.reshape(w[: self.stage * self.N], self.stage, self.N)
         return V[: self.nx, :], V[self.nx :, :], w[self.stage * self.N :]
 
-    def node_states(self, w) -> np.ndarray:
-        """The augmented states s_0..s_{N-1} of w as an (N, nx) view."""
-        return np.asarray(w, dtype=float).reshape(-1)[: self.stage * self.N].reshape(self.N, self.stage)[:, : self.nx]
-
     def nearest_shift(self, previous, w) -> int:
         """The number of intervals d by which plan `w` starts later than plan `previous`: the
         node of `previous` nearest to w's initial state."""
         s0 = np.asarray(w, dtype=float).reshape(-1)[: self.nx]
         # the distances as nx rows of N, written in one pass from the (nx, N) view of the nodes: the
         # max over the short axis of the (N, nx) view took 3.5 times as long at N = 1750, and a
-        # difference of that view copied transposed 1.8 times
+        # difference of that view copied transposed 1.7 times
         nodes = np.asarray(previous, dtype=float).reshape(-1)[: self.stage * self.N].reshape(self.N, self.stage).T[: self.nx]
         gaps = np.empty((self.nx, self.N))
         np.subtract(nodes, s0[:, None], out=gaps)
