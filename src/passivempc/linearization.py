@@ -238,6 +238,11 @@ class CompiledLinearization:
         self._fn = fn
         self.runner: int | None = None  # a pmpc_ipm_run_chunks to share the intervals with (SQPLinearization.share_threads)
         self._n_in = (nv, N)
+        # the addresses of the arrays this object owns, taken once (a.ctypes.data costs about a
+        # microsecond per array and call)
+        self._bounds_at = (_addr(self._lower), _addr(self._upper))
+        self._outputs_at = (*[_addr(o) for o in self.outputs], _addr(self._stage_costs))
+        self._work_at = (self._ptrs, _addr(self._ints), _addr(self._reals))
 
     def __call__(self, w: np.ndarray, lz: np.ndarray) -> list[np.ndarray]:
         w = np.ascontiguousarray(w, dtype=float).reshape(-1)
@@ -245,9 +250,7 @@ class CompiledLinearization:
         for name, a, n in (("w", w, self._n_in[0]), ("lz", lz, self._n_in[1])):
             if a.size != n:
                 raise InvalidArgumentError(f"sqp_prep_dense: {name} has {a.size} entries; expected {n}")
-        ptr = lambda a: a.ctypes.data
-        status = self._fn(*self._dims, ptr(w), ptr(lz), self._reg, ptr(self._lower), ptr(self._upper),
-                          *[ptr(o) for o in self.outputs], ptr(self._stage_costs), self._ptrs, ptr(self._ints), ptr(self._reals),
+        status = self._fn(*self._dims, _addr(w), _addr(lz), self._reg, *self._bounds_at, *self._outputs_at, *self._work_at,
                           self.runner)
         if status != 0:
             raise RuntimeError("sqp_prep_dense: the compiled linearisation reported an error")
@@ -281,6 +284,11 @@ class CompiledPost:
         fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 7 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 12
         self._fn = fn
         self.runner: int | None = None  # as CompiledLinearization.runner
+        # the addresses of the arrays this object owns, taken once (as CompiledLinearization's)
+        self._bounds_at = tuple(_addr(b) for b in self._bounds)
+        self._soft_at = (None,) * 4 if self._soft is None else tuple(_addr(a) for a in self._soft)
+        self._outputs_at = tuple(_addr(o) for o in self.outputs)
+        self._work_at = (self._ptrs, _addr(self._ints), _addr(self._reals))
 
     def __call__(self, w, dw, lam, p) -> list[np.ndarray]:
         inputs = []
@@ -289,13 +297,16 @@ class CompiledPost:
             if a.size != n:
                 raise InvalidArgumentError(f"sqp_post: {name} has {a.size} entries; expected {n}")
             inputs.append(a)
-        ptr = lambda a: a.ctypes.data
-        soft = [None] * 4 if self._soft is None else [ptr(a) for a in self._soft]
-        status = self._fn(*self._dims, *[ptr(a) for a in inputs], *[ptr(b) for b in self._bounds], *self._beta, *soft,
-                          *[ptr(o) for o in self.outputs], self._ptrs, ptr(self._ints), ptr(self._reals), self.runner)
+        status = self._fn(*self._dims, *[_addr(a) for a in inputs], *self._bounds_at, *self._beta, *self._soft_at,
+                          *self._outputs_at, *self._work_at, self.runner)
         if status != 0:
             raise RuntimeError("sqp_post: the compiled step reported an error")
         return self.outputs
+
+
+def _addr(a: np.ndarray) -> int:
+    """The address of a contiguous array's first entry."""
+    return a.ctypes.data
 
 
 def _driver_work(size_function, *sizes: int) -> tuple:
