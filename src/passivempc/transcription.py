@@ -23,6 +23,7 @@ interval k's stage cost, so the shift keeps Theorem 1's cost bookkeeping.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -390,20 +391,21 @@ class Layout:
         return np.concatenate([np.hstack([S[:-1], U]).reshape(-1), S[-1]])
 
     # ---------------------------------------------------------------- indices (the only ones into w)
-    @property
+    # computed once, read-only (every real-time step reads them)
+    @cached_property
     def z_index(self) -> np.ndarray:
-        """Entries of w holding z at the nodes 0..N."""
-        return np.arange(self.N + 1) * self.stage + self.n
+        """Entries of w holding z at the nodes 0..N (read-only)."""
+        return _read_only(np.arange(self.N + 1) * self.stage + self.n)
 
-    @property
+    @cached_property
     def initial_index(self) -> np.ndarray:
-        """Entries of w holding s_0 = (x_0, z_0)."""
-        return np.arange(self.nx)
+        """Entries of w holding s_0 = (x_0, z_0) (read-only)."""
+        return _read_only(np.arange(self.nx))
 
-    @property
+    @cached_property
     def terminal_index(self) -> np.ndarray:
-        """Entries of w holding x_N (without z_N)."""
-        return self.N * self.stage + np.arange(self.n)
+        """Entries of w holding x_N (without z_N) (read-only)."""
+        return _read_only(self.N * self.stage + np.arange(self.n))
 
     def split_symbolic(self, w):
         """(S, U, s_N) of a CasADi vector w: S the nx x N interval states, U the m x N inputs."""
@@ -560,6 +562,11 @@ def _index_of(kind: str, name: str, names: tuple[str, ...]) -> int:
     if name not in names:
         raise InvalidArgumentError(f"{kind} {name!r} is not one of the model's {kind}s: {', '.join(names)}")
     return names.index(name)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def _top(values: np.ndarray, k: int) -> np.ndarray:
