@@ -19,26 +19,21 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import math
 import time
 
 import numpy as np
 
 import passivempc as pm
+from passivempc.cli import _number_or_word
 from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
 from passivempc.sqp import SQP
 from passivempc.stage_ipm import StageIPM
 
 
-def _deadline(text: str):
-    if text in ("none", "cycle", "period"):
-        return None if text == "none" else text
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--deadline={text!r}: give seconds, 'cycle', 'period' or 'none'") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"--deadline={text!r}: give a positive number of seconds")
-    return value
+# PassiveMPC(deadline=...) as the command line reads it, with 'none' for no deadline
+_deadline = _number_or_word("none", None, float, lambda v: math.isfinite(v) and v > 0, "a positive number of seconds",
+                            also=("period", "cycle"))
 
 
 def main(argv=None) -> int:
