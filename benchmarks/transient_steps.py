@@ -7,8 +7,11 @@ transient). For every sampling instant after the first (cold) one it prints: the
 their sum (the cycle), the QP's interior-point iterations (those taken ahead in the preparation, and
 in all), the time limit the feedback's QP was given, and the QP's equality and bound residual where it
 stopped (``QPResult.residual``: a QP stopped by its limit ends above the real-time tolerance
-``StageIPM.rti_tol``). Then a summary: the steps by status and QP iterations, with their median
-preparation, latency and cycle. ``--out`` writes it all as JSON, with the machine and the versions.
+``StageIPM.rti_tol``); then of the QP solver's ``prepare`` call: the iterations it was asked to take
+ahead, its own time, its time limit, and when it gave up an iteration ahead at that limit. Then a
+summary: the steps by status and QP iterations, with their median preparation, latency and cycle.
+``--out`` writes it all as JSON, with the machine and the versions. The script keeps numbers only,
+not the steps' plans (which would make every step pay for fresh pages of memory).
 
     .venv/bin/python benchmarks/transient_steps.py                  # one thread, deadline "cycle"
     .venv/bin/python benchmarks/transient_steps.py --threads 2      # the horizon split
@@ -55,47 +58,72 @@ def main(argv=None) -> int:
     mpc = pm.PassiveMPC(paper_problem(intervals=args.intervals), sampling_period=args.sampling_period, solver=solver,
                         deadline=args.deadline)
     inst = mpc.problem.instance
-    qps: dict[int, list] = collections.defaultdict(list)  # sampling instant -> (QPResult, time limit) of its QPs
-    steps = []
+    # per sampling instant the numbers only (iterations, residuals, times), not the results' arrays: a
+    # recorder that keeps those makes every step pay for fresh pages of memory (BENCHMARKS.md, "A
+    # benchmark that keeps no plans")
+    qps: dict[int, list] = collections.defaultdict(list)  # sampling instant -> (iterations, ahead, residual, time limit) of its QPs
+    steps = []  # (preparation, latency) of each step
 
     qp_solve = inst.qp_solver.solve
 
     def solve(*a, **kw):
         res = qp_solve(*a, **kw)
-        qps[len(steps)].append((res, kw.get("time_limit")))
+        qps[len(steps)].append((int(res.iterations), int(res.ahead_iterations), float(res.residual), kw.get("time_limit")))
         return res
 
     inst.qp_solver.solve = solve
+    preps: dict[int, tuple] = {}  # sampling instant -> (iterations asked ahead, given up at, its limit, its seconds)
+    qp_prepare = inst.qp_solver.prepare
+
+    def prepare(*a, **kw):
+        asked = inst.qp_solver.ahead_iterations(converge=kw.get("converge", False))
+        t0 = time.perf_counter()
+        token = qp_prepare(*a, **kw)
+        preps[len(steps)] = (asked, token.abandoned_at, kw.get("time_limit"), time.perf_counter() - t0)
+        return token
+
+    inst.qp_solver.prepare = prepare
     mpc_step = mpc.step
 
     def step(*a, **kw):
         s = mpc_step(*a, **kw)
-        steps.append(s)
+        steps.append((s.preparation, s.latency))
         return s
 
     mpc.step = step
     result = pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), args.duration)
     rows = []
     for k in range(1, len(steps)):  # the first solve is the cold one
-        s = steps[k]
-        last, limit = qps[k][-1] if qps[k] else (None, None)
+        preparation, latency = steps[k]
+        its, ahead, residual, limit = qps[k][-1] if qps[k] else (None, None, None, None)
+        asked, given_up, prep_limit, prep_seconds = preps.get(k, (None, None, None, None))
         rows.append({
-            "step": k, "status": result.status[k], "preparation_ms": s.preparation * 1e3, "latency_ms": s.latency * 1e3,
-            "cycle_ms": (s.preparation + s.latency) * 1e3, "qps": len(qps[k]),
-            "qp_iterations": None if last is None else int(last.iterations),
-            "ahead_iterations": None if last is None else int(last.ahead_iterations),
+            "step": k, "status": result.status[k], "preparation_ms": preparation * 1e3, "latency_ms": latency * 1e3,
+            "cycle_ms": (preparation + latency) * 1e3, "qps": len(qps[k]),
+            "qp_iterations": its, "ahead_iterations": ahead,
             "qp_time_limit_ms": None if limit is None else limit * 1e3,
-            "qp_residual": None if last is None else float(last.residual),
+            "qp_residual": residual,
+            # the QP solver's prepare call: the iterations it was asked to take ahead, its time limit,
+            # its own time, and when (ms into it) it gave up an iteration ahead at its limit (0: none)
+            "ahead_asked": asked,
+            "prepare_time_limit_ms": None if prep_limit is None else prep_limit * 1e3,
+            "qp_prepare_ms": None if prep_seconds is None else prep_seconds * 1e3,
+            "ahead_given_up_ms": None if given_up is None else given_up * 1e3,
         })
     if not args.quiet:
-        print(f"{'step':>4s} {'status':10s} {'prep':>6s} {'step':>6s} {'cycle':>6s} {'QP its':>6s} {'ahead':>5s} {'limit':>6s} {'residual':>9s}")
+        print(f"{'step':>4s} {'status':10s} {'prep':>6s} {'step':>6s} {'cycle':>6s} {'QP its':>6s} {'ahead':>5s} {'limit':>6s} {'residual':>9s} "
+              f"{'asked':>5s} {'qp prep':>7s} {'of':>6s} {'gave up':>7s}")
         for r in rows:
             limit = "-" if r["qp_time_limit_ms"] is None else f"{r['qp_time_limit_ms']:.2f}"
             its = "-" if r["qp_iterations"] is None else str(r["qp_iterations"])
             ahead = "-" if r["ahead_iterations"] is None else str(r["ahead_iterations"])
             resid = "-" if r["qp_residual"] is None else f"{r['qp_residual']:.2e}"
+            asked = "-" if r["ahead_asked"] is None else str(r["ahead_asked"])
+            qprep = "-" if r["qp_prepare_ms"] is None else f"{r['qp_prepare_ms']:.2f}"
+            of = "-" if r["prepare_time_limit_ms"] is None else f"{r['prepare_time_limit_ms']:.2f}"
+            gave = "-" if not r["ahead_given_up_ms"] else f"{r['ahead_given_up_ms']:.2f}"
             print(f"{r['step']:4d} {r['status']:10s} {r['preparation_ms']:6.2f} {r['latency_ms']:6.2f} {r['cycle_ms']:6.2f} "
-                  f"{its:>6s} {ahead:>5s} {limit:>6s} {resid:>9s}")
+                  f"{its:>6s} {ahead:>5s} {limit:>6s} {resid:>9s} {asked:>5s} {qprep:>7s} {of:>6s} {gave:>7s}")
     groups: dict[tuple, list] = collections.defaultdict(list)
     for r in rows:
         groups[(r["status"], r["qp_iterations"])].append(r)

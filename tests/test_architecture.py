@@ -25,6 +25,36 @@ def test_a_reset_under_the_bench_recorder_clears_the_sqp_memory():
     assert inner.memory is None
 
 
+def test_the_bench_recorder_keeps_the_numbers_not_the_arrays():
+    """The bench records per solve the numbers it reports, equal to the solver's result's, and no
+    array: a recorder that kept every plan and its multipliers grew the process by them each step,
+    and the steps it timed paid for the fresh pages."""
+    import dataclasses
+
+    from passivempc.bench import SolveRecord
+
+    rec = _Recorder(pm.SQP(qp=pm.StageIPM()))
+    mpc = pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver=rec)
+    returned = []
+    inner = mpc.problem.instance.inner
+    inner_solve = inner.solve
+
+    def solve(*a, **kw):
+        r = inner_solve(*a, **kw)
+        returned.append(r)
+        return r
+
+    inner.solve = solve
+    pm.simulate(mpc, msd_problem().model, [0.0, 0.0], 1.0)
+    assert len(rec.results) == len(returned) == 5
+    for record, r in zip(rec.results, returned):
+        assert isinstance(record, SolveRecord)
+        for f in dataclasses.fields(SolveRecord):
+            assert getattr(record, f.name) == getattr(r, f.name), f.name
+            assert not isinstance(getattr(record, f.name), np.ndarray), f.name
+    assert returned[-1].w is not None and returned[-1].status.ok  # the controller still got the whole result
+
+
 def test_driving_the_controller_by_hand_is_simulate():
     """The step API with the supply a plant measures gives the run simulate() gives: simulate is a plant driver."""
     ocp = msd_problem()

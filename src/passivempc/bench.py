@@ -30,6 +30,7 @@ from ._errors import InvalidArgumentError
 from ._codegen import cpu_model
 from ._threads import THREAD_VARIABLES, limit_threads
 from .registry import solver_from_name
+from .solvers import SolveStatus
 from .report import cycle_times, soft_bound_steps
 from .report import statistics as _stats
 
@@ -46,8 +47,33 @@ def machine() -> dict:
     }
 
 
+@dataclass(frozen=True)
+class SolveRecord:
+    """The numbers of one `SolverResult` that a benchmark reports, without its arrays.
+
+    A recorder that kept every result kept its plan and multipliers (0.45 MB a step at N = 1750):
+    the process grew by that much per step, and every step paid for about 110 fresh pages of memory
+    inside its timed calls (0.2-0.3 ms of a real-time cycle; BENCHMARKS.md, "A benchmark that
+    keeps no plans")."""
+
+    status: SolveStatus
+    iterations: int
+    solve_time: float
+    message: str = ""
+    preparation_time: float | None = None
+    feedback_time: float | None = None
+    qp_iterations: int | None = None
+    qp_iterations_ahead: int | None = None
+
+    @classmethod
+    def of(cls, r) -> SolveRecord:
+        return cls(status=r.status, iterations=r.iterations, solve_time=r.solve_time, message=r.message,
+                   preparation_time=r.preparation_time, feedback_time=r.feedback_time,
+                   qp_iterations=r.qp_iterations, qp_iterations_ahead=r.qp_iterations_ahead)
+
+
 class _Recorder:
-    """A solver strategy that records every SolverResult of the strategy it wraps."""
+    """A solver strategy that records a `SolveRecord` of every result of the strategy it wraps."""
 
     def __init__(self, solver):
         self.solver = solver
@@ -62,7 +88,8 @@ class _Recorder:
 
 
 class _RecordingInstance:
-    """A built solver that records its results and forwards the rest of the protocol unchanged."""
+    """A built solver that records its results (as `SolveRecord`s) and forwards the rest of the
+    protocol unchanged."""
 
     def __init__(self, inner, results: list, cpu: list | None = None):
         self.inner = inner
@@ -78,7 +105,7 @@ class _RecordingInstance:
         r = self.inner.solve(p, w0, **kw)
         self.cpu.append((self._prepared_cpu, time.thread_time() - c0))
         self._prepared_cpu = 0.0
-        self.results.append(r)
+        self.results.append(SolveRecord.of(r))
         return r
 
     def reset(self) -> None:

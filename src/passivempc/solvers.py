@@ -82,7 +82,8 @@ class SolverResult:
     - `iterations`: the solver's (outer) iterations.
     - `solve_time`: wall-clock seconds.
     - `message`: the solver's own status text.
-    - `lam_g`, `lam_w`: the multipliers of the constraints and of the bounds on w, or None.
+    - `lam_g`, `lam_w`: the multipliers of the constraints and of the bounds on w, or None (the
+      SQP's real-time steps, whose multipliers are its QP solver's own warm start).
     - `preparation_time`, `feedback_time`: a real-time SQP's seconds before and after the
       measurement (None for other solvers).
     - `qp_iterations`: inner (QP) iterations of an SQP solve, summed (None for other solvers).

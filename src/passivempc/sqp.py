@@ -291,6 +291,20 @@ class SQPInstance:
         token = None if prepare_qp is None else prepare_qp(qp, warm, converge=False, time_limit=limit)
         self._prepared = (np.array(w0, dtype=float, copy=True), mem, w, shift, lz, qp, warm, token, time.perf_counter() - t0)
 
+    def _nlp_multipliers(self, res: QPResult | None, converge: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(lam_g, lam_w) of a converging solve's last QP: the multipliers in the order of nlp.g
+        (initial condition, gaps, terminal) and of the bounds on w without the entries of s_0 and
+        x_N (fixed by those rows). (None, None) for a real-time step: the controller does not
+        warm-start an SQP from them (`warm_start_multipliers` is False); building them took 0.01-0.05 ms
+        of a real-time step's 1.9-2.2 ms at N = 1750 (BENCHMARKS.md, "A benchmark that keeps no plans")."""
+        if res is None or not converge:
+            return None, None
+        lay = self.layout
+        lam_w = res.bound_multipliers
+        lam_w[lay.initial_index] = 0.0
+        lam_w[lay.terminal_index] = 0.0
+        return np.concatenate([res.initial, res.costates, res.terminal]), lam_w
+
     def _project(self, w0) -> np.ndarray:
         """w0 projected onto the bounds of w (np.clip's result; minimum of maximum takes 0.4 of its time)."""
         return np.minimum(np.maximum(np.asarray(w0, dtype=float).reshape(-1), self._lbw), self._ubw)
@@ -470,14 +484,7 @@ class SQPInstance:
                 offset=offset,
             )
         message += f"; {qp_iters} {self._qp_label} iterations, max gap {gap:.2g}, max (z~ - beta)/beta {z_excess:.3g}"
-        lam_g = lam_w = None
-        if res is not None:
-            # NLP multipliers in the order of nlp.g: initial condition, gaps, terminal; the bound
-            # multipliers without the entries of s_0 and x_N (fixed by those rows)
-            lam_w = res.bound_multipliers
-            lam_w[lay.initial_index] = 0.0
-            lam_w[lay.terminal_index] = 0.0
-            lam_g = np.concatenate([res.initial, res.costates, res.terminal])
+        lam_g, lam_w = self._nlp_multipliers(res, converge)
         return SolverResult(
             w=w, cost=float(cost), status=status, iterations=k, solve_time=elapsed, message=message,
             lam_g=lam_g, lam_w=lam_w, preparation_time=first_prep if not converge else prep,
