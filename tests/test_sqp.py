@@ -536,3 +536,32 @@ def test_adaptive_real_time_iteration_options_are_checked_and_named():
     # other settings are not that name, and say so
     assert SQP(rti_iterations=3, rti_gap_tol=1e-5, qp=StageIPM()).name == "sqp[stage-ipm]-rti3-gap1e-05"
     assert SQP(rti_iterations=2, qp=StageIPM()).name == "sqp-ipm-rti2"
+
+
+def test_converged_sqp_multipliers_are_ipopts_and_real_time_steps_build_none():
+    """A converging SQP's NLP multipliers (from its last QP: the initial condition, the gaps, the
+    terminal rows and the bounds) are IPOPT's at the same optimum; a real-time step builds none
+    (nothing warm-starts an SQP from them)."""
+    ocp = msd_problem()
+    x0 = np.zeros(ocp.model.n_states)
+    raw = {}
+    for name, solver in (("ipopt", pm.Ipopt()), ("sqp", SQP(mode="converged", qp=StageIPM()))):
+        s = pm.OCPSolver(ocp, solver=solver)
+        raw[name] = s.instance.solve(s.layout.parameters(x0, 0.0), s.layout.initial_guess(x0, 0.0))
+        assert raw[name].status.ok
+    ip, sq = raw["ipopt"], raw["sqp"]
+    assert sq.lam_g.shape == ip.lam_g.shape and sq.lam_w.shape == ip.lam_w.shape
+    scale = np.abs(ip.lam_g).max()  # measured: 11.4; the two apart by 2.8e-6
+    np.testing.assert_allclose(sq.lam_g, ip.lam_g, rtol=0, atol=1e-5 * scale)
+    np.testing.assert_allclose(sq.lam_w, ip.lam_w, rtol=0, atol=1e-5 * scale)
+    lay = pm.OCPSolver(ocp).layout
+    assert np.all(sq.lam_w[lay.initial_index] == 0.0) and np.all(sq.lam_w[lay.terminal_index] == 0.0)  # fixed by rows
+    # the real-time loop: the first (converging) solve builds them, the real-time steps do not
+    rec = []
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=SQP(qp=StageIPM()))
+    inner = mpc.problem.instance
+    solve = inner.solve
+    inner.solve = lambda *a, **kw: rec.append(solve(*a, **kw)) or rec[-1]
+    pm.simulate(mpc, ocp.model, x0, 0.6)
+    assert rec[0].lam_g is not None and rec[0].lam_w is not None
+    assert len(rec) == 3 and all(r.lam_g is None and r.lam_w is None and r.status.ok for r in rec[1:])

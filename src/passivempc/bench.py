@@ -53,7 +53,7 @@ class SolveRecord:
 
     A recorder that kept every result kept its plan and multipliers (0.45 MB a step at N = 1750):
     the process grew by that much per step, and every step paid for about 110 fresh pages of memory
-    inside its timed calls (0.2-0.3 ms of a real-time cycle; BENCHMARKS.md, "A benchmark that
+    inside its timed calls (some 0.4 ms of a real-time cycle; BENCHMARKS.md, "A benchmark that
     keeps no plans")."""
 
     status: SolveStatus
