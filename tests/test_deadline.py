@@ -242,6 +242,40 @@ def test_without_the_feasibility_tests_a_stopped_qp_leaves_the_shifted_plan(monk
     assert step.solution.status is pm.SolveStatus.DEADLINE and step.fallback
 
 
+def test_a_qp_stopped_short_of_a_plan_leaves_its_multipliers_to_the_next_step(monkeypatch):
+    """After a step on the deadline the shifted plan is applied, but the SQP's memory is the stopped
+    QP's: its linearisation point and the multipliers where it stopped, so that the next QP goes on
+    from there rather than from those of the last applied plan's QP (a period older with every such
+    step; kept, the arm's loop at N = 2100 lost 140-161 steps in a row in slow stretches)."""
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM(), truncated_tol=None, truncated_ratio=None),
+                        deadline=1e3)
+    mpc.start(np.zeros(2))
+    mpc.step(np.zeros(2))
+    mpc.update_z(supply=0.0)
+    sqp, lay, d = mpc.problem.instance, mpc.problem.layout, mpc.steps_per_sample
+    before = sqp.memory
+    _capped(mpc, monkeypatch, 2)
+    qp_solver = sqp.qp_solver
+    capped, results = qp_solver.solve, []
+    monkeypatch.setattr(qp_solver, "solve", lambda *a, **kw: results.append(capped(*a, **kw)) or results[-1])
+    shifted = mpc.warm_start.copy()
+    x = np.array(mpc.plan.trajectory.x[d]) + np.array([0.0, 2.0])
+    step = mpc.step(x)
+    assert step.solution.status is pm.SolveStatus.DEADLINE and step.fallback
+    stopped, mem = results[-1], sqp.memory
+    assert stopped.timed_out and stopped.iterations == 2
+    np.testing.assert_array_equal(mem.lower, stopped.lower)
+    np.testing.assert_array_equal(mem.upper, stopped.upper)
+    np.testing.assert_array_equal(mem.w, np.clip(shifted, sqp._lbw, sqp._ubw))  # the QP's linearisation point
+    assert lay.nearest_shift(mem.w, mpc.warm_start) == d  # the next warm start: that point shifted by a period
+    # not the old memory's multipliers shifted (which the next QP would otherwise start from)
+    assert np.max(np.abs(mem.lower - lay.shift_variables(before.lower, d, repeat_tail=True))) > 1e-6
+    # the next QP starts from them, shifted like the plan
+    warm = sqp._warm_start(mem, d)
+    np.testing.assert_array_equal(warm.lower, lay.shift_variables(stopped.lower, d, repeat_tail=True))
+
+
 def test_the_residual_of_a_stopped_qp_shrinks_with_its_iterations(monkeypatch):
     """An interior point's linear residuals shrink by (1 - primal step) per iteration: a QP stopped
     later is nearer feasible; the first iterations take it from the shifted plan's residual."""

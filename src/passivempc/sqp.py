@@ -214,7 +214,9 @@ class SQPMemory:
     """What a real-time SQP carries from one call to the next: the last plan, its z-multipliers
     (for the passivity curvature), the last QP's bound multipliers (for a warm start) and, after a
     real-time call, its first QP's initial step d0, the measured state less the predicted one (the
-    preparation's guess of the next one's, see `StageIPM(iterate_ahead=...)`)."""
+    preparation's guess of the next one's, see `StageIPM(iterate_ahead=...)`). After a real-time
+    call whose QP the deadline stopped short of a plan to apply (status DEADLINE), `w` is that QP's
+    linearisation point (the shifted plan it started from) and the multipliers are where it stopped."""
 
     w: np.ndarray
     lz: np.ndarray
@@ -373,6 +375,7 @@ class SQPInstance:
             prepared_qp, token, prepared_time = None, None, 0.0
             warm = self._warm_start(mem, shift)
         res: QPResult | None = None
+        stopped: SQPMemory | None = None  # the memory a real-time QP stopped by the deadline leaves (see below)
         prep = feedback = 0.0
         qp_iters = ahead_iters = 0
         first_prep = None
@@ -427,6 +430,9 @@ class SQPInstance:
                     break
                 if res.timed_out:
                     status, message = SolveStatus.DEADLINE, f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations"
+                    if not converge and res.iterations > 0 and mem is not None:
+                        stopped = SQPMemory(w=w.copy(), lz=np.asarray(lz).reshape(-1).copy(), lower=res.lower.copy(),
+                                            upper=res.upper.copy(), offset=offset)
                 else:
                     status, message = SolveStatus.FAILED, f"QP failed in SQP iteration {k} ({self._qp_label} status {res.message})"
                 res = None
@@ -477,6 +483,15 @@ class SQPInstance:
         elapsed = time.perf_counter() - t_start
         if prepared_qp is not None:  # the linearisation was done by prepare(): it counts as preparation
             first_prep, elapsed = prepared_time, elapsed + prepared_time
+        if stopped is not None and status is SolveStatus.DEADLINE:
+            # The shifted plan is applied (the controller's fallback), but the next QP starts from the
+            # multipliers where this one stopped, at this one's linearisation point (the memory's w,
+            # from which the next shift is found), not from those of the last applied plan's QP, a
+            # period older with every such step: on the arm at N = 2100 with one thread (about 1.2
+            # times the work of N = 1750), 16 two-second runs of the transient with deadline="cycle"
+            # had 19 steps on the deadline against 479, where three runs had lost the loop for
+            # 140-161 steps in a row (BENCHMARKS.md, "Deadline steps that keep their QP's multipliers").
+            self._memory = stopped
         if status.ok:
             self._memory = SQPMemory(
                 w=w.copy(), lz=np.asarray(lz).reshape(-1).copy(),
