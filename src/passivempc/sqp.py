@@ -344,8 +344,9 @@ class SQPInstance:
         gets the time left minus the post-processing's (the median of the last 15, at most half the
         time left). A call stopped that way has status TRUNCATED if the stopped QP's iterate passes
         `SQP.accepts_truncated` and its plan holds z <= beta (the plan is applied), else DEADLINE
-        (the controller applies the shifted plan); a later QP of the call that is stopped leaves the
-        plan of the QPs before it. StageIPM keeps back from its limit what follows its last iteration
+        (the controller applies the shifted plan, and the stopped QP's linearisation point and
+        multipliers are the memory the next call starts from); a later QP of the call that is
+        stopped leaves the plan of the QPs before it. StageIPM keeps back from its limit what follows its last iteration
         (its convergence check and its own return, the median of its last 15 calls), and gives up an
         iteration still running at its limit (not a call's first, which takes the measurement in).
         The call returns after the deadline only by the error of these estimates (a first iteration
@@ -488,9 +489,9 @@ class SQPInstance:
             # multipliers where this one stopped, at this one's linearisation point (the memory's w,
             # from which the next shift is found), not from those of the last applied plan's QP, a
             # period older with every such step: on the arm at N = 2100 with one thread (about 1.2
-            # times the work of N = 1750), 16 two-second runs of the transient with deadline="cycle"
-            # had 19 steps on the deadline against 479, where three runs had lost the loop for
-            # 140-161 steps in a row (BENCHMARKS.md, "Deadline steps that keep their QP's multipliers").
+            # times the work of N = 1750), 12 two-second runs of the transient with deadline="cycle"
+            # had 16 steps on the deadline against 455, where four runs had lost the loop for
+            # 108-109 steps in a row (BENCHMARKS.md, "Deadline steps that keep their QP's multipliers").
             self._memory = stopped
         if status.ok:
             self._memory = SQPMemory(
