@@ -178,7 +178,7 @@ def test_replaying_the_closed_loops_qps_gives_the_same_iterations(tmp_path):
 def test_transient_steps_reports_each_steps_cycle_and_qp(tmp_path):
     """benchmarks/transient_steps.py: one row per sampling instant after the cold one, whose cycle is
     its preparation plus its step call, with the QP's iterations (those ahead among them) and its
-    residual where it stopped; the summary groups every row once."""
+    residual where it stopped, and the QP solver's preparation; the summary groups every row once."""
     spec = importlib.util.spec_from_file_location("transient_steps", Path(__file__).parents[1] / "benchmarks" / "transient_steps.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
@@ -194,6 +194,11 @@ def test_transient_steps_reports_each_steps_cycle_and_qp(tmp_path):
         assert 0 <= r["ahead_iterations"] < r["qp_iterations"]
         assert r["qp_time_limit_ms"] is None  # no deadline
         assert r["qp_residual"] <= 1e-4  # converged to StageIPM's rti_tol
+        # the QP solver's preparation: inside the controller's, as many iterations ahead as it was
+        # asked for at most, none given up without a limit
+        assert 0 < r["qp_prepare_ms"] <= r["preparation_ms"]
+        assert 0 <= r["ahead_iterations"] <= r["ahead_asked"] and r["ahead_given_up_ms"] == 0.0
+        assert r["prepare_time_limit_ms"] is None
     assert sum(g["steps"] for g in data["summary"]) == len(rows)
     with pytest.raises(SystemExit):
         script.main(["--deadline", "-1"])
