@@ -215,8 +215,9 @@ class SQPMemory:
     (for the passivity curvature), the last QP's bound multipliers (for a warm start) and, after a
     real-time call, its first QP's initial step d0, the measured state less the predicted one (the
     preparation's guess of the next one's, see `StageIPM(iterate_ahead=...)`). After a real-time
-    call whose QP the deadline stopped short of a plan to apply (status DEADLINE), `w` is that QP's
-    linearisation point (the shifted plan it started from) and the multipliers are where it stopped."""
+    call whose QP the deadline stopped with a residual too large for its plan to be applied (status
+    DEADLINE; not one whose applicable plan broke z <= beta), `w` is that QP's linearisation point
+    (the shifted plan it started from) and the multipliers are where it stopped."""
 
     w: np.ndarray
     lz: np.ndarray
