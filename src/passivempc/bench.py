@@ -67,9 +67,8 @@ class SolveRecord:
 
     @classmethod
     def of(cls, r) -> SolveRecord:
-        return cls(status=r.status, iterations=r.iterations, solve_time=r.solve_time, message=r.message,
-                   preparation_time=r.preparation_time, feedback_time=r.feedback_time,
-                   qp_iterations=r.qp_iterations, qp_iterations_ahead=r.qp_iterations_ahead)
+        """The record of `SolverResult` r: its fields of these names."""
+        return cls(**{f.name: getattr(r, f.name) for f in dataclasses.fields(cls)})
 
 
 class _Recorder:

@@ -485,7 +485,7 @@ class SQPInstance:
         elapsed = time.perf_counter() - t_start
         if prepared_qp is not None:  # the linearisation was done by prepare(): it counts as preparation
             first_prep, elapsed = prepared_time, elapsed + prepared_time
-        if stopped is not None and status is SolveStatus.DEADLINE:
+        if stopped is not None:  # set only on the way to status DEADLINE
             # The shifted plan is applied (the controller's fallback), but the next QP starts from the
             # multipliers where this one stopped, at this one's linearisation point (the memory's w,
             # from which the next shift is found), not from those of the last applied plan's QP, a

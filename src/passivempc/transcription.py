@@ -430,11 +430,10 @@ class Layout:
         `repeat_tail`: at the entries of the last d intervals before the shift, the same place
         before the end of the horizon), the terminal node's entries are kept."""
         v = np.asarray(v, dtype=float).reshape(-1)
-        out = np.zeros_like(v)
+        out = np.empty_like(v)  # every entry written once
         ns, N = self.stage, self.N
         out[: (N - d) * ns] = v[d * ns : N * ns]
-        if repeat_tail:
-            out[(N - d) * ns : N * ns] = v[(N - d) * ns : N * ns]
+        out[(N - d) * ns : N * ns] = v[(N - d) * ns : N * ns] if repeat_tail else 0.0
         out[N * ns :] = v[N * ns :]
         return out
 
