@@ -175,6 +175,50 @@ def test_layout_shifts_plans_and_multipliers_by_the_same_intervals():
     assert np.array_equal(w[layout.terminal_index], layout.split(w)[0][-1, :-1])
 
 
+def test_a_period_read_from_w_is_the_decoded_trajectorys():
+    """Layout.period gives the inputs of intervals start..stop-1 and the state and z at node stop as
+    the decoded trajectory has them, without decoding; bad bounds name the fix."""
+    ocp = msd_problem(intervals=12)
+    layout = pm.OCPSolver(ocp).layout
+    w = np.random.default_rng(5).standard_normal(layout.size)
+    traj = layout.decode(w)
+    for start, stop in ((0, 1), (0, 3), (4, 9), (11, 12), (0, 12)):
+        inputs, x, z = layout.period(w, start, stop)
+        np.testing.assert_array_equal(inputs, traj.u[start:stop])
+        np.testing.assert_array_equal(x, traj.x[stop])
+        assert z == traj.z[stop]
+        inputs[:] = 0.0  # a copy: the plan is not changed
+    assert np.array_equal(layout.decode(w).u, traj.u)
+    for start, stop in ((3, 3), (-1, 2), (0, 13)):
+        with pytest.raises(pm.InvalidArgumentError, match=rf"period\(start={start}, stop={stop}\)"):
+            layout.period(w, start, stop)
+
+
+def test_a_step_leaves_its_plan_undecoded_until_asked_and_applies_the_plans_first_period():
+    """The controller's step reads the period it applies from the plan's w (decoding the whole plan
+    was a tenth of a real-time step's latency at the paper's size); the plan's trajectory, decoded
+    when asked for, is the one the step applied from, with the SQP's own stage costs."""
+    ocp = msd_problem()
+    mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()))
+    x = np.array([0.1, 0.0])
+    for _ in range(3):
+        step = mpc.step(x)
+        sol = step.solution
+        assert sol.ok and sol.stage_costs is not None
+        assert "trajectory" not in sol.__dict__  # not decoded by the step
+        d = mpc.steps_per_sample
+        traj = sol.trajectory
+        np.testing.assert_array_equal(step.inputs, traj.u[:d])
+        np.testing.assert_array_equal(step.x_predicted, traj.x[d])
+        assert step.z_predicted == traj.z[d]
+        assert step.predicted_cost == pytest.approx(float(np.sum(traj.stage_costs[:d])), rel=1e-15)
+        np.testing.assert_array_equal(traj.stage_costs, sol.stage_costs)
+        # the stage costs the SQP evaluated are the plan's (an RK4 pass over the horizon to 1e-12)
+        np.testing.assert_allclose(mpc.problem.layout.decode(sol.w).stage_costs, sol.stage_costs, rtol=1e-12, atol=1e-14)
+        mpc.prepare()
+        x = step.x_predicted
+
+
 def _imports(module: str) -> set[str]:
     tree = ast.parse((SRC / f"{module}.py").read_text())
     return {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module}

@@ -558,11 +558,12 @@ class PassiveMPC:
     def _from_plan(self, sol: Solution, z: float, *, fallback: bool, recovery: str = "") -> ControlStep:
         """The next period of the current plan (its offset + d <= N: a plan that has run out gives way to
         the last resort in `step`)."""
-        plan = self._plan.trajectory
+        plan = self._plan
         start, stop = self._offset, self._offset + self.steps_per_sample
+        # read from the plan's w: its trajectory is decoded only if someone asks for it
+        inputs, x_stop, z_stop = self.problem.layout.period(plan.w, start, stop)
+        costs = plan.trajectory.stage_costs if plan.stage_costs is None else plan.stage_costs
         return ControlStep(
-            inputs=plan.u[start:stop].copy(), solution=sol, fallback=fallback, plan_exhausted=False,
-            z_predicted=float(plan.z[stop]), x_predicted=plan.x[stop].copy(),
-            predicted_cost=float(np.sum(plan.stage_costs[start:stop])), z=z, recovery=recovery,
-            plan_state_violation=self._plan_violation,
+            inputs=inputs, solution=sol, fallback=fallback, plan_exhausted=False, z_predicted=z_stop, x_predicted=x_stop,
+            predicted_cost=float(np.sum(costs[start:stop])), z=z, recovery=recovery, plan_state_violation=self._plan_violation,
         )

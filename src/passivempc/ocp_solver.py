@@ -38,25 +38,36 @@ class Solution:
     - `x0`, `z0`: the point (x, z) the problem was solved for.
     - `value`: V(x, z), the NLP's cost (the discretised integral of l; with soft X, the penalty
       included). Meaningful only where `ok`.
-    - `trajectory`: the optimal plan x0(.), u0(.), z0(.), y0(.) on the shooting grid (`Trajectory`).
     - `status`: the `SolveStatus`.
     - `iterations`: the solver's iterations.
     - `solve_time`: wall-clock seconds of the solve.
     - `message`: the solver's own status text.
     - `w`: the raw NLP vector (a warm start for another solve).
     - `layout`: the transcription's layout that decodes `w`.
+    - `stage_costs`: the N stage costs of `w` where the solver evaluated them (the SQP's step after a
+      QP); None (the default): evaluated when `trajectory` is first asked for.
+
+    `trajectory`, the optimal plan x0(.), u0(.), z0(.), y0(.) on the shooting grid (`Trajectory`),
+    is decoded from `w` when first asked for: the receding-horizon step reads the period it applies
+    from `w` (`Layout.period`), and decoding the whole plan took 0.14 ms of a step at N = 1750
+    (BENCHMARKS.md, "The Python around the solver").
     """
 
     x0: np.ndarray
     z0: float
     value: float
-    trajectory: Trajectory
     status: SolveStatus
     iterations: int
     solve_time: float
     message: str
     w: np.ndarray
     layout: Layout = field(repr=False, compare=False)
+    stage_costs: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def trajectory(self) -> Trajectory:
+        """The plan x0(.), u0(.), z0(.), y0(.) on the shooting grid, decoded from `w` when first asked for."""
+        return self.layout.decode(self.w, self.stage_costs)
 
     @property
     def ok(self) -> bool:
@@ -153,8 +164,8 @@ class OCPSolver:
         raw: SolverResult = self.instance.solve(p, guess, **kw)
         self.solver_returned_at = time.perf_counter()
         sol = Solution(
-            x0=x, z0=z, value=raw.cost, trajectory=self.layout.decode(raw.w, raw.stage_costs), status=raw.status,
-            iterations=raw.iterations, solve_time=raw.solve_time, message=raw.message, w=raw.w, layout=self.layout,
+            x0=x, z0=z, value=raw.cost, status=raw.status, iterations=raw.iterations, solve_time=raw.solve_time,
+            message=raw.message, w=raw.w, layout=self.layout, stage_costs=raw.stage_costs,
         )
         return sol, (None if raw.lam_g is None else (raw.lam_g, raw.lam_w))
 

@@ -79,8 +79,9 @@ class QPWarmStart:
 class QPResult:
     """A QP's solution: the step, the multipliers of every constraint, and how it ended.
 
-    `costates`: the N*nx multipliers of the dynamics rows; `initial`: of s_0 = d0;
-    `terminal`: of the fixed terminal states; `lower`/`upper`: of the bounds (>= 0).
+    `costates`: the N*nx multipliers of the dynamics rows; `initial`: of s_0 = d0 (None where the
+    solver leaves it out: StageIPM's real-time QPs, `converge=False`, whose NLP multipliers the SQP
+    does not build); `terminal`: of the fixed terminal states; `lower`/`upper`: of the bounds (>= 0).
     """
 
     ok: bool
@@ -88,7 +89,7 @@ class QPResult:
     iterations: int
     step: np.ndarray
     costates: np.ndarray
-    initial: np.ndarray
+    initial: np.ndarray | None
     terminal: np.ndarray
     lower: np.ndarray
     upper: np.ndarray

@@ -284,7 +284,9 @@ class StageIPMInstance:
         nv = self.structure.nv
         out = QPResult(
             ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,
-            costates=res.costates.reshape(-1), initial=self._initial_multiplier(qp, res), terminal=res.terminal,
+            costates=res.costates.reshape(-1), terminal=res.terminal,
+            # the multiplier of s_0 for a converging SQP's multipliers only (0.05 ms of a real-time step at N = 1750)
+            initial=self._initial_multiplier(qp, res) if converge else None,
             lower=res.multipliers[:nv], upper=res.multipliers[nv:], timed_out=res.status == QPStatus.TIME_LIMIT,
             residual=res.residual, initial_residual=res.initial_residual, ahead_iterations=res.ahead_iterations,
         )

@@ -385,6 +385,16 @@ class Layout:
         S = np.vstack([V[:, : self.nx], w[self.stage * self.N :][None, :]])
         return S, V[:, self.nx :]
 
+    def period(self, w, start: int, stop: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """(inputs, x, z) of plan w for the intervals start .. stop-1: their inputs (a copy, shape
+        (stop - start, m)) and the state and z at node stop, without decoding the whole plan."""
+        if not 0 <= start < stop <= self.N:
+            raise InvalidArgumentError(f"period(start={start}, stop={stop}): need 0 <= start < stop <= N = {self.N}")
+        w = np.asarray(w, dtype=float).reshape(-1)
+        ns, i = self.stage, stop * self.stage
+        inputs = w[start * ns : stop * ns].reshape(stop - start, ns)[:, self.nx :].copy()
+        return inputs, w[i : i + self.n].copy(), float(w[i + self.n])
+
     def join(self, S, U) -> np.ndarray:
         S = np.asarray(S, dtype=float)
         U = np.asarray(U, dtype=float)
