@@ -536,6 +536,29 @@ def test_wrong_arrays_raise_at_the_c_boundary(small_solver):
             call(**kw)
 
 
+def test_arrays_rewritten_in_place_are_read_anew(small_solver):
+    """The binding passes the caller's arrays by address and keeps, per argument, the last array it
+    passed without a copy: the same array objects rewritten in place between calls (as the
+    linearisation rewrites its output buffers for every QP) give the new QP's solution, to the bit
+    of a solve from fresh arrays, and so does an array converted at every call (float32 here)."""
+    first, second = _small(0), _small(1)
+    reused = {k: np.array(v, dtype=float) for k, v in first.items()}
+    reused["g"] = first["g"].astype(np.float32)  # converted (copied) at every call
+    second_as_passed = dict(second, g=second["g"].astype(np.float32).astype(float))
+    ref_a = small_solver.solve(**{k: v.copy() for k, v in reused.items()}, settings=IPMSettings())
+    ref_b = small_solver.solve(**{k: v.copy() for k, v in second_as_passed.items()}, settings=IPMSettings())
+    a = small_solver.solve(**reused, settings=IPMSettings())
+    for k in DATA:
+        reused[k][...] = second[k]  # the same objects, another QP
+    b = small_solver.solve(**reused, settings=IPMSettings())
+    _same(a, ref_a)
+    _same(b, ref_b)
+    assert not np.array_equal(a.step, b.step)
+    # and through a preparation: the feedback reads the prepared arrays, its d0 new
+    without_d0 = {k: v for k, v in reused.items() if k != "d0"}
+    token = small_solver.prepare(**without_d0, settings=IPMSettings())
+    _same(small_solver.solve(**reused, settings=IPMSettings(), prepared=token), b)
+
 def test_wrong_arrays_raise_in_solve(small_solver):
     data = _small(0)
     for name in DATA:

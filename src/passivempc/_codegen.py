@@ -483,6 +483,8 @@ class NativeFunction:
             self._res[i] = out.ctypes.data
         self._iw = np.zeros(n_iw, dtype=np.int64)
         self._w = np.zeros(n_w)
+        # their addresses taken once (a.ctypes.data costs about a microsecond per array and call)
+        self._iw_at, self._w_at = self._iw.ctypes.data, self._w.ctypes.data
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
         keep = []  # the contiguous copies must live until the call returns
@@ -492,7 +494,7 @@ class NativeFunction:
                 raise InvalidArgumentError(f"{self.name}: input {i} has {a.size} entries; expected {size}")
             keep.append(a)
             self._arg[i] = a.ctypes.data
-        if self._fn(self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data, 0) != 0:
+        if self._fn(self._arg, self._res, self._iw_at, self._w_at, 0) != 0:
             raise RuntimeError(f"{self.name}: the compiled function reported an error")
         return self.outputs
 

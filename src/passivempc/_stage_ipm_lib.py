@@ -3,11 +3,15 @@
 `passivempc.stage_ipm` is the QP-solver strategy users configure; this module only builds
 the library, loads it and calls it. The C interface is `_stage_ipm.h`: a settings struct
 (`IPMSettings` here, with the same defaults, checked against the library's on load), an
-info struct and a status enum (`QPStatus`). Every array crosses into C through a typed
-`numpy.ctypeslib.ndpointer` (dtype, one dimension, the exact length for this solver's shape,
-C-contiguous, writeable for outputs), so a wrong array raises `ctypes.ArgumentError` instead
-of being read or written out of bounds; `StageIPMSolver.solve` checks the sizes first and
-names the argument.
+info struct and a status enum (`QPStatus`). The raw entry points (`_solve`, `_prepare`,
+`_feedback`) take every array through a typed `numpy.ctypeslib.ndpointer` (dtype, one dimension,
+the exact length for this solver's shape, C-contiguous, writeable for outputs), so a wrong array
+raises `ctypes.ArgumentError` instead of being read or written out of bounds. `StageIPMSolver`'s
+own calls pass addresses to the same functions instead, after `_arguments` has made every array
+such (converted, flat, its length checked, the argument named) or the binding made it itself:
+the ndpointer checks cost 80-110 µs per call at N = 1750, two calls per real-time step, and the
+address of an array 1.5 µs, so the caller's arrays that are the same objects as at the last call
+(the linearisation's output buffers) are neither converted nor asked for their address again.
 """
 
 from __future__ import annotations
@@ -257,6 +261,14 @@ class PreparedQP:
     abandoned_at: float = 0.0  # seconds into the preparation at which an iteration ahead past its limit was given up (0: none)
 
 
+class _Arrays(list):
+    """The nine data arrays of one call as passed to C, with their addresses in `at`."""
+
+    def __init__(self, arrays, at):
+        super().__init__(arrays)
+        self.at = list(at)
+
+
 def stage_ipm_source() -> str:
     """The solver's C source with `_stage_ipm.h` inlined: one translation unit (its hash keys the cache)."""
     pkg = resources.files("passivempc")
@@ -390,6 +402,9 @@ class StageIPMSolver:
         for name in ("pmpc_ipm_solve", "pmpc_ipm_prepare", "pmpc_ipm_feedback"):
             getattr(lib, name).argtypes = argtypes
         self._solve, self._prepare, self._feedback = lib.pmpc_ipm_solve, lib.pmpc_ipm_prepare, lib.pmpc_ipm_feedback
+        # the same three functions called with addresses (`_call`: the arrays are checked before)
+        by_address = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_long, *[ctypes.c_void_p] * (len(argtypes) - 1))
+        self._by_address = {f.__name__: ctypes.cast(f, by_address) for f in (self._solve, self._prepare, self._feedback)}
         self._zero_d0 = np.zeros(nx)
         lib.pmpc_ipm_max_threads.restype = ctypes.c_int
         lib.pmpc_ipm_max_threads.argtypes = []
@@ -407,6 +422,11 @@ class StageIPMSolver:
         self._nu = np.zeros(self._ne1)
         self._c_settings: tuple[IPMSettings, _Settings] | None = None
         self._soft_checked: tuple | None = None
+        # per data argument (H, g, A, B, c, lb, ub, d0, e): the caller's array last seen there, its flat
+        # float64 form passed to C (the caller's own memory) and that form's address; None: not kept
+        self._seen: list[tuple | None] = [None] * 9
+        # the addresses of the binding's own arrays, taken once
+        self._own_at = (self._eidx1.ctypes.data, self._pi.ctypes.data, self._nu.ctypes.data, self._work.ctypes.data)
 
     def prepare(self, H, g, A, B, c, lb, ub, e, *, multipliers0=None, settings: IPMSettings | None = None,
                 soft_linear=None, soft_quadratic=None, time_limit: float | None = None,
@@ -472,7 +492,8 @@ class StageIPMSolver:
             raise InvalidArgumentError(f"StageIPMSolver.solve(d0=...) has {d0.size} entries; expected {self._sizes['d0']}")
         prepared.used = True
         self._prepared = None
-        arrays = [*prepared.arrays[:7], d0, prepared.arrays[8]]
+        arrays = _Arrays([*prepared.arrays[:7], d0, prepared.arrays[8]],
+                         [*prepared.arrays.at[:7], d0.ctypes.data, prepared.arrays.at[8]])
         info = _Info()
         code = self._call(self._feedback, arrays, prepared.soft, prepared.v, prepared.lam, settings, info, time_limit, 0)
         res = self._result(code, info, prepared.v, prepared.lam)
@@ -481,16 +502,43 @@ class StageIPMSolver:
         return res
 
     def _call(self, fn, arrays, soft, v, lam, settings: IPMSettings, info: _Info, time_limit=None, ahead=None) -> int:
+        """Call entry point `fn` (`_solve`, `_prepare` or `_feedback`) by addresses: `arrays` the nine
+        data arrays as `_arguments` returns them (flat float64, C-contiguous, of this solver's
+        lengths; an `_Arrays` carries their addresses), `soft` None or its two checked arrays, `v` and
+        `lam` of nv and 2 nv entries."""
         if self._c_settings is None or self._c_settings[0] is not settings:
             self._c_settings = (settings, _Settings.of(settings))
         mirror = self._c_settings[1]  # the per-call fields are set on it (no new mirror per call)
         mirror.time_limit = settings.time_limit if time_limit is None else _time_limit(time_limit)
         mirror.ahead_iterations = settings.ahead_iterations if ahead is None else _ahead(ahead)
-        return fn(
-            self.N, *arrays[:7], *((None, None) if soft is None else (soft[0].ctypes.data, soft[1].ctypes.data)), arrays[7],
-            self._eidx1, arrays[8], v, lam, self._pi, self._nu,
-            ctypes.byref(self._c_settings[1]), ctypes.byref(info), self._work,
+        at = arrays.at if isinstance(arrays, _Arrays) else [a.ctypes.data for a in arrays]
+        if soft is None:
+            soft_at = (None, None)
+        else:
+            soft_at = self._soft_checked[3] if self._soft_checked is not None and self._soft_checked[2] is soft else (
+                soft[0].ctypes.data, soft[1].ctypes.data)
+        eidx_at, pi_at, nu_at, work_at = self._own_at
+        return self._by_address[fn.__name__](
+            self.N, *at[:7], *soft_at, at[7], eidx_at, at[8], v.ctypes.data, lam.ctypes.data, pi_at, nu_at,
+            ctypes.byref(mirror), ctypes.byref(info), work_at,
         )
+
+    def _flat(self, i: int, name: str, a) -> tuple[np.ndarray, int]:
+        """Data argument i (`name`) as the flat float64 C-contiguous array passed to C, and its address.
+        The caller's array seen at this position at the last call is not converted or checked again
+        if it was passed without a copy then (its flat form is a view of its memory, so a later call
+        reads what it holds at that time: the linearisation's output buffers, rewritten for every
+        QP of a loop); a converted copy is made again at every call."""
+        seen = self._seen[i]
+        if seen is not None and seen[0] is a:
+            return seen[1], seen[2]
+        flat = np.ascontiguousarray(a, dtype=float).reshape(-1)
+        if flat.size != self._sizes[name]:
+            raise InvalidArgumentError(f"StageIPMSolver.solve({name}=...) has {flat.size} entries; expected {self._sizes[name]}")
+        at = flat.ctypes.data
+        own = isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous and a.ctypes.data == at
+        self._seen[i] = (a, flat, at) if own else None
+        return flat, at
 
     def _result(self, code: int, info: _Info, v, lam) -> StageQPResult:
         status = QPStatus(code)
@@ -514,12 +562,11 @@ class StageIPMSolver:
                 "(it was built without POSIX threads); use threads=1")
         nv = self.nv
         names = ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")
-        arrays = [np.ascontiguousarray(a, dtype=float).reshape(-1) for a in (H, g, A, B, c, lb, ub, d0, e)]
-        for name, a in zip(names, arrays):
-            if a.size != self._sizes[name]:
-                raise InvalidArgumentError(f"StageIPMSolver.solve({name}=...) has {a.size} entries; expected {self._sizes[name]}")
+        flats = [self._flat(i, name, a) for i, (name, a) in enumerate(zip(names, (H, g, A, B, c, lb, ub, d0, e)))]
+        arrays = _Arrays([f for f, _ in flats], [at for _, at in flats])
         if self.ne == 0:
             arrays[8] = np.zeros(1)
+            arrays.at[8] = arrays[8].ctypes.data
         soft = None
         if (soft_linear is None) != (soft_quadratic is None):
             raise InvalidArgumentError("StageIPMSolver.solve(): give both soft_linear and soft_quadratic, or neither")
@@ -532,9 +579,9 @@ class StageIPMSolver:
                         raise InvalidArgumentError(
                             f"StageIPMSolver.solve({name}=...) must have {nv} finite entries >= 0; got {a.size}"
                         )
-                # the caller's arrays and their checked copies: the same arrays again (every QP of a loop)
-                # are neither converted nor checked again
-                self._soft_checked = checked = (soft_linear, soft_quadratic, soft)
+                # the caller's arrays, their checked copies and those copies' addresses: the same arrays
+                # again (every QP of a loop) are neither converted nor checked again
+                self._soft_checked = checked = (soft_linear, soft_quadratic, soft, (soft[0].ctypes.data, soft[1].ctypes.data))
             soft = checked[2]
         v = np.zeros(nv)  # the primal start: the zero step
         lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)

@@ -501,9 +501,11 @@ class Layout:
         out[: (N - d) * ns + nx] = w[d * ns :]
         for k in range(N - d, N):
             s_k = out[k * ns : k * ns + nx]
-            u_k = self.ocp.tail_input(s_k[:n])
+            u_k = np.asarray(self.ocp.tail_input(s_k[:n]), dtype=float).reshape(-1)
             out[k * ns + nx : (k + 1) * ns] = u_k
-            out[(k + 1) * ns : (k + 1) * ns + nx] = self.advance(s_k, u_k)[0]
+            # `advance`'s step without its conversions (a third of the shift's time at N = 1750): the
+            # node's s_k is a contiguous view of out, read by the call before the next node is written
+            out[(k + 1) * ns : (k + 1) * ns + nx] = np.asarray(self._step(s_k, u_k)[0]).reshape(-1)
         return out
 
     def advance(self, s, u) -> tuple[np.ndarray, float]:
