@@ -119,7 +119,7 @@ class OCPSolver:
         self.layout: Layout = layout
         self.instance: SolverInstance = solver.build(nlp, layout)
         # when the last `iterate`'s solver call returned (time.perf_counter()): a deadline reserves
-        # what the caller does after it, the plan's decoding included
+        # what the caller does after it (the controller's bookkeeping and the period it reads from the plan)
         self.solver_returned_at = 0.0
 
     @property
