@@ -670,6 +670,34 @@ def test_an_iteration_ahead_past_the_preparation_s_limit_is_given_up(tmp_path):
     assert ahead > 4 and given_up >= set(range(0, ahead - 1))  # the first iteration ahead too
 
 
+def test_a_preparation_prices_an_iteration_ahead_at_the_last_feedbacks_iterations(tmp_path):
+    """A preparation begins an iteration ahead only if, at the mean time of the last time-limited
+    call's iterations, it and the factorisation after it end within its limit; that call may be
+    the last feedback. With the counting clock: every limit at which a solver with no such
+    measurement begins an iteration ahead and gives it up begins none after a feedback whose
+    iterations were measured (the estimate was the last preparation's iterations ahead alone)."""
+    N = 640
+    data = _random_qp(np.random.default_rng(3), N=N)
+    d0 = data.pop("d0")
+    settings = IPMSettings(tol=1e-8, optimality_tol=1e-8)
+    measured = _test_clock_solver(N, tmp_path)
+    given_up = 0
+    for n in range(1, 400):
+        limit = float(np.expm1(n / TEST_CLOCK))
+        fresh = _test_clock_solver(N, tmp_path)  # a new work array: no iteration measured yet
+        p = fresh.prepare(**data, settings=settings, ahead_iterations=5, time_limit=limit)
+        if not (p.ahead == 0 and p.abandoned_at > 0.0):
+            continue
+        given_up += 1
+        # a preparation without iterations ahead (its factorisation timed), then a time-limited feedback
+        q = measured.prepare(**data, settings=settings)
+        res = measured.solve(**data, d0=d0, settings=settings, prepared=q, time_limit=1e300)
+        assert res.ok and res.iterations >= 2
+        r = measured.prepare(**data, settings=settings, ahead_iterations=5, time_limit=limit)
+        assert r.ahead == 0 and r.abandoned_at == 0.0, n
+        measured.solve(**data, d0=d0, settings=settings, prepared=r)
+    assert given_up >= 3
+
 def test_a_time_limited_qp_keeps_back_the_measured_time_after_its_last_iteration(monkeypatch):
     """StageIPM measures per call the time from the end of its last iteration to its return; a time
     limit passes the C solver the limit less the median of the last 15 (at most half the limit)."""

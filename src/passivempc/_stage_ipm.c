@@ -172,7 +172,8 @@ typedef struct {
     double seconds;          /* the factorisation's time (for the feedback's time-limit estimate) */
     double res_start_rest;   /* the max residual of the zero step without the first interval's dynamics */
     int ahead;               /* the iterations taken at the predicted state d0 = 0 (settings->ahead_iterations) */
-    double iteration_seconds; /* the mean time of the last preparation's iterations ahead (0: none yet) */
+    double iteration_seconds; /* the mean time of an iteration: of the last call with a time limit that took one, a
+                                 preparation's iterations ahead or a feedback's or solve's (0: none yet) */
     double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1];
     long split_m;            /* the horizon split's (0: none) */
     double esnl[NX];         /* its lower half's s_m^0 */
@@ -2020,6 +2021,13 @@ prepare_end:
         report(info, it, fs, mu, -1.0, res_eq, gscale, ncon, res_rest0, t_last_end, t_abandoned);
         return fs;
     }
+    /* The mean time of this call's iterations (a feedback's first counted with the factorisation its
+     * preparation did: a whole iteration) is the next preparation's estimate of an iteration ahead.
+     * Kept from preparations alone, it could be many periods old, or (after an iteration given up)
+     * the part of one that ran, shorter than an iteration: on the arm at N = 1750 in a slow sitting
+     * the preparations then kept beginning iterations ahead that were given up at their limit
+     * (BENCHMARKS.md, "An iteration's cost from the last feedback"). */
+    if (time_limit > 0.0 && it > 0 && t_last_end > 0.0) pr->iteration_seconds = (t_start + t_last_end - t_iterations) / it;
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
     if (status != 2 && status != 3) costates(&f, &sp, pvec, &s, &cst, pi, nu);
     /* the multipliers of fixed variables from their rows, not the drifted pair */

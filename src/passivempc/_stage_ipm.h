@@ -148,7 +148,9 @@ int pmpc_ipm_solve(long N, const double *H, const double *g, const double *A, co
  * With settings->ahead_iterations = m > 0 the preparation first takes up to m interior-point
  * iterations on the QP at the predicted state d0 (given; NULL: zeros), stopping early once complementarity and the
  * residuals are below the tolerances or before an iteration and the factorisation would pass
- * time_limit, then factorises at that iterate; info->iterations counts them. The feedback then
+ * time_limit (the first iteration priced at the mean of the last time-limited call's iterations on
+ * this work array, a preparation's or a feedback's, and at least what an iteration given up by the
+ * last preparation had run), then factorises at that iterate; info->iterations counts them. The feedback then
  * starts from it, so that after the measurement only the work that d0 changes is left: its result
  * solves the same QP to the same tolerances, not to the bit like a one-call solve. A preparation
  * that fails on the way (NOT_FINITE, INFEASIBLE, STALLED, a factorisation) returns that status,

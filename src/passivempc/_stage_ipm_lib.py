@@ -102,7 +102,8 @@ class IPMSettings:
     only, the interior-point iterations it may take at the predicted state d0 = 0 before the
     factorisation it leaves for the feedback (0: none; see `_stage_ipm.h`); they stop early once
     complementarity and the residuals are below the tolerances, or before one that, with the
-    factorisation, would pass `time_limit`. `threads`: 1, or 2 to split every sweep at m = 0.44 N,
+    factorisation, would pass `time_limit` (the first priced at the mean of the last time-limited
+    call's iterations on the solver's work array, its last feedback's included). `threads`: 1, or 2 to split every sweep at m = 0.44 N,
     a helper thread taking the stages before m (the same Newton steps in another order: the
     results agree with one thread's to the tolerances, not to the bit; `StageIPMSolver.max_threads`
     is 1 where the library has no POSIX threads). A preparation and its feedback use the
