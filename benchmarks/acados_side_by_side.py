@@ -438,11 +438,17 @@ def main(argv=None) -> int:
             "model_check": check,
             "runs": [],
         }
+        from passivempc.bench import SpeedProbe
+
+        probe = SpeedProbe(passive.mpc)  # the machine's speed before and after each passivempc run
         for run in range(args.runs):
             for ctrl in (passive, acados):
                 label = f"run {run + 1} {ctrl.name}"
                 print(f"{label} ...", file=sys.stderr, flush=True)
+                before = probe.measure() if ctrl is passive else None
                 res = closed_loop(ctrl, ocp, plant, args.steps, d, not args.no_progress, label)
+                if ctrl is passive:
+                    res["ipm_iteration_s"] = {"before": before, "after": probe.measure()}
                 res["run"] = run + 1
                 try:
                     res["loadavg_after"] = os.getloadavg()
@@ -450,7 +456,10 @@ def main(argv=None) -> int:
                     pass
                 out["runs"].append(res)
                 s = res["solve_time_s"]
-                print(f"{label}: median {_ms(s['median'])} ms, max {_ms(s['max'])} ms, cost {res['applied_cost']:.6g}", file=sys.stderr)
+                speed = res.get("ipm_iteration_s")
+                at = "" if not speed or speed["before"] is None else (
+                    f", one interior-point iteration {speed['before'] * 1e3:.2f} ms before and {speed['after'] * 1e3:.2f} ms after")
+                print(f"{label}: median {_ms(s['median'])} ms, max {_ms(s['max'])} ms, cost {res['applied_cost']:.6g}{at}", file=sys.stderr)
         out["ratios"] = ratios(out["runs"])
     finally:
         proc.close()

@@ -30,3 +30,54 @@ def test_the_tables_align_a_long_solver_name():
     head, _, short, long_ = format_scaling(rows).splitlines()
     assert _column_ends(short)[2:] == _column_ends(long_)[2:]
     assert _column_ends(short)[-1] == _column_ends(head)[-1]
+
+
+def test_the_speed_probe_measures_iterations_without_touching_the_loop():
+    """`SpeedProbe` times StageIPM's interior-point iterations on a QP of the controller's size with a
+    solver and work array of its own: measured between a preparation and its step, the closed loop
+    is the one without it, to the bit. A controller without StageIPM has no probe (None)."""
+    import numpy as np
+
+    import passivempc as pm
+    from passivempc.bench import SpeedProbe
+
+    from conftest import msd_problem
+
+    ocp = msd_problem()
+    runs = []
+    for probe_between in (False, True):
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="cycle")
+        probe = SpeedProbe(mpc, iterations=20, repeats=3)
+        x, inputs = np.zeros(2), []
+        for _ in range(6):
+            step = mpc.step(x)
+            inputs.append(step.inputs)
+            x = step.x_predicted
+            mpc.prepare()
+            if probe_between:
+                seconds = probe.measure()
+                assert seconds is not None and 0.0 < seconds < 1.0
+            mpc.update_z(supply=0.0)
+        runs.append((np.array(inputs), step.solution.value, step.solution.w))
+    # a deadline of a whole period is never reached here: the same steps (the loop's own times vary)
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a, b)
+    assert SpeedProbe(pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.Ipopt())).measure() is None
+    summary = run_closed_loop("sqp-ipm-rti", intervals=175, steps=3, sampling_period=0.02).summary
+    speed = summary["ipm_iteration_s"]
+    assert 0.0 < speed["before"] < 1.0 and 0.0 < speed["after"] < 1.0
+    assert "the machine's speed, one StageIPM interior-point iteration at N = 175" in format_table([summary])
+
+
+def test_the_speed_probe_checks_its_counts():
+    import pytest
+
+    import passivempc as pm
+    from passivempc.bench import SpeedProbe
+
+    from conftest import msd_problem
+
+    mpc = pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()))
+    for bad in ({"iterations": 0}, {"repeats": 1.5}, {"iterations": True}):
+        with pytest.raises(pm.InvalidArgumentError, match=rf"SpeedProbe\({next(iter(bad))}="):
+            SpeedProbe(mpc, **bad)

@@ -147,6 +147,72 @@ class LoopRun:
     steps_per_sample: int = 1
 
 
+class SpeedProbe:
+    """The machine's speed in one number: the seconds of one StageIPM interior-point iteration on a QP
+    of the loop's size (the controller's linearisation at the initial guess), best of `repeats`,
+    the set-up and the final check excluded (solves of 1 and of up to 1 + `iterations` iterations,
+    the difference of their times over that of their iterations), on one thread and a work array of
+    its own.
+
+    On this project's 2-core VMs the time of an iteration changes by up to 3x between sittings and
+    within an hour (the operands stream from the L3 cache, which the VM's neighbours share), and every
+    timing target depends on it: `passivempc bench` measures it before and after each closed loop, so
+    that a run's times can be read against the speed they were measured at. None where the
+    controller's solver is not an SQP on StageIPM (the probe uses its compiled solver and
+    linearisation), or where the iterations are lost in the clock's noise (a QP of a few stages).
+
+    **Raises**
+
+    - `InvalidArgumentError`: if `iterations` or `repeats` is not an integer >= 1.
+    """
+
+    def __init__(self, mpc, *, iterations: int = 5, repeats: int = 5):
+        from ._stage_ipm_lib import StageIPMSolver
+
+        for name, value in (("iterations", iterations), ("repeats", repeats)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise InvalidArgumentError(f"SpeedProbe({name}={value!r}) must be an integer >= 1")
+        inst = getattr(mpc.problem.instance, "inner", mpc.problem.instance)
+        solver = getattr(getattr(inst, "qp_solver", None), "_solver", None)
+        self.iterations, self.repeats = int(iterations), int(repeats)
+        self._probe = self._data = None
+        if solver is None or not hasattr(inst, "linearization"):
+            return
+        layout = mpc.problem.layout
+        x0 = np.zeros(mpc.ocp.model.n_states)
+        qp = inst.linearization.qp(inst._project(layout.initial_guess(x0, 0.0)), np.zeros(layout.N), layout.parameters(x0, 0.0))
+        # copies: the linearisation's buffers are rewritten by every later QP
+        self._data = {k: np.array(getattr(qp, k), dtype=float) for k in ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")}
+        self._probe = StageIPMSolver.from_library(solver.compile_report.library, solver.N, solver.nx, solver.nu, solver.eidx)
+
+    @staticmethod
+    def _settings(iterations: int):
+        """Tight tolerances: a solve of `iterations` iterations, or fewer where it converges first."""
+        from ._stage_ipm_lib import IPMSettings
+
+        return IPMSettings(tol=1e-10, optimality_tol=1e-10, max_iter=iterations)
+
+    def measure(self) -> float | None:
+        """Seconds per interior-point iteration now (None: no StageIPM, or no clean measurement)."""
+        if self._probe is None:
+            return None
+        # one solve first, untimed: its work array's pages are faulted in, the code and data brought into the caches
+        self._probe.solve(**self._data, settings=self._settings(1 + self.iterations))
+        best, taken = {}, {}
+        for m in (1, 1 + self.iterations):
+            times = []
+            for _ in range(self.repeats):
+                t0 = time.perf_counter()
+                res = self._probe.solve(**self._data, settings=self._settings(m))
+                times.append(time.perf_counter() - t0)
+            best[m], taken[m] = min(times), res.iterations
+        extra = taken[1 + self.iterations] - taken[1]
+        if taken[1] != 1 or extra < 1:
+            return None  # the QP converged at once: nothing to time
+        per_iteration = (best[1 + self.iterations] - best[1]) / extra
+        return per_iteration if per_iteration > 0.0 else None  # lost in the clock's noise (a tiny QP)
+
+
 def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: float, plant: str = "real",
                     horizon: float = 3.5, progress: bool = False, deadline: float | str | None = None,
                     soft_state_bounds=None) -> LoopRun:
@@ -165,6 +231,8 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     t0 = time.perf_counter()
     mpc = PassiveMPC(ocp, sampling_period=sampling_period, solver=rec, deadline=None if name == "ipopt" else deadline)
     build = time.perf_counter() - t0
+    probe = SpeedProbe(mpc)
+    speed_before = probe.measure()
     plan_residual = []
 
     def _progress(k, K, t, step):
@@ -176,6 +244,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     t0 = time.perf_counter()
     res = simulate(mpc, model, np.zeros(ocp.model.n_states), steps * sampling_period, progress=_progress)
     wall = time.perf_counter() - t0
+    speed_after = probe.measure()
     results = rec.results
     warm = results[1:]
     solve = [r.solve_time for r in warm]
@@ -222,6 +291,8 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         "fallbacks": int(res.fallbacks),
         "soft_bound_steps": soft_bound_steps(res, ocp),
         "max_plan_state_violation": float(np.max(res.plan_state_violation, initial=0.0)),
+        # the machine's speed before and after the loop (SpeedProbe: one interior-point iteration, s)
+        "ipm_iteration_s": None if speed_before is None else {"before": speed_before, "after": speed_after},
         **info,
     }
     return LoopRun(name, int(res.steps), summary, costs, mpc.steps_per_sample)
@@ -254,6 +325,10 @@ def compare(runs: list[LoopRun]) -> None:
 
 def _ms(v):
     return "-" if v is None else f"{v * 1e3:.1f}"
+
+
+def _ms2(v):
+    return "-" if v is None else f"{v * 1e3:.2f}"
 
 
 def _solver_width(rows: list[dict]) -> int:
@@ -289,6 +364,11 @@ def format_table(runs: list[dict]) -> str:
                  "of one period; over: periods whose prepare() and step() took longer than the period (in brackets: of those, the ones "
                  "the process was held off the core, wall over CPU time by more than 1 ms); fail: failed solves, dl: steps stopped by the deadline (shifted plan), "
                  "tr: steps whose QP the deadline stopped at a feasible point (its plan applied), fb: fallbacks (fail and dl)")
+    for s in runs:
+        speed = s.get("ipm_iteration_s")
+        if speed is not None:
+            lines.append(f"{s['solver']}: the machine's speed, one StageIPM interior-point iteration at N = {s['intervals']} "
+                         f"(passivempc.bench.SpeedProbe): {_ms2(speed['before'])} ms before the loop, {_ms2(speed['after'])} ms after")
     return "\n".join(lines)
 
 
