@@ -503,7 +503,7 @@ class Layout:
             s_k = out[k * ns : k * ns + nx]
             u_k = np.asarray(self.ocp.tail_input(s_k[:n]), dtype=float).reshape(-1)
             out[k * ns + nx : (k + 1) * ns] = u_k
-            # `advance`'s step without its conversions (a third of the shift's time at N = 1750): the
+            # `advance`'s step without its conversions (a quarter of the shift's time at N = 1750): the
             # node's s_k is a contiguous view of out, read by the call before the next node is written
             out[(k + 1) * ns : (k + 1) * ns + nx] = np.asarray(self._step(s_k, u_k)[0]).reshape(-1)
         return out
