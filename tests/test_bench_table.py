@@ -27,7 +27,7 @@ def test_the_tables_align_a_long_solver_name():
     rows = [{"intervals": 175, "solver": s["solver"], "steps": s["steps"], "build_time_s": s["build_time_s"],
              "first_solve_s": s["first_solve_s"], "solve_time_s": s["solve_time_s"],
              "preparation_time_s": s["preparation_time_s"], "feedback_time_s": s["feedback_time_s"]} for s in runs]
-    head, _, short, long_ = format_scaling(rows).splitlines()
+    head, _, short, long_, *_ = format_scaling(rows).splitlines()
     assert _column_ends(short)[2:] == _column_ends(long_)[2:]
     assert _column_ends(short)[-1] == _column_ends(head)[-1]
 
@@ -67,6 +67,14 @@ def test_the_speed_probe_measures_iterations_without_touching_the_loop():
     speed = summary["ipm_iteration_s"]
     assert 0.0 < speed["before"] < 1.0 and 0.0 < speed["after"] < 1.0
     assert "the machine's speed, one StageIPM interior-point iteration at N = 175" in format_table([summary])
+    from passivempc.bench import scaling
+
+    (row,) = scaling(["sqp-ipm-rti"], sizes=(175,), steps=3)
+    assert 0.0 < row["ipm_iteration_s"]["after"] < 1.0
+    line = format_scaling([row]).splitlines()[2]
+    assert line.split()[-1] == f"{row['ipm_iteration_s']['after'] * 1e3:.2f}"  # the probe's column
+    per_it = row["qp_iterations"]["median_time_per_iteration_s"]
+    assert line.split()[-2] == f"{per_it / 175 * 1e6:.2f}"  # us per interval and QP iteration
 
 
 def test_the_speed_probe_checks_its_counts():

@@ -383,7 +383,8 @@ def scaling(solvers: list[str], *, sizes=(175, 350, 875, 1750, 3500), steps: int
             rows.append({"intervals": N, "solver": name, "steps": s["steps"], "build_time_s": s["build_time_s"],
                          "first_solve_s": s["first_solve_s"], "solve_time_s": s["solve_time_s"],
                          "preparation_time_s": s["preparation_time_s"], "feedback_time_s": s["feedback_time_s"],
-                         "iterations": s["iterations"], "qp_iterations": s["qp_iterations"], "fallbacks": s["fallbacks"]})
+                         "iterations": s["iterations"], "qp_iterations": s["qp_iterations"], "fallbacks": s["fallbacks"],
+                         "ipm_iteration_s": s["ipm_iteration_s"]})
             if progress:
                 print(f"N={N} {name}: median {_ms(s['solve_time_s']['median'])} ms", file=sys.stderr)
     return rows
@@ -391,14 +392,20 @@ def scaling(solvers: list[str], *, sizes=(175, 350, 875, 1750, 3500), steps: int
 
 def format_scaling(rows: list[dict]) -> str:
     sw = _solver_width(rows)
-    head = f"{'N':>6} {'solver':<{sw}} {'median':>8} {'p95':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'build s':>8} {'first s':>8}"
+    head = (f"{'N':>6} {'solver':<{sw}} {'median':>8} {'p95':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'build s':>8} {'first s':>8} "
+            f"{'us/N/it':>8} {'probe':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         st = r["solve_time_s"]
         prep = (r.get("preparation_time_s") or {}).get("median")
         fb = (r.get("feedback_time_s") or {}).get("median")
+        per_it = (r.get("qp_iterations") or {}).get("median_time_per_iteration_s")
+        per_interval = "-" if per_it is None else f"{per_it / r['intervals'] * 1e6:.2f}"
+        speed = (r.get("ipm_iteration_s") or {}).get("after")
         lines.append(f"{r['intervals']:>6} {r['solver']:<{sw}} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['max']):>8} "
-                     f"{_ms(prep):>7} {_ms(fb):>7} {r['build_time_s']:>8.1f} {r['first_solve_s']:>8.2f}")
+                     f"{_ms(prep):>7} {_ms(fb):>7} {r['build_time_s']:>8.1f} {r['first_solve_s']:>8.2f} {per_interval:>8} {_ms2(speed):>7}")
+    lines.append("times in ms per step; us/N/it: the median of each step's time over its QP iterations, per interval (the target: flat in N); "
+                 "probe: one StageIPM interior-point iteration at that N after the loop (SpeedProbe, the machine's speed), ms")
     return "\n".join(lines)
 
 
