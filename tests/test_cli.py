@@ -64,3 +64,15 @@ def test_robot_command_with_terminal_set_and_tuning(tmp_path):
     assert ts["invariant"] and ts["inputs_within_bounds"] and ts["level"] > 0
     assert tune["relative_cost"] <= tune["cost_tolerance"] * (1 + 1e-9)
     assert summary["settings"]["beta"] == pytest.approx(tune["beta"])
+
+
+def test_a_run_with_stageipm_records_the_machines_speed(tmp_path, capsys):
+    """summary.json of a run on StageIPM has the machine's speed before and after it (one interior-point
+    iteration, `SpeedProbe`), and the printed summary says it; a run on IPOPT has none."""
+    code, out = _run(tmp_path, "--plant", "nominal", "--solver", "sqp-ipm-rti", "--no-progress")
+    assert code == 0
+    speed = json.loads((out / "summary.json").read_text())["ipm_iteration_s"]
+    assert 0.0 < speed["before"] < 1.0 and 0.0 < speed["after"] < 1.0
+    assert f"one interior-point iteration {speed['before'] * 1e3:.2f} ms before the run" in capsys.readouterr().out
+    code, out = _run(tmp_path / "ipopt", "--plant", "nominal")
+    assert code == 0 and json.loads((out / "summary.json").read_text())["ipm_iteration_s"] is None

@@ -239,6 +239,11 @@ def run_example(args):
                      local_feedback=getattr(args, "local_feedback", False), deadline=args.deadline,
                      recover_after=args.recover_after)
     build = time.perf_counter() - t0
+    from .bench import SpeedProbe
+
+    # the machine's speed before and after the run (one StageIPM interior-point iteration; None without StageIPM)
+    probe = SpeedProbe(mpc)
+    speed_before = probe.measure()
     compiled = mpc.problem.compile_summary
     if not compiled["compiled"]:
         print(f"passivempc: warning: {compiled['message']}", file=sys.stderr)  # said once, before the run
@@ -258,11 +263,13 @@ def run_example(args):
         if result is None or result.steps == 0:
             raise
         stopped = exc
+    speed = None if speed_before is None else {"before": speed_before, "after": probe.measure()}
     certificate = certify(result, ocp, plant)
     summary = summarize(
         result, ocp, solver=solver, tolerance=args.tolerance, certificate=certificate,
         extra={**extra, "build_time_s": build, "threads": threads, "plant_kind": args.plant, "command": " ".join(sys.argv),
-               "completed": result.completed, "stop_reason": result.stop_reason, "compile": compiled},
+               "completed": result.completed, "stop_reason": result.stop_reason, "compile": compiled,
+               "ipm_iteration_s": speed},
     )
     write_csv(result, out / "results.csv")
     write_summary(summary, out / "summary.json")
@@ -352,6 +359,10 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
     if cyc.get("median") is not None and over is not None:
         lines.append(f"cycle                median {cyc['median'] * 1e3:.1f} ms, max {cyc['max'] * 1e3:.1f} ms, {over} of "
                      f"{summary['steps'] - 1} over the sampling period (prepare and step)")
+    speed = summary.get("ipm_iteration_s")
+    if speed and speed.get("before") is not None and speed.get("after") is not None:
+        lines.append(f"machine speed        one interior-point iteration {speed['before'] * 1e3:.2f} ms before the run, "
+                     f"{speed['after'] * 1e3:.2f} ms after (passivempc.bench.SpeedProbe)")
     lines += [
         f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['deadline_steps']} "
         f"stopped by the deadline, {summary.get('truncated_steps', 0)} truncated by it, {summary['fallbacks']} fallbacks)",
