@@ -448,7 +448,7 @@ def main(argv=None) -> int:
                 before = probe.measure() if ctrl is passive else None
                 res = closed_loop(ctrl, ocp, plant, args.steps, d, not args.no_progress, label)
                 if ctrl is passive:
-                    res["ipm_iteration_s"] = {"before": before, "after": probe.measure()}
+                    res["ipm_iteration_s"] = probe.reading(before)
                 res["run"] = run + 1
                 try:
                     res["loadavg_after"] = os.getloadavg()
@@ -456,10 +456,9 @@ def main(argv=None) -> int:
                     pass
                 out["runs"].append(res)
                 s = res["solve_time_s"]
-                speed = res.get("ipm_iteration_s")
-                at = "" if not speed or speed["before"] is None else (
-                    f", one interior-point iteration {speed['before'] * 1e3:.2f} ms before and {speed['after'] * 1e3:.2f} ms after")
-                print(f"{label}: median {_ms(s['median'])} ms, max {_ms(s['max'])} ms, cost {res['applied_cost']:.6g}{at}", file=sys.stderr)
+                speed = SpeedProbe.describe(res.get("ipm_iteration_s"))
+                print(f"{label}: median {_ms(s['median'])} ms, max {_ms(s['max'])} ms, cost {res['applied_cost']:.6g}"
+                      f"{', ' + speed if speed else ''}", file=sys.stderr)
         out["ratios"] = ratios(out["runs"])
     finally:
         proc.close()

@@ -139,7 +139,7 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
     t0, c0 = time.perf_counter(), time.process_time()
     res = pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(ocp.model.n_states), steps * sampling_period)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    speed_after = probe.measure()
+    speed = probe.reading(speed_before)
     warm = rec.calls[1:]  # the first, cold solve excluded
 
     def ms(key):
@@ -177,7 +177,7 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
         "deadline_steps": sum(c["status"] == "deadline" for c in warm), "truncated_steps": sum(c["status"] == "truncated" for c in warm),
         "final_error": float(np.max(np.abs(res.x_final - ocp.equilibrium.state))),
         "max_state_violation": float(np.max(ocp.state_bounds.violation(res.x_fine))),
-        "ipm_iteration_s": None if speed_before is None else {"before": speed_before, "after": speed_after},
+        "ipm_iteration_s": speed,
     }
 
 

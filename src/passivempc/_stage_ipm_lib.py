@@ -9,9 +9,10 @@ the exact length for this solver's shape, C-contiguous, writeable for outputs), 
 raises `ctypes.ArgumentError` instead of being read or written out of bounds. `StageIPMSolver`'s
 own calls pass addresses to the same functions instead, after `_arguments` has made every array
 such (converted, flat, its length checked, the argument named) or the binding made it itself:
-the ndpointer checks cost 80-110 µs per call at N = 1750, two calls per real-time step, and the
-address of an array 1.5 µs, so the caller's arrays that are the same objects as at the last call
-(the linearisation's output buffers) are neither converted nor asked for their address again.
+at N = 1750 a call through the ndpointer types took 80-113 µs of overhead, two calls per
+real-time step, and the address of an array costs 1.5 µs, so the caller's arrays that are the
+same objects as at the last call (the linearisation's output buffers) are neither converted nor
+asked for their address again (BENCHMARKS.md, "The Python around the solver").
 """
 
 from __future__ import annotations

@@ -212,6 +212,21 @@ class SpeedProbe:
         per_iteration = (best[1 + self.iterations] - best[1]) / extra
         return per_iteration if per_iteration > 0.0 else None  # lost in the clock's noise (a tiny QP)
 
+    def reading(self, before: float | None) -> dict | None:
+        """What a run records as `ipm_iteration_s`: {"before": `before` (this probe's `measure()` before
+        the run), "after": a measurement now}, or None where there is no probe or no measurement."""
+        if before is None:
+            return None
+        return {"before": before, "after": self.measure()}
+
+    @staticmethod
+    def describe(reading: dict | None) -> str:
+        """`reading` as a run prints it ("" for None)."""
+        if not reading or reading.get("after") is None:
+            return ""
+        return (f"one interior-point iteration {_ms(reading['before'], 2)} ms before the run, {_ms(reading['after'], 2)} ms after "
+                "(passivempc.bench.SpeedProbe)")
+
 
 def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: float, plant: str = "real",
                     horizon: float = 3.5, progress: bool = False, deadline: float | str | None = None,
@@ -244,7 +259,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     t0 = time.perf_counter()
     res = simulate(mpc, model, np.zeros(ocp.model.n_states), steps * sampling_period, progress=_progress)
     wall = time.perf_counter() - t0
-    speed_after = probe.measure()
+    speed = probe.reading(speed_before)
     results = rec.results
     warm = results[1:]
     solve = [r.solve_time for r in warm]
@@ -292,7 +307,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         "soft_bound_steps": soft_bound_steps(res, ocp),
         "max_plan_state_violation": float(np.max(res.plan_state_violation, initial=0.0)),
         # the machine's speed before and after the loop (SpeedProbe: one interior-point iteration, s)
-        "ipm_iteration_s": None if speed_before is None else {"before": speed_before, "after": speed_after},
+        "ipm_iteration_s": speed,
         **info,
     }
     return LoopRun(name, int(res.steps), summary, costs, mpc.steps_per_sample)
@@ -323,12 +338,8 @@ def compare(runs: list[LoopRun]) -> None:
         r.summary["cost_ratio_to_ipopt"] = mine / theirs if theirs > 0 else None
 
 
-def _ms(v):
-    return "-" if v is None else f"{v * 1e3:.1f}"
-
-
-def _ms2(v):
-    return "-" if v is None else f"{v * 1e3:.2f}"
+def _ms(v, digits: int = 1):
+    return "-" if v is None else f"{v * 1e3:.{digits}f}"
 
 
 def _solver_width(rows: list[dict]) -> int:
@@ -368,7 +379,7 @@ def format_table(runs: list[dict]) -> str:
         speed = s.get("ipm_iteration_s")
         if speed is not None:
             lines.append(f"{s['solver']}: the machine's speed, one StageIPM interior-point iteration at N = {s['intervals']} "
-                         f"(passivempc.bench.SpeedProbe): {_ms2(speed['before'])} ms before the loop, {_ms2(speed['after'])} ms after")
+                         f"(passivempc.bench.SpeedProbe): {_ms(speed['before'], 2)} ms before the loop, {_ms(speed['after'], 2)} ms after")
     return "\n".join(lines)
 
 
@@ -403,7 +414,7 @@ def format_scaling(rows: list[dict]) -> str:
         per_interval = "-" if per_it is None else f"{per_it / r['intervals'] * 1e6:.2f}"
         speed = (r.get("ipm_iteration_s") or {}).get("after")
         lines.append(f"{r['intervals']:>6} {r['solver']:<{sw}} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['max']):>8} "
-                     f"{_ms(prep):>7} {_ms(fb):>7} {r['build_time_s']:>8.1f} {r['first_solve_s']:>8.2f} {per_interval:>8} {_ms2(speed):>7}")
+                     f"{_ms(prep):>7} {_ms(fb):>7} {r['build_time_s']:>8.1f} {r['first_solve_s']:>8.2f} {per_interval:>8} {_ms(speed, 2):>7}")
     lines.append("times in ms per step; us/N/it: the median of each step's time over its QP iterations, per interval (the target: flat in N); "
                  "probe: one StageIPM interior-point iteration at that N after the loop (SpeedProbe, the machine's speed), ms")
     return "\n".join(lines)

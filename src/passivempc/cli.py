@@ -263,7 +263,7 @@ def run_example(args):
         if result is None or result.steps == 0:
             raise
         stopped = exc
-    speed = None if speed_before is None else {"before": speed_before, "after": probe.measure()}
+    speed = probe.reading(speed_before)
     certificate = certify(result, ocp, plant)
     summary = summarize(
         result, ocp, solver=solver, tolerance=args.tolerance, certificate=certificate,
@@ -359,10 +359,11 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
     if cyc.get("median") is not None and over is not None:
         lines.append(f"cycle                median {cyc['median'] * 1e3:.1f} ms, max {cyc['max'] * 1e3:.1f} ms, {over} of "
                      f"{summary['steps'] - 1} over the sampling period (prepare and step)")
-    speed = summary.get("ipm_iteration_s")
-    if speed and speed.get("before") is not None and speed.get("after") is not None:
-        lines.append(f"machine speed        one interior-point iteration {speed['before'] * 1e3:.2f} ms before the run, "
-                     f"{speed['after'] * 1e3:.2f} ms after (passivempc.bench.SpeedProbe)")
+    from .bench import SpeedProbe
+
+    speed = SpeedProbe.describe(summary.get("ipm_iteration_s"))
+    if speed:
+        lines.append(f"machine speed        {speed}")
     lines += [
         f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['deadline_steps']} "
         f"stopped by the deadline, {summary.get('truncated_steps', 0)} truncated by it, {summary['fallbacks']} fallbacks)",
