@@ -267,7 +267,7 @@ def test_a_qp_stopped_short_of_a_plan_leaves_its_multipliers_to_the_next_step(mo
     assert stopped.timed_out and stopped.iterations == 2
     np.testing.assert_array_equal(mem.lower, stopped.lower)
     np.testing.assert_array_equal(mem.upper, stopped.upper)
-    np.testing.assert_array_equal(mem.w, sqp._project(shifted))  # the QP's linearisation point
+    np.testing.assert_array_equal(mem.w, sqp.project(shifted))  # the QP's linearisation point
     assert lay.nearest_shift(mem.w, mpc.warm_start) == d  # the next warm start: that point shifted by a period
     # not the old memory's multipliers shifted (which the next QP would otherwise start from)
     assert np.max(np.abs(mem.lower - lay.shift_variables(before.lower, d, repeat_tail=True))) > 1e-6

@@ -469,6 +469,34 @@ def test_warm_start_floors_and_no_state_between_solves(small_solver):
     assert np.array_equal(again.terminal, cold.terminal)
 
 
+def test_a_warm_start_handed_over_is_iterated_on_in_place(small_solver):
+    """copy_multipliers0=False: a flat float64 warm start becomes the array the solver iterates on
+    and returns (no copy), with the result of a copied one to the bit; any other array (another
+    dtype, strided, read-only) is still copied, and a preparation takes it over the same way."""
+    data = _small(2)
+    settings = IPMSettings(slack_min=1e-4, multiplier_min=1e-4)
+    lam0 = small_solver.solve(**_small(3), settings=settings).multipliers.copy()
+    ref = small_solver.solve(**data, multipliers0=lam0.copy(), settings=settings)
+    own = lam0.copy()
+    res = small_solver.solve(**data, multipliers0=own, settings=settings, copy_multipliers0=False)
+    _same(res, ref)
+    assert res.multipliers is own
+    read_only = lam0.copy()
+    read_only.flags.writeable = False
+    for other in (lam0.astype(np.float32), np.repeat(lam0, 2)[::2], read_only):
+        kept = other.copy()
+        res = small_solver.solve(**data, multipliers0=other, settings=settings, copy_multipliers0=False)
+        assert res.multipliers is not other and np.array_equal(other, kept)
+        assert res.ok
+    _same(small_solver.solve(**data, multipliers0=read_only, settings=settings, copy_multipliers0=False), ref)
+    own = lam0.copy()
+    token = small_solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, multipliers0=own, settings=settings,
+                                 copy_multipliers0=False)
+    res = small_solver.solve(**data, settings=settings, prepared=token)
+    _same(res, ref)
+    assert res.multipliers is own
+
+
 def test_settings_reach_the_solver(small_solver):
     data = _small(0)
     loose = small_solver.solve(**data, settings=IPMSettings(optimality_tol=1e-3))

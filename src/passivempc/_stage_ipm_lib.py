@@ -432,7 +432,7 @@ class StageIPMSolver:
 
     def prepare(self, H, g, A, B, c, lb, ub, e, *, multipliers0=None, settings: IPMSettings | None = None,
                 soft_linear=None, soft_quadratic=None, time_limit: float | None = None,
-                ahead_iterations: int | None = None, d0=None) -> PreparedQP:
+                ahead_iterations: int | None = None, d0=None, copy_multipliers0: bool = True) -> PreparedQP:
         """The part of a solve that does not need the initial state d0: the set-up and the first
         interior-point iteration's Riccati factorisation (arguments as for `solve`). The work array
         holds it until the next call of this solver; `solve(..., prepared=...)` with the same
@@ -441,10 +441,10 @@ class StageIPMSolver:
         `ahead_iterations` > 0 the preparation first iterates at the predicted state d0 = 0 (see
         `IPMSettings`), and the solve that finishes it then solves the same QP to the same tolerances
         rather than to the bit. `d0`: the predicted initial state those iterations take (None: zeros);
-        a preparation without them does not read it."""
+        a preparation without them does not read it. `copy_multipliers0`: as for `solve`."""
         d0 = self._zero_d0 if d0 is None else d0
         settings, arrays, soft, v, lam = self._arguments(H, g, A, B, c, lb, ub, d0, e, multipliers0, settings,
-                                                         soft_linear, soft_quadratic)
+                                                         soft_linear, soft_quadratic, copy_multipliers0)
         info = _Info()
         code = self._call(self._prepare, arrays, soft, v, lam, settings, info, time_limit, ahead_iterations)
         ahead = int(info.iterations)
@@ -458,7 +458,7 @@ class StageIPMSolver:
 
     def solve(self, H, g, A, B, c, lb, ub, d0, e, *, multipliers0=None, settings: IPMSettings | None = None,
               soft_linear=None, soft_quadratic=None, prepared: PreparedQP | None = None,
-              time_limit: float | None = None) -> StageQPResult:
+              time_limit: float | None = None, copy_multipliers0: bool = True) -> StageQPResult:
         """Solve the QP (data as described in _stage_ipm.h, column-major blocks stacked), from the zero
         step and the bound multipliers `multipliers0` (2 nv, lower then upper; None: zeros, i.e.
         the floor `settings.multiplier_min`). `settings`: None for `IPMSettings`'s defaults.
@@ -466,11 +466,14 @@ class StageIPMSolver:
         entries whose bounds are soft (linear > 0). `prepared`: this solver's last `prepare` of the
         same arrays (the very objects; only d0 is new, and `settings` may differ in `time_limit`
         alone); `multipliers0` is then not read again. `time_limit` (None: the settings') overrides
-        `settings.time_limit` for this call without building new settings."""
+        `settings.time_limit` for this call without building new settings. `copy_multipliers0`: False
+        lets the solver take `multipliers0` as the array it iterates on and returns as the result's
+        `multipliers` (a float64 array of 2 nv entries, C-contiguous, that the caller built for
+        this call and does not read again; otherwise it is copied as with True)."""
         if prepared is not None:
             return self._finish(prepared, H, g, A, B, c, lb, ub, d0, e, settings, soft_linear, soft_quadratic, time_limit)
         settings, arrays, soft, v, lam = self._arguments(H, g, A, B, c, lb, ub, d0, e, multipliers0, settings,
-                                                         soft_linear, soft_quadratic)
+                                                         soft_linear, soft_quadratic, copy_multipliers0)
         self._prepared = None  # the solve overwrites the work array
         info = _Info()
         code = self._call(self._solve, arrays, soft, v, lam, settings, info, time_limit)
@@ -552,8 +555,12 @@ class StageIPMSolver:
             last_iteration_end=float(info.last_iteration_end), abandoned_at=float(info.abandoned_at),
         )
 
-    def _arguments(self, H, g, A, B, c, lb, ub, d0, e, multipliers0, settings, soft_linear, soft_quadratic):
-        """The checked, contiguous arguments of one solve or preparation: (settings, arrays, soft, v, lam)."""
+    def _arguments(self, H, g, A, B, c, lb, ub, d0, e, multipliers0, settings, soft_linear, soft_quadratic,
+                   copy_multipliers0: bool = True):
+        """The checked, contiguous arguments of one solve or preparation: (settings, arrays, soft, v, lam).
+        `lam` is a copy of `multipliers0` unless `copy_multipliers0` is False and it is a flat C-contiguous
+        float64 array already (the caller's warm start built for this call: a copy of 2 nv entries, 0.3 MB
+        at N = 1750, saved)."""
         if settings is None:
             settings = IPMSettings()
         elif not isinstance(settings, IPMSettings):
@@ -586,7 +593,13 @@ class StageIPMSolver:
                 self._soft_checked = checked = (soft_linear, soft_quadratic, soft, (soft[0].ctypes.data, soft[1].ctypes.data))
             soft = checked[2]
         v = np.zeros(nv)  # the primal start: the zero step
-        lam = np.zeros(2 * nv) if multipliers0 is None else np.array(multipliers0, dtype=float).reshape(-1)
+        if multipliers0 is None:
+            lam = np.zeros(2 * nv)
+        elif (not copy_multipliers0 and isinstance(multipliers0, np.ndarray) and multipliers0.dtype == np.float64
+              and multipliers0.ndim == 1 and multipliers0.flags.c_contiguous and multipliers0.flags.writeable):
+            lam = multipliers0
+        else:
+            lam = np.array(multipliers0, dtype=float).reshape(-1)
         if lam.size != 2 * nv:
             raise InvalidArgumentError(f"StageIPMSolver.solve(multipliers0=...) has {lam.size} entries; expected {2 * nv}")
         return settings, arrays, soft, v, lam

@@ -167,23 +167,21 @@ class SpeedProbe:
     """
 
     def __init__(self, mpc, *, iterations: int = 5, repeats: int = 5):
-        from ._stage_ipm_lib import StageIPMSolver
-
         for name, value in (("iterations", iterations), ("repeats", repeats)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise InvalidArgumentError(f"SpeedProbe({name}={value!r}) must be an integer >= 1")
         inst = getattr(mpc.problem.instance, "inner", mpc.problem.instance)
-        solver = getattr(getattr(inst, "qp_solver", None), "_solver", None)
+        detached = getattr(getattr(inst, "qp_solver", None), "detached_solver", None)  # StageIPM's
         self.iterations, self.repeats = int(iterations), int(repeats)
         self._probe = self._data = None
-        if solver is None or not hasattr(inst, "linearization"):
+        if detached is None or not hasattr(inst, "linearization"):
             return
         layout = mpc.problem.layout
         x0 = np.zeros(mpc.ocp.model.n_states)
-        qp = inst.linearization.qp(inst._project(layout.initial_guess(x0, 0.0)), np.zeros(layout.N), layout.parameters(x0, 0.0))
+        qp = inst.linearization.qp(inst.project(layout.initial_guess(x0, 0.0)), np.zeros(layout.N), layout.parameters(x0, 0.0))
         # copies: the linearisation's buffers are rewritten by every later QP
         self._data = {k: np.array(getattr(qp, k), dtype=float) for k in ("H", "g", "A", "B", "c", "lb", "ub", "d0", "e")}
-        self._probe = StageIPMSolver.from_library(solver.compile_report.library, solver.N, solver.nx, solver.nu, solver.eidx)
+        self._probe = detached()
 
     @staticmethod
     def _settings(iterations: int):

@@ -82,6 +82,8 @@ class QPResult:
     `costates`: the N*nx multipliers of the dynamics rows; `initial`: of s_0 = d0 (None where the
     solver leaves it out: StageIPM's real-time QPs, `converge=False`, whose NLP multipliers the SQP
     does not build); `terminal`: of the fixed terminal states; `lower`/`upper`: of the bounds (>= 0).
+    Its arrays are the caller's: a solver does not write into them after it returns them (the SQP
+    keeps `lower` and `upper` as the next QP's warm start without a copy).
     """
 
     ok: bool

@@ -48,6 +48,7 @@ input's step |du_0| with 0.51. BENCHMARKS.md ("Accuracy at real-time cost") has 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -282,7 +283,7 @@ class SQPInstance:
             return  # the next solve converges from scratch: nothing to prepare
         t0 = time.perf_counter()
         mem, lay = self._memory, self.layout
-        w = self._project(w0)
+        w = self.project(w0)
         shift = lay.nearest_shift(mem.w, w)
         lz = self._curvature_multipliers(mem, shift)
         qp = self.linearization.qp(w, lz, None)
@@ -308,9 +309,11 @@ class SQPInstance:
         lam_w[lay.terminal_index] = 0.0
         return np.concatenate([res.initial, res.costates, res.terminal]), lam_w
 
-    def _project(self, w0) -> np.ndarray:
-        """w0 projected onto the bounds of w (np.clip's result; minimum of maximum takes 0.4 of its time)."""
-        return np.minimum(np.maximum(np.asarray(w0, dtype=float).reshape(-1), self._lbw), self._ubw)
+    def project(self, w0) -> np.ndarray:
+        """A new array: w0 projected onto the bounds of w, as every QP's linearisation point is (np.clip's
+        result; minimum of maximum takes 0.4 of its time)."""
+        w = np.maximum(np.asarray(w0, dtype=float).reshape(-1), self._lbw)
+        return np.minimum(w, self._ubw, out=w)
 
     def measure(self, w, p):
         """(w with z replaced by the nonlinear z~, [max gap, max bound violation, (max z~ - beta)/beta, cost, step])."""
@@ -371,7 +374,7 @@ class SQPInstance:
             _, _, w, shift, lz, prepared_qp, warm, token, prepared_time = prepared
         else:
             # the warm start is projected onto the bounds (a QP step from outside may not exist)
-            w = self._project(w0)
+            w = self.project(w0)
             shift = None if mem is None else lay.nearest_shift(mem.w, w)
             lz = self._curvature_multipliers(mem, shift)
             prepared_qp, token, prepared_time = None, None, 0.0
@@ -433,8 +436,8 @@ class SQPInstance:
                 if res.timed_out:
                     status, message = SolveStatus.DEADLINE, f"deadline: the QP of SQP iteration {k} stopped after {res.iterations} iterations"
                     if not converge and res.iterations > 0 and mem is not None:
-                        stopped = SQPMemory(w=w.copy(), lz=np.asarray(lz).reshape(-1).copy(), lower=res.lower.copy(),
-                                            upper=res.upper.copy(), offset=offset)
+                        stopped = SQPMemory(w=w.copy(), lz=np.asarray(lz).reshape(-1).copy(), lower=res.lower,
+                                            upper=res.upper, offset=offset)
                 else:
                     status, message = SolveStatus.FAILED, f"QP failed in SQP iteration {k} ({self._qp_label} status {res.message})"
                 res = None
@@ -449,7 +452,7 @@ class SQPInstance:
             feedback += t2 - t1
             first_prep = t1 - t0 if first_prep is None else first_prep
             gap, _, z_excess, _, step = stats
-            if not np.all(np.isfinite(stats)):
+            if not all(map(math.isfinite, stats.tolist())):  # five numbers: 0.6 against 3.4 us with np.isfinite
                 status, message = SolveStatus.FAILED, f"SQP iteration {k} produced NaN"
                 break
             if truncated:
@@ -497,7 +500,8 @@ class SQPInstance:
         if status.ok:
             self._memory = SQPMemory(
                 w=w.copy(), lz=np.asarray(lz).reshape(-1).copy(),
-                lower=None if res is None else res.lower.copy(), upper=None if res is None else res.upper.copy(),
+                # the QP result's multipliers are the caller's (QPResult): kept without a copy
+                lower=None if res is None else res.lower, upper=None if res is None else res.upper,
                 offset=offset,
             )
         message += f"; {qp_iters} {self._qp_label} iterations, max gap {gap:.2g}, max (z~ - beta)/beta {z_excess:.3g}"

@@ -218,6 +218,13 @@ class StageIPMInstance:
         solver's helper thread (results the same to the bit); None with one thread."""
         return self._solver.chunk_runner if self.options.threads == 2 else None
 
+    def detached_solver(self) -> StageIPMSolver:
+        """A `StageIPMSolver` on this instance's compiled library and QP shape with a work array of its
+        own: its solves leave this instance's state alone (the preparation it holds, the iterations it
+        takes ahead, its time estimates). `passivempc.bench.SpeedProbe` times the machine on one."""
+        s = self._solver
+        return StageIPMSolver.from_library(s.compile_report.library, s.N, s.nx, s.nu, s.eidx)
+
     def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool,
                 time_limit: float | None = None, ahead_iterations: int | None = None) -> PreparedQP:
         """The part of `solve(qp, warm, converge=...)` that does not depend on `qp.d0` (the measured
@@ -230,6 +237,7 @@ class StageIPMInstance:
         lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
         ahead = self.ahead_iterations(converge=converge) if ahead_iterations is None else ahead_iterations
         return self._solver.prepare(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.e, multipliers0=lam0, d0=qp.d0,
+                                    copy_multipliers0=False,  # lam0 is this call's own
                                     settings=self._settings[(converge, lam0 is not None)],
                                     soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic,
                                     time_limit=0.0 if time_limit is None else max(float(time_limit), 1e-9),
@@ -276,6 +284,7 @@ class StageIPMInstance:
             reserve = min(self._tails.median(), 0.5 * max(float(time_limit), 0.0))
             limit = max(float(time_limit) - reserve, 1e-9)
         res = self._solver.solve(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.d0, qp.e, multipliers0=lam0, settings=settings,
+                                 copy_multipliers0=False,  # lam0 is this call's own (or None)
                                  soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic, prepared=prepared,
                                  time_limit=limit)
         if not converge:
