@@ -364,3 +364,34 @@ def test_without_a_compiler_the_run_says_so_in_its_settings_and_on_the_command_l
     assert err.count("passivempc: warning:") == 1 and "virtual machine" in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["compile"]["compiled"] is False
+
+
+def test_the_cpu_is_described_by_more_than_its_model_name(tmp_path):
+    """A VM may report the same model name for CPUs generations apart ("AMD EPYC"), whose timings
+    differ by 2x: the description takes the first processor's family, model and stepping, its
+    widest vector extension and the L2 and L3 sizes, and leaves out what the system does not say."""
+    info = tmp_path / "cpuinfo"
+    block = "processor\t: {n}\nmodel name\t: AMD EPYC\ncpu family\t: {family}\nmodel\t\t: 1\nstepping\t: 1\nflags\t\t: fpu {flags}\n\n"
+    info.write_text(block.format(n=0, family=25, flags="sse2 avx avx2 fma") + block.format(n=1, family=26, flags="avx2 avx512f"))
+    caches = tmp_path / "cache"
+    for i, (level, kind, size) in enumerate([(1, "Data", "32K"), (1, "Instruction", "32K"), (2, "Unified", "512K"), (3, "Unified", "32M")]):
+        (caches / f"index{i}").mkdir(parents=True)
+        for name, value in (("level", level), ("type", kind), ("size", size)):
+            (caches / f"index{i}" / name).write_text(f"{value}\n")
+    d = _codegen.cpu_details(str(info), str(caches))
+    assert d == {"model_name": "AMD EPYC", "family": 25, "model": 1, "stepping": 1, "vector": "avx2", "l2_kib": 512, "l3_kib": 32768}
+    assert _codegen.describe_cpu(d) == "AMD EPYC (family 25, model 1, stepping 1; avx2; L2 512 KiB, L3 32768 KiB)"
+    wide, old = tmp_path / "cpuinfo-wide", tmp_path / "cpuinfo-old"  # other files: cpu_details is cached per path
+    wide.write_text(block.format(n=0, family=26, flags="avx2 avx512f"))
+    assert _codegen.cpu_details(str(wide), str(tmp_path / "none"))["vector"] == "avx512f"
+    old.write_text(block.format(n=0, family=6, flags="sse2"))
+    bare = _codegen.cpu_details(str(old), str(tmp_path / "none"))
+    assert (bare["vector"], bare["l2_kib"], bare["l3_kib"]) == (None, None, None)
+    assert _codegen.describe_cpu(bare) == "AMD EPYC (family 6, model 1, stepping 1; no avx2)"
+    nothing = _codegen.cpu_details(str(tmp_path / "none"), str(tmp_path / "none"))
+    assert {k: v for k, v in nothing.items() if k != "model_name"} == dict.fromkeys(("family", "model", "stepping", "vector", "l2_kib", "l3_kib"))
+    # every run's versions (summary.json, campaign.json) and every benchmark's machine record it
+    from passivempc.bench import machine
+
+    assert machine()["cpu_details"] == _codegen.cpu_details()
+    assert pm.report.versions()["cpu"] == _codegen.describe_cpu()

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from passivempc import cli
+from passivempc._codegen import cpu_model as pm_cpu_model
 from passivempc.models.robot import robot_target
 
 
@@ -73,6 +74,9 @@ def test_a_run_with_stageipm_records_the_machines_speed(tmp_path, capsys):
     assert code == 0
     speed = json.loads((out / "summary.json").read_text())["ipm_iteration_s"]
     assert 0.0 < speed["before"] < 1.0 and 0.0 < speed["after"] < 1.0
-    assert f"one interior-point iteration {speed['before'] * 1e3:.2f} ms before the run" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert f"one interior-point iteration {speed['before'] * 1e3:.2f} ms before the run" in printed
+    cpu = json.loads((out / "summary.json").read_text())["versions"]["cpu"]
+    assert cpu.startswith(pm_cpu_model()) and f"machine              {cpu}" in printed
     code, out = _run(tmp_path / "ipopt", "--plant", "nominal")
     assert code == 0 and json.loads((out / "summary.json").read_text())["ipm_iteration_s"] is None

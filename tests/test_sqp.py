@@ -231,7 +231,9 @@ def test_bench_command_writes_the_comparison(tmp_path, capsys):
     over, held = rti["cycles_over_period"], rti["cycles_over_period_held_off"]
     assert (over == 0) == (rti["cycle_time_s"]["max"] <= 0.02) and 0 <= held <= over <= 3
     assert data["machine"]["nproc"] >= 1 and data["machine"]["versions"]["casadi"].startswith("3.")
-    assert "sqp-rti" in capsys.readouterr().out
+    assert data["machine"]["cpu_details"]["model_name"] == data["machine"]["cpu"]
+    printed = capsys.readouterr().out
+    assert "sqp-rti" in printed and f"machine: {data['machine']['versions']['cpu']}, " in printed
 
 
 def test_bench_rejects_unknown_solver(tmp_path, capsys):

@@ -80,6 +80,51 @@ def cpu_model() -> str:
 
 
 @functools.lru_cache(maxsize=None)
+def cpu_details(cpuinfo: str = "/proc/cpuinfo", caches: str = "/sys/devices/system/cpu/cpu0/cache") -> dict:
+    """What a timing depends on beyond the model name, which a VM may report alone ("AMD EPYC" for
+    CPUs three generations apart): the first processor's model name, family, model and stepping
+    numbers, the widest vector extension that `-march=native` code uses (`avx512f`, `avx2` or
+    None), and the level-2 and level-3 cache sizes of cpu0 in KiB. None where the system does not
+    say (another OS, a container without /sys). `cpuinfo` and `caches`: where to read them."""
+    fields = {}
+    try:
+        with open(cpuinfo) as fh:
+            for line in fh:
+                if not line.strip():
+                    break  # the first processor's block only
+                key, _, value = line.partition(":")
+                fields[key.strip()] = value.strip()
+    except OSError:
+        pass
+    number = lambda key: int(fields[key]) if fields.get(key, "").isdigit() else None  # noqa: E731
+    flags = set(fields.get("flags", "").split())
+    vector = next((f for f in ("avx512f", "avx2") if f in flags), None) if flags else None
+    sizes = {}
+    for index in sorted(Path(caches).glob("index*")):
+        try:
+            level = int((index / "level").read_text())
+            kind = (index / "type").read_text().strip()
+            size = (index / "size").read_text().strip()
+        except (OSError, ValueError):
+            continue
+        if kind in ("Unified", "Data") and level in (2, 3) and size[:-1].isdigit():
+            sizes[level] = int(size[:-1]) * {"K": 1, "M": 1024}.get(size[-1], 0) or None
+    name = fields.get("model name") or platform.processor() or "unknown"
+    return {"model_name": name, "family": number("cpu family"), "model": number("model"),
+            "stepping": number("stepping"), "vector": vector, "l2_kib": sizes.get(2), "l3_kib": sizes.get(3)}
+
+
+def describe_cpu(details: dict | None = None) -> str:
+    """`cpu_details()` in one line, e.g. "AMD EPYC (family 25, model 1, stepping 1; avx2; L2 512 KiB,
+    L3 32768 KiB)"; the parts the system did not give are left out."""
+    d = cpu_details() if details is None else details
+    ids = ", ".join(f"{k} {d[k]}" for k in ("family", "model", "stepping") if d.get(k) is not None)
+    parts = [p for p in (ids, d.get("vector") or ("no avx2" if d.get("family") is not None else ""),
+                         ", ".join(f"L{n} {d[k]} KiB" for n, k in ((2, "l2_kib"), (3, "l3_kib")) if d.get(k))) if p]
+    return f"{d['model_name']} ({'; '.join(parts)})" if parts else d["model_name"]
+
+
+@functools.lru_cache(maxsize=None)
 def cpu_signature() -> str:
     """The CPU's model and instruction-set flags: part of every cache key, as code built with
     `-march=native` must not be loaded on another CPU (a shared cache, a cluster's workers)."""

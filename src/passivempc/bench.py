@@ -27,7 +27,7 @@ import casadi as ca
 import numpy as np
 
 from ._errors import InvalidArgumentError
-from ._codegen import cpu_model
+from ._codegen import cpu_details, cpu_model, describe_cpu
 from ._threads import THREAD_VARIABLES, limit_threads
 from .registry import solver_from_name
 from .solvers import SolveStatus
@@ -37,11 +37,12 @@ from .report import statistics as _stats
 __all__ = ["machine", "run_closed_loop", "compare", "scaling", "main", "format_table"]
 
 def machine() -> dict:
-    """nproc, CPU model, thread settings and versions: what a timing depends on."""
+    """nproc, CPU model (and its family, model and stepping numbers, vector extension and cache
+    sizes: `cpu_details`), thread settings and versions: what a timing depends on."""
     from .report import versions
 
     return {
-        "nproc": os.cpu_count(), "cpu": cpu_model(), "machine": platform.machine(),
+        "nproc": os.cpu_count(), "cpu": cpu_model(), "cpu_details": cpu_details(), "machine": platform.machine(),
         "threads": {v: os.environ.get(v) for v in (*THREAD_VARIABLES, "OPENBLAS_CORETYPE")},
         "versions": versions(),
     }
@@ -451,6 +452,7 @@ def main(args) -> int:
                                "linear": args.soft_state_bounds.linear.tolist(), "quadratic": args.soft_state_bounds.quadratic.tolist()},
                            "steps": args.steps, "ipopt_steps": args.ipopt_steps}
         print(format_table(out["closed_loop"]))
+    print(f"machine: {describe_cpu()}, {os.cpu_count()} cores")
     from .report import _jsonable
 
     path.write_text(json.dumps(_jsonable(out), indent=2) + "\n")

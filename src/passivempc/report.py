@@ -19,14 +19,18 @@ __all__ = ["summarize", "write_csv", "write_summary", "versions", "settle_time"]
 
 
 def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
-    """The versions of Python, the platform and the packages that made a result, as summary.json records them.
+    """The versions of Python, the platform and the packages that made a result, as summary.json records them,
+    and the CPU they ran on ("cpu": its model name, family, model and stepping numbers, vector
+    extension and cache sizes, which a VM's model name alone does not tell apart).
 
     **Parameters**
 
     - `extra`: further package names to report (default none); a package not installed is
       "not installed".
     """
-    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    from ._codegen import describe_cpu
+
+    out = {"python": sys.version.split()[0], "platform": platform.platform(), "cpu": describe_cpu()}
     for pkg in ("passivempc", "casadi", "numpy", "scipy", "matplotlib", *extra):
         try:
             out[pkg] = metadata.version(pkg)
