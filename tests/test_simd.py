@@ -17,6 +17,7 @@ from passivempc.stage_ipm import StageIPM
 
 # a driver over n points: input i of point k at in_i + k * stride_i, the emitted function called per block
 _DRIVER = """
+int width(void) { return PMPC_SIMD_WIDTH; }
 void drive(long n, int block, const double *x, const double *y, double *o1, double *o2)
 {
     for (long k0 = 0; k0 < n; k0 += block) {
@@ -43,15 +44,20 @@ def _probe() -> ca.Function:
     return ca.Function("probe", [x, y], [ca.vertcat(a, b, c, d), ca.vertcat(a * b - c, ca.floor(3 * y))])
 
 
-@pytest.fixture(scope="module")
-def probe_library(tmp_path_factory):
+@pytest.fixture(scope="module", params=[None, _simd.WIDE, _simd.NARROW], ids=["native", "wide", "narrow"])
+def probe_library(tmp_path_factory, request):
+    """The probe compiled with the width the compiler picks for this CPU, and with each width forced
+    (-DPMPC_SIMD_WIDTH), so that both forms are checked on any machine."""
     f = _probe()
     assert _simd.supported(f)
     source = _simd.simd_source(f, (3, 1), (4, 2)) + _DRIVER
-    report = compile_library(source, pm.CompileOptions(cache_dir=tmp_path_factory.mktemp("simd")), prefix="pmpc_simd_probe")
+    extra = () if request.param is None else (f"-DPMPC_SIMD_WIDTH={request.param}",)
+    report = compile_library(source, pm.CompileOptions(cache_dir=tmp_path_factory.mktemp("simd")), prefix="pmpc_simd_probe",
+                             extra_flags=extra)
     assert report.compiled, report.message
     lib = ctypes.CDLL(str(report.library))
     lib.drive.argtypes = [ctypes.c_long, ctypes.c_int] + [ctypes.c_void_p] * 4
+    assert lib.width() == (_simd.native_width() if request.param is None else request.param)
     return f, lib
 
 
@@ -67,7 +73,7 @@ def test_several_points_per_evaluation_give_the_scalar_functions_values(probe_li
     y[0] = 0.0  # sign(0), the comparison's both sides
     o1 = np.full((n + 1, 4), 7.0)
     o2 = np.full((n + 1, 2), 7.0)
-    for block in (_simd.WIDTH, 1):  # blocks of WIDTH (a partial last one), and one point per tail call
+    for block in (lib.width(), 1):  # blocks of the width (a partial last one), and one point per tail call
         o1[:] = 7.0
         o2[:] = 7.0
         lib.drive(n, block, x.ctypes.data, y.ctypes.data, o1.ctypes.data, o2.ctypes.data)
@@ -104,10 +110,11 @@ def test_the_arms_linearisation_runs_several_intervals_per_evaluation(arm_ocp):
     evaluation of one interval."""
     nlp, layout = pm.MultipleShooting().transcribe(arm_ocp)
     lin = SQP(qp=StageIPM()).build(nlp, layout).linearization
-    assert lin._prep.lanes == lin.lanes == _simd.WIDTH
-    assert layout.N % _simd.WIDTH != 0
+    lanes = _simd.native_width()
+    assert lin._prep.lanes == lin.lanes == lanes
+    assert layout.N % lanes != 0
     # what summary.json and the benchmarks record
-    assert pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=SQP(qp=StageIPM())).problem.compile_summary["linearisation_lanes"] == _simd.WIDTH
+    assert pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=SQP(qp=StageIPM())).problem.compile_summary["linearisation_lanes"] == lanes
     assert "linearisation_lanes" not in pm.PassiveMPC(arm_ocp, sampling_period=0.02, solver=pm.Ipopt()).problem.compile_summary
     assert SQP(qp=StageIPM(), compile=None).build(nlp, layout).linearization.lanes is None
     one, _ = _stage_functions(layout)
@@ -145,7 +152,7 @@ def test_without_a_simd_form_the_driver_evaluates_interval_by_interval(arm_ocp, 
         if not emit:
             monkeypatch.setattr(linearization, "simd_source", lambda *args, **kwargs: "")
         lin = SQP(qp=StageIPM()).build(nlp, layout).linearization
-        assert lin._prep.lanes == (_simd.WIDTH if emit else 1)
+        assert lin._prep.lanes == (_simd.native_width() if emit else 1)
         results.append(([o.copy() for o in lin._prep(w, lz)], lin.post(w, dw, lam, p)))
     (qp_simd, post_simd), (qp_scalar, post_scalar) = results
     for a, b in zip(qp_simd + list(post_simd), qp_scalar + list(post_scalar)):

@@ -40,7 +40,8 @@ static inline int pmpc_block_lanes(long N, long k0) { return (int)(N - k0 < PMPC
  * the same to the bit with either thread count. */
 typedef void (*pmpc_chunk_fn)(void *ctx, int part, long lo, long hi);
 typedef int (*pmpc_chunk_runner)(pmpc_chunk_fn fn, void *ctx, long n, long grain);
-#define PMPC_LIN_GRAIN (2 * PMPC_LIN_LANES)
+/* chunks of 16 intervals with the SIMD form (two blocks of 8 lanes, or four of 4), 2 without */
+#define PMPC_LIN_GRAIN (PMPC_LIN_LANES > 1 ? 16 : 2)
 #define PMPC_LIN_PARTS 2
 
 static void pmpc_run_chunks(void *runner, pmpc_chunk_fn fn, void *ctx, long n)

@@ -2,8 +2,13 @@
 
 CasADi's generated code of an SX function is straight-line scalar code: one call per interval, the
 compiler cannot vectorise across calls. `simd_source(f, ...)` emits the same instructions on GCC/Clang
-vector types of `WIDTH` doubles, lane l holding interval k0 + l: every addition, multiplication and
-division of `WIDTH` intervals is one vector instruction. The functions without a vector form (sin,
+vector types of `PMPC_SIMD_WIDTH` doubles, lane l holding interval k0 + l: every addition, multiplication and
+division of `PMPC_SIMD_WIDTH` intervals is one vector instruction. The width is the C compiler's
+choice, by the instruction set it targets: 8 (`WIDE`, one AVX-512 register) where it defines
+`__AVX512F__`, else 4 (`NARROW`, one AVX2 register); `-DPMPC_SIMD_WIDTH=4` or `=8` sets it. On a
+CPU with AVX2 and no AVX-512 (AMD family 25) 8 lanes, two registers each, took the arm's
+linearisation at N = 1750 1.22-1.28 times as long as 4 (BENCHMARKS.md, "Four lanes without
+AVX-512"), with the same numbers to the bit. The functions without a vector form (sin,
 cos, ...) are applied lane by lane with the C library's scalar function, so each lane computes what
 the scalar code computes; only the compiler's fusing of multiplications and additions into
 multiply-adds may differ, which moves the last bit of some entries (the tests compare with the
@@ -11,12 +16,12 @@ scalar code to 1e-13 relative).
 
 The emitted functions, for strides given when emitting (compile-time constants),
 
-    static void <name>(const double *const *arg, double *const *res)             WIDTH intervals
+    static void <name>(const double *const *arg, double *const *res)             PMPC_SIMD_WIDTH intervals
     static void <name>_tail(const double *const *arg, double *const *res, int lanes)   fewer
     static void <name>_lanes(const double *const *arg, double *const *res, int lanes)  either
 
 read entry j of input i for lane l at `arg[i][l * arg_strides[i] + j]` and write entry j of output
-i to `res[i][l * res_strides[i] + j]`, for lanes 0 .. lanes - 1 (1 <= lanes <= WIDTH; in the tail the
+i to `res[i][l * res_strides[i] + j]`, for lanes 0 .. lanes - 1 (1 <= lanes <= PMPC_SIMD_WIDTH; in the tail the
 lanes beyond compute lane 0's values and are not written). Every input and output must be dense and
 given. They are emitted inside `#if defined(__GNUC__)`, which defines `<NAME>_SIMD` there, so a driver
 can fall back on the scalar code where the compiler has no vector extension; a function with an
@@ -29,9 +34,18 @@ from collections.abc import Sequence
 
 import casadi as ca
 
-__all__ = ["WIDTH", "simd_source", "supported"]
+__all__ = ["WIDE", "NARROW", "native_width", "simd_source", "supported"]
 
-WIDTH = 8  # doubles per vector: one AVX-512 register (two AVX2 registers, which the compiler splits into)
+WIDE = 8  # doubles per vector where the compiler targets AVX-512: one register
+NARROW = 4  # elsewhere: one AVX2 register (8 lanes were two, and slower)
+
+
+def native_width() -> int:
+    """The lanes of code built for this machine's CPU (`-march=native`, the default flags): `WIDE`
+    where it has AVX-512, else `NARROW`."""
+    from ._codegen import cpu_details
+
+    return WIDE if cpu_details()["vector"] == "avx512f" else NARROW
 
 _BINARY = {ca.OP_ADD: "({a}+{b})", ca.OP_SUB: "({a}-{b})", ca.OP_MUL: "({a}*{b})", ca.OP_DIV: "({a}/{b})"}
 # written as CasADi's code generator writes them (casadi_sq(x) = x*x, twice = 2.*x, inv = 1./x)
@@ -70,10 +84,26 @@ def supported(f: ca.Function) -> bool:
 
 def _helpers() -> str:
     lines = [
+        "#ifndef PMPC_SIMD_WIDTH",
+        "#if defined(__AVX512F__)",
+        f"#define PMPC_SIMD_WIDTH {WIDE}",
+        "#else",
+        f"#define PMPC_SIMD_WIDTH {NARROW}",
+        "#endif",
+        "#endif",
         "typedef double pmpc_vd __attribute__((vector_size(8 * PMPC_SIMD_WIDTH)));",
         # a vector of lane l = p[l * stride] (stride a constant), and of c in every lane
-        "#define PMPC_V_LOAD(p, S) ((pmpc_vd){" + ", ".join(f"(p)[{l} * (S)]" for l in range(WIDTH)) + "})",
-        "#define PMPC_V_SET(c) ((pmpc_vd){" + ", ".join("(c)" for _ in range(WIDTH)) + "})",
+    ]
+    for i, width in enumerate((WIDE, NARROW)):
+        lines += [
+            f"#{'if' if i == 0 else 'elif'} PMPC_SIMD_WIDTH == {width}",
+            "#define PMPC_V_LOAD(p, S) ((pmpc_vd){" + ", ".join(f"(p)[{l} * (S)]" for l in range(width)) + "})",
+            "#define PMPC_V_SET(c) ((pmpc_vd){" + ", ".join("(c)" for _ in range(width)) + "})",
+        ]
+    lines += [
+        "#else",
+        f'#error "PMPC_SIMD_WIDTH must be {WIDE} or {NARROW}"',
+        "#endif",
         "#if defined(__GLIBC__)",
         "void sincos(double x, double *s, double *c); /* glibc: the values of sin and cos, one range reduction */",
         "#define PMPC_SINCOS(x, s, c) sincos((x), (s), (c))",
@@ -117,11 +147,11 @@ def _sincos_pairs(f: ca.Function) -> dict[int, int]:
 
 
 def _tail(name: str, f: ca.Function, arg_strides: list[int], res_strides: list[int]) -> list[str]:
-    """`<name>_tail(arg, res, lanes)`: the inputs of `lanes` intervals copied into a block of WIDTH
-    (the lanes beyond repeat lane 0), one evaluation into a scratch block, its first lanes copied out;
-    and `<name>_lanes`, which calls `<name>` for a whole block and the tail for fewer."""
+    """`<name>_tail(arg, res, lanes)`: the inputs of `lanes` intervals copied into a block of
+    PMPC_SIMD_WIDTH (the lanes beyond repeat lane 0), one evaluation into a scratch block, its first
+    lanes copied out; and `<name>_lanes`, which calls `<name>` for a whole block and the tail for fewer."""
     def size(stride, nnz):
-        return (WIDTH - 1) * stride + nnz
+        return f"(PMPC_SIMD_WIDTH - 1) * {stride} + {nnz}"
     ins = [(i, arg_strides[i], f.nnz_in(i)) for i in range(f.n_in())]
     outs = [(i, res_strides[i], f.nnz_out(i)) for i in range(f.n_out())]
     lines = [
@@ -158,7 +188,7 @@ def _c_double(value: float) -> str:
 
 
 def simd_source(f: ca.Function, arg_strides: Sequence[int], res_strides: Sequence[int], name: str | None = None) -> str:
-    """The C source of `f` evaluated for `WIDTH` intervals at once (see the module's docstring), with
+    """The C source of `f` evaluated for PMPC_SIMD_WIDTH intervals at once (see the module's docstring), with
     lane l's input i at `l * arg_strides[i]` from its pointer and output i at `l * res_strides[i]`,
     or "" if `supported(f)` is false. `name` defaults to `pmpc_simd_<f's name>`."""
     if not supported(f):
@@ -214,7 +244,6 @@ def simd_source(f: ca.Function, arg_strides: Sequence[int], res_strides: Sequenc
         "#include <math.h>",
         "#ifndef PMPC_SIMD_HELPERS /* once per translation unit */",
         "#define PMPC_SIMD_HELPERS 1",
-        f"#define PMPC_SIMD_WIDTH {WIDTH}",
         _helpers(),
         "#endif",
         f"#define {guard} 1",

@@ -120,7 +120,7 @@ class SQPLinearization:
 
     @property
     def lanes(self) -> int | None:
-        """Intervals per call of the compiled linearisation: `passivempc._simd.WIDTH` with the stage
+        """Intervals per call of the compiled linearisation: PMPC_SIMD_WIDTH (`passivempc._simd`: 8 with AVX-512, else 4) with the stage
         functions' SIMD form, 1 with CasADi's scalar code, None in CasADi's virtual machine."""
         return self._prep.lanes if isinstance(self._prep, CompiledLinearization) else None
 
@@ -228,7 +228,7 @@ class CompiledLinearization:
         self._lower = np.ascontiguousarray(qp_lower, dtype=float)
         self._upper = np.ascontiguousarray(qp_upper, dtype=float)
         self._ptrs, self._ints, self._reals = _driver_work(self._lib.pmpc_lin_work_size, nx)
-        self.lanes = int(self._lib.pmpc_lin_lanes())  # intervals per evaluation: passivempc._simd.WIDTH, or 1 (scalar)
+        self.lanes = int(self._lib.pmpc_lin_lanes())  # intervals per evaluation: PMPC_SIMD_WIDTH (passivempc._simd), or 1 (scalar)
         self._stage_costs = np.zeros(N)
         # the shapes of the mapped function's outputs (column vectors)
         self.outputs = [np.zeros((n, 1), order="F") for n in (N * ns * ns + nx * nx, nv, N * nx * nx, N * nx * nu, N * nx, nv, nv, 1)]
