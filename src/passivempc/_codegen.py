@@ -82,7 +82,7 @@ def cpu_model() -> str:
 @functools.lru_cache(maxsize=None)
 def cpu_details(cpuinfo: str = "/proc/cpuinfo", caches: str = "/sys/devices/system/cpu/cpu0/cache") -> dict:
     """What a timing depends on beyond the model name, which a VM may report alone ("AMD EPYC" for
-    CPUs three generations apart): the first processor's model name, family, model and stepping
+    CPUs generations apart): the first processor's model name, family, model and stepping
     numbers, the widest vector extension that `-march=native` code uses (`avx512f`, `avx2` or
     None), and the level-2 and level-3 cache sizes of cpu0 in KiB. None where the system does not
     say (another OS, a container without /sys). `cpuinfo` and `caches`: where to read them."""

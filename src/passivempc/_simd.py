@@ -7,7 +7,7 @@ division of `PMPC_SIMD_WIDTH` intervals is one vector instruction. The width is 
 choice, by the instruction set it targets: 8 (`WIDE`, one AVX-512 register) where it defines
 `__AVX512F__`, else 4 (`NARROW`, one AVX2 register); `-DPMPC_SIMD_WIDTH=4` or `=8` sets it. On a
 CPU with AVX2 and no AVX-512 (AMD family 25) 8 lanes, two registers each, took the arm's
-linearisation at N = 1750 1.22-1.28 times as long as 4 (BENCHMARKS.md, "Four lanes without
+linearisation at N = 1750 1.2-1.3 times as long as 4 (BENCHMARKS.md, "Four lanes without
 AVX-512"), with the same numbers to the bit. The functions without a vector form (sin,
 cos, ...) are applied lane by lane with the C library's scalar function, so each lane computes what
 the scalar code computes; only the compiler's fusing of multiplications and additions into

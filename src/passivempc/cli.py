@@ -364,9 +364,9 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
     speed = SpeedProbe.describe(summary.get("ipm_iteration_s"))
     if speed:
         lines.append(f"machine speed        {speed}")
-        cpu = (summary.get("versions") or {}).get("cpu")
-        if cpu:
-            lines.append(f"machine              {cpu}")
+    cpu = (summary.get("versions") or {}).get("cpu")
+    if cpu:
+        lines.append(f"machine              {cpu}")
     lines += [
         f"steps                {summary['steps']} ({summary['failed_solves']} failed solves, {summary['deadline_steps']} "
         f"stopped by the deadline, {summary.get('truncated_steps', 0)} truncated by it, {summary['fallbacks']} fallbacks)",
