@@ -74,9 +74,8 @@ def _cpuinfo() -> dict[str, str]:
 
 
 def cpu_model() -> str:
-    """The CPU's model name (for reports)."""
-    line = _cpuinfo().get("model name")
-    return line.split(":", 1)[1].strip() if line else platform.processor() or "unknown"
+    """The CPU's model name (for reports): `cpu_details()["model_name"]`."""
+    return cpu_details()["model_name"]
 
 
 @functools.lru_cache(maxsize=None)
