@@ -5,7 +5,8 @@ closed loop on the real arm (``flexible_joint_robot(REAL_PARAMS)``) with ``SQP(q
 (real-time iterations). The QP-solver instance (``mpc.problem.instance.qp_solver``, the protocol of
 ``passivempc.qp``: ``solve(qp, warm, *, converge)``) is wrapped to record the data of every QP (a
 ``StageQP``), its warm start (a ``QPWarmStart``), the settings it is solved with
-(``StageIPM.settings(converge=..., warm=...)``: tolerances, iteration limit and starting floors)
+(``StageIPM.settings(converge=..., warm=..., centred_first=...)``: tolerances, iteration limit,
+starting floors and whether the loop took its first step centred)
 and what the solver returned. Kept: the cold first QP, a few of the transient, the hardest QP near
 t = 2 s (the arm's near-infeasible ones) and a late one. Each kept QP is then solved by an
 independent solver (cvxopt's sparse interior point on the same QP as one sparse problem: no
@@ -25,8 +26,8 @@ two versions of ``_stage_ipm.c`` can be checked to give the same results on all 
 
 The fixture's keys are ``<name>/<field>``; ``names`` lists the QPs. Fields: the data ``H g A B c
 lb ub d0 e eidx`` (layout of ``_stage_ipm.c``), ``multipliers0`` (the warm start the loop passed;
-empty for a cold QP), ``tol optimality_tol max_iter slack_min multiplier_min`` (the loop's
-settings), ``real_time`` (a real-time step's QP rather than a converging SQP's), the loop solver's
+empty for a cold QP), ``tol optimality_tol max_iter slack_min multiplier_min centred_first`` (the
+loop's settings; a fixture without ``centred_first`` is of Mehrotra's first steps), ``real_time`` (a real-time step's QP rather than a converging SQP's), the loop solver's
 ``loop_status loop_iterations loop_step loop_multipliers loop_costates loop_terminal``, the
 reference ``ref_step ref_cost ref_status`` (cvxopt's), ``ref_min_violation`` (the least
 relaxation of the bounds that makes the QP feasible: 0 unless infeasible), and ``dims = (N, nx, nu)``, ``time``.
@@ -147,7 +148,8 @@ def main(argv=None) -> int:
     clock = {"t": 0.0}
 
     def recording(qp, warm=None, *, converge, time_limit=None, prepared=None):
-        settings = ipm.options.settings(converge=converge, warm=warm is not None)
+        centred = not converge and ipm.centred_next  # the loop's choice for this QP (StageIPM(rti_centred_step=...))
+        settings = ipm.options.settings(converge=converge, warm=warm is not None, centred_first=centred)
         q = {n: np.array(getattr(qp, n), dtype=float, copy=True).reshape(-1) for n in "H g A B c lb ub d0 e".split()}
         q["eidx"] = np.array(structure.terminal_index, dtype=np.int32)
         q["dims"] = np.array([structure.N, structure.nx, structure.nu])
@@ -158,6 +160,7 @@ def main(argv=None) -> int:
         q["optimality_tol"] = float(settings.optimality_tol)
         q["slack_min"], q["multiplier_min"] = float(settings.slack_min), float(settings.multiplier_min)
         q["real_time"] = not converge
+        q["centred_first"] = centred
         q["time"] = clock["t"]
         res = solve(qp, warm, converge=converge, time_limit=time_limit, prepared=prepared)
         q["loop_status"], q["loop_iterations"] = int(status_of[res.message]), int(res.iterations)

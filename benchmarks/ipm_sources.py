@@ -5,10 +5,11 @@ with the settings the loop solved it with). Each version is compiled from a git 
 ``src/passivempc/_stage_ipm.c`` and ``_stage_ipm.h`` (``--base REV``, default HEAD), from the
 working tree (``--new``, the default ``.``) or from a ``.c`` file (with the working tree's header); ``--base-flags``/``--new-flags`` set their compiler
 flags (default ``-O3 -march=native``) and ``--base-threads``/``--new-threads`` their
-``IPMSettings.threads`` (default 1; 2: the horizon split between two threads). Every real-time QP is solved by both, the two alternating
+``IPMSettings.threads`` (default 1; 2: the horizon split between two threads) and ``--base-centred-first``/``--new-centred-first``
+(``on``, ``off``; default the capture's) whether each QP's first iteration is a centred step. Every real-time QP is solved by both, the two alternating
 solve by solve (``--repeats`` rounds, best time kept), so that a machine's slow and fast minutes
-fall on both alike. Printed: per version the total of the best times, the time per interior-point
-iteration and its ratio; and how far apart the results are (status, iterations, the largest
+fall on both alike. Printed: per version the total of the best times, its interior-point iterations,
+the time per iteration, and the ratio of the totals; and how far apart the results are (status, iterations, the largest
 relative difference of step and multipliers), so a faster version is checked to solve the same QPs.
 
     .venv/bin/python benchmarks/capture_qp_fixture.py --intervals 1750 --sampling-period 0.01 \\
@@ -75,7 +76,8 @@ def solver_for(source: str, flags: tuple[str, ...], q: dict) -> StageIPMSolver:
 
 def settings_of(q: dict) -> IPMSettings:
     return IPMSettings(tol=float(q["tol"]), optimality_tol=float(q["optimality_tol"]), max_iter=int(q["max_iter"]),
-                       slack_min=float(q["slack_min"]), multiplier_min=float(q["multiplier_min"]))
+                       slack_min=float(q["slack_min"]), multiplier_min=float(q["multiplier_min"]),
+                       centred_first=bool(q.get("centred_first", False)))  # captures before it: Mehrotra's
 
 
 def solve(solver: StageIPMSolver, q: dict, settings: IPMSettings):
@@ -91,10 +93,11 @@ def rel(a, b) -> float:
     return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
 
 
-def compare(qps: list[dict], versions, repeats: int, threads=(1, 1)):
-    """Solve every QP with each version ((source text, flags) pairs; `threads` their IPMSettings.threads),
-    alternating, `repeats` rounds: (best times, 2 x len(qps) in seconds; per version and QP (status,
-    iterations, step, multipliers, costates))."""
+def compare(qps: list[dict], versions, repeats: int, threads=(1, 1), centred=(None, None)):
+    """Solve every QP with each version ((source text, flags) pairs; `threads` their IPMSettings.threads,
+    `centred` their IPMSettings.centred_first, None: the capture's), alternating, `repeats` rounds:
+    (best times, 2 x len(qps) in seconds; per version and QP (status, iterations, step, multipliers,
+    costates))."""
     solvers = [solver_for(source, flags, qps[0]) for source, flags in versions]
     best = np.full((2, len(qps)), np.inf)
     results: list[list] = [[None] * len(qps), [None] * len(qps)]
@@ -102,7 +105,8 @@ def compare(qps: list[dict], versions, repeats: int, threads=(1, 1)):
         for i, q in enumerate(qps):
             st = settings_of(q)
             for j in ((0, 1) if (r + i) % 2 == 0 else (1, 0)):
-                t, res = solve(solvers[j], q, st if threads[j] == 1 else st.replace(threads=threads[j]))
+                sj = st.replace(threads=threads[j], centred_first=st.centred_first if centred[j] is None else centred[j])
+                t, res = solve(solvers[j], q, sj)
                 best[j, i] = min(best[j, i], t)
                 if r == 0:
                     results[j][i] = (res.status, res.iterations, res.step.copy(), res.multipliers.copy(), res.costates.copy())
@@ -118,6 +122,10 @@ def main(argv=None) -> int:
     ap.add_argument("--new-flags", default=" ".join(DEFAULT_FLAGS))
     ap.add_argument("--base-threads", type=int, default=1, help="IPMSettings.threads of the first version (1 or 2)")
     ap.add_argument("--new-threads", type=int, default=1, help="IPMSettings.threads of the second version (1 or 2)")
+    for which in ("base", "new"):
+        ap.add_argument(f"--{which}-centred-first", choices=("capture", "on", "off"), default="capture",
+                        help=f"IPMSettings.centred_first of the {'first' if which == 'base' else 'second'} version's solves: "
+                             "the capture's (default), or on or off for every QP (its first iteration a centred step)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--limit", type=int, default=0, help="only the first so many real-time QPs (0: all)")
     args = ap.parse_args(argv)
@@ -130,12 +138,14 @@ def main(argv=None) -> int:
         ap.error(f"--repeats={args.repeats}: give at least 1")
     versions = [(args.base, tuple(args.base_flags.split())), (args.new, tuple(args.new_flags.split()))]
     threads = (args.base_threads, args.new_threads)
-    best, results = compare(qps, [(source_of(rev), flags) for rev, flags in versions], args.repeats, threads)
+    centred = tuple({"capture": None, "on": True, "off": False}[c] for c in (args.base_centred_first, args.new_centred_first))
+    best, results = compare(qps, [(source_of(rev), flags) for rev, flags in versions], args.repeats, threads, centred)
     its = np.array([results[0][i][1] for i in range(len(qps))])
     for j, (rev, flags) in enumerate(versions):
-        per = best[j].sum() / max(1, its.sum()) * 1e3
-        print(f"{rev:>12} {' '.join(flags):<28} threads {threads[j]}  total {best[j].sum() * 1e3:9.1f} ms, {per:.3f} ms per iteration "
-              f"(median per QP {np.median(best[j] / np.maximum(1, its)) * 1e3:.3f})")
+        own = np.array([results[j][i][1] for i in range(len(qps))])  # this version's iterations
+        per = best[j].sum() / max(1, own.sum()) * 1e3
+        print(f"{rev:>12} {' '.join(flags):<28} threads {threads[j]}  total {best[j].sum() * 1e3:9.1f} ms, {own.sum()} iterations, "
+              f"{per:.3f} ms per iteration (median per QP {np.median(best[j] / np.maximum(1, own)) * 1e3:.3f})")
     print(f"ratio new/base: total {best[1].sum() / best[0].sum():.3f}, median per QP {np.median(best[1] / best[0]):.3f}")
     status = sum(results[0][i][0] != results[1][i][0] for i in range(len(qps)))
     iters = sum(results[0][i][1] != results[1][i][1] for i in range(len(qps)))

@@ -1,8 +1,9 @@
 """Replay the real-time QPs of the paper's closed loop through StageIPM, one at a time.
 
 The closed loop (the real arm, ``SQP(qp=StageIPM())``) runs up to the last requested step; the
-QP of each requested step (its data and warm-start multipliers) is kept and then solved again
-``--repeats`` times with the same compiled solver. Printed per QP: interior-point iterations,
+QP of each requested step (its data, warm-start multipliers and whether the loop took its first
+step centred, ``StageIPM(rti_centred_step=...)``) is kept and then solved again ``--repeats`` times
+with the same compiled solver and that first step. Printed per QP: interior-point iterations,
 status, best time and best time per iteration, and the best times of the same solve in two calls
 (``prepare``, before the measurement, and the feedback that finishes it), and the same with the
 preparation iterating ahead at the predicted state (``StageIPM(iterate_ahead=True)``, as many
@@ -60,11 +61,12 @@ def main(argv=None) -> int:
     def capturing(qp, warm, *, converge, time_limit=None, prepared=None):
         count[0] += 0 if converge else 1
         keep = not converge and count[0] in steps
+        centred = ipm.centred_next  # the loop's first step for this QP (StageIPM(rti_centred_step=...))
         res = solve(qp, warm, converge=converge, time_limit=time_limit, prepared=prepared)
         if keep:
             copy = lambda obj: dataclasses.replace(obj, **{f.name: np.array(getattr(obj, f.name), copy=True)
                                                           for f in dataclasses.fields(obj) if getattr(obj, f.name) is not None})
-            captured[count[0]] = (copy(qp), None if warm is None else copy(warm), res.iterations)
+            captured[count[0]] = (copy(qp), None if warm is None else copy(warm), res.iterations, centred)
         return res
 
     ipm.solve = capturing
@@ -81,12 +83,14 @@ def main(argv=None) -> int:
     for k in steps:
         if k not in captured:
             continue
-        qp, warm, loop_iterations = captured[k]
+        qp, warm, loop_iterations, centred = captured[k]
         times, prep, fb, aprep, afb = [], [], [], [], []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
+            ipm.centred_next = centred  # each solve sets it for the next
             res = ipm.solve(qp, warm, converge=False)
             t1 = time.perf_counter()
+            ipm.centred_next = centred  # each solve sets it for the next
             token = ipm.prepare(qp, warm, converge=False)
             t2 = time.perf_counter()
             split = ipm.solve(qp, warm, converge=False, prepared=token)
@@ -98,6 +102,7 @@ def main(argv=None) -> int:
                 raise SystemExit(f"step {k}: the prepared solve differs from the one-call solve")
             t0 = time.perf_counter()
             # the predicted initial state d0 = 0 (the replay does not know the loop's last prediction error)
+            ipm.centred_next = centred  # each solve sets it for the next
             token = ipm.prepare(dataclasses.replace(qp, d0=None), warm, converge=False, ahead_iterations=res.iterations - 1)
             t1 = time.perf_counter()
             ahead = ipm.solve(qp, warm, converge=False, prepared=token)

@@ -191,7 +191,7 @@ def _capped(mpc, monkeypatch, cap):
     import dataclasses
 
     inst = mpc.problem.instance.qp_solver
-    for key in [(False, False), (False, True)]:
+    for key in [k for k in inst._settings if not k[0]]:  # the real-time QPs' settings (warm or cold, centred or not)
         inst._settings[key] = inst._settings[key].replace(max_iter=cap)
     solve = inst.solve
 

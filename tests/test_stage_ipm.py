@@ -204,6 +204,34 @@ def test_transient_steps_reports_each_steps_cycle_and_qp(tmp_path):
         script.main(["--deadline", "-1"])
 
 
+def test_lockstep_times_two_controllers_pair_by_pair(tmp_path):
+    """benchmarks/lockstep.py: two controllers of the same mode in lockstep share nothing (their loops
+    end in the same state, to the bit, with the same QP iterations); two modes are timed per part of
+    the cycle, whose parts add up, over the steps after those skipped."""
+    spec = importlib.util.spec_from_file_location("lockstep", Path(__file__).parents[1] / "benchmarks" / "lockstep.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    small = ["--intervals", "175", "--sampling-period", "0.02", "--steps", "30", "--skip", "5"]
+    out = tmp_path / "same.json"
+    assert script.main([*small, "--modes", "sqp-ipm-rti", "sqp-ipm-rti", "--out", str(out)]) == 0
+    same = json.loads(out.read_text())
+    assert same["final_state_difference"] == 0.0 and same["qp_iterations_mean"][0] == same["qp_iterations_mean"][1]
+    assert same["steps_compared"] == 25 and same["machine"]["cpu_details"] is not None
+    out = tmp_path / "two.json"
+    # 80 steps: the first one-iteration QP (after which the default's first steps are centred) is the 56th
+    longer = [*small[:4], "--steps", "80", "--skip", "5"]
+    assert script.main([*longer, "--modes", "mehrotra:qp.rti_centred_step=false", "sqp-ipm-rti", "--out", str(out)]) == 0
+    two = json.loads(out.read_text())
+    assert two["modes"] == ["mehrotra", "sqp-ipm-rti"]
+    parts = two["parts"]
+    for j in (0, 1):
+        assert 0 < parts["latency"]["median_ms"][j] <= parts["cycle"]["max_ms"][j]
+        assert parts["cycle"]["max_ms"][j] <= parts["latency"]["max_ms"][j] + parts["preparation"]["max_ms"][j] + 1e-9
+    assert 0 < two["final_state_difference"] < 1e-2  # other first steps, the same loop to their tolerances
+    with pytest.raises(SystemExit):
+        script.main([*small, "--modes", "sqp-ipm-rti", "sqp-ipm-rti", "--skip", "30"])
+
+
 def test_slack_floor_sweep_counts_each_runs_qp_iterations(tmp_path):
     """benchmarks/slack_floor_sweep.py: one row per floor and plant (the real arm and the drawn ones,
     each drawn parameter within the spread of the nominal), the real-time QPs' iterations counted
@@ -325,3 +353,45 @@ def test_iterating_ahead_moves_the_transients_iterations_before_the_measurement(
     assert ahead.applied_cost == pytest.approx(plain.applied_cost, rel=1e-2)  # measured: -0.46 %
     # mid-transient (the arm moving fast) the two trajectories are apart by 2 % (measured)
     assert np.linalg.norm(ahead.x_final - plain.x_final) <= 0.05 * np.linalg.norm(plain.x_final)
+
+
+def test_a_centred_first_step_follows_a_one_iteration_qp():
+    """StageIPM(rti_centred_step=True), the default: a real-time QP's first iteration is a centred step
+    exactly when the QP before it was a real-time one that converged in one iteration (not after a
+    converging SQP's QPs: the run's cold solve, a cold re-try); on the arm at N = 175 over 6 s (the
+    transient, the infeasible states near t = 2 s with their fallbacks, the approach to x_bar) most
+    real-time QPs are such, each again in one iteration, and the loop keeps the fallbacks, the cost
+    and the final state of Mehrotra's first steps."""
+    from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
+
+    ocp = paper_problem(intervals=175)
+    runs = {}
+    for centred in (False, True):
+        mpc = pm.PassiveMPC(ocp, sampling_period=0.02, solver=pm.SQP(qp=pm.StageIPM(rti_centred_step=centred)))
+        ipm = mpc.problem.instance.qp_solver
+        log = []  # (converge, centred first, converged, iterations) per QP
+        solve = ipm.solve
+
+        def recording(qp, warm=None, *, converge, _solve=solve, _ipm=ipm, _log=log, **kw):
+            first = _ipm.centred_next and not converge  # a converging SQP's QP is always Mehrotra's
+            res = _solve(qp, warm, converge=converge, **kw)
+            _log.append((converge, first, res.ok, res.iterations))
+            return res
+
+        ipm.solve = recording
+        runs[centred] = (pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), 6.0), log)
+    (plain, plain_log), (res, log) = runs[False], runs[True]
+    assert not any(first for _, first, _, _ in plain_log)
+    assert log[0][0] and not log[0][1]  # the cold solve's first QP
+    for (converge_before, _, ok_before, its_before), (converge, first, _, _) in zip(log, log[1:]):
+        assert first == (not converge and not converge_before and ok_before and its_before == 1)
+    real_time = [its for converge, _, _, its in log if not converge]
+    centred_qps = [its for _, first, _, its in log if first]
+    assert len(centred_qps) >= 0.5 * len(real_time) and sum(its == 1 for its in centred_qps) >= 0.9 * len(centred_qps)
+    assert res.fallbacks == plain.fallbacks  # measured: 10 in both, at the infeasible states
+    assert res.applied_cost == pytest.approx(plain.applied_cost, rel=2e-3)  # measured: +8e-5
+    assert np.linalg.norm(res.x_final - plain.x_final) <= 0.05 * np.linalg.norm(plain.x_final)
+    with pytest.raises(pm.InvalidArgumentError, match="rti_centred_step"):
+        pm.StageIPM(rti_centred_step=1)
+    with pytest.raises(pm.InvalidArgumentError, match="centred_next"):
+        ipm.centred_next = "yes"

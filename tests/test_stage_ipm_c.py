@@ -186,17 +186,21 @@ def _as_fixture(data, N, nx, nu, ne):
 # 1. the arm's QPs against the reference
 
 
+@pytest.mark.parametrize("centred", [False, True])
 @pytest.mark.parametrize("start", ["cold", "warm"])
 @pytest.mark.parametrize("name", FEASIBLE)
-def test_fixture_qp_matches_the_reference_solution(name, start, arm_solver):
+def test_fixture_qp_matches_the_reference_solution(name, start, centred, arm_solver):
+    """Mehrotra's iterations, or a centred first step and Mehrotra's after it (centred_first): the
+    same QP solution, the reference's, to the tolerances."""
     q = QPS[name]
     N, nx, nu = (int(x) for x in q["dims"])
+    settings = FIXTURE_SETTINGS.replace(centred_first=centred)
     if start == "cold":
-        res = arm_solver.solve(*_data(q), settings=FIXTURE_SETTINGS)
+        res = arm_solver.solve(*_data(q), settings=settings)
     else:
         # the loop's warm start (the previous QP's multipliers, shifted); the cold QP has none: its own solution's
         lam0 = q["multipliers0"] if q["multipliers0"].size else q["loop_multipliers"]
-        res = arm_solver.solve(*_data(q), multipliers0=lam0, settings=FIXTURE_SETTINGS.replace(**WARM_FLOORS))
+        res = arm_solver.solve(*_data(q), multipliers0=lam0, settings=settings.replace(**WARM_FLOORS))
     assert res.status is QPStatus.CONVERGED and res.ok, res.message
     ref = q["ref_step"]
     assert _cost_matches(q, res, N, nx, nu)
@@ -230,6 +234,57 @@ def test_fixture_qp_reproduces_the_closed_loop(name, arm_solver):
     assert int(res.status) == int(q["loop_status"]) and res.iterations == int(q["loop_iterations"])
     scale = max(1.0, float(np.max(np.abs(q["loop_step"]))))
     assert np.max(np.abs(res.step - q["loop_step"])) <= 1e-9 * scale
+
+
+def test_a_centred_first_step_takes_the_late_qp_in_one_iteration(arm_solver):
+    """The loop's QP after the transient, warm-started, with its real-time settings: one interior-point
+    iteration with Mehrotra's step and one with the centred step (one backward and one forward sweep
+    instead of two each), both within the real-time tolerances (residuals 1e-4, complementarity and
+    stationarity 0.3) and near each other. The centred step's target is in its right-hand side:
+    after its full step the mean complementarity is that target plus the mean of the step's own
+    products dt dlambda (measured: 0.02999994 against 0.03)."""
+    q = QPS["late"]
+    N, nx, nu = (int(x) for x in q["dims"])
+    settings = IPMSettings(tol=float(q["tol"]), optimality_tol=float(q["optimality_tol"]), max_iter=int(q["max_iter"]),
+                           slack_min=float(q["slack_min"]), multiplier_min=float(q["multiplier_min"]))
+    results = {c: arm_solver.solve(*_data(q), multipliers0=q["multipliers0"], settings=settings.replace(centred_first=c))
+               for c in (False, True)}
+    for res in results.values():
+        assert res.status is QPStatus.CONVERGED and res.iterations == 1
+        assert res.residual <= settings.tol and res.mu <= settings.optimality_tol
+        eq, viol, stat, _ = _kkt(q, res, N, nx, nu)
+        assert eq <= 10 * settings.tol and viol <= 10 * settings.tol
+        # a full Newton step on the linear rows of the KKT system leaves them exact: stationarity at
+        # rounding level (measured 1.1e-13 for both), not just below the loose tolerance
+        assert stat <= 1e-9
+    plain, centred = results[False], results[True]
+    assert not np.array_equal(plain.step, centred.step)  # another step
+    scale = max(1.0, float(np.max(np.abs(plain.step))))
+    assert np.max(np.abs(centred.step - plain.step)) <= 0.05 * scale
+    target = 0.1 * settings.optimality_tol  # max(0.1 mu, min(mu, 0.1 optimality_tol)) at this start
+    assert centred.mu == pytest.approx(target, rel=1e-3)
+
+
+def test_a_centred_first_step_with_soft_bounds_is_mehrotras(cache):
+    """Soft bounds: every iteration is Mehrotra's (centred_first changes nothing, to the bit), and the
+    horizon split takes the centred first step like one thread, to the tolerances."""
+    N, nx, nu, ne = 12, 3, 2, 2
+    rng = np.random.default_rng(3)
+    data = _random_stage_qp(rng, N, nx, nu, ne, box=0.4)
+    ns, nv = nx + nu, N * (nx + nu) + nx
+    zl, zq = np.zeros(nv), np.zeros(nv)
+    soft = np.arange(ns, nv - nx, ns)[::2]
+    zl[soft], zq[soft] = 5.0, 0.5
+    solver = StageIPMSolver(N, nx, nu, np.arange(ne), compile=cache)
+    plain = solver.solve(**data, settings=IPMSettings(), soft_linear=zl, soft_quadratic=zq)
+    _same(plain, solver.solve(**data, settings=IPMSettings(centred_first=True), soft_linear=zl, soft_quadratic=zq))
+    one = solver.solve(**data, settings=IPMSettings(centred_first=True))
+    assert one.ok
+    if solver.max_threads > 1:
+        two = solver.solve(**data, settings=IPMSettings(centred_first=True, threads=2))
+        assert two.ok
+        for name in ("step", "multipliers", "costates", "terminal"):
+            np.testing.assert_allclose(getattr(two, name), getattr(one, name), rtol=1e-7, atol=1e-7, err_msg=name)
 
 
 def test_fixture_infeasible_qp_is_reported(arm_solver):
@@ -735,13 +790,16 @@ def _prepared(solver, data, **kw):
     return solver.solve(**data, prepared=token, **kw)
 
 
+@pytest.mark.parametrize("centred", [False, True])
 @pytest.mark.parametrize("name", list(QPS))
-def test_prepare_then_feedback_is_the_one_call_solve_to_the_bit_on_the_arm(name, arm_solver):
+def test_prepare_then_feedback_is_the_one_call_solve_to_the_bit_on_the_arm(name, centred, arm_solver):
     """The preparation does everything of the solve that does not depend on d0 (the set-up and the
-    first iteration's factorisation); the feedback finishes it: the same iterates, bit for bit."""
+    first iteration's factorisation, with a centred first step its target in the right-hand side);
+    the feedback finishes it: the same iterates, bit for bit."""
     q = QPS[name]
     lam0 = q["multipliers0"] if q["multipliers0"].size else None
     settings = FIXTURE_SETTINGS.replace(**WARM_FLOORS) if lam0 is not None else FIXTURE_SETTINGS
+    settings = settings.replace(centred_first=centred)
     whole = arm_solver.solve(*_data(q), multipliers0=lam0, settings=settings)
     data = dict(zip(DATA, _data(q)))
     _same(whole, _prepared(arm_solver, data, multipliers0=lam0, settings=settings))

@@ -22,6 +22,11 @@
  * and the NE x NE Schur complement S = E dx_N/dnu = -sum_k G_k' Fuu_k^{-1} G_k (G_k = B_k' Pi_{k+1},
  * Pi_k = (A_k + B_k K_k)' Pi_{k+1}, Pi_N = E') is accumulated in the same backward sweep.
  * Mehrotra's predictor-corrector reuses the factorisation for both right-hand sides. With
+ * settings->centred_first a call's first iteration is instead a centred Newton step: its target
+ * enters the factorisation sweep's right-hand side, so the step is that sweep's backward
+ * substitution and one forward sweep (no affine step, no corrector; the real-time QPs after one
+ * that took a single iteration, where it is 0.79-0.82 of a feedback's time, BENCHMARKS.md "A
+ * centred first step after one-iteration QPs"). With
  * settings->threads = 2 every sweep is split at m = 0.44 N and a helper thread takes the stages
  * before m ("The horizon split" below).
  *
@@ -150,6 +155,7 @@ void pmpc_ipm_default_settings(pmpc_ipm_settings *st)
     st->time_limit = 0.0;
     st->ahead_iterations = 0;
     st->threads = 1;
+    st->centred_first = 0;
 }
 
 /* per-stage storage of the factorisation */
@@ -172,6 +178,7 @@ typedef struct {
     double seconds;          /* the factorisation's time (for the feedback's time-limit estimate) */
     double res_start_rest;   /* the max residual of the zero step without the first interval's dynamics */
     int ahead;               /* the iterations taken at the predicted state d0 = 0 (settings->ahead_iterations) */
+    double csmu;             /* the centring target of the factorisation's right-hand side (0: Mehrotra's step) */
     double iteration_seconds; /* the mean time of an iteration: of the last call with a time limit that took one, a
                                  preparation's iterations ahead or a feedback's or solve's (0: none yet) */
     double et[NE > 0 ? NE : 1], esn[NE > 0 ? NE : 1];
@@ -285,6 +292,10 @@ typedef struct {
     long nv;
     const double *zl, *zq;          /* weights per variable (linear, quadratic) */
     double *sg, *sm, *isg, *sa, *ifs, *cz;
+    /* a centred step (settings->centred_first): its target csmu > 0 enters the factorisation's
+     * right-hand side and the step is that sweep's alone, without affine products (0: none) */
+    double csmu;
+    int centred;
 } iter_t;
 
 /* A soft bound's share of the predictor (bound j = i or nv + i with barrier term r = lambda / t):
@@ -377,6 +388,7 @@ static PMPC_INLINE void costate_stage(const fact_t *f, const double *pvec, const
 static PMPC_INLINE void prep_stage(iter_t *s, long i0, int ns, const double *Hk, const double *gk, double rs, double *sg)
 {
     double hv[NS];
+    const double csmu = s->csmu;  /* a local: the stores below are doubles too */
     for (int i = 0; i < ns; ++i) hv[i] = gk[i];
     mac(hv, ns, 1, Hk, ns, ns, s->v + i0, ns);
     for (int i = 0; i < ns; ++i) {
@@ -390,6 +402,7 @@ static PMPC_INLINE void prep_stage(iter_t *s, long i0, int ns, const double *Hk,
             else {
                 d += r;
                 t += r * rs * s->rl[ii];
+                if (csmu > 0.0) t -= csmu * it;
             }
         }
         if (b & 2) {
@@ -399,6 +412,7 @@ static PMPC_INLINE void prep_stage(iter_t *s, long i0, int ns, const double *Hk,
             else {
                 d += r;
                 t -= r * rs * s->ru[ii];
+                if (csmu > 0.0) t += csmu * it;
             }
         }
         sg[i] = d;
@@ -769,12 +783,22 @@ static PMPC_INLINE double corrector_dl(double smu, double a, double it, double l
     return (smu - a) * it - l * it * dt - l;
 }
 
-/* One bound's multiplier step (the predictor's, whose product dt dl is kept in *a, or the
- * corrector's) and the ratio test of its slack and multiplier. */
+/* The target of a call's first step with settings->centred_first, from the complementarity mu at its
+ * start (0: Mehrotra's predictor-corrector; also without bounds or with soft ones) */
+#define CENTRED_SIGMA 0.1
+static double centred_target(const pmpc_ipm_settings *st, int soft, double mu, double tol_opt)
+{
+    if (!st->centred_first || soft || !(mu > 0.0)) return 0.0;
+    return dmax(CENTRED_SIGMA * mu, dmin(mu, st->mu_target_fraction * tol_opt));
+}
+
+/* One bound's multiplier step (the predictor's, whose product dt dl is kept in *a, the corrector's,
+ * or with corrector = 2 a centred step's, which has no affine product) and the ratio test of its
+ * slack and multiplier. */
 static PMPC_INLINE void bound_step(double t, double l, double it, double dt, double *a, int corrector, double smu, ratio_t *r)
 {
     double dl;
-    if (corrector) dl = corrector_dl(smu, *a, it, l, dt);
+    if (corrector) dl = corrector_dl(smu, corrector == 2 ? 0.0 : *a, it, l, dt);
     else {
         dl = -l - l * it * dt;
         *a = dt * dl;
@@ -925,8 +949,8 @@ static double update_range(iter_t *s, long i0, long i1, double ap, double ad, do
             m += soft_update(s, ii, ap, ad, rs, smu);
             continue;
         }
-        if (b & 1) m += bound_update(&s->tl[ii], &s->ll[ii], s->itl[ii], d + rs * s->rl[ii], s->al[ii], ap, ad, smu);
-        if (b & 2) m += bound_update(&s->tu[ii], &s->lu[ii], s->itu[ii], -d + rs * s->ru[ii], s->au[ii], ap, ad, smu);
+        if (b & 1) m += bound_update(&s->tl[ii], &s->ll[ii], s->itl[ii], d + rs * s->rl[ii], s->centred ? 0.0 : s->al[ii], ap, ad, smu);
+        if (b & 2) m += bound_update(&s->tu[ii], &s->lu[ii], s->itu[ii], -d + rs * s->ru[ii], s->centred ? 0.0 : s->au[ii], ap, ad, smu);
     }
     return m;
 }
@@ -1748,6 +1772,8 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     s.q = w; w += nv;
     s.dv = w; w += nv;
     s.nv = nv;
+    s.csmu = 0.0;
+    s.centred = 0;
     s.zl = soft_linear;
     s.zq = soft_quadratic;
     s.sg = w; w += 2 * nv;
@@ -1907,6 +1933,10 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         }
 
         const double give_up_at = (it > 0 || phase == PHASE_PREPARE) ? abandon_at : INFINITY;
+        /* a centred step (settings->centred_first) in a call's first iteration; a feedback's first is
+         * its preparation's choice, whose factorisation it finishes */
+        s.csmu = it > 0 ? 0.0 : phase == PHASE_FEEDBACK ? pr->csmu : centred_target(settings, soft, mu, tol_opt);
+        s.centred = s.csmu > 0.0;
         int fs;
         if (it == 0 && phase == PHASE_FEEDBACK) {
             fs = pr->status;
@@ -1926,25 +1956,34 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         }
         if (sp.m) coupling_solve(&f, &sp, esn, pvec, ets, nua, nual);
         else if (NE > 0) chol_solve(f.S, NE, nua, 1);
-        /* affine step: lengths, and the complementarity it would reach (for the centring) */
-        ratio_t ra = {1.0, 1.0, 0.0, 0.0, 0.0};
-        if (sp.m ? forward_split(&f, &sp, &s, A, B, ct, rs, nua, nual, 0, 0.0, &ra, give_up_at)
-                 : forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra, give_up_at)) goto abandon;
-        if (!split) ra.ap = ra.ad = dmin(ra.ap, ra.ad);
-        /* the centring from the complementarity of the affine step, taken with the shorter of its two
-         * lengths: with the primal length 3e-4 and the dual 0.999 the split lengths predicted a
-         * complementarity near zero, the centring vanished and the QP took 20 iterations instead of 8 */
-        const double am = dmin(ra.ap, ra.ad);
-        const double mu_aff = ncon > 0 ? (tlsum + am * (ra.s_tdl + ra.s_ldt) + am * am * ra.s_dd) / ncon : 0.0;
-        double sigma = mu > 0 ? pow(dmax(mu_aff, 0.0) / mu, settings->centering_exponent) : 0.0;
-        if (sigma > settings->centering_max) sigma = settings->centering_max;
-        /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
-        const double smu = dmax(sigma * mu, dmin(mu, settings->mu_target_fraction * tol_opt));
-        if (sp.m ? correct_split(&f, &sp, &s, A, B, ct, rs, smu, pvec, pck, esn, give_up_at)
-                 : correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn, give_up_at)) goto abandon;
-        for (int j = 0; j < NE; ++j) cst.nu[j] = esn[j] - ets[j];
-        if (sp.m) coupling_solve(&f, &sp, esn, pvec, ets, cst.nu, cst.nul);
-        else if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
+        double smu, sigma = 0.0;
+        if (s.centred) {
+            /* the centred step is the factorisation sweep's solution: its target is in the right-hand side */
+            smu = s.csmu;
+            for (int j = 0; j < NE; ++j) cst.nu[j] = nua[j];
+            if (sp.m)
+                for (int i = 0; i < NX; ++i) cst.nul[i] = nual[i];
+        } else {
+            /* affine step: lengths, and the complementarity it would reach (for the centring) */
+            ratio_t ra = {1.0, 1.0, 0.0, 0.0, 0.0};
+            if (sp.m ? forward_split(&f, &sp, &s, A, B, ct, rs, nua, nual, 0, 0.0, &ra, give_up_at)
+                     : forward(&f, &s, A, B, ct, rs, nua, 0, 0.0, &ra, give_up_at)) goto abandon;
+            if (!split) ra.ap = ra.ad = dmin(ra.ap, ra.ad);
+            /* the centring from the complementarity of the affine step, taken with the shorter of its two
+             * lengths: with the primal length 3e-4 and the dual 0.999 the split lengths predicted a
+             * complementarity near zero, the centring vanished and the QP took 20 iterations instead of 8 */
+            const double am = dmin(ra.ap, ra.ad);
+            const double mu_aff = ncon > 0 ? (tlsum + am * (ra.s_tdl + ra.s_ldt) + am * am * ra.s_dd) / ncon : 0.0;
+            sigma = mu > 0 ? pow(dmax(mu_aff, 0.0) / mu, settings->centering_exponent) : 0.0;
+            if (sigma > settings->centering_max) sigma = settings->centering_max;
+            /* do not drive complementarity far below the tolerance: the barrier Hessian would blow up */
+            smu = dmax(sigma * mu, dmin(mu, settings->mu_target_fraction * tol_opt));
+            if (sp.m ? correct_split(&f, &sp, &s, A, B, ct, rs, smu, pvec, pck, esn, give_up_at)
+                     : correct_backward(&f, &s, A, B, ct, rs, smu, pvec, pck, esn, give_up_at)) goto abandon;
+            for (int j = 0; j < NE; ++j) cst.nu[j] = esn[j] - ets[j];
+            if (sp.m) coupling_solve(&f, &sp, esn, pvec, ets, cst.nu, cst.nul);
+            else if (NE > 0) chol_solve(f.S, NE, cst.nu, 1);
+        }
         /* fraction to the boundary; 0.9 rather than 0.99 while mu > 0.01: over 47 real-time QPs of the
          * arm's closed loop 294 iterations (the longest 9) against 305 before both changes and 311
          * (the longest 14) with the centring change alone. The lengths are min(1, tau alpha_max) with
@@ -1953,8 +1992,9 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
          * gaps shrank at most tenfold per iteration while mu > 0.1) */
         const double tau = dmax(settings->boundary_fraction_min, 1.0 - mu);
         ratio_t rc = {1.0 / tau, 1.0 / tau, 0.0, 0.0, 0.0};
-        if (sp.m ? forward_split(&f, &sp, &s, A, B, ct, rs, cst.nu, cst.nul, 1, smu, &rc, give_up_at)
-                 : forward(&f, &s, A, B, ct, rs, cst.nu, 1, smu, &rc, give_up_at)) goto abandon;
+        const int corrector = s.centred ? 2 : 1;
+        if (sp.m ? forward_split(&f, &sp, &s, A, B, ct, rs, cst.nu, cst.nul, corrector, smu, &rc, give_up_at)
+                 : forward(&f, &s, A, B, ct, rs, cst.nu, corrector, smu, &rc, give_up_at)) goto abandon;
         double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
         if (!split) ap = ad = dmin(ap, ad);
         if (verbose) fprintf(stderr, "    sigma %.2e alpha primal %.3e dual %.3e\n", sigma, ap, ad);
@@ -1986,6 +2026,7 @@ prepare_end:
          * substitution (after iterations ahead, from the exact residuals, so that rs = 1 again) */
         int fs = prep_status;
         pr->seconds = 0.0;
+        pr->csmu = 0.0;
         if (!fs) {
             if (it > 0) {
                 res_eq = residuals_all(&sp, N, A, B, c, lb, ub, e, eidx, &s, ct, et, 0);
@@ -1997,6 +2038,7 @@ prepare_end:
             if (t_abandoned > 0.0) pr->iteration_seconds = dmax(pr->iteration_seconds, t_start + t_abandoned - t_begun);
             const double t0 = now_s();
             fs = PMPC_IPM_NOT_FINITE;
+            s.csmu = pr->csmu = centred_target(settings, soft, mu, tol_opt);  /* the feedback's first step */
             if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &sp, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0, INFINITY);
             pr->seconds = now_s() - t0;
         }

@@ -1,6 +1,7 @@
 /* passivempc's stage-structured interior-point QP solver: the public interface.
  *
- * A primal-dual (Mehrotra predictor-corrector) interior point for the QP of one SQP iteration on
+ * A primal-dual (Mehrotra predictor-corrector; with settings->centred_first a call's first iteration
+ * a centred Newton step) interior point for the QP of one SQP iteration on
  * a multiple-shooting NLP, over v = [s_0, u_0, s_1, u_1, ..., s_{N-1}, u_{N-1}, s_N]
  * (s_k in R^nx, u_k in R^nu, nv = N (nx + nu) + nx variables):
  *
@@ -84,6 +85,12 @@ typedef struct pmpc_ipm_settings {
                                       takes the stages before m (the results equal one thread's to the
                                       tolerances, not to the bit; pmpc_ipm_max_threads: 1 where the library
                                       has no helper); a preparation and its feedback must agree on it */
+    int centred_first;             /* nonzero: the first iteration of a solve, of a preparation's iterations ahead
+                                      and of a feedback is a centred Newton step (one backward and one forward
+                                      sweep towards the centring target max(0.1 mu, min(mu, mu_target_fraction *
+                                      optimality_tol)), no affine predictor, no corrector); not with soft
+                                      bounds. A feedback follows its preparation's choice (0, the default:
+                                      Mehrotra's predictor-corrector in every iteration) */
 } pmpc_ipm_settings;
 
 /* What the solve did. */

@@ -107,8 +107,12 @@ class IPMSettings:
     call's iterations on the solver's work array, its last feedback's included). `threads`: 1, or 2 to split every sweep at m = 0.44 N,
     a helper thread taking the stages before m (the same Newton steps in another order: the
     results agree with one thread's to the tolerances, not to the bit; `StageIPMSolver.max_threads`
-    is 1 where the library has no POSIX threads). A preparation and its feedback use the
-    preparation's.
+    is 1 where the library has no POSIX threads). `centred_first`: the first iteration of a solve,
+    of a preparation's iterations ahead and of a feedback is a centred Newton step, one backward and
+    one forward sweep towards complementarity max(0.1 mu, min(mu, `mu_target_fraction` *
+    `optimality_tol`)) (mu: at the iteration's start), without Mehrotra's affine predictor and
+    corrector; the later iterations are Mehrotra's (not with soft bounds: every iteration is). A
+    preparation and its feedback use the preparation's.
     """
 
     tol: float = 1e-8
@@ -132,6 +136,7 @@ class IPMSettings:
     time_limit: float = 0.0
     ahead_iterations: int = 0
     threads: int = 1
+    centred_first: bool = False
 
     def __post_init__(self):
         for f in dataclasses.fields(self):

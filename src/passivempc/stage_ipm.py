@@ -6,7 +6,9 @@ terminal equality on some states. `_stage_ipm.c` solves it with Mehrotra's predi
 corrector interior point; each iteration is four sweeps over the stages (the backward Riccati
 factorisation, with the terminal equality through its Schur complement, fused with the
 predictor's backward substitution; the forward substitutions with the step lengths; the
-corrector's backward substitution) and one update pass, so the cost is linear in N: at N = 1750
+corrector's backward substitution) and one update pass, so the cost is linear in N (after a
+one-iteration real-time QP the next one's first iteration is a centred step of two sweeps and the
+update, `StageIPM(rti_centred_step=True)`): at N = 1750
 an iteration takes 0.54-0.56 of the time it took at commit 7e64aea (1.6-1.75 ms in the
 development machine's faster hours), with the small products on explicit vectors and each stage
 prefetching the next (BENCHMARKS.md, "A cheaper iteration"). Its sizes are compile-time
@@ -41,7 +43,7 @@ class StageIPM:
     """Options of the project's stage-structured interior-point QP solver for the SQP on P(x, z): `SQP(qp=StageIPM())`.
 
     The QP of one SQP iteration (eq. (6) linearised) solved by Mehrotra's predictor-corrector with
-    Riccati sweeps, linear in N (see the module docstring for the time per iteration); the
+    Riccati sweeps (a real-time QP after a one-iteration one starting with a centred step), linear in N (see the module docstring for the time per iteration); the
     only QP solver here that takes soft state bounds (`SoftBounds`, slacks eliminated in the sweep)
     and stops on a step deadline. Compiled per problem shape with the system C compiler.
 
@@ -113,6 +115,12 @@ class StageIPM:
       the same to the bit; at N = 1750 about 0.6 of their one-thread time). The helper spins while a
       solve runs and about 50 us after it, then sleeps; it needs a core of its own: leave it at 1
       where the cores are busy (a campaign's workers).
+    - `rti_centred_step`: after a real-time QP that converged in one interior-point iteration, the
+      next real-time QP's first iteration is a centred Newton step (`IPMSettings.centred_first`):
+      one backward and one forward sweep towards the centring target max(0.1 mu, min(mu, 0.1
+      `rti_optimality_tol`)), without Mehrotra's affine predictor and its corrector, so a
+      one-iteration QP's feedback is two sweeps shorter; after a QP that needed more (the transient)
+      every iteration is Mehrotra's, which takes fewer of them there. Default False.
 
     **Raises**
 
@@ -140,6 +148,7 @@ class StageIPM:
     boundary_fraction_min: float = 0.9
     iterate_ahead: bool = True
     threads: int = 1
+    rti_centred_step: bool = True
     name: str = field(default="stage-ipm", init=False)
     label: ClassVar[str] = "StageIPM"
     supports_soft_bounds: ClassVar[bool] = True  # the slacks are eliminated inside the solver
@@ -157,8 +166,9 @@ class StageIPM:
             raise InvalidArgumentError(
                 f"StageIPM(boundary_fraction_min={self.boundary_fraction_min!r}); use a fraction in (0, 1) such as 0.9"
             )
-        if not isinstance(self.iterate_ahead, bool):
-            raise InvalidArgumentError(f"StageIPM(iterate_ahead={self.iterate_ahead!r}); use True or False")
+        for name in ("iterate_ahead", "rti_centred_step"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidArgumentError(f"StageIPM({name}={getattr(self, name)!r}); use True or False")
         if self.threads not in (1, 2) or isinstance(self.threads, bool):
             raise InvalidArgumentError(f"StageIPM(threads={self.threads!r}); use 1, or 2 to split the horizon between two threads")
         if not isinstance(self.flags, tuple):
@@ -169,8 +179,9 @@ class StageIPM:
         """Whether the SQP should pass the previous QP's multipliers (`warm_start`)."""
         return self.warm_start
 
-    def settings(self, *, converge: bool, warm: bool) -> IPMSettings:
-        """The C solver's settings for one QP: a converging SQP's QP or a real-time step's, warm or cold."""
+    def settings(self, *, converge: bool, warm: bool, centred_first: bool = False) -> IPMSettings:
+        """The C solver's settings for one QP: a converging SQP's QP or a real-time step's, warm or cold;
+        `centred_first`: its first iteration a centred step (see `rti_centred_step`)."""
         tol = self.tol if converge or self.rti_tol is None else self.rti_tol
         opt_tol = tol if converge or self.rti_optimality_tol is None else self.rti_optimality_tol
         real_time_warm = not converge and warm
@@ -179,6 +190,7 @@ class StageIPM:
             **shared, tol=tol, optimality_tol=opt_tol,
             slack_min=self.rti_slack_min if real_time_warm else self.slack_min,
             multiplier_min=self.rti_multiplier_min if real_time_warm else self.multiplier_min,
+            centred_first=centred_first,
         )
 
     def build(self, structure: QPStructure, compile: CompileOptions | None = None) -> StageIPMInstance:
@@ -200,14 +212,18 @@ class StageIPMInstance:
         self._solver = StageIPMSolver(structure.N, structure.nx, structure.nu, structure.terminal_index,
                                       flags=options.flags, compile=compile)
         self.compile_report: CompileReport = self._solver.compile_report
-        # the four settings a QP can need, built once (not per QP on the real-time path)
-        self._settings = {(c, w): options.settings(converge=c, warm=w) for c in (False, True) for w in (False, True)}
+        # the settings a QP can need, built once (not per QP on the real-time path): converging or
+        # real-time, warm or cold, and a real-time QP's with its first step centred
+        self._settings = {(c, w, m): options.settings(converge=c, warm=w, centred_first=m)
+                          for c in (False, True) for w in (False, True) for m in (False, True) if not (c and m)}
         # what a call spends after its last iteration (the convergence check, the costates, the copies
         # here and the call's overhead), measured per call: a time limit keeps the median of the last
         # 15 for it, at most half the limit. Without it a 5 ms deadline's QPs ended 0.7-0.9 ms late.
         self._tails = RecentTimes()
         # the iterations the next real-time preparation takes ahead (see ahead_iterations)
         self._ahead = 0
+        # whether the next real-time QP's first step is centred (see rti_centred_step)
+        self._centred = False
 
     supports_time_limit = True
 
@@ -238,10 +254,28 @@ class StageIPMInstance:
         ahead = self.ahead_iterations(converge=converge) if ahead_iterations is None else ahead_iterations
         return self._solver.prepare(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.e, multipliers0=lam0, d0=qp.d0,
                                     copy_multipliers0=False,  # lam0 is this call's own
-                                    settings=self._settings[(converge, lam0 is not None)],
+                                    settings=self._settings_for(converge, lam0 is not None),
                                     soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic,
                                     time_limit=0.0 if time_limit is None else max(float(time_limit), 1e-9),
                                     ahead_iterations=ahead)
+
+    def _settings_for(self, converge: bool, warm: bool) -> IPMSettings:
+        """The settings of the next QP: a real-time one's first step centred after a one-iteration QP
+        (`rti_centred_step`)."""
+        return self._settings[(converge, warm, not converge and self._centred)]
+
+    @property
+    def centred_next(self) -> bool:
+        """Whether the next real-time QP's first iteration is a centred step: with `rti_centred_step`, after
+        a real-time QP that converged in one iteration (each QP sets it for the next). Writable, so that a
+        replay of captured QPs solves each with the loop's choice."""
+        return self._centred
+
+    @centred_next.setter
+    def centred_next(self, value: bool) -> None:
+        if not isinstance(value, (bool, np.bool_)):
+            raise InvalidArgumentError(f"StageIPMInstance.centred_next = {value!r}; use True or False")
+        self._centred = bool(value)
 
     def ahead_iterations(self, *, converge: bool) -> int:
         """The iterations the next preparation may take ahead at the predicted state: 0 for a converging
@@ -275,7 +309,7 @@ class StageIPMInstance:
         t_enter = time.perf_counter()
         if prepared is None:
             lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
-            settings = self._settings[(converge, lam0 is not None)]
+            settings = self._settings_for(converge, lam0 is not None)
         else:  # the preparation holds the warm start and the settings already
             lam0, settings = None, prepared.settings
         limit = None
@@ -290,6 +324,9 @@ class StageIPMInstance:
         if not converge:
             self._ahead = self._next_ahead(res.iterations, res.ahead_iterations, prepared is not None and prepared.ahead_converged,
                                            res.status == QPStatus.TIME_LIMIT)
+        # a converging QP (a run's first, cold solve) makes the next real-time QP a Mehrotra one
+        self._centred = (not converge and self.options.rti_centred_step and res.status == QPStatus.CONVERGED
+                         and res.iterations == 1)
         nv = self.structure.nv
         out = QPResult(
             ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,

@@ -1,0 +1,137 @@
+"""Two controllers' closed loops in lockstep: the cycles of two modes timed side by side, step by step.
+
+The paper's closed loop (the nominal controller on the real arm from rest, N = ``--intervals``,
+delta = ``--sampling-period``) runs twice in one process, each mode with its own controller and
+plant: at every sampling instant one cycle of each (the controller's ``step`` call, the plant over
+the period, the next ``prepare()``), the two in alternating order. A minute in which the machine
+is slow then falls on both modes alike, so their times are compared pair by pair: printed per part
+of the cycle (the ``step`` call: the latency; ``prepare()``; the two together: the cycle) the
+medians, the median of the per-step ratio (second mode over first), the p99, the maximum and the
+cycles over the period, over the steps from ``--skip`` on; then the QP iterations of each mode and
+how far apart their final states are. A mode is a registered solver name or
+``LABEL:key=value,...`` as for ``benchmarks/accuracy_modes.py`` (SQP options, ``qp.key=value``
+StageIPM options, over ``sqp-ipm-rti``). No deadline: each mode's loop is deterministic.
+
+    .venv/bin/python benchmarks/lockstep.py --modes mehrotra:qp.rti_centred_step=false sqp-ipm-rti
+    .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti sqp-ipm-rti-threads --steps 500
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from accuracy_modes import parse_mode  # noqa: E402
+
+
+def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: float, steps: int) -> dict:
+    """The lockstep loops: per step and mode the (latency, preparation, cycle) in seconds and the QP
+    iterations, and each mode's final state."""
+    import passivempc as pm
+    from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
+    from passivempc.simulate import Plant
+
+    ocp = paper_problem(intervals=intervals)
+    plant = flexible_joint_robot(REAL_PARAMS)
+    ctl = [pm.PassiveMPC(ocp, sampling_period=sampling_period, solver=solver) for _, solver in modes]
+    sims = [Plant(plant, ocp.interval, supply_rate=c.supply_rate) for c in ctl]
+    x = [np.zeros(plant.n_states) for _ in ctl]
+    for c, x0 in zip(ctl, x):
+        c.start(x0, 0.0)
+    d = ctl[0].steps_per_sample
+    times = np.zeros((steps, len(ctl), 3))
+    iterations = np.zeros((steps, len(ctl)), dtype=int)
+    frozen = False
+    try:
+        for k in range(steps):
+            if k == 1:  # as simulate does: the objects of the cold solves leave the collector's scans
+                gc.collect()
+                gc.freeze()
+                frozen = True
+            for j in (range(len(ctl)) if k % 2 == 0 else reversed(range(len(ctl)))):
+                c = ctl[j]
+                t0 = time.perf_counter()
+                step = c.step(x[j])
+                t1 = time.perf_counter()
+                supply = 0.0
+                for i in range(d):
+                    x[j], _, _, rate = sims[j].advance(x[j], step.inputs[i])
+                    supply += rate
+                t2 = time.perf_counter()
+                c.prepare()
+                t3 = time.perf_counter()
+                c.update_z(supply=supply)
+                times[k, j] = (t1 - t0, t3 - t2, (t1 - t0) + (t3 - t2))
+                sol = step.solution
+                iterations[k, j] = 0 if sol is None else sol.iterations
+    finally:
+        if frozen:
+            gc.unfreeze()
+    return {"times": times, "iterations": iterations, "x_final": np.array(x)}
+
+
+def summary(labels: list[str], out: dict, *, skip: int, period: float) -> dict:
+    """The paired statistics of the two modes over the steps from `skip` on (ms)."""
+    t = out["times"][skip:] * 1e3
+    rows = {}
+    for name, i in (("latency", 0), ("preparation", 1), ("cycle", 2)):
+        a, b = t[:, 0, i], t[:, 1, i]
+        rows[name] = {
+            "median_ms": [float(np.median(a)), float(np.median(b))],
+            "paired_ratio_median": float(np.median(b / a)),
+            "p99_ms": [float(np.percentile(a, 99)), float(np.percentile(b, 99))],
+            "max_ms": [float(a.max()), float(b.max())],
+            "over_period": [int(np.sum(a > period * 1e3)), int(np.sum(b > period * 1e3))],
+        }
+    its = out["iterations"]
+    return {"modes": labels, "steps_compared": int(t.shape[0]), "parts": rows,
+            "qp_iterations_mean": [float(its[:, j].mean()) for j in range(its.shape[1])],
+            "final_state_difference": float(np.max(np.abs(out["x_final"][0] - out["x_final"][1])))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--modes", nargs=2, required=True, metavar="MODE", help="the two modes (see above)")
+    ap.add_argument("--steps", type=int, default=1000, help="sampling instants (default 1000)")
+    ap.add_argument("--skip", type=int, default=50, help="the first steps left out of the statistics (default 50)")
+    ap.add_argument("--intervals", type=int, default=1750)
+    ap.add_argument("--sampling-period", type=float, default=0.01)
+    ap.add_argument("--out", default=None, help="write the statistics as JSON here")
+    args = ap.parse_args(argv)
+    if not 0 <= args.skip < args.steps:
+        ap.error(f"--skip={args.skip}: give 0 <= skip < --steps={args.steps}")
+    from passivempc._threads import limit_threads
+
+    limit_threads()
+    modes = [parse_mode(m) for m in args.modes]
+    out = run(modes, intervals=args.intervals, sampling_period=args.sampling_period, steps=args.steps)
+    labels = [label for label, _ in modes]
+    res = summary(labels, out, skip=args.skip, period=args.sampling_period)
+    print(f"{labels[0]} against {labels[1]}, {res['steps_compared']} steps (from step {args.skip + 1}), N = {args.intervals}")
+    for name, r in res["parts"].items():
+        (m0, m1), (p0, p1), (x0, x1), (o0, o1) = r["median_ms"], r["p99_ms"], r["max_ms"], r["over_period"]
+        print(f"{name:12s} median {m0:.3f} / {m1:.3f} ms, paired ratio {r['paired_ratio_median']:.3f}; "
+              f"p99 {p0:.2f} / {p1:.2f}; max {x0:.2f} / {x1:.2f}; over the period {o0} / {o1}")
+    i0, i1 = res["qp_iterations_mean"]
+    print(f"QP iterations per step {i0:.4f} / {i1:.4f}; final states apart by {res['final_state_difference']:.3g}")
+    if args.out:
+        from passivempc.bench import machine
+
+        Path(args.out).write_text(json.dumps({"command": vars(args), "machine": machine(), **res}, indent=1))
+        print(f"written to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
