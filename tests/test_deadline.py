@@ -698,6 +698,39 @@ def test_a_preparation_prices_an_iteration_ahead_at_the_last_feedbacks_iteration
         measured.solve(**data, d0=d0, settings=settings, prepared=r)
     assert given_up >= 3
 
+def test_a_centred_first_step_alone_is_not_the_estimate_of_an_iteration(tmp_path):
+    """The estimate a preparation prices an iteration ahead at is of Mehrotra's iterations: a
+    time-limited feedback whose one iteration was a centred step (two sweeps of the four) leaves it
+    as it was. With the counting clock: at every limit, a work array given such a feedback after a
+    measured Mehrotra one begins and gives up the same iterations ahead as one given the Mehrotra
+    feedback alone, and there are limits at which an estimate from the centred step would differ."""
+    N = 640
+    data = _random_qp(np.random.default_rng(3), N=N)
+    d0 = data.pop("d0")
+    settings = IPMSettings(tol=1e-8, optimality_tol=1e-8)
+    centred = settings.replace(centred_first=True, max_iter=1)
+
+    def measured(extra):
+        solver = _test_clock_solver(N, tmp_path)  # a new work array
+        q = solver.prepare(**data, settings=settings)
+        assert solver.solve(**data, d0=d0, settings=settings, prepared=q, time_limit=1e300).iterations >= 2
+        if extra is not None:
+            q = solver.prepare(**data, settings=extra)
+            assert solver.solve(**data, d0=d0, settings=extra, prepared=q, time_limit=1e300).iterations == 1
+        return solver
+
+    differ = 0
+    for n in range(1, 300):
+        limit = float(np.expm1(n / TEST_CLOCK))
+        decided = []
+        for extra in (None, centred, settings.replace(max_iter=1)):
+            p = measured(extra).prepare(**data, settings=settings, ahead_iterations=5, time_limit=limit)
+            decided.append((p.ahead, p.abandoned_at))
+        assert decided[1] == decided[0], n
+        differ += decided[2] != decided[0]  # an estimate from one Mehrotra iteration alone moves them
+    assert differ >= 1
+
+
 def test_a_time_limited_qp_keeps_back_the_measured_time_after_its_last_iteration(monkeypatch):
     """StageIPM measures per call the time from the end of its last iteration to its return; a time
     limit passes the C solver the limit less the median of the last 15 (at most half the limit)."""

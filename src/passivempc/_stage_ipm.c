@@ -792,6 +792,17 @@ static double centred_target(const pmpc_ipm_settings *st, int soft, double mu, d
     return dmax(CENTRED_SIGMA * mu, dmin(mu, st->mu_target_fraction * tol_opt));
 }
 
+/* The mean time of an iteration after `it` of them: `all` seconds for the `it`, `after_first` for
+ * those after the first. A centred first step (`first_centred`) is cheaper than the Mehrotra
+ * iterations after it: the mean is then theirs, or, after the centred step alone, at least the
+ * `estimate` of an iteration the solver kept from an earlier call (0: none). */
+static double mean_iteration(double all, double after_first, int it, int first_centred, double estimate)
+{
+    if (!first_centred) return all / it;
+    if (it > 1) return after_first / (it - 1);
+    return dmax(all, estimate);
+}
+
 /* One bound's multiplier step (the predictor's, whose product dt dl is kept in *a, the corrector's,
  * or with corrector = 2 a centred step's, which has no affine product) and the ratio test of its
  * slack and multiplier. */
@@ -1746,6 +1757,10 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     const double t_start = now_s();
     double t_iterations = 0.0; /* when the first iteration began */
     double t_last_end = 0.0;   /* when the last iteration ended, from t_start */
+    double t_first_end = 0.0;  /* when the first iteration ended, from t_start */
+    int first_centred = 0;     /* the first iteration was a centred step (settings->centred_first): the mean
+                                  of an iteration, which the time limits and the next estimate take, is then
+                                  of the iterations after it (see mean_iteration) */
     double t_abandoned = 0.0;  /* when an iteration past the time limit was given up, from t_start (0: none) */
     double t_begun = 0.0;      /* when the last iteration began (absolute) */
     fact_t f;
@@ -1897,7 +1912,8 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
             const double t = now_s();
             if (it == 0) t_iterations = t;
             t_begun = t;
-            const double mean = it > 0 ? (t - t_iterations) / it : ahead_seconds;
+            const double mean = it > 0 ? mean_iteration(t - t_iterations, t - t_start - t_first_end, it, first_centred, ahead_seconds)
+                                       : ahead_seconds;
             if (time_limit > 0.0 && t - t_start + mean + (fact_seconds > 0.0 ? fact_seconds : mean) > time_limit) break;
         } else if (it > 0 && mu <= tol_opt && res_eq <= tol) {
             if (!exact) {
@@ -1928,7 +1944,8 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
             const double t = now_s();
             /* a feedback's first iteration was partly done by the preparation: count its time too */
             if (it == 0) t_iterations = phase == PHASE_FEEDBACK ? t - pr->seconds : t;
-            const double mean = it > 0 ? (t - t_iterations) / it : 0.0;
+            const double mean = it > 0 ? mean_iteration(t - t_iterations, t - t_start - t_first_end, it, first_centred, ahead_seconds)
+                                       : 0.0;
             if (t - t_start + mean > time_limit) { status = PMPC_IPM_TIME_LIMIT; break; }
         }
 
@@ -2012,6 +2029,10 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         res_eq *= 1.0 - ap;
         exact = 0;
         t_last_end = now_s() - t_start;
+        if (it == 0) {
+            t_first_end = t_last_end;
+            first_centred = s.centred;
+        }
         continue;
     abandon:
         /* the iterate is still the last iteration's (update is the one writer of v, lam and the
@@ -2031,7 +2052,9 @@ prepare_end:
             if (it > 0) {
                 res_eq = residuals_all(&sp, N, A, B, c, lb, ub, e, eidx, &s, ct, et, 0);
                 rs = 1.0;
-                pr->iteration_seconds = (t_start + t_last_end - t_iterations) / it;
+                if (!first_centred || it > 1)  /* a centred step alone is no estimate of the next (Mehrotra's) */
+                    pr->iteration_seconds = mean_iteration(t_start + t_last_end - t_iterations, t_last_end - t_first_end, it,
+                                                           first_centred, 0.0);
             } else res_eq = res_rest0; /* none taken: as without iterations ahead */
             /* an iteration given up took at least its time until then: the next preparation's estimate
              * (else a mean from faster minutes would keep beginning iterations that are given up) */
@@ -2069,7 +2092,8 @@ prepare_end:
      * the part of one that ran, shorter than an iteration: on the arm at N = 1750 in a slow sitting
      * the preparations then kept beginning iterations ahead that were given up at their limit
      * (BENCHMARKS.md, "An iteration's cost from the last feedback"). */
-    if (time_limit > 0.0 && it > 0 && t_last_end > 0.0) pr->iteration_seconds = (t_start + t_last_end - t_iterations) / it;
+    if (time_limit > 0.0 && it > 0 && t_last_end > 0.0 && (!first_centred || it > 1))
+        pr->iteration_seconds = mean_iteration(t_start + t_last_end - t_iterations, t_last_end - t_first_end, it, first_centred, 0.0);
     /* the costates of the last step, if not applied yet (not after a failed factorisation: P, Pi are gone) */
     if (status != 2 && status != 3) costates(&f, &sp, pvec, &s, &cst, pi, nu);
     /* the multipliers of fixed variables from their rows, not the drifted pair */
