@@ -43,7 +43,8 @@ class StageIPM:
     """Options of the project's stage-structured interior-point QP solver for the SQP on P(x, z): `SQP(qp=StageIPM())`.
 
     The QP of one SQP iteration (eq. (6) linearised) solved by Mehrotra's predictor-corrector with
-    Riccati sweeps (a real-time QP after a one-iteration one starting with a centred step), linear in N (see the module docstring for the time per iteration); the
+    Riccati sweeps (a real-time QP after a one-iteration one starting with a centred step), linear
+    in N (see the module docstring for the time per iteration); the
     only QP solver here that takes soft state bounds (`SoftBounds`, slacks eliminated in the sweep)
     and stops on a step deadline. Compiled per problem shape with the system C compiler.
 
@@ -120,7 +121,11 @@ class StageIPM:
       one backward and one forward sweep towards the centring target max(0.1 mu, min(mu, 0.1
       `rti_optimality_tol`)), without Mehrotra's affine predictor and its corrector, so a
       one-iteration QP's feedback is two sweeps shorter; after a QP that needed more (the transient)
-      every iteration is Mehrotra's, which takes fewer of them there. Default False.
+      every iteration is Mehrotra's, which takes fewer of them there. Measured on the arm at N = 1750
+      against False, the two loops in lockstep (`benchmarks/lockstep.py`; BENCHMARKS.md "A centred
+      first step after one-iteration QPs"): the controller's step call 0.79-0.83 of the time, the
+      cycle 0.93-0.95; the 25 s cost +0.199 % over IPOPT's against +0.196 %, the same QP iterations
+      per step. Default True.
 
     **Raises**
 
