@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import platform
 import sys
@@ -152,7 +153,8 @@ class SpeedProbe:
     """The machine's speed in one number: the seconds of one StageIPM interior-point iteration on a QP
     of the loop's size (the controller's linearisation at the initial guess), best of `repeats`,
     the set-up and the final check excluded (solves of 1 and of up to 1 + `iterations` iterations,
-    the difference of their times over that of their iterations), on one thread and a work array of
+    alternating, the difference of their times over that of their iterations; measured again, up
+    to three times, where a slow moment hides the iterations), on one thread and a work array of
     its own.
 
     On this project's 2-core VMs the time of an iteration changes by up to 3x between sittings and
@@ -197,19 +199,22 @@ class SpeedProbe:
             return None
         # one solve first, untimed: its work array's pages are faulted in, the code and data brought into the caches
         self._probe.solve(**self._data, settings=self._settings(1 + self.iterations))
-        best, taken = {}, {}
-        for m in (1, 1 + self.iterations):
-            times = []
+        sizes = (1, 1 + self.iterations)
+        for _ in range(3):  # a tiny QP's few microseconds can be lost in a slow moment: measured again
+            best, taken = {m: math.inf for m in sizes}, {}
             for _ in range(self.repeats):
-                t0 = time.perf_counter()
-                res = self._probe.solve(**self._data, settings=self._settings(m))
-                times.append(time.perf_counter() - t0)
-            best[m], taken[m] = min(times), res.iterations
-        extra = taken[1 + self.iterations] - taken[1]
-        if taken[1] != 1 or extra < 1:
-            return None  # the QP converged at once: nothing to time
-        per_iteration = (best[1 + self.iterations] - best[1]) / extra
-        return per_iteration if per_iteration > 0.0 else None  # lost in the clock's noise (a tiny QP)
+                for m in sizes:  # alternating, so that a slow moment falls on both sizes alike
+                    t0 = time.perf_counter()
+                    res = self._probe.solve(**self._data, settings=self._settings(m))
+                    best[m] = min(best[m], time.perf_counter() - t0)
+                    taken[m] = res.iterations
+            extra = taken[sizes[1]] - taken[1]
+            if taken[1] != 1 or extra < 1:
+                return None  # the QP converged at once: nothing to time
+            per_iteration = (best[sizes[1]] - best[1]) / extra
+            if per_iteration > 0.0:
+                return per_iteration
+        return None  # lost in the clock's noise (a QP of a few stages)
 
     def reading(self, before: float | None) -> dict | None:
         """What a run records as `ipm_iteration_s`: {"before": `before` (this probe's `measure()` before
