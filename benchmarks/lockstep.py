@@ -45,6 +45,17 @@ def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: flo
     ocp = paper_problem(intervals=intervals)
     plant = flexible_joint_robot(REAL_PARAMS)
     ctl = [pm.PassiveMPC(ocp, sampling_period=sampling_period, solver=solver) for _, solver in modes]
+    qp_its = [0] * len(ctl)  # per controller, the inner (QP) iterations of its last solve
+
+    def counting(j, solve):
+        def wrapped(*a, **kw):
+            raw = solve(*a, **kw)
+            qp_its[j] = raw.qp_iterations or 0  # None for solvers without QPs (IPOPT)
+            return raw
+        return wrapped
+
+    for j, c in enumerate(ctl):
+        c.problem.instance.solve = counting(j, c.problem.instance.solve)
     sims = [Plant(plant, ocp.interval, supply_rate=c.supply_rate) for c in ctl]
     x = [np.zeros(plant.n_states) for _ in ctl]
     for c, x0 in zip(ctl, x):
@@ -73,8 +84,8 @@ def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: flo
                 t3 = time.perf_counter()
                 c.update_z(supply=supply)
                 times[k, j] = (t1 - t0, t3 - t2, (t1 - t0) + (t3 - t2))
-                sol = step.solution
-                iterations[k, j] = 0 if sol is None else sol.iterations
+                iterations[k, j] = qp_its[j]  # 0 where the step solved nothing (the local feedback)
+                qp_its[j] = 0
     finally:
         if frozen:
             gc.unfreeze()

@@ -295,7 +295,6 @@ typedef struct {
     /* a centred step (settings->centred_first): its target csmu > 0 enters the factorisation's
      * right-hand side and the step is that sweep's alone, without affine products (0: none) */
     double csmu;
-    int centred;
 } iter_t;
 
 /* A soft bound's share of the predictor (bound j = i or nv + i with barrier term r = lambda / t):
@@ -951,6 +950,7 @@ static double soft_update(iter_t *s, long ii, double ap, double ad, double rs, d
  * returns the new sum of t lambda. */
 static double update_range(iter_t *s, long i0, long i1, double ap, double ad, double rs, double smu)
 {
+    const int centred = s->csmu > 0.0;  /* a centred step has no affine products */
     double m = 0.0;
     for (long ii = i0; ii < i1; ++ii) {
         const unsigned char b = s->bm[ii];
@@ -960,8 +960,8 @@ static double update_range(iter_t *s, long i0, long i1, double ap, double ad, do
             m += soft_update(s, ii, ap, ad, rs, smu);
             continue;
         }
-        if (b & 1) m += bound_update(&s->tl[ii], &s->ll[ii], s->itl[ii], d + rs * s->rl[ii], s->centred ? 0.0 : s->al[ii], ap, ad, smu);
-        if (b & 2) m += bound_update(&s->tu[ii], &s->lu[ii], s->itu[ii], -d + rs * s->ru[ii], s->centred ? 0.0 : s->au[ii], ap, ad, smu);
+        if (b & 1) m += bound_update(&s->tl[ii], &s->ll[ii], s->itl[ii], d + rs * s->rl[ii], centred ? 0.0 : s->al[ii], ap, ad, smu);
+        if (b & 2) m += bound_update(&s->tu[ii], &s->lu[ii], s->itu[ii], -d + rs * s->ru[ii], centred ? 0.0 : s->au[ii], ap, ad, smu);
     }
     return m;
 }
@@ -1788,7 +1788,6 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     s.dv = w; w += nv;
     s.nv = nv;
     s.csmu = 0.0;
-    s.centred = 0;
     s.zl = soft_linear;
     s.zq = soft_quadratic;
     s.sg = w; w += 2 * nv;
@@ -1953,7 +1952,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         /* a centred step (settings->centred_first) in a call's first iteration; a feedback's first is
          * its preparation's choice, whose factorisation it finishes */
         s.csmu = it > 0 ? 0.0 : phase == PHASE_FEEDBACK ? pr->csmu : centred_target(settings, soft, mu, tol_opt);
-        s.centred = s.csmu > 0.0;
+        const int centred = s.csmu > 0.0;
         int fs;
         if (it == 0 && phase == PHASE_FEEDBACK) {
             fs = pr->status;
@@ -1974,7 +1973,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         if (sp.m) coupling_solve(&f, &sp, esn, pvec, ets, nua, nual);
         else if (NE > 0) chol_solve(f.S, NE, nua, 1);
         double smu, sigma = 0.0;
-        if (s.centred) {
+        if (centred) {
             /* the centred step is the factorisation sweep's solution: its target is in the right-hand side */
             smu = s.csmu;
             for (int j = 0; j < NE; ++j) cst.nu[j] = nua[j];
@@ -2009,7 +2008,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
          * gaps shrank at most tenfold per iteration while mu > 0.1) */
         const double tau = dmax(settings->boundary_fraction_min, 1.0 - mu);
         ratio_t rc = {1.0 / tau, 1.0 / tau, 0.0, 0.0, 0.0};
-        const int corrector = s.centred ? 2 : 1;
+        const int corrector = centred ? 2 : 1;
         if (sp.m ? forward_split(&f, &sp, &s, A, B, ct, rs, cst.nu, cst.nul, corrector, smu, &rc, give_up_at)
                  : forward(&f, &s, A, B, ct, rs, cst.nu, corrector, smu, &rc, give_up_at)) goto abandon;
         double ap = dmin(1.0, tau * rc.ap), ad = dmin(1.0, tau * rc.ad);
@@ -2031,7 +2030,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         t_last_end = now_s() - t_start;
         if (it == 0) {
             t_first_end = t_last_end;
-            first_centred = s.centred;
+            first_centred = centred;
         }
         continue;
     abandon:

@@ -124,8 +124,8 @@ class StageIPM:
       every iteration is Mehrotra's, which takes fewer of them there. Measured on the arm at N = 1750
       against False, the two loops in lockstep (`benchmarks/lockstep.py`; BENCHMARKS.md "A centred
       first step after one-iteration QPs"): the controller's step call 0.79-0.83 of the time, the
-      cycle 0.93-0.95; the 25 s cost +0.199 % over IPOPT's against +0.196 %, the same QP iterations
-      per step. Default True.
+      cycle 0.93-0.95; over the 25 s scenario the cost +0.199 % over IPOPT's against +0.196 %, and
+      1.0960 QP iterations per step against 1.0912. Default True.
 
     **Raises**
 
