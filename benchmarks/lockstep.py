@@ -10,10 +10,14 @@ medians, the median of the per-step ratio (second mode over first), the p99, the
 cycles over the period, over the steps from ``--skip`` on; then the QP iterations of each mode and
 how far apart their final states are. A mode is a registered solver name or
 ``LABEL:key=value,...`` as for ``benchmarks/accuracy_modes.py`` (SQP options, ``qp.key=value``
-StageIPM options, over ``sqp-ipm-rti``). No deadline: each mode's loop is deterministic.
+StageIPM options, over ``sqp-ipm-rti``). Without ``--deadline`` (the default) each mode's loop is
+deterministic; with one (``PassiveMPC(deadline=...)``: seconds, ``period`` or ``cycle``) the two
+modes' steps stopped by it (truncated, or on the deadline) are counted too, in the same minutes of
+the machine.
 
     .venv/bin/python benchmarks/lockstep.py --modes mehrotra:qp.rti_centred_step=false sqp-ipm-rti
     .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti sqp-ipm-rti-threads --steps 500
+    .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti sqp-ipm-rti-threads --deadline cycle --skip 0
 """
 
 from __future__ import annotations
@@ -33,24 +37,28 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from accuracy_modes import parse_mode  # noqa: E402
+from transient_steps import _deadline  # noqa: E402  (PassiveMPC(deadline=...) as the command line reads it)
 
 
-def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: float, steps: int) -> dict:
-    """The lockstep loops: per step and mode the (latency, preparation, cycle) in seconds and the QP
-    iterations, and each mode's final state."""
+def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: float, steps: int,
+        deadline: float | str | None = None) -> dict:
+    """The lockstep loops: per step and mode the (latency, preparation, cycle) in seconds, the QP
+    iterations and the solve's status, and each mode's final state."""
     import passivempc as pm
     from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
     from passivempc.simulate import Plant
 
     ocp = paper_problem(intervals=intervals)
     plant = flexible_joint_robot(REAL_PARAMS)
-    ctl = [pm.PassiveMPC(ocp, sampling_period=sampling_period, solver=solver) for _, solver in modes]
+    ctl = [pm.PassiveMPC(ocp, sampling_period=sampling_period, solver=solver, deadline=deadline) for _, solver in modes]
     qp_its = [0] * len(ctl)  # per controller, the inner (QP) iterations of its last solve
+    status = [""] * len(ctl)  # per controller, its last solve's status
 
     def counting(j, solve):
         def wrapped(*a, **kw):
             raw = solve(*a, **kw)
             qp_its[j] = raw.qp_iterations or 0  # None for solvers without QPs (IPOPT)
+            status[j] = raw.status.value
             return raw
         return wrapped
 
@@ -63,6 +71,7 @@ def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: flo
     d = ctl[0].steps_per_sample
     times = np.zeros((steps, len(ctl), 3))
     iterations = np.zeros((steps, len(ctl)), dtype=int)
+    statuses = np.full((steps, len(ctl)), "", dtype=object)
     frozen = False
     try:
         for k in range(steps):
@@ -86,10 +95,11 @@ def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: flo
                 times[k, j] = (t1 - t0, t3 - t2, (t1 - t0) + (t3 - t2))
                 iterations[k, j] = qp_its[j]  # 0 where the step solved nothing (the local feedback)
                 qp_its[j] = 0
+                statuses[k, j], status[j] = status[j], ""
     finally:
         if frozen:
             gc.unfreeze()
-    return {"times": times, "iterations": iterations, "x_final": np.array(x)}
+    return {"times": times, "iterations": iterations, "statuses": statuses, "x_final": np.array(x)}
 
 
 def summary(labels: list[str], out: dict, *, skip: int, period: float) -> dict:
@@ -105,9 +115,11 @@ def summary(labels: list[str], out: dict, *, skip: int, period: float) -> dict:
             "max_ms": [float(a.max()), float(b.max())],
             "over_period": [int(np.sum(a > period * 1e3)), int(np.sum(b > period * 1e3))],
         }
-    its = out["iterations"]
+    its, st = out["iterations"], out["statuses"][skip:]
     return {"modes": labels, "steps_compared": int(t.shape[0]), "parts": rows,
             "qp_iterations_mean": [float(its[:, j].mean()) for j in range(its.shape[1])],
+            "truncated_steps": [int(np.sum(st[:, j] == "truncated")) for j in range(st.shape[1])],
+            "deadline_steps": [int(np.sum(st[:, j] == "deadline")) for j in range(st.shape[1])],
             "final_state_difference": float(np.max(np.abs(out["x_final"][0] - out["x_final"][1])))}
 
 
@@ -118,6 +130,8 @@ def main(argv=None) -> int:
     ap.add_argument("--skip", type=int, default=50, help="the first steps left out of the statistics (default 50)")
     ap.add_argument("--intervals", type=int, default=1750)
     ap.add_argument("--sampling-period", type=float, default=0.01)
+    ap.add_argument("--deadline", type=_deadline, default=None,
+                    help="PassiveMPC(deadline=...) for both: seconds, 'period' or 'cycle' (default: none)")
     ap.add_argument("--out", default=None, help="write the statistics as JSON here")
     args = ap.parse_args(argv)
     if not 0 <= args.skip < args.steps:
@@ -126,7 +140,8 @@ def main(argv=None) -> int:
 
     limit_threads()
     modes = [parse_mode(m) for m in args.modes]
-    out = run(modes, intervals=args.intervals, sampling_period=args.sampling_period, steps=args.steps)
+    out = run(modes, intervals=args.intervals, sampling_period=args.sampling_period, steps=args.steps,
+              deadline=args.deadline)
     labels = [label for label, _ in modes]
     res = summary(labels, out, skip=args.skip, period=args.sampling_period)
     print(f"{labels[0]} against {labels[1]}, {res['steps_compared']} steps (from step {args.skip + 1}), N = {args.intervals}")
@@ -136,6 +151,9 @@ def main(argv=None) -> int:
               f"p99 {p0:.2f} / {p1:.2f}; max {x0:.2f} / {x1:.2f}; over the period {o0} / {o1}")
     i0, i1 = res["qp_iterations_mean"]
     print(f"QP iterations per step {i0:.4f} / {i1:.4f}; final states apart by {res['final_state_difference']:.3g}")
+    if args.deadline is not None:
+        (t0, t1), (d0, d1) = res["truncated_steps"], res["deadline_steps"]
+        print(f"deadline {args.deadline}: truncated {t0} / {t1}, on the deadline {d0} / {d1}")
     if args.out:
         from passivempc.bench import machine
 

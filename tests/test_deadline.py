@@ -403,9 +403,13 @@ def _record_solver_budgets(mpc) -> list[float]:
 
 def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation():
     """deadline="cycle": the step's solve gets the period minus the time of its own preparation (the
-    prepare() call since the last step; without one, the median of the last preparations' times), so
-    that both fit in one period, at least a quarter of the period; before any preparation the whole
-    period."""
+    prepare() call since the last step; without one, the median of the last preparations' times) and
+    minus CYCLE_MARGIN of the period, so that both fit in one period, at least a quarter of the period;
+    before any preparation the whole period."""
+    from passivempc.controller import CYCLE_MARGIN
+
+    assert CYCLE_MARGIN == 0.03
+    kept = 0.2 * (1.0 - CYCLE_MARGIN)
     ocp = msd_problem()
     mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="cycle")
     assert mpc.deadline == 0.2 and mpc.feedback_budget() == 0.2
@@ -413,13 +417,13 @@ def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation()
     mpc.step(np.zeros(2))
     mpc.update_z(supply=0.0)
     mpc.prepare()
-    assert len(mpc._prepare_times) == 1 and 0.2 - mpc._prepare_times[0] == mpc.feedback_budget()
+    assert len(mpc._prepare_times) == 1 and kept - mpc._prepare_times[0] == mpc.feedback_budget()
     mpc._prepare_times.extend([0.15, 0.15])  # the recent median is 0.15, but this step's own preparation counts
-    assert mpc.feedback_budget() == 0.2 - mpc._prepared_for
+    assert mpc.feedback_budget() == kept - mpc._prepared_for
     mpc._prepared_for = 0.12  # a long preparation of this step: the solver gets the rest of the period
     seen = _record_solver_budgets(mpc)
     mpc.step(np.array(mpc.plan.trajectory.x[mpc.steps_per_sample]))
-    assert 0.0 < seen[-1] <= 0.08 + 1e-12
+    assert 0.0 < seen[-1] <= kept - 0.12 + 1e-12
     # no preparation since that step: the median of the last ones (0.15, 0.15 and the first)
     assert mpc._prepared_for == 0.0 and mpc.feedback_budget() == pytest.approx(0.05)
     mpc._prepare_times.extend([0.5] * 5)  # preparations longer than the period: a quarter of it is left

@@ -207,7 +207,8 @@ def test_transient_steps_reports_each_steps_cycle_and_qp(tmp_path):
 def test_lockstep_times_two_controllers_pair_by_pair(tmp_path):
     """benchmarks/lockstep.py: two controllers of the same mode in lockstep share nothing (their loops
     end in the same state, to the bit, with the same QP iterations); two modes are timed per part of
-    the cycle, whose parts add up, over the steps after those skipped."""
+    the cycle, whose parts add up, over the steps after those skipped; with --deadline the steps it
+    stopped are counted per mode."""
     spec = importlib.util.spec_from_file_location("lockstep", Path(__file__).parents[1] / "benchmarks" / "lockstep.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
@@ -217,6 +218,14 @@ def test_lockstep_times_two_controllers_pair_by_pair(tmp_path):
     same = json.loads(out.read_text())
     assert same["final_state_difference"] == 0.0 and same["qp_iterations_mean"][0] == same["qp_iterations_mean"][1]
     assert same["steps_compared"] == 25 and same["machine"]["cpu_details"] is not None
+    assert same["truncated_steps"] == [0, 0] and same["deadline_steps"] == [0, 0]  # no deadline
+    # a deadline that no QP iteration fits: every step compared is stopped by it (its plan truncated,
+    # or the shifted plan), in both modes
+    out = tmp_path / "deadline.json"
+    assert script.main([*small, "--modes", "sqp-ipm-rti", "sqp-ipm-rti", "--deadline", "1e-6", "--out", str(out)]) == 0
+    stopped = json.loads(out.read_text())
+    for j in (0, 1):
+        assert stopped["truncated_steps"][j] + stopped["deadline_steps"][j] == stopped["steps_compared"] == 25
     out = tmp_path / "two.json"
     # 80 steps: the first one-iteration QP (after which the default's first steps are centred) is the 56th
     longer = [*small[:4], "--steps", "80", "--skip", "5"]
@@ -311,16 +320,47 @@ def test_a_fixed_input_in_the_ocp_converged_sqp_matches_ipopt():
     (4, 0, False, False, 3),  # a hard QP solved after the measurement: three of its four ahead next time
     (4, 2, False, False, 3),  # not enough ahead (the budget ran out): the feedback's extra one too
     (4, 3, True, False, 3),  # converged ahead in three: the same again
-    (2, 1, True, False, 0),  # one ahead, one after: a single iteration may now take both
+    (2, 1, True, False, 0),  # one ahead, one after: a single iteration may now take both (a probe)
     (3, 1, True, False, 1),  # one ahead, but two after: the measured state needs them, keep one ahead
     (1, 0, False, True, 1),  # the feedback's deadline stopped it: it needed more, take them all ahead
     (3, 2, True, True, 3),
 ])
 def test_the_iterations_ahead_follow_the_last_qp(total, ahead, converged, timed_out, expected):
     """StageIPM(iterate_ahead=True): the next preparation's iterations ahead, from the last real-time QP."""
-    from passivempc.stage_ipm import StageIPMInstance
+    from passivempc.stage_ipm import AheadPolicy
 
-    assert StageIPMInstance._next_ahead(total, ahead, converged, timed_out) == expected
+    assert AheadPolicy().next(total, ahead, converged, timed_out) == expected
+
+
+def test_failed_probes_for_one_iteration_qps_wait_longer_each_time():
+    """After a QP of one iteration ahead and one after, the next goes without (a probe for the end of the
+    transient); a probe that needs more makes the next probe wait 2, 4, 8, then 16 such QPs, and a probe
+    that converges in one iteration ends the waiting."""
+    from passivempc.stage_ipm import AheadPolicy
+
+    p = AheadPolicy()
+
+    def waits_until_probe():
+        """Such QPs (one ahead to convergence, one after) until the policy probes (returns 0)."""
+        for n in range(100):
+            if p.next(2, 1, True) == 0:
+                return n
+        raise AssertionError("no probe in 100 QPs")
+
+    assert waits_until_probe() == 0
+    waits = []
+    for _ in range(6):
+        assert p.next(3, 0, False) == 2  # the probe needed three: two ahead next time
+        assert p.next(3, 2, True) == 2   # converged in two ahead: the same (no probe counted)
+        waits.append(waits_until_probe())
+    assert waits == [2, 4, 8, 16, 16, 16]
+    # a probe stopped by its deadline failed too
+    assert p.next(1, 0, False, True) == 1
+    # a probe that converges in one iteration: none ahead, and the next probe does not wait
+    assert waits_until_probe() == 16
+    assert p.next(1, 0, False) == 0
+    assert p.next(2, 0, False) == 1
+    assert waits_until_probe() == 0
 
 
 def test_iterate_ahead_is_checked_and_off_for_converging_qps():
@@ -358,7 +398,8 @@ def test_iterating_ahead_moves_the_transients_iterations_before_the_measurement(
 def test_a_centred_first_step_follows_a_one_iteration_qp():
     """StageIPM(rti_centred_step=True), the default: a real-time QP's first iteration is a centred step
     exactly when the QP before it was a real-time one that converged in one iteration (not after a
-    converging SQP's QPs: the run's cold solve, a cold re-try); on the arm at N = 175 over 6 s (the
+    converging SQP's QPs: the run's cold solve, a cold re-try), unless a centred step that needed more
+    iterations makes it wait; on the arm at N = 175 over 6 s (the
     transient, the infeasible states near t = 2 s with their fallbacks, the approach to x_bar) most
     real-time QPs are such, each again in one iteration, and the loop keeps the fallbacks, the cost
     and the final state of Mehrotra's first steps."""
@@ -383,8 +424,24 @@ def test_a_centred_first_step_follows_a_one_iteration_qp():
     (plain, plain_log), (res, log) = runs[False], runs[True]
     assert not any(first for _, first, _, _ in plain_log)
     assert log[0][0] and not log[0][1]  # the cold solve's first QP
-    for (converge_before, _, ok_before, its_before), (converge, first, _, _) in zip(log, log[1:]):
-        assert first == (not converge and not converge_before and ok_before and its_before == 1)
+    # centred exactly after a real-time QP that converged in one iteration, but for the QPs a failed
+    # centred step makes wait (one that needed more iterations: the next such 2, 4, 8, then 16 wait)
+    gap = wait = 0
+    failures = 0
+    for (converge_before, first_before, ok_before, its_before), (converge, first, _, _) in zip(log, log[1:]):
+        if first_before:
+            if ok_before and its_before == 1:
+                gap = wait = 0
+            else:
+                failures += 1
+                gap = min(max(2 * gap, 2), 16)
+                wait = gap
+        eligible = not converge and not converge_before and ok_before and its_before == 1
+        if eligible and wait > 0:
+            wait -= 1
+            eligible = False
+        assert first == eligible
+    assert failures >= 1  # the waiting is exercised (measured: 2 centred steps needed two iterations)
     real_time = [its for converge, _, _, its in log if not converge]
     centred_qps = [its for _, first, _, its in log if first]
     assert len(centred_qps) >= 0.5 * len(real_time) and sum(its == 1 for its in centred_qps) >= 0.9 * len(centred_qps)

@@ -94,7 +94,7 @@ def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=Non
                      beta=None, gamma=None, out=None):
     """Options shared by `robot` and `run`; a None default means "the example's own"."""
     p.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period|cycle",
-                   help="a deadline per real-time step's feedback (cycle: the period minus the preparation; default: none, "
+                   help="a deadline per real-time step's feedback (cycle: the period minus the preparation and a 3 %% margin; default: none, "
                         "so results do not depend on the machine's speed)")
     _add_soft_option(p)
     p.add_argument("--recover-after", type=_recover_after, default=1, metavar="N|none",
@@ -148,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--no-progress", action="store_true", help="no progress output")
     _add_soft_option(bench)
     bench.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period|cycle",
-                       help="a deadline per real-time step's feedback (cycle: the period minus the preparation; default: none); "
+                       help="a deadline per real-time step's feedback (cycle: the period minus the preparation and a 3 %% margin; default: none); "
                             "a stopped QP's plan is applied if it is feasible enough (truncated), else the shifted plan")
     from .campaign import add_parser as add_campaign_parser
 

@@ -48,6 +48,12 @@ from .ocp_solver import OCPSolver, Solution
 from .solvers import SolveStatus
 from .transcription import Layout, MultipleShooting
 
+# deadline="cycle": the share of the period kept back from the step's budget for the errors of the
+# time estimates (the post-processing after the QP, whose median the solver reserves, took up to 0.66
+# against 0.39 ms on the arm at N = 1750; with it no cycle of the transient passed the period in eight
+# 3 s runs, against 15 cycles, up to 11.9 ms, without it: BENCHMARKS.md "The cycle's margin")
+CYCLE_MARGIN = 0.03
+
 __all__ = ["PassiveMPC", "Solution", "ControlStep", "ZUpdate"]
 
 ZUpdate = Literal["measured", "predicted"]
@@ -126,7 +132,8 @@ class PassiveMPC:
     - `deadline`: seconds from the call of `step` by which every in-loop solve returns, > 0
       (`"period"`: the sampling period; `"cycle"`: the sampling period minus the time of this
       step's preparation (its `prepare()` call; without one since the last step, the median of the
-      last 15), but at least a quarter of the period, so that preparation and feedback together fit
+      last 15) and minus `CYCLE_MARGIN` (3 %) of the period for the errors of the time estimates,
+      but at least a quarter of the period, so that preparation and feedback together fit
       in one period, the preparation iterating ahead in at most half of it; None, the default: no deadline,
       so that results do not depend on the machine's speed). A solve stopped by it has status
       `truncated` when its stopped QP left a feasible enough plan (see `SQP(truncated_tol=...)`),
@@ -473,13 +480,13 @@ class PassiveMPC:
 
     def feedback_budget(self) -> float | None:
         """The seconds the next `step` may take from its call (None: no deadline): `deadline`, or with
-        `deadline="cycle"` the period minus the time of the `prepare()` call made since the last step
-        (without one, the lower median of the last preparations' times), at least a quarter of the
-        period."""
+        `deadline="cycle"` the period less `CYCLE_MARGIN` of it and the time of the `prepare()` call
+        made since the last step (without one, the lower median of the last preparations' times), at
+        least a quarter of the period."""
         if self.deadline is None or not self._cycle or not self._prepare_times:
             return self.deadline
         prepared = self._prepared_for if self._prepared_for > 0.0 else self._prepare_times.median()
-        return max(self.deadline - prepared, 0.25 * self.deadline)
+        return max((1.0 - CYCLE_MARGIN) * self.deadline - prepared, 0.25 * self.deadline)
 
     def update_z(self, *, supply: float | None = None, outputs=None) -> float:
         """Carry z over the sampling period just applied (eq. (12), Theorem 2) and return the new z.

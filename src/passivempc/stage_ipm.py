@@ -35,7 +35,7 @@ from ._timing import RecentTimes
 from ._validation import positive, positive_int
 from .qp import QPResult, QPStructure, QPWarmStart, StageQP
 
-__all__ = ["StageIPM", "StageIPMInstance", "QPStatus"]
+__all__ = ["StageIPM", "StageIPMInstance", "AheadPolicy", "QPStatus"]
 
 
 @dataclass(frozen=True)
@@ -102,7 +102,9 @@ class StageIPM:
       iterate and takes what the measured state changes, about one iteration, so that the
       transient's hard QPs no longer keep the plant waiting. The QP's solution is the same to the
       real-time tolerances (not to the bit); where the last QP needed one iteration (after the
-      transient) nothing changes. Default True.
+      transient) nothing changes. Whether the transient is over only a QP with none ahead tells:
+      after one iteration ahead and one after, the next QP is such a probe, and one that needs
+      more makes the next probe wait (`AheadPolicy`). Default True.
     - `threads`: 1 (the default), or 2: every sweep and pass of the interior point is split near
       the middle of the horizon (at 0.44 N), a helper thread taking the first part as a QP of its
       own whose end state is fixed by a multiplier, the caller the rest; the two meet in a small
@@ -121,11 +123,14 @@ class StageIPM:
       one backward and one forward sweep towards the centring target max(0.1 mu, min(mu, 0.1
       `rti_optimality_tol`)), without Mehrotra's affine predictor and its corrector, so a
       one-iteration QP's feedback is two sweeps shorter; after a QP that needed more (the transient)
-      every iteration is Mehrotra's, which takes fewer of them there. Measured on the arm at N = 1750
-      against False, the two loops in lockstep (`benchmarks/lockstep.py`; BENCHMARKS.md "A centred
-      first step after one-iteration QPs"): the controller's step call 0.79-0.83 of the time, the
-      cycle 0.93-0.95; over the 25 s scenario the cost +0.199 % over IPOPT's against +0.196 %, and
-      1.0960 QP iterations per step against 1.0912. Default True.
+      every iteration is Mehrotra's, which takes fewer of them there. A centred step that needed
+      more than one iteration makes the next ones wait 2, 4, 8, then 16 such QPs (a `Backoff`: at
+      the transient's end on the arm every third QP was a centred one that needed two). Measured
+      on the arm at N = 1750 against False, the two loops in lockstep (`benchmarks/lockstep.py`;
+      BENCHMARKS.md "A centred first step after one-iteration QPs"): the controller's step call
+      0.79-0.83 of the time, the cycle 0.93-0.95; over the 25 s scenario the cost +0.199 % over
+      IPOPT's against +0.196 %, and 1.0936 QP iterations per step against 1.0912 ("Probing for
+      the end of the transient"). Default True.
 
     **Raises**
 
@@ -208,6 +213,74 @@ _PASSED = {"max_iter", "verbose", "split_steps", "infinity", "divergence_factor"
            "boundary_fraction_min", "threads"}
 
 
+class Backoff:
+    """When to try again a choice that can fail (a probe for one-iteration QPs, a centred first step):
+    after a failure the next try waits 2, 4, 8, then 16 chances; a success ends the waiting."""
+
+    MAX_WAIT: ClassVar[int] = 16
+
+    def __init__(self):
+        self.wait = 0  # chances to let pass before the next try
+        self.gap = 0   # the wait after the next failure (doubling, reset by a success)
+
+    def ready(self) -> bool:
+        """One chance: whether to try now (else the chance is counted off the wait)."""
+        if self.wait > 0:
+            self.wait -= 1
+            return False
+        return True
+
+    def failed(self) -> None:
+        self.gap = min(max(2 * self.gap, 2), self.MAX_WAIT)
+        self.wait = self.gap
+
+    def succeeded(self) -> None:
+        self.gap = self.wait = 0
+
+
+class AheadPolicy:
+    """How many iterations a real-time preparation takes ahead (`StageIPM(iterate_ahead=True)`), from
+    the last real-time QPs: `next(...)` after each one. Its state is whether the last QP was a probe
+    and how long the next probe waits (a `Backoff`).
+
+    - The feedback stopped on its time limit: the QP needed more than it got, so the next
+      preparation takes all of them ahead (it stops on its own time limit).
+    - It iterated ahead to convergence in `ahead` >= 2: the same again (fewer if the next converges
+      sooner). With `ahead` = 1 and more than one feedback iteration: 1 again.
+    - With `ahead` = 1 to convergence and one feedback iteration the QP may need a single iteration
+      in all (once the transient is over one iteration takes both the plan's gaps and the measured
+      state), which only a QP without an iteration ahead tells: that QP is a probe, none ahead. A
+      probe that needs more than one iteration makes the next one wait 2, 4, 8, then 16 such QPs
+      (a probe that converges in one ends the waiting): in the transient on the arm at N = 1750 with
+      `deadline="cycle"`, where the preparation's budget leaves room for one iteration ahead, every
+      other QP was such a probe, and took three iterations after the measurement where one ahead
+      and one after did (BENCHMARKS.md, "Probing for the end of the transient").
+    - Otherwise (none ahead, or not enough): all the iterations but the feedback's one.
+    """
+
+    def __init__(self):
+        self.probing = False  # the last QP was prepared with none ahead to probe for one-iteration QPs
+        self.probes = Backoff()
+
+    def next(self, total: int, ahead: int, converged: bool, timed_out: bool = False) -> int:
+        """The next preparation's iterations ahead after a real-time QP of `total` iterations, `ahead`
+        of them before the measurement, which `converged` (reached the tolerances at the predicted
+        state) or not; `timed_out`: the feedback stopped on its time limit."""
+        if self.probing and ahead == 0:
+            (self.probes.succeeded if total <= 1 and not timed_out else self.probes.failed)()
+        self.probing = False
+        if timed_out:
+            return max(total, 1)
+        if ahead > 0 and converged:
+            if ahead >= 2:
+                return ahead
+            if total - ahead > 1 or not self.probes.ready():
+                return 1
+            self.probing = True
+            return 0
+        return max(total - 1, 0)
+
+
 class StageIPMInstance:
     """The compiled solver for one QP shape, behind the QP-solver protocol of `passivempc.qp`."""
 
@@ -227,8 +300,11 @@ class StageIPMInstance:
         self._tails = RecentTimes()
         # the iterations the next real-time preparation takes ahead (see ahead_iterations)
         self._ahead = 0
-        # whether the next real-time QP's first step is centred (see rti_centred_step)
+        self._ahead_policy = AheadPolicy()
+        # whether the next real-time QP's first step is centred (see rti_centred_step), and when after
+        # a centred first step that needed more than one iteration
         self._centred = False
+        self._centred_tries = Backoff()
 
     supports_time_limit = True
 
@@ -284,30 +360,10 @@ class StageIPMInstance:
 
     def ahead_iterations(self, *, converge: bool) -> int:
         """The iterations the next preparation may take ahead at the predicted state: 0 for a converging
-        SQP's QP or without `iterate_ahead`; else from the last real-time QP (`_next_ahead`)."""
+        SQP's QP or without `iterate_ahead`; else from the last real-time QPs (`AheadPolicy`)."""
         if converge or not self.options.iterate_ahead:
             return 0
         return min(self._ahead, self.options.max_iter)
-
-    @staticmethod
-    def _next_ahead(total: int, ahead: int, converged: bool, timed_out: bool = False) -> int:
-        """The next preparation's iterations ahead from the last real-time QP: `total` iterations, of them
-        `ahead` before the measurement, which `converged` (reached the tolerances) or not; `timed_out`:
-        the feedback stopped on its time limit.
-
-        - The feedback stopped on its time limit: the QP needed more than it got, so the next
-          preparation takes all of them ahead (it stops on its own time limit).
-        - It iterated ahead to convergence in `ahead` >= 2: the same again (fewer if the next converges
-          sooner). With `ahead` = 1 and one feedback iteration the QP may need a single iteration in
-          all (the iteration ahead took the plan's gaps, the feedback d0; one iteration takes both
-          once the transient is over): none ahead; with more feedback iterations, 1.
-        - Otherwise (none ahead, or not enough): all the iterations but the feedback's one.
-        """
-        if timed_out:
-            return max(total, 1)
-        if ahead > 0 and converged:
-            return ahead if ahead >= 2 else (0 if total - ahead <= 1 else 1)
-        return max(total - 1, 0)
 
     def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None,
               prepared: PreparedQP | None = None) -> QPResult:
@@ -327,11 +383,15 @@ class StageIPMInstance:
                                  soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic, prepared=prepared,
                                  time_limit=limit)
         if not converge:
-            self._ahead = self._next_ahead(res.iterations, res.ahead_iterations, prepared is not None and prepared.ahead_converged,
-                                           res.status == QPStatus.TIME_LIMIT)
-        # a converging QP (a run's first, cold solve) makes the next real-time QP a Mehrotra one
-        self._centred = (not converge and self.options.rti_centred_step and res.status == QPStatus.CONVERGED
-                         and res.iterations == 1)
+            self._ahead = self._ahead_policy.next(res.iterations, res.ahead_iterations,
+                                                  prepared is not None and prepared.ahead_converged,
+                                                  res.status == QPStatus.TIME_LIMIT)
+        # a converging QP (a run's first, cold solve) makes the next real-time QP a Mehrotra one; a
+        # centred first step that did not converge in one iteration waits before the next (a Backoff)
+        one = not converge and res.status == QPStatus.CONVERGED and res.iterations == 1
+        if not converge and settings.centred_first:
+            (self._centred_tries.succeeded if one else self._centred_tries.failed)()
+        self._centred = one and self.options.rti_centred_step and self._centred_tries.ready()
         nv = self.structure.nv
         out = QPResult(
             ok=res.ok, message=res.message, iterations=res.iterations, step=res.step,
