@@ -35,7 +35,7 @@ from ._timing import RecentTimes
 from ._validation import positive, positive_int
 from .qp import QPResult, QPStructure, QPWarmStart, StageQP
 
-__all__ = ["StageIPM", "StageIPMInstance", "AheadPolicy", "QPStatus"]
+__all__ = ["StageIPM", "StageIPMInstance", "AheadPolicy", "Backoff", "QPStatus"]
 
 
 @dataclass(frozen=True)
