@@ -259,13 +259,18 @@ class AheadPolicy:
     """
 
     def __init__(self):
+        self.ahead = 0        # the iterations the next preparation takes ahead (the last `next`)
         self.probing = False  # the last QP was prepared with none ahead to probe for one-iteration QPs
         self.probes = Backoff()
 
     def next(self, total: int, ahead: int, converged: bool, timed_out: bool = False) -> int:
-        """The next preparation's iterations ahead after a real-time QP of `total` iterations, `ahead`
-        of them before the measurement, which `converged` (reached the tolerances at the predicted
-        state) or not; `timed_out`: the feedback stopped on its time limit."""
+        """The next preparation's iterations ahead (also kept as `self.ahead`) after a real-time QP of
+        `total` iterations, `ahead` of them before the measurement, which `converged` (reached the
+        tolerances at the predicted state) or not; `timed_out`: the feedback stopped on its time limit."""
+        self.ahead = self._next(total, ahead, converged, timed_out)
+        return self.ahead
+
+    def _next(self, total: int, ahead: int, converged: bool, timed_out: bool) -> int:
         if self.probing and ahead == 0:
             (self.probes.succeeded if total <= 1 and not timed_out else self.probes.failed)()
         self.probing = False
@@ -299,7 +304,6 @@ class StageIPMInstance:
         # 15 for it, at most half the limit. Without it a 5 ms deadline's QPs ended 0.7-0.9 ms late.
         self._tails = RecentTimes()
         # the iterations the next real-time preparation takes ahead (see ahead_iterations)
-        self._ahead = 0
         self._ahead_policy = AheadPolicy()
         # whether the next real-time QP's first step is centred (see rti_centred_step), and when after
         # a centred first step that needed more than one iteration
@@ -348,8 +352,9 @@ class StageIPMInstance:
     @property
     def centred_next(self) -> bool:
         """Whether the next real-time QP's first iteration is a centred step: with `rti_centred_step`, after
-        a real-time QP that converged in one iteration (each QP sets it for the next). Writable, so that a
-        replay of captured QPs solves each with the loop's choice."""
+        a real-time QP that converged in one iteration, unless a centred step that needed more makes it
+        wait (each QP sets it for the next). Writable, so that a replay of captured QPs solves each with
+        the loop's choice."""
         return self._centred
 
     @centred_next.setter
@@ -363,7 +368,7 @@ class StageIPMInstance:
         SQP's QP or without `iterate_ahead`; else from the last real-time QPs (`AheadPolicy`)."""
         if converge or not self.options.iterate_ahead:
             return 0
-        return min(self._ahead, self.options.max_iter)
+        return min(self._ahead_policy.ahead, self.options.max_iter)
 
     def solve(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool, time_limit: float | None = None,
               prepared: PreparedQP | None = None) -> QPResult:
@@ -383,9 +388,8 @@ class StageIPMInstance:
                                  soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic, prepared=prepared,
                                  time_limit=limit)
         if not converge:
-            self._ahead = self._ahead_policy.next(res.iterations, res.ahead_iterations,
-                                                  prepared is not None and prepared.ahead_converged,
-                                                  res.status == QPStatus.TIME_LIMIT)
+            self._ahead_policy.next(res.iterations, res.ahead_iterations, prepared is not None and prepared.ahead_converged,
+                                    res.status == QPStatus.TIME_LIMIT)
         # a converging QP (a run's first, cold solve) makes the next real-time QP a Mehrotra one; a
         # centred first step that did not converge in one iteration waits before the next (a Backoff)
         one = not converge and res.status == QPStatus.CONVERGED and res.iterations == 1
