@@ -359,6 +359,29 @@ static PMPC_INLINE void mac(double *restrict out, int rows, int cols, const doub
     }
 }
 
+/* out[i] += sum_l M(l, i) x[l] for i < cols, l < inner: the dot products of M's contiguous columns
+ * (ld ldm) with x (M' x), four terms at a time in a vector and then summed across it. In place of
+ * scalar loops of one dependent chain per entry (the costates' Pi' nu, the backward substitution's
+ * A' h and B' h, the forward sweep's G' nu, the stationarity's A' pi and B' pi) these took the time
+ * per iteration to 0.95 on the transient's QPs (BENCHMARKS.md, "Dot products in vectors"). */
+static PMPC_INLINE void tmac(double *restrict out, int cols, const double *restrict M, int ldm, int inner, const double *restrict x)
+{
+    for (int i = 0; i < cols; ++i) {
+        const double *m = M + i * ldm;
+        int l = 0;
+        double t = out[i];
+#if defined(__GNUC__)
+        if (inner >= 4) {
+            v4d acc = *(const v4d *)m * *(const v4d *)x;
+            for (l = 4; l + 4 <= inner; l += 4) acc += *(const v4d *)(m + l) * *(const v4d *)(x + l);
+            t += (acc[0] + acc[2]) + (acc[1] + acc[3]);
+        }
+#endif
+        for (; l < inner; ++l) t += m[l] * x[l];
+        out[i] = t;
+    }
+}
+
 /* The costates (multipliers of the dynamics) after the last step: pi_k moves by the dual step
  * length api towards the costate of the last corrector's Newton system, p_{k+1} + P_{k+1} ds_{k+1}
  * + Pi_{k+1} nu. The Newton step does not use them, so they are applied lazily: stage by stage in
@@ -374,12 +397,8 @@ static PMPC_INLINE void costate_stage(const fact_t *f, const double *pvec, const
     double o[NX];
     for (int i = 0; i < NX; ++i) o[i] = pvec[(k + 1) * NX + i];
     mac(o, NX, 1, f->P + (k + 1) * SZ_P, NX, NX, dv + (k + 1) * NS, NX);
-    const double *PiT1 = f->Pi + (k + 1) * NX * ne;
-    for (int i = 0; i < NX; ++i) {
-        double t = o[i];
-        for (int j = 0; j < ne; ++j) t += EL(PiT1, j, i, ne) * nuv[j];
-        pi[k * NX + i] += api * (t - pi[k * NX + i]);
-    }
+    tmac(o, NX, f->Pi + (k + 1) * NX * ne, ne, ne, nuv);
+    for (int i = 0; i < NX; ++i) pi[k * NX + i] += api * (o[i] - pi[k * NX + i]);
 }
 
 /* The variables of one stage (i0 .. i0 + ns - 1): 1/slacks, the barrier diagonal sg and the
@@ -427,12 +446,9 @@ static PMPC_INLINE void back_stage(long k, const double *Ak, const double *Bk, c
                                    double *dvk, double *esn, double *pk, const int ne)
 {
     double fu[NU], k0[NU], bk[NX];
-    for (int i = 0; i < NU; ++i) {
-        double t = qk[NX + i];
-        for (int l = 0; l < NX; ++l) t += EL(Bk, l, i, NX) * h[l];
-        fu[i] = t;
-        k0[i] = -t;
-    }
+    for (int i = 0; i < NU; ++i) fu[i] = qk[NX + i];
+    tmac(fu, NU, Bk, NX, NX, h);
+    for (int i = 0; i < NU; ++i) k0[i] = -fu[i];
     fuu_solve(Lk, k0, 1);
     for (int i = 0; i < NU; ++i) dvk[NX + i] = k0[i];
     for (int i = 0; i < NX; ++i) bk[i] = rs * ck[i];
@@ -445,9 +461,9 @@ static PMPC_INLINE void back_stage(long k, const double *Ak, const double *Bk, c
     for (int i = 0; i < NX; ++i) {
         double t = qk[i];
         for (int l = 0; l < NU; ++l) t += EL(Kk, l, i, NU) * fu[l];
-        for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * h[l];
         pk[i] = t;
     }
+    tmac(pk, NX, Ak, NX, NX, h);
 }
 
 /* Stage 0's share of the predictor's backward substitution, the only part of the factorisation
@@ -551,18 +567,16 @@ static PMPC_INLINE void prefetch_forward_stage(const fact_t *f, const iter_t *s,
 /* S -= G' Fuu^{-1} G = W' W with W = Li G (one stage's share of the terminal Schur complement) */
 static PMPC_INLINE void terminal_schur(fact_t *f, const double *Lk, const double *Gk, const int ne)
 {
-    double W[NU * NX];
-    for (int j = 0; j < ne; ++j)
-        for (int i = 0; i < NU; ++i) {
+    /* W' (ne x NU, its columns contiguous) and -W (NU x ne): S += W' (-W), vectors down S's columns */
+    double Wt[NU * NX], Wn[NU * NX];
+    for (int i = 0; i < NU; ++i)
+        for (int j = 0; j < ne; ++j) {
             double t = 0.0;
             for (int l = 0; l <= i; ++l) t += EL(Lk, i, l, NU) * EL(Gk, j, l, ne);
-            EL(W, i, j, NU) = t;
+            EL(Wt, j, i, ne) = t;
+            EL(Wn, i, j, NU) = -t;
         }
-    for (int j = 0; j < ne; ++j)
-        for (int l = 0; l < NU; ++l) {
-            const double a = EL(W, l, j, NU);
-            for (int i = 0; i < ne; ++i) EL(f->S, i, j, ne) -= EL(W, l, i, NU) * a;
-        }
+    mac(f->S, ne, ne, Wt, ne, NU, Wn, NU);
 }
 
 /* The part of the factorisation sweep's stage k that follows from K_k, L_k and P_{k+1} without
@@ -878,11 +892,8 @@ static PMPC_INLINE int forward_range(const fact_t *f, iter_t *s, const double *A
         double *dvk = s->dv + k * NS;
         double u[NU], gn[NU];
         if (k + 1 < hi) prefetch_forward_stage(f, s, A, B, ct, k + 1, ne);
-        for (int i = 0; i < NU; ++i) {
-            double t = 0.0;
-            for (int j = 0; j < ne; ++j) t += EL(Gk, j, i, ne) * nuv[j];
-            gn[i] = t;
-        }
+        for (int i = 0; i < NU; ++i) gn[i] = 0.0;
+        tmac(gn, NU, Gk, ne, ne, nuv);
         if (ne > 0) fuu_solve(Lk, gn, 1);
         for (int i = 0; i < NU; ++i) {
             double t = dvk[NX + i] - (ne > 0 ? gn[i] : 0.0);
@@ -1578,16 +1589,16 @@ static double stationarity_range(long N, const double *H, const double *g, const
         const int ns = k < N ? NS : NX;
         const double *p1 = pi + k * NX;
         const double *Ak = A + k * NX * NX, *Bk = B + k * NX * NU;
-        double hv[NS];
+        double hv[NS], cp[NS] = {0.0};
         for (int i = 0; i < ns; ++i) hv[i] = g[k * NS + i];
         mac(hv, ns, 1, H + k * NS * NS, ns, ns, v + k * NS, ns);
+        if (k < N) {  /* the dynamics' columns: A_k' pi_k, B_k' pi_k */
+            tmac(cp, NX, Ak, NX, NX, p1);
+            tmac(cp + NX, NU, Bk, NX, NX, p1);
+        }
         for (int i = 0; i < ns; ++i) {
             long ii = k * NS + i;
-            double t = hv[i] - ll[ii] + lu[ii];
-            if (k < N) {
-                if (i < NX) for (int l = 0; l < NX; ++l) t += EL(Ak, l, i, NX) * p1[l];
-                else for (int l = 0; l < NX; ++l) t += EL(Bk, l, i - NX, NX) * p1[l];
-            }
+            double t = hv[i] - ll[ii] + lu[ii] + cp[i];
             if (k > 0 && i < NX) t -= pi[(k - 1) * NX + i];
             if (k == N) for (int j = 0; j < NE; ++j) if (eidx[j] == i) t += nu[j];
             if (bm[ii] & 16) {
