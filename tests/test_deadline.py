@@ -408,7 +408,7 @@ def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation()
     before any preparation the whole period."""
     from passivempc.controller import CYCLE_MARGIN
 
-    assert CYCLE_MARGIN == 0.03
+    assert CYCLE_MARGIN == 0.03  # the value the documents state (docs/features.md, PassiveMPC's docstring)
     kept = 0.2 * (1.0 - CYCLE_MARGIN)
     ocp = msd_problem()
     mpc = pm.PassiveMPC(ocp, sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="cycle")

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from ._errors import InvalidArgumentError
 from ._threads import limit_threads
+from .controller import CYCLE_MARGIN
 from .registry import SOLVER_NAMES, solver_from_name
 
 DEFAULT_DURATION = 25.0  # seconds: the real arm settles (error < 1e-2) at about 19.9 s (see README)
@@ -68,6 +69,8 @@ def _number_or_word(word: str, word_value, convert, valid, hint: str, *, also: t
 
 _deadline = _number_or_word("period", "period", float, lambda v: math.isfinite(v) and v > 0, "a positive number of seconds (such as 0.01)",
                             also=("cycle",))
+# what --deadline cycle leaves the step (argparse help: "%%" for a percent sign)
+_CYCLE_HELP = f"cycle: the period minus the preparation and a {CYCLE_MARGIN * 100:g} %% margin"
 _recover_after = _number_or_word("none", None, int, lambda v: v >= 1, "a whole number of failed steps >= 1")
 
 
@@ -94,7 +97,7 @@ def _add_run_options(p: argparse.ArgumentParser, *, duration=None, intervals=Non
                      beta=None, gamma=None, out=None):
     """Options shared by `robot` and `run`; a None default means "the example's own"."""
     p.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period|cycle",
-                   help="a deadline per real-time step's feedback (cycle: the period minus the preparation and a 3 %% margin; default: none, "
+                   help=f"a deadline per real-time step's feedback ({_CYCLE_HELP}; default: none, "
                         "so results do not depend on the machine's speed)")
     _add_soft_option(p)
     p.add_argument("--recover-after", type=_recover_after, default=1, metavar="N|none",
@@ -148,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--no-progress", action="store_true", help="no progress output")
     _add_soft_option(bench)
     bench.add_argument("--deadline", type=_deadline, default=None, metavar="SECONDS|period|cycle",
-                       help="a deadline per real-time step's feedback (cycle: the period minus the preparation and a 3 %% margin; default: none); "
+                       help=f"a deadline per real-time step's feedback ({_CYCLE_HELP}; default: none); "
                             "a stopped QP's plan is applied if it is feasible enough (truncated), else the shifted plan")
     from .campaign import add_parser as add_campaign_parser
 
