@@ -359,6 +359,37 @@ static PMPC_INLINE void mac(double *restrict out, int rows, int cols, const doub
     }
 }
 
+/* mac for a symmetric n x n result of which only the upper triangle is wanted: column j's rows
+ * 0 .. j (in whole vectors, so a few rows below the diagonal too), the rest left as they are. For
+ * the factorisation's A' P A and Fux' K, in place of full products and a symmetrisation: 0.92-0.93
+ * of the time per iteration on the captured QPs (BENCHMARKS.md, "Half of the symmetric products"). */
+static PMPC_INLINE void mac_upper(double *restrict out, int n, const double *restrict M, int ldm, int inner, const double *restrict X, int ldx)
+{
+    for (int j = 0; j < n; ++j) {
+        double *o = out + j * n;
+        int i = 0;
+#if defined(__GNUC__) && defined(__AVX512F__)
+        for (; i <= j && i + 8 <= n; i += 8) {
+            v8d acc = *(const v8d *)(o + i);
+            for (int l = 0; l < inner; ++l) acc += *(const v8d *)(M + l * ldm + i) * X[l + j * ldx];
+            *(v8d *)(o + i) = acc;
+        }
+#endif
+#if defined(__GNUC__)
+        for (; i <= j && i + 4 <= n; i += 4) {
+            v4d acc = *(const v4d *)(o + i);
+            for (int l = 0; l < inner; ++l) acc += *(const v4d *)(M + l * ldm + i) * X[l + j * ldx];
+            *(v4d *)(o + i) = acc;
+        }
+#endif
+        for (; i <= j; ++i) {
+            double acc = o[i];
+            for (int l = 0; l < inner; ++l) acc += M[l * ldm + i] * X[l + j * ldx];
+            o[i] = acc;
+        }
+    }
+}
+
 /* out[i] += sum_l M(l, i) x[l] for i < cols, l < inner: the dot products of M's contiguous columns
  * (ld ldm) with x (M' x), four terms at a time in a vector and then summed across it. In place of
  * scalar loops of one dependent chain per entry (the costates' Pi' nu, the backward substitution's
@@ -595,17 +626,19 @@ static PMPC_INLINE void stage_share(fact_t *f, const iter_t *s, const double *A,
     mac(Gk, ne, NU, PiT1, ne, NX, Bk, NX);
     terminal_schur(f, Lk, Gk, ne);
     if (k == 0) return;
-    double h[NX], Acl[NX * NX];
+    double h[NX];
     double *pc = pck + k * NX;
     for (int i = 0; i < NX; ++i) pc[i] = 0.0;
     mac(pc, NX, 1, f->P + (k + 1) * SZ_P, NX, NX, ck, NX);
     for (int i = 0; i < NX; ++i) h[i] = pvec[(k + 1) * NX + i] + rs * pc[i];
     back_stage(k, Ak, Bk, Kk, Lk, PiT1, s->q + k * NS, h, ck, rs, s->dv + k * NS, esn, pvec + k * NX, ne);
-    memcpy(Acl, Ak, sizeof(Acl));
-    mac(Acl, NX, NX, Bk, NX, NU, Kk, NU);
+    /* Pi_k' = Pi_{k+1}' (A + B K) = Pi_{k+1}' A + G' K, with G' = Pi_{k+1}' B from above: no A + B K
+     * (with the symmetric halves 0.90-0.91 of the time per iteration, BENCHMARKS.md, "Half of the
+     * symmetric products") */
     double *PiTk = f->Pi + k * NX * ne;
     memset(PiTk, 0, sizeof(double) * NX * ne);
-    mac(PiTk, ne, NX, PiT1, ne, NX, Acl, NX);
+    mac(PiTk, ne, NX, PiT1, ne, NX, Ak, NX);
+    mac(PiTk, ne, NX, Gk, ne, NU, Kk, NU);
 }
 
 /* whether a sweep at stage k gives up its iteration: on the caller, the clock (ABANDON); on the
@@ -675,7 +708,7 @@ static PMPC_INLINE int factor_range(fact_t *f, iter_t *s, const double *H, const
             for (int i = 0; i < NX; ++i) EL(Fxx, i, j, NX) = EL(Hk, i, j, NS);
         for (int j = 0; j < NU; ++j)
             for (int i = 0; i < NX; ++i) EL(FuxT, i, j, NX) = EL(Hk, i, NX + j, NS);
-        mac(Fxx, NX, NX, At, NX, NX, PA, NX);
+        mac_upper(Fxx, NX, At, NX, NX, PA, NX);  /* symmetric: the upper triangle */
         mac(FuxT, NX, NU, At, NX, NX, PB, NX);
         for (int j = 0; j < NU; ++j)
             for (int i = 0; i < NU; ++i) {
@@ -697,17 +730,13 @@ static PMPC_INLINE int factor_range(fact_t *f, iter_t *s, const double *H, const
             stage_share(f, s, A, B, ct, rs, esn, pvec, pck, 0, ne);
             break;
         }
-        /* P_k = Fxx + diag(sg_x) + Fux' K, symmetrised */
+        /* P_k = Fxx + diag(sg_x) + Fux' K: its upper triangle, mirrored (Fxx's is all that was computed) */
         double *Pk = f->P + k * SZ_P;
         memcpy(Pk, Fxx, sizeof(Fxx));
         for (int j = 0; j < NX; ++j) EL(Pk, j, j, NX) += sg[j];
-        mac(Pk, NX, NX, FuxT, NX, NU, Kk, NU);
+        mac_upper(Pk, NX, FuxT, NX, NU, Kk, NU);
         for (int j = 0; j < NX; ++j)
-            for (int i = 0; i < j; ++i) {
-                double t = 0.5 * (EL(Pk, i, j, NX) + EL(Pk, j, i, NX));
-                EL(Pk, i, j, NX) = t;
-                EL(Pk, j, i, NX) = t;
-            }
+            for (int i = 0; i < j; ++i) EL(Pk, j, i, NX) = EL(Pk, i, j, NX);
         stage_share(f, s, A, B, ct, rs, esn, pvec, pck, k, ne);
     }
     return 0;
