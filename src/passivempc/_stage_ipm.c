@@ -362,7 +362,9 @@ static PMPC_INLINE void mac(double *restrict out, int rows, int cols, const doub
 /* mac for a symmetric n x n result of which only the upper triangle is wanted: column j's rows
  * 0 .. j (in whole vectors, so a few rows below the diagonal too), the rest left as they are. For
  * the factorisation's A' P A and Fux' K, in place of full products and a symmetrisation: 0.92-0.93
- * of the time per iteration on the captured QPs (BENCHMARKS.md, "Half of the symmetric products"). */
+ * of the time per iteration on the captured QPs (BENCHMARKS.md, "Half of the symmetric products").
+ * mac's loops with a bound at the diagonal: both written as one column helper took 1.03 of the time
+ * (the same bits), so the two stay apart. */
 static PMPC_INLINE void mac_upper(double *restrict out, int n, const double *restrict M, int ldm, int inner, const double *restrict X, int ldx)
 {
     for (int j = 0; j < n; ++j) {
