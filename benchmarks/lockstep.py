@@ -15,9 +15,19 @@ deterministic; with one (``PassiveMPC(deadline=...)``: seconds, ``period`` or ``
 modes' steps stopped by it (truncated, or on the deadline) are counted too, in the same minutes of
 the machine.
 
+``--sources REV REV`` gives each mode's StageIPM the solver's C code (``_stage_ipm.c`` with its
+header) of a git revision, of a ``.c`` file, or of the working tree (``.``, the default), compiled
+with the mode's flags as ``benchmarks/ipm_sources.py`` compiles them: two versions of the solver in
+the same closed loop and the same minutes of the machine (its Python binding is the working tree's,
+so both versions must keep its C interface). The two controllers' work arrays (about 20 MB each at
+N = 1750) share the caches, so each cycle starts with the other controller's data in them; both
+modes pay that alike.
+
     .venv/bin/python benchmarks/lockstep.py --modes mehrotra:qp.rti_centred_step=false sqp-ipm-rti
     .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti sqp-ipm-rti-threads --steps 500
     .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti sqp-ipm-rti-threads --deadline cycle --skip 0
+    .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti-threads sqp-ipm-rti-threads --sources 22c6101 . \
+        --deadline cycle --steps 2500 --skip 0
 """
 
 from __future__ import annotations
@@ -26,6 +36,7 @@ import argparse
 import gc
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -40,10 +51,40 @@ from accuracy_modes import parse_mode  # noqa: E402
 from transient_steps import _deadline  # noqa: E402  (PassiveMPC(deadline=...) as the command line reads it)
 
 
+def use_source(controller, rev: str) -> str:
+    """Put the StageIPM of `controller` (a PassiveMPC whose solver is an SQP over StageIPM) on the
+    solver's C code at `rev` (see ``ipm_sources.source_of``); returns the compiled library's name."""
+    from ipm_sources import source_of
+
+    from passivempc._codegen import CompileOptions, compile_library
+    from passivempc._stage_ipm_lib import StageIPMSolver, dims_flags
+    from passivempc.stage_ipm import StageIPMInstance
+
+    sqp = controller.problem.instance
+    qp = getattr(sqp, "qp_solver", None)
+    if not isinstance(qp, StageIPMInstance):
+        raise SystemExit(f"--sources {rev}: the mode's solver is not an SQP over StageIPM ({type(qp).__name__})")
+    old = qp._solver
+    try:
+        source = source_of(rev)
+    except (subprocess.CalledProcessError, OSError) as exc:
+        raise SystemExit(f"--sources {rev}: no _stage_ipm.c there ({exc}); give a git revision, a .c file or .")
+    rep = compile_library(source, CompileOptions(flags=qp.options.flags), prefix="pmpc_ipm",
+                          extra_flags=(*dims_flags(old.nx, old.nu, old.ne), "-pthread"))
+    if not rep.compiled:
+        raise SystemExit(f"--sources {rev}: {rep.message}")
+    qp._solver = StageIPMSolver.from_library(rep.library, old.N, old.nx, old.nu, old.eidx)
+    qp.compile_report = qp._solver.compile_report
+    # the linearisation shares its loops with the helper thread of the solver it now runs on
+    sqp.linearization.share_threads(qp.chunk_runner)
+    return rep.library.name
+
+
 def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: float, steps: int,
-        deadline: float | str | None = None) -> dict:
+        deadline: float | str | None = None, sources: tuple[str, str] = (".", ".")) -> dict:
     """The lockstep loops: per step and mode the (latency, preparation, cycle) in seconds, the QP
-    iterations and the solve's status, and each mode's final state."""
+    iterations and the solve's status, and each mode's final state; `sources` the solver's C code of
+    each mode (git revisions, ``.c`` files or ``.``; see `use_source`)."""
     import passivempc as pm
     from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
     from passivempc.simulate import Plant
@@ -51,6 +92,7 @@ def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: flo
     ocp = paper_problem(intervals=intervals)
     plant = flexible_joint_robot(REAL_PARAMS)
     ctl = [pm.PassiveMPC(ocp, sampling_period=sampling_period, solver=solver, deadline=deadline) for _, solver in modes]
+    libraries = [use_source(c, rev) if rev != "." else None for c, rev in zip(ctl, sources)]
     qp_its = [0] * len(ctl)  # per controller, the inner (QP) iterations of its last solve
     status = [""] * len(ctl)  # per controller, its last solve's status
 
@@ -99,7 +141,8 @@ def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: flo
     finally:
         if frozen:
             gc.unfreeze()
-    return {"times": times, "iterations": iterations, "statuses": statuses, "x_final": np.array(x)}
+    return {"times": times, "iterations": iterations, "statuses": statuses, "x_final": np.array(x),
+            "libraries": libraries}
 
 
 def summary(labels: list[str], out: dict, *, skip: int, period: float) -> dict:
@@ -132,6 +175,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sampling-period", type=float, default=0.01)
     ap.add_argument("--deadline", type=_deadline, default=None,
                     help="PassiveMPC(deadline=...) for both: seconds, 'period' or 'cycle' (default: none)")
+    ap.add_argument("--sources", nargs=2, default=[".", "."], metavar="REV",
+                    help="each mode's solver C code: a git revision, a .c file or . (the working tree; default)")
     ap.add_argument("--out", default=None, help="write the statistics as JSON here")
     args = ap.parse_args(argv)
     if not 0 <= args.skip < args.steps:
@@ -141,8 +186,8 @@ def main(argv=None) -> int:
     limit_threads()
     modes = [parse_mode(m) for m in args.modes]
     out = run(modes, intervals=args.intervals, sampling_period=args.sampling_period, steps=args.steps,
-              deadline=args.deadline)
-    labels = [label for label, _ in modes]
+              deadline=args.deadline, sources=tuple(args.sources))
+    labels = [label if rev == "." else f"{label}@{rev}" for (label, _), rev in zip(modes, args.sources)]
     res = summary(labels, out, skip=args.skip, period=args.sampling_period)
     print(f"{labels[0]} against {labels[1]}, {res['steps_compared']} steps (from step {args.skip + 1}), N = {args.intervals}")
     for name, r in res["parts"].items():

@@ -239,6 +239,23 @@ def test_lockstep_times_two_controllers_pair_by_pair(tmp_path):
     assert 0 < two["final_state_difference"] < 1e-2  # other first steps, the same loop to their tolerances
     with pytest.raises(SystemExit):
         script.main([*small, "--modes", "sqp-ipm-rti", "sqp-ipm-rti", "--skip", "30"])
+    # --sources: the first mode on an edited copy of the solver's C code (another fraction to the
+    # boundary), compiled beside the installed one: the same mode's loops part (by 0.015 here: the
+    # real-time QPs stop after an iteration or two, at other points)
+    c = (Path(__file__).parents[1] / "src" / "passivempc" / "_stage_ipm.c").read_text()
+    line = "const double tau = dmax(settings->boundary_fraction_min, 1.0 - mu);"
+    assert line in c
+    edited = tmp_path / "edited.c"
+    edited.write_text(c.replace(line, line.replace("1.0 - mu", "1.0 - 0.5 * mu")))
+    out = tmp_path / "sources.json"
+    assert script.main([*small, "--modes", "sqp-ipm-rti", "sqp-ipm-rti", "--sources", str(edited), ".", "--out", str(out)]) == 0
+    versions = json.loads(out.read_text())
+    assert versions["modes"] == [f"sqp-ipm-rti@{edited}", "sqp-ipm-rti"]
+    assert 0 < versions["final_state_difference"] < 0.1
+    with pytest.raises(SystemExit, match="no _stage_ipm.c"):
+        script.main([*small, "--modes", "sqp-ipm-rti", "sqp-ipm-rti", "--sources", "no-such-revision", "."])
+    with pytest.raises(SystemExit, match="not an SQP over StageIPM"):
+        script.main([*small, "--modes", "sqp-rti", "sqp-ipm-rti", "--sources", str(edited), "."])
 
 
 def test_slack_floor_sweep_counts_each_runs_qp_iterations(tmp_path):
