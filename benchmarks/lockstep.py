@@ -19,15 +19,15 @@ the machine.
 header) of a git revision, of a ``.c`` file, or of the working tree (``.``, the default), compiled
 with the mode's flags as ``benchmarks/ipm_sources.py`` compiles them: two versions of the solver in
 the same closed loop and the same minutes of the machine (its Python binding is the working tree's,
-so both versions must keep its C interface). The two controllers' work arrays (about 20 MB each at
-N = 1750) share the caches, so each cycle starts with the other controller's data in them; both
-modes pay that alike.
+so both versions must keep its C interface). The two controllers' data (each solver's work array is
+7.6 MB at N = 1750, the QP's arrays about 3.7 MB) share the caches, so each cycle starts with the
+other controller's data in them; both modes pay that alike.
 
     .venv/bin/python benchmarks/lockstep.py --modes mehrotra:qp.rti_centred_step=false sqp-ipm-rti
     .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti sqp-ipm-rti-threads --steps 500
     .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti sqp-ipm-rti-threads --deadline cycle --skip 0
     .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti-threads sqp-ipm-rti-threads --sources 22c6101 . \
-        --deadline cycle --steps 2500 --skip 0
+        --deadline cycle --steps 2500 --skip 1
 """
 
 from __future__ import annotations

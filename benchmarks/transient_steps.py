@@ -3,8 +3,9 @@
 The closed loop (the real arm, ``SQP(qp=StageIPM(threads=...))``, N = 1750, δ = 0.01 s unless given,
 ``PassiveMPC(deadline=...)``, "cycle" by default) runs for ``--duration`` seconds (default 1, the
 transient). For every sampling instant after the first (cold) one it prints: the step's status
-(success / truncated / deadline), its ``prepare()`` time, the ``step`` call's time (the latency) and
-their sum (the cycle), the QP's interior-point iterations (those taken ahead in the preparation, and
+(success / truncated / deadline), its ``prepare()`` time (the call before it), the ``step`` call's time
+(the latency), and the cycle: the step call and the ``prepare()`` after it, the computation of the
+period before the next measurement (``passivempc.report.cycle_times``), the QP's interior-point iterations (those taken ahead in the preparation, and
 in all), the time limit the feedback's QP was given, and the QP's equality and bound residual where it
 stopped (``QPResult.residual``: a QP stopped by its limit ends above the real-time tolerance
 ``StageIPM.rti_tol``); then of the QP solver's ``prepare`` call: the iterations it was asked to take
@@ -93,13 +94,16 @@ def main(argv=None) -> int:
     mpc.step = step
     result = pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), args.duration)
     rows = []
+    # the prepare() after each step: the next step's, and after the last one the call simulate makes
+    # all the same (the controller keeps its time for a next step's budget)
+    after = [p for p, _ in steps[1:]] + [mpc._prepared_for]
     for k in range(1, len(steps)):  # the first solve is the cold one
         preparation, latency = steps[k]
         its, ahead, residual, limit = qps[k][-1] if qps[k] else (None, None, None, None)
         asked, given_up, prep_limit, prep_seconds = preps.get(k, (None, None, None, None))
         rows.append({
             "step": k, "status": result.status[k], "preparation_ms": preparation * 1e3, "latency_ms": latency * 1e3,
-            "cycle_ms": (preparation + latency) * 1e3, "qps": len(qps[k]),
+            "cycle_ms": (latency + after[k]) * 1e3, "qps": len(qps[k]),
             "qp_iterations": its, "ahead_iterations": ahead,
             "qp_time_limit_ms": None if limit is None else limit * 1e3,
             "qp_residual": residual,

@@ -436,12 +436,18 @@ def test_a_cycle_deadline_leaves_the_feedback_the_period_minus_the_preparation()
 
 
 
-@pytest.mark.parametrize("deadline, share", [("period", 0.0), ("cycle", 0.1), (0.05, 0.15), (None, None)])
-def test_the_preparation_iterates_ahead_in_what_the_steps_budget_leaves_of_the_period(deadline, share):
+@pytest.mark.parametrize("deadline, spent, share", [
+    ("period", None, 0.0), ("cycle", None, 0.1), (0.05, None, 0.15), (None, None, None),
+    # "cycle" after a step call that took 0.15 s or 0.25 s of the 0.2 s period: what it left, less
+    # CYCLE_MARGIN of the period (0.044 s), or nothing; a fixed deadline's share does not follow it
+    ("cycle", 0.15, 0.97 * 0.2 - 0.15), ("cycle", 0.25, 0.0), (0.05, 0.15, 0.15)])
+def test_the_preparation_iterates_ahead_in_what_the_steps_budget_leaves_of_the_period(deadline, spent, share):
     """StageIPM(iterate_ahead=True): the preparation's iterations at the predicted state end by its start
-    plus the period less a fixed deadline (none with "period"; half the period with "cycle", whose
-    step gets the rest); without a deadline they have no time limit (results independent of the
-    machine). The QP solver gets that limit."""
+    plus the period less a fixed deadline (none with "period"; with "cycle" half the period, whose
+    next step gets the rest, and at most what the step call before it left of its period, so that
+    the two end within that period); without a deadline they have no time limit (results
+    independent of the machine). The QP solver gets that limit."""
+    import dataclasses
     import time
 
     ocp = msd_problem()
@@ -449,6 +455,9 @@ def test_the_preparation_iterates_ahead_in_what_the_steps_budget_leaves_of_the_p
     mpc.start(np.zeros(2))
     mpc.step(np.zeros(2))
     mpc.update_z(supply=0.0)
+    assert mpc._last.latency < 0.09  # the mass-spring-damper's step: milliseconds
+    if spent is not None:  # as if the step call had taken `spent` seconds
+        mpc._last = dataclasses.replace(mpc._last, latency=spent)
     qp = mpc.problem.instance.qp_solver
     limits, prepare = [], qp.prepare
 
@@ -530,8 +539,9 @@ def test_every_step_records_its_latency_and_the_preparation_before_it(tmp_path):
     assert s["latency_s"]["max"] == pytest.approx(float(np.max(res.latency[1:])))
     # the cycle (prepare() and step()) per period, and the periods it overran (here none: the
     # mass-spring-damper's solves take milliseconds of the 0.2 s period)
-    cycle = res.latency[1:] + res.preparation_time[1:]
+    cycle = res.latency[1:-1] + res.preparation_time[2:]  # a period's step and the preparation after it
     assert s["cycle_time_s"]["max"] == pytest.approx(float(np.max(cycle)))
+    assert s["cycle_time_s"]["median"] == pytest.approx(float(np.median(cycle)))
     assert s["cycle_time_s"]["max"] >= s["latency_s"]["max"]
     assert s["cycles_over_period"] == 0
     slow = dataclasses.replace(res, settings=dict(res.settings, sampling_period=float(np.median(cycle))))

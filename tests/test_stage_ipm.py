@@ -177,7 +177,8 @@ def test_replaying_the_closed_loops_qps_gives_the_same_iterations(tmp_path):
 
 def test_transient_steps_reports_each_steps_cycle_and_qp(tmp_path):
     """benchmarks/transient_steps.py: one row per sampling instant after the cold one, whose cycle is
-    its preparation plus its step call, with the QP's iterations (those ahead among them) and its
+    its step call plus the preparation after it (the next row's; after the last, the controller's
+    last), with the QP's iterations (those ahead among them) and its
     residual where it stopped, and the QP solver's preparation; the summary groups every row once."""
     spec = importlib.util.spec_from_file_location("transient_steps", Path(__file__).parents[1] / "benchmarks" / "transient_steps.py")
     script = importlib.util.module_from_spec(spec)
@@ -188,9 +189,11 @@ def test_transient_steps_reports_each_steps_cycle_and_qp(tmp_path):
     data = json.loads(out.read_text())
     rows = data["steps"]
     assert [r["step"] for r in rows] == list(range(1, 10))
+    for r, following in zip(rows, rows[1:]):
+        assert r["cycle_ms"] == pytest.approx(r["latency_ms"] + following["preparation_ms"])
+    assert rows[-1]["cycle_ms"] > rows[-1]["latency_ms"] and data["summary"]
     for r in rows:
         assert r["status"] == "success" and r["qps"] == 1
-        assert r["cycle_ms"] == pytest.approx(r["preparation_ms"] + r["latency_ms"])
         assert 0 <= r["ahead_iterations"] < r["qp_iterations"]
         assert r["qp_time_limit_ms"] is None  # no deadline
         assert r["qp_residual"] <= 1e-4  # converged to StageIPM's rti_tol

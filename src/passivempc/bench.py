@@ -272,8 +272,13 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     beta = ocp.passivity.beta
     cycle = cycle_times(res)
     held_off = None  # counted where every step made exactly one solve (no cold re-try, no local feedback)
-    if len(rec.cpu) == len(results) and len(warm) == cycle.size:
-        held = np.array(solve) - np.array([p + q for p, q in rec.cpu[1:]]) > 1e-3
+    if len(rec.cpu) == len(results) == cycle.size + 2:
+        # per solve the wall time over its thread's CPU time, of its feedback and of the preparation
+        # before it; a period holds a solve's feedback and the next solve's preparation
+        prep_wall = np.array([r.preparation_time or 0.0 for r in results])
+        fb_lost = np.array([r.solve_time for r in results]) - prep_wall - np.array([q for _, q in rec.cpu])
+        prep_lost = prep_wall - np.array([p for p, _ in rec.cpu])
+        held = fb_lost[1:-1] + prep_lost[2:] > 1e-3
         held_off = int(np.sum((cycle > sampling_period) & held))
     z_all = np.append(res.z, res.z_final)
     costs = _interval_costs(res, ocp)
@@ -287,10 +292,11 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         "preparation_time_s": _stats(prep) if prep else None,
         "feedback_time_s": _stats(feedback) if feedback else None,
         # the controller's step call (what the plant waits for: the feedback and the controller's own
-        # work on the plan) and the controller's computing time per period (prepare() and step())
+        # work on the plan) and the controller's computing time per period (the step() call and the
+        # prepare() after it, report.cycle_times)
         "latency_s": _stats(res.latency[1:]),
         "cycle_time_s": _stats(cycle),
-        # the periods whose prepare() and step() took longer than the period, and of those the ones in
+        # the periods whose step() and prepare() took longer than the period, and of those the ones in
         # which the solver took more than 1 ms longer on the wall clock than on its thread's CPU clock
         # (the process was held off the core: the machine's time, not the solver's)
         "cycles_over_period": int(np.sum(cycle > sampling_period)),
@@ -375,8 +381,8 @@ def format_table(runs: list[dict]) -> str:
             f"{'-' if ratio is None else f'{ratio:.5f}':>8} {viol:>8.2g} {s['max_z_over_beta']:>8.5f} {s['failed_solves']:>4} {s.get('deadline_steps', 0):>4} {s.get('truncated_steps', 0):>4} {s['fallbacks']:>4}"
         )
     lines.append("times in ms per sampling instant (first, cold solve excluded); /ipopt: cost ratio over IPOPT's steps; "
-                 "fdbk99: feedback p99; lat99: p99 of the controller's step call (measurement to inputs); cycmax: the longest prepare() and step() "
-                 "of one period; over: periods whose prepare() and step() took longer than the period (in brackets: of those, the ones "
+                 "fdbk99: feedback p99; lat99: p99 of the controller's step call (measurement to inputs); cycmax: the longest step() and prepare() "
+                 "of one period (a step and the preparation after it); over: periods whose step() and prepare() took longer than the period (in brackets: of those, the ones "
                  "the process was held off the core, wall over CPU time by more than 1 ms); fail: failed solves, dl: steps stopped by the deadline (shifted plan), "
                  "tr: steps whose QP the deadline stopped at a feasible point (its plan applied), fb: fallbacks (fail and dl)")
     for s in runs:

@@ -130,11 +130,13 @@ class PassiveMPC:
     - `last_resort`: the law applied once the last plan has run out (a `LastResort`; None, the
       default: the problem's own, see `passivempc.fallback.default_last_resort`).
     - `deadline`: seconds from the call of `step` by which every in-loop solve returns, > 0
-      (`"period"`: the sampling period; `"cycle"`: the sampling period minus the time of this
-      step's preparation (its `prepare()` call; without one since the last step, the median of the
-      last 15) and minus `CYCLE_MARGIN` (3 %) of the period for the errors of the time estimates,
-      but at least a quarter of the period, so that preparation and feedback together fit
-      in one period, the preparation iterating ahead in at most half of it; None, the default: no deadline,
+      (`"period"`: the sampling period; `"cycle"`: the sampling period minus the time of the last
+      preparation (the `prepare()` call before this step, which stands for the one after it;
+      without one since the last step, the median of the last 15) and minus `CYCLE_MARGIN` (3 %)
+      of the period for the errors of the time estimates, but at least a quarter of the period, so
+      that the step and the preparation after it, the computation of one sampling period, fit in
+      the period: that preparation iterates ahead in at most half of the period and at most in
+      what the step left of it; None, the default: no deadline,
       so that results do not depend on the machine's speed). A solve stopped by it has status
       `truncated` when its stopped QP left a feasible enough plan (see `SQP(truncated_tol=...)`),
       which is applied, else `deadline`, and the shifted plan is applied, as after a failure (once
@@ -458,10 +460,13 @@ class PassiveMPC:
         feedback has less left. With a deadline of d seconds shorter than the period they end by this
         call's start plus the period less d (5 ms of a 10 ms period with `deadline=0.005`); with
         `deadline="period"` none is left; with `"cycle"` they end by this call's start plus half the
-        period, and the next step gets the rest of the period after this call (a fixed share: a
-        share that followed the feedback's budget fed back on itself, measured on the arm, and
-        without iterations ahead the transient's QPs did not fit and the loop was lost in slow
-        sittings; BENCHMARKS.md, "Iterating ahead at the predicted state"). The results are the
+        period, or sooner where the step call before it took more than half the period less
+        `CYCLE_MARGIN` of it (so that the step and this call, one period's computation, end within
+        the period where the set-up does), and the next step gets the rest of the period after this
+        call (half the period as a rule: a share that followed the feedback's budget fed back on
+        itself, measured on the arm, and without iterations ahead the transient's QPs did not fit
+        and the loop was lost in slow sittings; BENCHMARKS.md, "Iterating ahead at the predicted
+        state" and "The period's computation"). The results are the
         same as without it to the QP's tolerances (to the bit where nothing is iterated ahead).
         Solvers with nothing to prepare (IPOPT) ignore it, and so does a controller with no plan to
         follow (before the first step, under the local feedback or the last resort). Takes no
@@ -473,10 +478,21 @@ class PassiveMPC:
         if self.deadline is None:
             self.problem.instance.prepare(self._shifted())
         else:  # what it iterates ahead leaves the next step its budget (a solver that stops on time takes it)
-            share = 0.5 * self.sampling_period if self._cycle else max(self.sampling_period - self.deadline, 0.0)
-            self.problem.instance.prepare(self._shifted(), deadline=t0 + share)
+            self.problem.instance.prepare(self._shifted(), deadline=t0 + self._ahead_share())
         self._prepared_for = time.perf_counter() - t0
         self._prepare_times.append(self._prepared_for)
+
+    def _ahead_share(self) -> float:
+        """The seconds from its call in which a `prepare()` with a deadline may iterate ahead: the
+        period less the deadline, or with `"cycle"` half the period and at most what the step call
+        before it left of the period (the period less `CYCLE_MARGIN` of it and that call's latency),
+        so that a step and the preparation after it, the computation of one sampling period, end
+        within it where the preparation's own set-up does."""
+        period = self.sampling_period
+        if not self._cycle:
+            return max(period - self.deadline, 0.0)
+        spent = self._last.latency if self._last is not None else 0.0
+        return max(min(0.5 * period, (1.0 - CYCLE_MARGIN) * period - spent), 0.0)
 
     def feedback_budget(self) -> float | None:
         """The seconds the next `step` may take from its call (None: no deadline): `deadline`, or with

@@ -73,9 +73,14 @@ def statistics(values, percentiles: tuple[int, ...] = (95, 99)) -> dict[str, flo
 
 
 def cycle_times(result: ClosedLoopResult) -> np.ndarray:
-    """The controller's computing time per period after the cold first solve: its prepare() and
-    step() calls (`ControlStep.preparation` + `ControlStep.latency`), in seconds."""
-    return result.latency[1:] + result.preparation_time[1:]
+    """The controller's computing time in each sampling period, in seconds: the period's `step` call
+    (from the measurement to the inputs) and the `prepare()` call after it (for the next
+    measurement), which must both end before the next measurement arrives: `latency[k]` +
+    `preparation_time[k + 1]` (`ControlStep.preparation` is the call before a step) for the periods
+    k = 1 .. steps - 2; the first (the cold solve) is left out, and the last, whose preparation no
+    step records. A step paired with the preparation before it straddles two periods: that sum is
+    bounded by no sampling instant."""
+    return result.latency[1:-1] + result.preparation_time[2:]
 
 
 def _cycles(result: ClosedLoopResult) -> dict:
@@ -145,7 +150,7 @@ def summarize(
         # the controller's step call (measurement to inputs) and its prepare call before it
         "latency_s": statistics(result.latency[1:]) if result.latency.size else None,
         "preparation_time_s": statistics(result.preparation_time[1:]) if result.preparation_time.size else None,
-        # the controller's computing time per period (prepare() and step(), after the cold first solve) and
+        # the controller's computing time per period (step() and the prepare() after it, report.cycle_times) and
         # the periods it took longer than the sampling period: what a hard real-time loop must keep at 0
         **_cycles(result),
         "iterations": statistics(result.iterations[1:]),
