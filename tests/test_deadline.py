@@ -520,6 +520,20 @@ def test_the_controllers_own_work_after_a_solve_is_reserved_from_the_solvers_dea
     assert 0.09 < seen[-1] <= 0.1
 
 
+def test_a_run_of_two_steps_has_no_period_to_time():
+    """The period's computation (a step and the prepare() after it) is counted from the period after
+    the cold one to the last but one, whose preparation a next step records: a run of two steps has
+    none, and summary.json says so with nulls rather than a count of zero."""
+    from passivempc.models import mass_spring_damper
+    from passivempc.report import cycle_times
+
+    mpc = pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()))
+    res = pm.simulate(mpc, mass_spring_damper(1), np.zeros(2), 0.4)
+    assert res.steps == 2 and cycle_times(res).size == 0
+    s = summarize(res, msd_problem())
+    assert s["cycle_time_s"] is None and s["cycles_over_period"] is None
+
+
 def test_every_step_records_its_latency_and_the_preparation_before_it(tmp_path):
     """ControlStep.latency (the step call, measurement to inputs) and .preparation (the prepare() call
     before it) reach the closed-loop result, results.csv and summary.json; the solver's own solve time

@@ -86,7 +86,7 @@ def cycle_times(result: ClosedLoopResult) -> np.ndarray:
 def _cycles(result: ClosedLoopResult) -> dict:
     """`cycle_time_s` (statistics of `cycle_times`, None without those times) and
     `cycles_over_period` (how many took longer than the sampling period)."""
-    if not result.latency.size or result.steps < 2:
+    if not result.latency.size or result.steps < 3:  # no period between the cold one and the last
         return {"cycle_time_s": None, "cycles_over_period": None}
     cycle = cycle_times(result)
     period = result.settings.get("sampling_period")
