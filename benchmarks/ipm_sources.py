@@ -64,14 +64,20 @@ def load_qps(path: str) -> list[dict]:
     return [q for q in qps if bool(q["real_time"])]
 
 
+def library_for(source: str, flags: tuple[str, ...], nx: int, nu: int, ne: int) -> Path:
+    """The solver's translation unit `source` compiled with `flags` for the shape (nx, nu, ne), as the
+    package compiles its own (the -DNX/-DNU/-DNE sizes, -pthread); exits with the compiler's message."""
+    rep = compile_library(source, CompileOptions(flags=flags), prefix="pmpc_ipm",
+                          extra_flags=(*dims_flags(nx, nu, ne), "-pthread"))
+    if not rep.compiled:
+        raise SystemExit(rep.message)
+    return rep.library
+
+
 def solver_for(source: str, flags: tuple[str, ...], q: dict) -> StageIPMSolver:
     N, nx, nu = (int(x) for x in q["dims"])
     eidx = [int(i) for i in q["eidx"]]
-    rep = compile_library(source, CompileOptions(flags=flags), prefix="pmpc_ipm",
-                          extra_flags=(*dims_flags(nx, nu, len(eidx)), "-pthread"))
-    if not rep.compiled:
-        raise SystemExit(rep.message)
-    return StageIPMSolver.from_library(rep.library, N, nx, nu, eidx)
+    return StageIPMSolver.from_library(library_for(source, flags, nx, nu, len(eidx)), N, nx, nu, eidx)
 
 
 def settings_of(q: dict) -> IPMSettings:

@@ -21,7 +21,8 @@ with the mode's flags as ``benchmarks/ipm_sources.py`` compiles them: two versio
 the same closed loop and the same minutes of the machine (its Python binding is the working tree's,
 so both versions must keep its C interface). The two controllers' data (each solver's work array is
 7.6 MB at N = 1750, the QP's arrays about 3.7 MB) share the caches, so each cycle starts with the
-other controller's data in them; both modes pay that alike.
+other controller's data in them; both modes pay that alike. ``--out`` records the compiled library
+each such mode ran (its name carries the source's hash).
 
     .venv/bin/python benchmarks/lockstep.py --modes mehrotra:qp.rti_centred_step=false sqp-ipm-rti
     .venv/bin/python benchmarks/lockstep.py --modes sqp-ipm-rti sqp-ipm-rti-threads --steps 500
@@ -54,10 +55,9 @@ from transient_steps import _deadline  # noqa: E402  (PassiveMPC(deadline=...) a
 def use_source(controller, rev: str) -> str:
     """Put the StageIPM of `controller` (a PassiveMPC whose solver is an SQP over StageIPM) on the
     solver's C code at `rev` (see ``ipm_sources.source_of``); returns the compiled library's name."""
-    from ipm_sources import source_of
+    from ipm_sources import library_for, source_of
 
-    from passivempc._codegen import CompileOptions, compile_library
-    from passivempc._stage_ipm_lib import StageIPMSolver, dims_flags
+    from passivempc._stage_ipm_lib import StageIPMSolver
     from passivempc.stage_ipm import StageIPMInstance
 
     sqp = controller.problem.instance
@@ -69,15 +69,15 @@ def use_source(controller, rev: str) -> str:
         source = source_of(rev)
     except (subprocess.CalledProcessError, OSError) as exc:
         raise SystemExit(f"--sources {rev}: no _stage_ipm.c there ({exc}); give a git revision, a .c file or .")
-    rep = compile_library(source, CompileOptions(flags=qp.options.flags), prefix="pmpc_ipm",
-                          extra_flags=(*dims_flags(old.nx, old.nu, old.ne), "-pthread"))
-    if not rep.compiled:
-        raise SystemExit(f"--sources {rev}: {rep.message}")
-    qp._solver = StageIPMSolver.from_library(rep.library, old.N, old.nx, old.nu, old.eidx)
+    try:
+        library = library_for(source, qp.options.flags, old.nx, old.nu, old.ne)
+    except SystemExit as exc:  # the compiler's message
+        raise SystemExit(f"--sources {rev}: {exc}") from None
+    qp._solver = StageIPMSolver.from_library(library, old.N, old.nx, old.nu, old.eidx)
     qp.compile_report = qp._solver.compile_report
     # the linearisation shares its loops with the helper thread of the solver it now runs on
     sqp.linearization.share_threads(qp.chunk_runner)
-    return rep.library.name
+    return library.name
 
 
 def run(modes: list[tuple[str, object]], *, intervals: int, sampling_period: float, steps: int,
@@ -202,7 +202,8 @@ def main(argv=None) -> int:
     if args.out:
         from passivempc.bench import machine
 
-        Path(args.out).write_text(json.dumps({"command": vars(args), "machine": machine(), **res}, indent=1))
+        Path(args.out).write_text(json.dumps({"command": vars(args), "machine": machine(), **res,
+                                              "libraries": out["libraries"]}, indent=1))
         print(f"written to {args.out}")
     return 0
 

@@ -254,6 +254,7 @@ def test_lockstep_times_two_controllers_pair_by_pair(tmp_path):
     assert script.main([*small, "--modes", "sqp-ipm-rti", "sqp-ipm-rti", "--sources", str(edited), ".", "--out", str(out)]) == 0
     versions = json.loads(out.read_text())
     assert versions["modes"] == [f"sqp-ipm-rti@{edited}", "sqp-ipm-rti"]
+    assert versions["libraries"][0].startswith("pmpc_ipm") and versions["libraries"][1] is None
     assert 0 < versions["final_state_difference"] < 0.1
     with pytest.raises(SystemExit, match="no _stage_ipm.c"):
         script.main([*small, "--modes", "sqp-ipm-rti", "sqp-ipm-rti", "--sources", "no-such-revision", "."])
