@@ -97,9 +97,11 @@ class _Recorder:
         self.solver = solver
         self.name = solver.name
         self.calls: list[dict] = []
+        self.instance = None
 
     def build(self, nlp, layout):
-        return _RecordingInstance(self.solver.build(nlp, layout), self.calls)
+        self.instance = _RecordingInstance(self.solver.build(nlp, layout), self.calls)
+        return self.instance
 
 
 class _RecordingInstance(_BenchRecordingInstance):
@@ -125,9 +127,9 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
              deadline=None) -> dict:
     """One closed loop; the per-step results of the solver and the applied cost per interval."""
     import passivempc as pm
-    from passivempc.bench import _interval_costs
+    from passivempc.bench import _interval_costs, held_off_periods
     from passivempc.models import REAL_PARAMS, flexible_joint_robot, paper_problem
-    from passivempc.report import statistics
+    from passivempc.report import cycle_times, statistics
 
     ocp = paper_problem(intervals=intervals)
     rec = _Recorder(solver)
@@ -146,17 +148,18 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
         return statistics([c[key] * 1e3 for c in warm if c[key] is not None], percentiles=(95, 99))
 
     sqp = np.array([c["sqp"] for c in warm])
-    # steps whose call (or cycle) took longer than the period; "paused": the solver's feedback (or its
-    # preparation and feedback) took more than 1 ms longer on the wall clock than on its thread's CPU
-    # clock (the process was held off the core)
-    latency, cycle = res.latency[1:], res.latency[1:] + res.preparation_time[1:]
+    # steps whose call took longer than the period, and periods whose computation did (a step and the
+    # prepare() after it, report.cycle_times); "paused": the solver's feedback (and the preparation
+    # after it) took more than 1 ms longer on the wall clock than on its thread's CPU clock (the
+    # process was held off the core)
+    latency, cycle = res.latency[1:], cycle_times(res)
     same = len(warm) == latency.size
     paused = np.array([c["feedback"] - c["feedback_cpu"] > 1e-3 for c in warm]) if same else None
-    cycle_paused = np.array([c["solve"] - c["cpu"] > 1e-3 for c in warm]) if same else None
-    over, cycle_over = latency > sampling_period, cycle > sampling_period
-    overruns = {"latency": int(over.sum()), "cycle": int(cycle_over.sum()),
+    over = latency > sampling_period
+    cycle_paused = held_off_periods(res, rec.instance, sampling_period)
+    overruns = {"latency": int(over.sum()), "cycle": int(np.sum(cycle > sampling_period)),
                 "latency_paused": None if paused is None else int((over & paused).sum()),
-                "cycle_paused": None if cycle_paused is None else int((cycle_over & cycle_paused).sum())}
+                "cycle_paused": cycle_paused}
     if mpc.deadline is not None and deadline != "cycle":
         # a fixed deadline: the step calls that returned after it, and by how much at most
         past = latency - mpc.deadline
@@ -168,7 +171,7 @@ def run_mode(label: str, solver, *, intervals: int, sampling_period: float, step
         "cpu_ms": ms("cpu"), "feedback_cpu_ms": ms("feedback_cpu"),
         # the controller's step call (measurement to inputs) and, with its prepare() call, its time per period
         "latency_ms": statistics(res.latency[1:] * 1e3, percentiles=(95, 99)),
-        "cycle_ms": statistics((res.latency[1:] + res.preparation_time[1:]) * 1e3, percentiles=(95, 99)),
+        "cycle_ms": statistics(cycle * 1e3, percentiles=(95, 99)),
         "overruns": overruns,
         "sqp_iterations": {"mean": float(sqp.mean()), "share_above_1": float(np.mean(sqp > 1)), "max": int(sqp.max())},
         "qp_iterations": statistics([c["qp"] for c in warm], percentiles=(95, 99)),

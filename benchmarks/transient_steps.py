@@ -94,9 +94,7 @@ def main(argv=None) -> int:
     mpc.step = step
     result = pm.simulate(mpc, flexible_joint_robot(REAL_PARAMS), np.zeros(8), args.duration)
     rows = []
-    # the prepare() after each step: the next step's, and after the last one the call simulate makes
-    # all the same (the controller keeps its time for a next step's budget)
-    after = [p for p, _ in steps[1:]] + [mpc._prepared_for]
+    after = result.preparation_after  # the prepare() after each step, in its period
     for k in range(1, len(steps)):  # the first solve is the cold one
         preparation, latency = steps[k]
         its, ahead, residual, limit = qps[k][-1] if qps[k] else (None, None, None, None)

@@ -22,9 +22,9 @@ def test_robot_command_writes_results_summary_and_figures(tmp_path, capsys):
     assert code == 0
     rows = list(csv.DictReader((out / "results.csv").read_text().splitlines()))
     assert len(rows) == 5
-    assert list(rows[0])[:19] == [
+    assert list(rows[0])[:20] == [
         "t", "theta1", "theta2", "dtheta1", "dtheta2", "q1", "q2", "dq1", "dq2", "u1", "u2", "z", "V",
-        "solve_time_s", "latency_s", "preparation_s", "iterations", "status", "fallback",
+        "solve_time_s", "latency_s", "preparation_s", "preparation_after_s", "iterations", "status", "fallback",
     ]
     summary = json.loads((out / "summary.json").read_text())
     for key in ("converged", "final_error", "first_cost", "max_z_over_beta", "max_state_violation",

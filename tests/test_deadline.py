@@ -520,18 +520,51 @@ def test_the_controllers_own_work_after_a_solve_is_reserved_from_the_solvers_dea
     assert 0.09 < seen[-1] <= 0.1
 
 
-def test_a_run_of_two_steps_has_no_period_to_time():
+def test_a_run_of_one_step_has_no_period_to_time():
     """The period's computation (a step and the prepare() after it) is counted from the period after
-    the cold one to the last but one, whose preparation a next step records: a run of two steps has
-    none, and summary.json says so with nulls rather than a count of zero."""
+    the cold one to the last: a run of two steps has one such period, a run of one step none, and
+    summary.json says so with nulls rather than a count of zero."""
     from passivempc.models import mass_spring_damper
     from passivempc.report import cycle_times
 
     mpc = pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()))
     res = pm.simulate(mpc, mass_spring_damper(1), np.zeros(2), 0.4)
-    assert res.steps == 2 and cycle_times(res).size == 0
+    assert res.steps == 2 and list(cycle_times(res)) == [res.latency[1] + res.preparation_after[1]]
+    assert summarize(res, msd_problem())["cycles_over_period"] == 0
+    res = pm.simulate(mpc, mass_spring_damper(1), np.zeros(2), 0.2)
+    assert res.steps == 1 and cycle_times(res).size == 0
     s = summarize(res, msd_problem())
     assert s["cycle_time_s"] is None and s["cycles_over_period"] is None
+
+
+def test_held_off_periods_count_the_periods_over_the_period_that_lost_the_core():
+    """The bench's held-off count: a period over δ counts where its feedback and the preparation
+    after it lost more than 1 ms of wall time against their thread's CPU time, and only then; runs
+    whose periods do not hold one solve and one preparation each give None."""
+    from types import SimpleNamespace
+
+    from passivempc.bench import SolveRecord, held_off_periods
+    from passivempc.simulate import ClosedLoopResult
+
+    ms = 1e-3
+    # four steps: the cold one, then periods of 11, 11 and 9 ms; the second long one was held off
+    latency = np.array([50, 6, 6, 5]) * ms
+    after = np.array([4, 5, 5, 4]) * ms
+    fields = {f.name: None for f in dataclasses.fields(ClosedLoopResult)
+              if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
+    res = ClosedLoopResult(**{**fields, "t": np.arange(4) * 0.01}, latency=latency, preparation_after=after,
+                           preparation_time=np.append(0.0, after[:-1]))
+    records = [SolveRecord(status=pm.SolveStatus.SUCCESS, iterations=1, solve_time=p + f, preparation_time=p)
+               for p, f in zip(np.append(0.0, after[:-1]), latency - 0.1 * ms)]
+    # per solve (preparation CPU, feedback CPU), per prepare (wall, CPU): the third period's preparation lost 1.5 ms
+    cpu = [(0.0, f) for f in latency - 0.1 * ms]
+    prepared = [(a, a) for a in after]
+    prepared[2] = (after[2], after[2] - 1.5 * ms)
+    instance = SimpleNamespace(results=records, cpu=cpu, prepared=prepared)
+    assert list(res.latency[1:] + res.preparation_after[1:] > 0.01) == [True, True, False]
+    assert held_off_periods(res, instance, 0.01) == 1
+    assert held_off_periods(res, instance, 0.012) == 0
+    assert held_off_periods(res, SimpleNamespace(results=records, cpu=cpu, prepared=prepared[:-1]), 0.01) is None
 
 
 def test_every_step_records_its_latency_and_the_preparation_before_it(tmp_path):
@@ -553,7 +586,10 @@ def test_every_step_records_its_latency_and_the_preparation_before_it(tmp_path):
     assert s["latency_s"]["max"] == pytest.approx(float(np.max(res.latency[1:])))
     # the cycle (prepare() and step()) per period, and the periods it overran (here none: the
     # mass-spring-damper's solves take milliseconds of the 0.2 s period)
-    cycle = res.latency[1:-1] + res.preparation_time[2:]  # a period's step and the preparation after it
+    # the prepare() after a step is the one the next step records as its preparation
+    assert res.preparation_after.shape == (res.steps,) and list(res.preparation_after[:-1]) == list(res.preparation_time[1:])
+    assert res.preparation_after[-1] > 0
+    cycle = res.latency[1:] + res.preparation_after[1:]  # a period's step and the preparation after it
     assert s["cycle_time_s"]["max"] == pytest.approx(float(np.max(cycle)))
     assert s["cycle_time_s"]["median"] == pytest.approx(float(np.median(cycle)))
     assert s["cycle_time_s"]["max"] >= s["latency_s"]["max"]
@@ -565,6 +601,7 @@ def test_every_step_records_its_latency_and_the_preparation_before_it(tmp_path):
         rows = list(csv.DictReader(fh))
     assert [float(r["latency_s"]) for r in rows] == pytest.approx(list(res.latency), abs=1e-6)
     assert [float(r["preparation_s"]) for r in rows] == pytest.approx(list(res.preparation_time), abs=1e-6)
+    assert [float(r["preparation_after_s"]) for r in rows] == pytest.approx(list(res.preparation_after), abs=1e-6)
 
 
 def test_the_c_solver_reports_when_its_last_iteration_ended(tmp_path):

@@ -177,8 +177,8 @@ def test_replaying_the_closed_loops_qps_gives_the_same_iterations(tmp_path):
 
 def test_transient_steps_reports_each_steps_cycle_and_qp(tmp_path):
     """benchmarks/transient_steps.py: one row per sampling instant after the cold one, whose cycle is
-    its step call plus the preparation after it (the next row's; after the last, the controller's
-    last), with the QP's iterations (those ahead among them) and its
+    its step call plus the preparation after it (`ClosedLoopResult.preparation_after`: the next row's
+    preparation, and after the last row the one its period made), with the QP's iterations (those ahead among them) and its
     residual where it stopped, and the QP solver's preparation; the summary groups every row once."""
     spec = importlib.util.spec_from_file_location("transient_steps", Path(__file__).parents[1] / "benchmarks" / "transient_steps.py")
     script = importlib.util.module_from_spec(spec)

@@ -96,6 +96,7 @@ class _RecordingInstance:
         self.inner = inner
         self.results = results
         self.cpu = [] if cpu is None else cpu
+        self.prepared: list[tuple[float, float]] = []  # per prepare call: its wall and its thread's CPU seconds
         self._prepared_cpu = 0.0
         self.warm_start_multipliers = inner.warm_start_multipliers
         self.compile_report = inner.compile_report
@@ -113,9 +114,10 @@ class _RecordingInstance:
         self.inner.reset()
 
     def prepare(self, w0, *, deadline: float | None = None) -> None:
-        c0 = time.thread_time()
+        t0, c0 = time.perf_counter(), time.thread_time()
         self.inner.prepare(w0, deadline=deadline)
         self._prepared_cpu = time.thread_time() - c0
+        self.prepared.append((time.perf_counter() - t0, self._prepared_cpu))
 
     @property
     def memory(self):
@@ -124,6 +126,23 @@ class _RecordingInstance:
     @memory.setter
     def memory(self, value) -> None:
         self.inner.memory = value
+
+
+def held_off_periods(result, instance: _RecordingInstance, period: float) -> int | None:
+    """The periods longer than `period` (`report.cycle_times`: a step and the preparation after it)
+    in which the solver's calls took more than 1 ms longer on the wall clock than on its thread's CPU
+    clock, the period's feedback and the preparation after it together: the process was held off the
+    core (the machine's time, not the solver's). None where a period did not hold exactly one solve
+    and one preparation (a cold re-try, the local feedback, the last resort)."""
+    from .report import cycle_times
+
+    n, cycle = result.steps, cycle_times(result)
+    if not (len(instance.results) == len(instance.cpu) == len(instance.prepared) == n == cycle.size + 1):
+        return None
+    feedback_lost = np.array([r.solve_time - (r.preparation_time or 0.0) - cpu for r, (_, cpu) in zip(instance.results, instance.cpu)])
+    prepare_lost = np.array([wall - cpu for wall, cpu in instance.prepared])
+    held = feedback_lost[1:] + prepare_lost[1:] > 1e-3
+    return int(np.sum((cycle > period) & held))
 
 
 def _interval_costs(result, ocp) -> np.ndarray:
@@ -271,15 +290,7 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
     feedback = [r.feedback_time for r in warm if r.feedback_time is not None]
     beta = ocp.passivity.beta
     cycle = cycle_times(res)
-    held_off = None  # counted where every step made exactly one solve (no cold re-try, no local feedback)
-    if len(rec.cpu) == len(results) == cycle.size + 2:
-        # per solve the wall time over its thread's CPU time, of its feedback and of the preparation
-        # before it; a period holds a solve's feedback and the next solve's preparation
-        prep_wall = np.array([r.preparation_time or 0.0 for r in results])
-        fb_lost = np.array([r.solve_time for r in results]) - prep_wall - np.array([q for _, q in rec.cpu])
-        prep_lost = prep_wall - np.array([p for p, _ in rec.cpu])
-        held = fb_lost[1:-1] + prep_lost[2:] > 1e-3
-        held_off = int(np.sum((cycle > sampling_period) & held))
+    held_off = held_off_periods(res, rec.instance, sampling_period)
     z_all = np.append(res.z, res.z_final)
     costs = _interval_costs(res, ocp)
     info = {}

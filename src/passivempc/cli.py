@@ -361,7 +361,7 @@ def print_summary(summary: dict, out: Path, certificate=None, stream=None) -> No
     cyc, over = summary.get("cycle_time_s") or {}, summary.get("cycles_over_period")
     if cyc.get("median") is not None and over is not None:
         lines.append(f"cycle                median {cyc['median'] * 1e3:.1f} ms, max {cyc['max'] * 1e3:.1f} ms, {over} of "
-                     f"{summary['steps'] - 2} over the sampling period (a step and the preparation after it)")
+                     f"{summary['steps'] - 1} over the sampling period (a step and the preparation after it)")
     from .bench import SpeedProbe
 
     speed = SpeedProbe.describe(summary.get("ipm_iteration_s"))

@@ -194,7 +194,6 @@ class PassiveMPC:
         # the work after the solver's call returns (decoding the plan, the step's record), which a
         # deadline reserves like the SQP reserves its post-processing; the last prepare() call's time
         self._after_times = RecentTimes()
-        self._prepared_for = 0.0
         if deadline in ("period", "cycle"):
             deadline = self.sampling_period
         if deadline is not None:
@@ -241,6 +240,7 @@ class PassiveMPC:
         self._warned_soft = False  # said once per run that a plan left the soft X
         self._deadline_run = 0  # consecutive steps that ended on the deadline (status deadline)
         self._warned_deadline = False  # said once per run that deadlines used up the plan
+        self._prepared_for = 0.0  # the prepare() call since the last step (last_preparation)
         self.z = 0.0
         self.problem.instance.reset()
 
@@ -284,6 +284,14 @@ class PassiveMPC:
     def plan(self) -> Solution | None:
         """The last successful solution the controller follows."""
         return self._plan
+
+    @property
+    def last_preparation(self) -> float:
+        """The seconds the `prepare()` call made since the last `step` took (0.0: none since then, or
+        one with nothing to prepare). With the step's `ControlStep.latency` it is the computation of
+        the sampling period (both must end before the next measurement); the next step records it as
+        its `ControlStep.preparation`."""
+        return self._prepared_for
 
     # ---------------------------------------------------------------- solving
     def solve(self, x, z: float = 0.0, *, initial_guess: np.ndarray | None = None) -> Solution:

@@ -76,19 +76,22 @@ def cycle_times(result: ClosedLoopResult) -> np.ndarray:
     """The controller's computing time in each sampling period, in seconds: the period's `step` call
     (from the measurement to the inputs) and the `prepare()` call after it (for the next
     measurement), which must both end before the next measurement arrives: `latency[k]` +
-    `preparation_time[k + 1]` (`ControlStep.preparation` is the call before a step) for the periods
-    k = 1 .. steps - 2; the first (the cold solve) is left out, and the last, whose preparation no
-    step records. A step paired with the preparation before it straddles two periods: that sum is
-    bounded by no sampling instant."""
+    `preparation_after[k]` for the periods k = 1 .. steps - 1 (the first, the cold solve, is left
+    out). A result without `preparation_after` (one made by hand) takes the preparation after a step
+    from the next step's `preparation_time` and has no time for the last period. A step paired with
+    the preparation before it (`ControlStep.preparation`) straddles two periods: that sum is bounded
+    by no sampling instant."""
+    if result.preparation_after.size == result.latency.size:
+        return result.latency[1:] + result.preparation_after[1:]
     return result.latency[1:-1] + result.preparation_time[2:]
 
 
 def _cycles(result: ClosedLoopResult) -> dict:
     """`cycle_time_s` (statistics of `cycle_times`, None without those times) and
     `cycles_over_period` (how many took longer than the sampling period)."""
-    if not result.latency.size or result.steps < 3:  # no period between the cold one and the last
+    cycle = cycle_times(result) if result.latency.size else np.zeros(0)
+    if not cycle.size:  # no period after the cold one
         return {"cycle_time_s": None, "cycles_over_period": None}
-    cycle = cycle_times(result)
     period = result.settings.get("sampling_period")
     return {"cycle_time_s": statistics(cycle),
             "cycles_over_period": None if period is None else int(np.sum(cycle > period))}
@@ -225,7 +228,7 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
     path = Path(path)
     steps = per_step(result)
     cols = [
-        "t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "latency_s", "preparation_s", "iterations", "status",
+        "t", *result.state_names, *result.input_names, "z", "V", "solve_time_s", "latency_s", "preparation_s", "preparation_after_s", "iterations", "status",
         "fallback",
         "stage_cost_applied", "supply", "output_sq", "input_sq", "z_increment", "candidate_mismatch", "candidate_residual",
     ]
@@ -238,6 +241,7 @@ def write_csv(result: ClosedLoopResult, path: str | Path) -> Path:
                  repr(float(result.z[k])), repr(float(result.V[k])), f"{result.solve_time[k]:.6f}",
                  f"{result.latency[k]:.6f}" if result.latency.size else "",
                  f"{result.preparation_time[k]:.6f}" if result.preparation_time.size else "",
+                 f"{result.preparation_after[k]:.6f}" if result.preparation_after.size else "",
                  int(result.iterations[k]), result.status[k], int(result.fallback[k]),
                  repr(float(result.predicted_cost[k])), repr(float(steps["supply"][k])), repr(float(steps["output_sq"][k])),
                  repr(float(steps["input_sq"][k])), repr(float(steps["z_increment"][k])), repr(float(result.candidate_mismatch[k])),

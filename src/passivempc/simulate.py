@@ -89,9 +89,11 @@ class ClosedLoopResult:
     `applied_cost` (the stage cost integrated on the plant trajectory by the trapezoidal rule),
     `events` (one line per fallback, recovery, switch to the local feedback or early stop),
     `state_names`/`input_names`, `settings` (the run's settings, as summary.json records them),
-    `plan_state_violation` (per instant: how far the followed plan leaves a soft X), `latency` and
-    `preparation_time` (per instant: the controller's `step` call from the measurement to the inputs,
-    and its `prepare` call before it, in seconds; `ControlStep.latency` and `.preparation`),
+    `plan_state_violation` (per instant: how far the followed plan leaves a soft X), `latency`,
+    `preparation_time` and `preparation_after` (per instant: the controller's `step` call from the
+    measurement to the inputs, its `prepare` call before it and the one after it, in the same
+    period, in seconds; `ControlStep.latency`, `.preparation` and `PassiveMPC.last_preparation`;
+    0 where no call prepared anything),
     `completed` (False: the run stopped early, an interrupt or a plant or solver failure) and
     `stop_reason` (why it stopped early: the time, the state and the cause). Shapes: K instants,
     d intervals per period, n states, m inputs; `x` (K, n), `u` (K, m), `x_fine` (K d + 1, n),
@@ -130,6 +132,7 @@ class ClosedLoopResult:
     plan_state_violation: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per instant: how far the followed plan leaves a soft X
     latency: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per instant: ControlStep.latency (the step call to its return)
     preparation_time: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per instant: ControlStep.preparation
+    preparation_after: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per instant: the prepare() after the step
     completed: bool = True  # False: the run stopped early (an interrupt, a plant or solver failure)
     stop_reason: str = ""  # why it stopped early: the time, the state and the cause
 
@@ -239,7 +242,7 @@ def simulate(
     fb = np.zeros(K, dtype=bool)
     exhausted = np.zeros(K, dtype=bool)
     plan_viol = np.zeros(K)
-    latency, prep_time = np.zeros(K), np.zeros(K)
+    latency, prep_time, prep_after = np.zeros(K), np.zeros(K), np.zeros(K)
     zpred = np.empty(K)
     pcost = np.empty(K)
     cand_mismatch = np.full(K, np.nan)
@@ -300,6 +303,7 @@ def simulate(
                 Uf[i], Xf[i + 1] = u, x
                 dz += zrate[i]
             controller.prepare()  # the next step's preparation, "while the plant runs"
+            prep_after[k] = controller.last_preparation
             z = controller.update_z(supply=dz)  # eq. (12), or the prediction: the controller's choice
             if check_candidates and (check := controller.candidate_check(x, z)) is not None:
                 cand_mismatch[k], cand_res[k], cand_worst[k] = check
@@ -332,7 +336,7 @@ def simulate(
         solve_time=stime[:done], fallback=fb[:done], plan_exhausted=exhausted[:done], z_predicted=zpred[:done],
         predicted_cost=pcost[:done], candidate_mismatch=cand_mismatch[:done], candidate_residual=cand_res[:done],
         candidate_worst=cand_worst[:done], x_final=x_done, z_final=z_done, plan_state_violation=plan_viol[:done],
-        latency=latency[:done], preparation_time=prep_time[:done],
+        latency=latency[:done], preparation_time=prep_time[:done], preparation_after=prep_after[:done],
         t_fine=np.arange(n_fine + 1) * dt, x_fine=Xf[: n_fine + 1], u_fine=Uf[:n_fine], supply_fine=supply[:n_fine],
         output_sq_fine=wsq[:n_fine], z_rate_fine=zrate[:n_fine], applied_cost=cost_done, events=events,
         state_names=plant.states, input_names=plant.inputs, settings=settings, completed=stop is None, stop_reason=reason,
