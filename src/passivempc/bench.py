@@ -136,9 +136,9 @@ def held_off_periods(result, instance: _RecordingInstance, period: float) -> int
     and one preparation (a cold re-try, the local feedback, the last resort)."""
     from .report import cycle_times
 
-    n, cycle = result.steps, cycle_times(result)
-    if not (len(instance.results) == len(instance.cpu) == len(instance.prepared) == n == cycle.size + 1):
+    if not len(instance.results) == len(instance.cpu) == len(instance.prepared) == result.steps:
         return None
+    cycle = cycle_times(result)
     feedback_lost = np.array([r.solve_time - (r.preparation_time or 0.0) - cpu for r, (_, cpu) in zip(instance.results, instance.cpu)])
     prepare_lost = np.array([wall - cpu for wall, cpu in instance.prepared])
     held = feedback_lost[1:] + prepare_lost[1:] > 1e-3

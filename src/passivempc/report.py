@@ -77,21 +77,18 @@ def cycle_times(result: ClosedLoopResult) -> np.ndarray:
     (from the measurement to the inputs) and the `prepare()` call after it (for the next
     measurement), which must both end before the next measurement arrives: `latency[k]` +
     `preparation_after[k]` for the periods k = 1 .. steps - 1 (the first, the cold solve, is left
-    out). A result without `preparation_after` (one made by hand) takes the preparation after a step
-    from the next step's `preparation_time` and has no time for the last period. A step paired with
-    the preparation before it (`ControlStep.preparation`) straddles two periods: that sum is bounded
-    by no sampling instant."""
-    if result.preparation_after.size == result.latency.size:
-        return result.latency[1:] + result.preparation_after[1:]
-    return result.latency[1:-1] + result.preparation_time[2:]
+    out). A step paired with the preparation before it (`ControlStep.preparation`) straddles two
+    periods: that sum is bounded by no sampling instant."""
+    return result.latency[1:] + result.preparation_after[1:]
 
 
 def _cycles(result: ClosedLoopResult) -> dict:
-    """`cycle_time_s` (statistics of `cycle_times`, None without those times) and
-    `cycles_over_period` (how many took longer than the sampling period)."""
-    cycle = cycle_times(result) if result.latency.size else np.zeros(0)
-    if not cycle.size:  # no period after the cold one
+    """`cycle_time_s` (statistics of `cycle_times`, None without a period after the cold one or
+    without the calls' times, as in a result made by hand) and `cycles_over_period` (how many took
+    longer than the sampling period)."""
+    if result.preparation_after.size != result.latency.size or result.latency.size < 2:
         return {"cycle_time_s": None, "cycles_over_period": None}
+    cycle = cycle_times(result)
     period = result.settings.get("sampling_period")
     return {"cycle_time_s": statistics(cycle),
             "cycles_over_period": None if period is None else int(np.sum(cycle > period))}
