@@ -73,14 +73,14 @@ def main(argv=None) -> int:
         return res
 
     inst.qp_solver.solve = solve
-    preps: dict[int, tuple] = {}  # sampling instant -> (iterations asked ahead, given up at, its limit, its seconds)
+    preps: dict[int, tuple] = {}  # sampling instant -> (iterations asked ahead, given up at, its limit, its seconds, factorisation left)
     qp_prepare = inst.qp_solver.prepare
 
     def prepare(*a, **kw):
         asked = inst.qp_solver.ahead_iterations(converge=kw.get("converge", False))
         t0 = time.perf_counter()
         token = qp_prepare(*a, **kw)
-        preps[len(steps)] = (asked, token.abandoned_at, kw.get("time_limit"), time.perf_counter() - t0)
+        preps[len(steps)] = (asked, token.abandoned_at, kw.get("time_limit"), time.perf_counter() - t0, token.factorisation_left)
         return token
 
     inst.qp_solver.prepare = prepare
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     for k in range(1, len(steps)):  # the first solve is the cold one
         preparation, latency = steps[k]
         its, ahead, residual, limit = qps[k][-1] if qps[k] else (None, None, None, None)
-        asked, given_up, prep_limit, prep_seconds = preps.get(k, (None, None, None, None))
+        asked, given_up, prep_limit, prep_seconds, left = preps.get(k, (None, None, None, None, None))
         rows.append({
             "step": k, "status": result.status[k], "preparation_ms": preparation * 1e3, "latency_ms": latency * 1e3,
             "cycle_ms": (latency + after[k]) * 1e3, "qps": len(qps[k]),
@@ -111,6 +111,8 @@ def main(argv=None) -> int:
             "prepare_time_limit_ms": None if prep_limit is None else prep_limit * 1e3,
             "qp_prepare_ms": None if prep_seconds is None else prep_seconds * 1e3,
             "ahead_given_up_ms": None if given_up is None else given_up * 1e3,
+            # whether it left the first factorisation to the feedback (deadline "cycle": the period's end)
+            "factorisation_left": left,
         })
     if not args.quiet:
         print(f"{'step':>4s} {'status':10s} {'prep':>6s} {'step':>6s} {'cycle':>6s} {'QP its':>6s} {'ahead':>5s} {'limit':>6s} {'residual':>9s} "
@@ -132,7 +134,8 @@ def main(argv=None) -> int:
     period_ms = args.sampling_period * 1e3
     summary = []
     print(f"\n{len(rows)} steps after the first; cycles over the period ({period_ms:g} ms): "
-          f"{sum(r['cycle_ms'] > period_ms for r in rows)}")
+          f"{sum(r['cycle_ms'] > period_ms for r in rows)}; preparations that left the factorisation to the step: "
+          f"{sum(bool(r['factorisation_left']) for r in rows)}")
     print(f"{'status':10s} {'QP its':>6s} {'steps':>5s} {'prep':>6s} {'step':>6s} {'cycle':>6s}  (medians, ms)")
     for (status, its), group in sorted(groups.items(), key=lambda item: (item[0][0], item[0][1] or 0)):
         med = {key: float(np.median([r[key] for r in group])) for key in ("preparation_ms", "latency_ms", "cycle_ms")}

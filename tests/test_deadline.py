@@ -475,6 +475,88 @@ def test_the_preparation_iterates_ahead_in_what_the_steps_budget_leaves_of_the_p
         assert share - (t_qp - t0) - 1e-9 <= limit <= share
 
 
+def _cycle_controller():
+    mpc = pm.PassiveMPC(msd_problem(), sampling_period=0.2, solver=pm.SQP(qp=pm.StageIPM()), deadline="cycle")
+    mpc.start(np.zeros(2))
+    mpc.step(np.zeros(2))
+    mpc.update_z(supply=0.0)
+    return mpc
+
+
+def test_a_cycle_preparation_ends_by_the_period_but_is_not_cut_twice_running():
+    """deadline="cycle": prepare() asks the solver to end by the period less CYCLE_MARGIN less the
+    step call before it; not after a preparation that was cut (that one's step is then asked for
+    nothing), and not after a step call that used up the period. The step after a cut preparation
+    counts the recent whole preparations' time for the next one."""
+    import time
+
+    from passivempc.controller import CYCLE_MARGIN
+
+    mpc = _cycle_controller()
+    inst = mpc.problem.instance
+    calls, prepare, cut = [], inst.prepare, [False]
+
+    def recording(w0, **kw):
+        calls.append((time.perf_counter(), kw.get("end")))
+        whole = prepare(w0, **kw)
+        return False if cut[0] else whole
+
+    inst.prepare = recording
+    latency = mpc._last.latency
+    t0 = time.perf_counter()
+    mpc.prepare()
+    t_call, end = calls[-1]
+    assert end is not None and t0 <= end - ((1.0 - CYCLE_MARGIN) * 0.2 - latency) <= t_call
+    assert mpc._prepared_whole and len(mpc._prepare_times) == 1
+    cut[0] = True  # as if the next one were cut at its end
+    mpc.prepare()
+    assert calls[-1][1] is not None and not mpc._prepared_whole
+    assert len(mpc._prepare_times) == 1  # a cut preparation's time is no estimate of a whole one's
+    kept = (1.0 - CYCLE_MARGIN) * 0.2
+    mpc._prepare_times.extend([0.05, 0.05])
+    mpc._prepared_for = 0.01  # the cut one: the budget counts the recent whole ones (median 0.05)
+    assert mpc.feedback_budget() == pytest.approx(kept - 0.05)
+    mpc._prepared_for = 0.08  # longer than they: its own time
+    assert mpc.feedback_budget() == pytest.approx(kept - 0.08)
+    mpc.prepare()  # after a cut: not cut again
+    assert calls[-1][1] is None
+    cut[0] = False
+    mpc.prepare()
+    assert calls[-1][1] is None and mpc._prepared_whole  # the call before it was cut
+    mpc.prepare()
+    assert calls[-1][1] is not None
+    mpc._last = dataclasses.replace(mpc._last, latency=0.25)  # a step call longer than the period
+    mpc.prepare()
+    assert calls[-1][1] is None
+
+
+def test_a_preparation_cut_at_the_period_end_gives_the_same_step():
+    """A preparation whose end has passed before the QP's factorisation leaves it to the step after
+    it, which does it after the measurement: the same inputs and plan, to the bit, as after a whole
+    preparation (two controllers in lockstep)."""
+    import time
+
+    whole, cut = _cycle_controller(), _cycle_controller()
+    prepare, seen = cut.problem.instance.prepare, []
+
+    def past_end(w0, **kw):
+        seen.append(prepare(w0, **dict(kw, end=time.perf_counter() - 1.0)))
+        return seen[-1]
+
+    cut.problem.instance.prepare = past_end
+    for k in range(3):
+        x = np.array(whole.plan.trajectory.x[whole.steps_per_sample])
+        whole.prepare()
+        cut.prepare()
+        assert seen[-1] is False
+        a, b = whole.step(x), cut.step(x)
+        whole.update_z(supply=0.0)
+        cut.update_z(supply=0.0)
+        assert not a.fallback and not b.fallback and a.solution.status == b.solution.status
+        np.testing.assert_array_equal(a.inputs, b.inputs)
+        np.testing.assert_array_equal(whole.plan.trajectory.x, cut.plan.trajectory.x)
+
+
 def test_a_stopped_qp_that_started_feasible_is_reported_without_a_ratio(monkeypatch):
     """A stopped QP whose start already satisfied its equalities (initial residual 0) passes the
     absolute test; its message has no ratio to the start's residual (there is none to divide by)."""

@@ -100,15 +100,19 @@ def test_two_threads_solve_the_arm_s_qps_as_one(cache):
 
 
 def test_a_preparation_and_its_feedback_with_two_threads(solver):
+    """Also where the preparation's end has passed before its factorisation (`prepare_limit`), which
+    the feedback then does on both threads."""
     data = _qp(7)
     d0 = data.pop("d0") + 0.01
     for ahead in (0, 2):
         results = []
-        for threads in (1, 2):
+        for threads, limit in ((1, None), (2, None), (2, 1e-9)):
             st = IPMSettings(threads=threads)
-            p = solver.prepare(**data, settings=st, ahead_iterations=ahead)
+            p = solver.prepare(**data, settings=st, ahead_iterations=ahead, prepare_limit=limit)
+            assert p.factorisation_left == (limit is not None)
             results.append(solver.solve(**data, d0=d0, settings=st, prepared=p))
         _same(results[1], results[0])
+        _same(results[2], results[1])
 
 
 def test_soft_bounds_with_two_threads(solver):

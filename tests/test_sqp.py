@@ -230,6 +230,7 @@ def test_bench_command_writes_the_comparison(tmp_path, capsys):
     # the periods over the period: none exactly when the longest cycle fits; held off: some of them
     over, held = rti["cycles_over_period"], rti["cycles_over_period_held_off"]
     assert (over == 0) == (rti["cycle_time_s"]["max"] <= 0.02) and 0 <= held <= over <= 3
+    assert rti["preparations_cut"] == 0  # without deadline="cycle" no preparation ends early
     assert data["machine"]["nproc"] >= 1 and data["machine"]["versions"]["casadi"].startswith("3.")
     assert data["machine"]["cpu_details"]["model_name"] == data["machine"]["cpu"]
     printed = capsys.readouterr().out

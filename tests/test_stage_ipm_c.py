@@ -27,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -893,12 +894,13 @@ def test_the_c_feedback_refuses_a_work_array_without_a_preparation(small_solver)
 # the solve in two calls with iterations ahead: the preparation iterates at a predicted d0
 
 
-def _ahead(solver, data, ahead, guess=None, prepare_limit=None, **kw):
+def _ahead(solver, data, ahead, guess=None, ahead_limit=None, **kw):
     """prepare with `ahead` iterations at the predicted initial state `guess` (None: zeros) within
-    `prepare_limit` seconds, then the feedback with the data's d0: (result, token)"""
+    `ahead_limit` seconds (the time_limit of the iterations ahead), then the feedback with the data's d0: (result, token)"""
     token = solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, ahead_iterations=ahead, d0=guess,
-                           time_limit=prepare_limit, **kw)
+                           time_limit=ahead_limit, **kw)
     kw.pop("multipliers0", None)
+    kw.pop("prepare_limit", None)
     return solver.solve(**data, prepared=token, **kw), token
 
 
@@ -967,9 +969,65 @@ def test_a_preparation_with_no_time_for_iterations_ahead_is_the_one_call_solve_t
         q = QPS[name]
         data = dict(zip(DATA, _data(q)))
         whole = arm_solver.solve(**data, settings=FIXTURE_SETTINGS)
-        res, token = _ahead(arm_solver, data, 5, guess=0.5 * data["d0"], settings=FIXTURE_SETTINGS, prepare_limit=1e-9)
+        res, token = _ahead(arm_solver, data, 5, guess=0.5 * data["d0"], settings=FIXTURE_SETTINGS, ahead_limit=1e-9)
         assert token.ahead == 0 and not token.ahead_converged
         _same(whole, res)
+
+
+@pytest.mark.parametrize("centred", [False, True])
+def test_a_preparation_that_leaves_its_factorisation_to_the_feedback_is_the_one_call_solve_to_the_bit(centred, arm_solver):
+    """`prepare_limit` bounds the preparation's end: a limit the set-up has passed already leaves the
+    first factorisation to the feedback, which then factorises at its own first iteration; limits
+    across the preparation's time (which begin the factorisation and give it up, or finish it) too.
+    Whichever, the feedback is the one-call solve, bit for bit, and the token says which."""
+    for name in FEASIBLE[:3]:
+        q = QPS[name]
+        lam0 = q["multipliers0"] if q["multipliers0"].size else None
+        settings = (FIXTURE_SETTINGS.replace(**WARM_FLOORS) if lam0 is not None else FIXTURE_SETTINGS).replace(centred_first=centred)
+        data = dict(zip(DATA, _data(q)))
+        whole = arm_solver.solve(**data, multipliers0=lam0, settings=settings)
+        token = arm_solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, multipliers0=lam0, settings=settings,
+                                   prepare_limit=1e-9)
+        assert token.factorisation_left
+        _same(whole, arm_solver.solve(**data, prepared=token, settings=settings))
+        t0 = time.perf_counter()
+        full = arm_solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, multipliers0=lam0, settings=settings)
+        took = time.perf_counter() - t0
+        assert not full.factorisation_left
+        _same(whole, arm_solver.solve(**data, prepared=full, settings=settings))
+        none = arm_solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, multipliers0=lam0, settings=settings,
+                                  prepare_limit=0.0)  # 0: no limit, as in the settings
+        assert not none.factorisation_left
+        _same(whole, arm_solver.solve(**data, prepared=none, settings=settings))
+        left = []
+        for limit in np.linspace(0.2, 1.5, 8) * took:
+            token = arm_solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, multipliers0=lam0, settings=settings,
+                                       prepare_limit=limit)
+            left.append(token.factorisation_left)
+            _same(whole, arm_solver.solve(**data, prepared=token, settings=settings))
+
+
+def test_iterations_ahead_then_the_factorisation_left_to_the_feedback(arm_solver):
+    """After iterations ahead, a preparation past its `prepare_limit` applies the last step's costates
+    without the factorisation sweep that would have applied them: the feedback's result is the one
+    of the same preparation with its factorisation done, bit for bit."""
+    for name in FEASIBLE[:3]:
+        q = QPS[name]
+        data = dict(zip(DATA, _data(q)))
+        done, token = _ahead(arm_solver, data, 2, guess=0.5 * data["d0"], settings=FIXTURE_SETTINGS)
+        assert token.ahead > 0 and not token.factorisation_left
+        left, token = _ahead(arm_solver, data, 2, guess=0.5 * data["d0"], settings=FIXTURE_SETTINGS, prepare_limit=1e-9)
+        assert token.ahead == 2 and token.factorisation_left
+        _same(done, left)
+
+
+def test_the_preparation_limit_is_checked(small_solver):
+    without_d0 = {k: v for k, v in _small(0).items() if k != "d0"}
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(InvalidArgumentError, match="prepare_limit"):
+            small_solver.prepare(**without_d0, prepare_limit=bad)
+        with pytest.raises(InvalidArgumentError, match="prepare_limit"):
+            IPMSettings(prepare_limit=bad)
 
 
 def test_a_failure_found_ahead_is_the_feedbacks_status(small_solver):

@@ -156,6 +156,7 @@ void pmpc_ipm_default_settings(pmpc_ipm_settings *st)
     st->ahead_iterations = 0;
     st->threads = 1;
     st->centred_first = 0;
+    st->prepare_limit = 0.0;
 }
 
 /* per-stage storage of the factorisation */
@@ -175,7 +176,10 @@ typedef struct {
     long ncon;
     double tlsum, gscale;
     double res_rest;         /* the max residual without the first interval's dynamics */
-    double seconds;          /* the factorisation's time (for the feedback's time-limit estimate) */
+    double seconds;          /* the factorisation's time (for the feedback's time-limit estimate; 0: left to it) */
+    double fact_seconds;     /* the last preparation's factorisation time, the next one's estimate: kept where a
+                                preparation left it to the feedback, the time it ran where it was given up */
+    int factored;            /* 1: the factorisation is done; 0: settings->prepare_limit left it to the feedback */
     double res_start_rest;   /* the max residual of the zero step without the first interval's dynamics */
     int ahead;               /* the iterations taken at the predicted state d0 = 0 (settings->ahead_iterations) */
     double csmu;             /* the centring target of the factorisation's right-hand side (0: Mehrotra's step) */
@@ -1756,6 +1760,7 @@ static void report(pmpc_ipm_info *info, int iterations, int status, double mu, d
                    double abandoned_at)
 {
     if (!info) return;
+    info->factorisation_left = 0;
     info->abandoned_at = abandoned_at;
     info->iterations = iterations;
     info->status = status;
@@ -1869,7 +1874,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
     double gscale = 1.0, tlsum = 0.0, res_eq, res_zero = NAN;
     const int ahead = phase == PHASE_PREPARE ? settings->ahead_iterations : 0;
     const double ahead_seconds = (isfinite(pr->iteration_seconds) && pr->iteration_seconds > 0.0) ? pr->iteration_seconds : 0.0;
-    const double fact_seconds = (phase == PHASE_PREPARE && isfinite(pr->seconds) && pr->seconds > 0.0) ? pr->seconds : 0.0;
+    const double fact_seconds = (phase == PHASE_PREPARE && isfinite(pr->fact_seconds) && pr->fact_seconds > 0.0) ? pr->fact_seconds : 0.0;
     /* An iteration still running when the clock passes this is given up (a preparation's: before the
      * factorisation it leaves, timed by the last one): its start's iterate, multipliers and costates
      * are the result, as if it had not been begun. The check before each iteration uses the mean
@@ -1996,7 +2001,7 @@ static int ipm(long N, const double *H, const double *g, const double *A, const 
         s.csmu = it > 0 ? 0.0 : phase == PHASE_FEEDBACK ? pr->csmu : centred_target(settings, soft, mu, tol_opt);
         const int centred = s.csmu > 0.0;
         int fs;
-        if (it == 0 && phase == PHASE_FEEDBACK) {
+        if (it == 0 && phase == PHASE_FEEDBACK && pr->factored) {
             fs = pr->status;
             if (!fs) {
                 for (int j = 0; j < NE; ++j) esn[j] = pr->esn[j];
@@ -2086,7 +2091,7 @@ prepare_end:
     if (phase == PHASE_PREPARE) {
         /* what the feedback needs: the factorisation sweep at the iterate, all but stage 0's backward
          * substitution (after iterations ahead, from the exact residuals, so that rs = 1 again) */
-        int fs = prep_status;
+        int fs = prep_status, left = 0;
         pr->seconds = 0.0;
         pr->csmu = 0.0;
         if (!fs) {
@@ -2103,9 +2108,27 @@ prepare_end:
             const double t0 = now_s();
             fs = PMPC_IPM_NOT_FINITE;
             s.csmu = pr->csmu = centred_target(settings, soft, mu, tol_opt);  /* the feedback's first step */
-            if (isfinite(mu) && isfinite(res_eq)) fs = factor_predict(&f, &sp, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0, INFINITY);
-            pr->seconds = now_s() - t0;
-        }
+            if (isfinite(mu) && isfinite(res_eq)) {
+                /* settings->prepare_limit: not begun where the clock has passed it (the last step's
+                 * costates applied now, as the sweep would have), given up where the clock passes it;
+                 * either way the feedback factorises at its own first iteration. Not skipped on an
+                 * estimate of its time: on the arm at N = 1750 in a slow stretch that left every
+                 * factorisation to the feedback for hundreds of steps (BENCHMARKS.md, "The
+                 * preparation's end") */
+                const double end = settings->prepare_limit > 0.0 ? t_start + settings->prepare_limit : INFINITY;
+                if (t0 > end) {
+                    costates(&f, &sp, pvec, &s, &cst, pi, nu);
+                    fs = ABANDONED;
+                } else fs = factor_predict(&f, &sp, &s, H, g, A, B, ct, 1.0, eidx, pvec, pck, esn, &cst, pi, nu, 0, end);
+            }
+            const double took = now_s() - t0;
+            left = fs == ABANDONED;
+            if (left) {
+                fs = 0;
+                pr->fact_seconds = dmax(fact_seconds, took); /* given up: it takes at least the time it ran */
+            } else pr->seconds = pr->fact_seconds = took;
+        } else pr->fact_seconds = 0.0;
+        pr->factored = !left;
         pr->status = fs;
         pr->fixed = fixed;
         pr->soft = soft;
@@ -2125,6 +2148,7 @@ prepare_end:
         pr->N = N;
         pr->magic = PREP_MAGIC;
         report(info, it, fs, mu, -1.0, res_eq, gscale, ncon, res_rest0, t_last_end, t_abandoned);
+        if (info) info->factorisation_left = left;
         return fs;
     }
     /* The mean time of this call's iterations (a feedback's first counted with the factorisation its

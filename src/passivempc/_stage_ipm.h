@@ -91,6 +91,13 @@ typedef struct pmpc_ipm_settings {
                                       optimality_tol)), no affine predictor, no corrector); not with soft
                                       bounds. A feedback follows its preparation's choice (0, the default:
                                       Mehrotra's predictor-corrector in every iteration) */
+    double prepare_limit;          /* pmpc_ipm_prepare only: seconds from the call's start by which it ends (0, the
+                                      default: none). The factorisation it leaves for the feedback is not begun
+                                      where the clock has passed it, and is given up where the clock passes it
+                                      (read every 64 stages); the feedback then does that factorisation
+                                      itself, its first iteration a whole one as in pmpc_ipm_solve (the result the
+                                      same to the bit). The set-up, and iterations ahead within time_limit, are
+                                      not bounded by it */
 } pmpc_ipm_settings;
 
 /* What the solve did. */
@@ -107,6 +114,8 @@ typedef struct pmpc_ipm_info {
                                   what the call spent after it (convergence check, costates) is the rest */
     double abandoned_at;   /* seconds from the call's start at which an iteration still running when the
                               time limit passed was given up (0: none); its start's iterate is the result */
+    int factorisation_left; /* pmpc_ipm_prepare: 1 where settings->prepare_limit left the factorisation to the
+                               feedback (not begun, or given up), else 0; 0 for the other calls */
 } pmpc_ipm_info;
 
 /* The sizes the library was compiled for. */

@@ -21,6 +21,7 @@ import ctypes
 import dataclasses
 import enum
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -112,7 +113,12 @@ class IPMSettings:
     one forward sweep towards complementarity max(0.1 mu, min(mu, `mu_target_fraction` *
     `optimality_tol`)) (mu: at the iteration's start), without Mehrotra's affine predictor and
     corrector; the later iterations are Mehrotra's (not with soft bounds: every iteration is). A
-    preparation and its feedback use the preparation's.
+    preparation and its feedback use the preparation's. `prepare_limit`: for a preparation only,
+    seconds from its call by which it ends (0: none): the factorisation it leaves for the feedback
+    is not begun where the clock has passed them, and is given up where it passes them; the
+    feedback then does that factorisation itself (`PreparedQP.factorisation_left`), the
+    result the same to the bit. The set-up and the iterations ahead (within `time_limit`) are not
+    bounded by it.
     """
 
     tol: float = 1e-8
@@ -137,6 +143,7 @@ class IPMSettings:
     ahead_iterations: int = 0
     threads: int = 1
     centred_first: bool = False
+    prepare_limit: float = 0.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -155,7 +162,7 @@ class IPMSettings:
                     v = float(value)
                 except (TypeError, ValueError) as exc:
                     raise InvalidArgumentError(f"IPMSettings({f.name}={value!r}) is not a number") from exc
-                if f.name == "time_limit" and math.isfinite(v) and v >= 0:
+                if f.name in ("time_limit", "prepare_limit") and math.isfinite(v) and v >= 0:
                     object.__setattr__(self, f.name, v)
                     continue
                 if not (math.isfinite(v) and v > 0):
@@ -176,18 +183,19 @@ class IPMSettings:
         return dataclasses.replace(self, **changes)
 
 
-_PER_CALL = ("time_limit", "ahead_iterations")
+_PER_CALL = ("time_limit", "ahead_iterations", "prepare_limit")
 
 
 def _but_time_limit(settings: IPMSettings) -> dict:
-    """The settings' fields but `time_limit` and `ahead_iterations` (what a preparation and its feedback must share)."""
+    """The settings' fields but the per-call ones, `time_limit`, `ahead_iterations` and `prepare_limit` (what a
+    preparation and its feedback must share)."""
     return {k: v for k, v in vars(settings).items() if k not in _PER_CALL}
 
 
-def _time_limit(value) -> float:
+def _time_limit(value, name: str = "time_limit") -> float:
     v = float(value)
     if not (math.isfinite(v) and v >= 0):
-        raise InvalidArgumentError(f"StageIPMSolver: time_limit={value!r} must be finite and >= 0 seconds (0: none)")
+        raise InvalidArgumentError(f"StageIPMSolver: {name}={value!r} must be finite and >= 0 seconds (0: none)")
     return v
 
 
@@ -221,6 +229,7 @@ class _Info(ctypes.Structure):
         ("iterations", ctypes.c_int), ("status", ctypes.c_int), ("mu", ctypes.c_double), ("stationarity", ctypes.c_double),
         ("residual", ctypes.c_double), ("gradient_scale", ctypes.c_double), ("constraints", ctypes.c_long),
         ("initial_residual", ctypes.c_double), ("last_iteration_end", ctypes.c_double), ("abandoned_at", ctypes.c_double),
+        ("factorisation_left", ctypes.c_int),
     ]
 
 
@@ -266,6 +275,7 @@ class PreparedQP:
     ahead: int = 0  # the iterations taken at the predicted state d0 = 0 (settings.ahead_iterations)
     ahead_converged: bool = False  # whether they stopped below the tolerances (complementarity, residuals)
     abandoned_at: float = 0.0  # seconds into the preparation at which an iteration ahead past its limit was given up (0: none)
+    factorisation_left: bool = False  # whether `prepare_limit` left the first factorisation to the feedback
 
 
 class _Arrays(list):
@@ -437,27 +447,32 @@ class StageIPMSolver:
 
     def prepare(self, H, g, A, B, c, lb, ub, e, *, multipliers0=None, settings: IPMSettings | None = None,
                 soft_linear=None, soft_quadratic=None, time_limit: float | None = None,
-                ahead_iterations: int | None = None, d0=None, copy_multipliers0: bool = True) -> PreparedQP:
+                ahead_iterations: int | None = None, prepare_limit: float | None = None, d0=None,
+                copy_multipliers0: bool = True) -> PreparedQP:
         """The part of a solve that does not need the initial state d0: the set-up and the first
         interior-point iteration's Riccati factorisation (arguments as for `solve`). The work array
         holds it until the next call of this solver; `solve(..., prepared=...)` with the same
-        arrays and d0 finishes it, with a result identical to a solve in one call. `time_limit` and
-        `ahead_iterations` (None: the settings') override those two settings for this call: with
+        arrays and d0 finishes it, with a result identical to a solve in one call. `time_limit`,
+        `ahead_iterations` and `prepare_limit` (None: the settings') override those settings for this call: with
         `ahead_iterations` > 0 the preparation first iterates at the predicted state d0 = 0 (see
         `IPMSettings`), and the solve that finishes it then solves the same QP to the same tolerances
         rather than to the bit. `d0`: the predicted initial state those iterations take (None: zeros);
         a preparation without them does not read it. `copy_multipliers0`: as for `solve`."""
+        t_enter = time.perf_counter()  # prepare_limit counts from here, not from the C call after the checks
         d0 = self._zero_d0 if d0 is None else d0
         settings, arrays, soft, v, lam = self._arguments(H, g, A, B, c, lb, ub, d0, e, multipliers0, settings,
                                                          soft_linear, soft_quadratic, copy_multipliers0)
         info = _Info()
-        code = self._call(self._prepare, arrays, soft, v, lam, settings, info, time_limit, ahead_iterations)
+        if prepare_limit is not None:  # 0: none
+            limit = _time_limit(prepare_limit, "prepare_limit")
+            prepare_limit = max(limit - (time.perf_counter() - t_enter), 1e-9) if limit > 0.0 else 0.0
+        code = self._call(self._prepare, arrays, soft, v, lam, settings, info, time_limit, ahead_iterations, prepare_limit)
         ahead = int(info.iterations)
         self._prepared = PreparedQP(
             data=(H, g, A, B, c, lb, ub, e, soft_linear, soft_quadratic), arrays=arrays, soft=soft, v=v, lam=lam,
             settings=settings, status=None if code == 0 else QPStatus(code), ahead=ahead,
             ahead_converged=ahead > 0 and code == 0 and info.mu <= settings.optimality_tol and info.residual <= settings.tol,
-            abandoned_at=float(info.abandoned_at),
+            abandoned_at=float(info.abandoned_at), factorisation_left=bool(info.factorisation_left),
         )
         return self._prepared
 
@@ -511,7 +526,8 @@ class StageIPMSolver:
             res = dataclasses.replace(res, iterations=res.iterations + prepared.ahead, ahead_iterations=prepared.ahead)
         return res
 
-    def _call(self, fn, arrays, soft, v, lam, settings: IPMSettings, info: _Info, time_limit=None, ahead=None) -> int:
+    def _call(self, fn, arrays, soft, v, lam, settings: IPMSettings, info: _Info, time_limit=None, ahead=None,
+              prepare_limit=None) -> int:
         """Call entry point `fn` (`_solve`, `_prepare` or `_feedback`) by addresses: `arrays` the nine
         data arrays as `_arguments` returns them (flat float64, C-contiguous, of this solver's
         lengths; an `_Arrays` carries their addresses), `soft` None or its two checked arrays, `v` and
@@ -521,6 +537,7 @@ class StageIPMSolver:
         mirror = self._c_settings[1]  # the per-call fields are set on it (no new mirror per call)
         mirror.time_limit = settings.time_limit if time_limit is None else _time_limit(time_limit)
         mirror.ahead_iterations = settings.ahead_iterations if ahead is None else _ahead(ahead)
+        mirror.prepare_limit = settings.prepare_limit if prepare_limit is None else _time_limit(prepare_limit, "prepare_limit")
         at = arrays.at if isinstance(arrays, _Arrays) else [a.ctypes.data for a in arrays]
         if soft is None:
             soft_at = (None, None)

@@ -98,6 +98,7 @@ class _RecordingInstance:
         self.cpu = [] if cpu is None else cpu
         self.prepared: list[tuple[float, float]] = []  # per prepare call: its wall and its thread's CPU seconds
         self._prepared_cpu = 0.0
+        self.prepared_left = 0  # prepare calls whose `end` left work to the solve after them
         self.warm_start_multipliers = inner.warm_start_multipliers
         self.compile_report = inner.compile_report
         self.supports_deadline = inner.supports_deadline
@@ -113,11 +114,13 @@ class _RecordingInstance:
     def reset(self) -> None:
         self.inner.reset()
 
-    def prepare(self, w0, *, deadline: float | None = None) -> None:
+    def prepare(self, w0, *, deadline: float | None = None, end: float | None = None) -> bool | None:
         t0, c0 = time.perf_counter(), time.thread_time()
-        self.inner.prepare(w0, deadline=deadline)
+        whole = self.inner.prepare(w0, deadline=deadline, end=end)
         self._prepared_cpu = time.thread_time() - c0
         self.prepared.append((time.perf_counter() - t0, self._prepared_cpu))
+        self.prepared_left += whole is False
+        return whole
 
     @property
     def memory(self):
@@ -312,6 +315,9 @@ def run_closed_loop(name: str, *, intervals: int, steps: int, sampling_period: f
         # (the process was held off the core: the machine's time, not the solver's)
         "cycles_over_period": int(np.sum(cycle > sampling_period)),
         "cycles_over_period_held_off": held_off,
+        # the prepare() calls that deadline="cycle" cut at the period's end, leaving the QP's first
+        # factorisation to the step after them
+        "preparations_cut": int(rec.instance.prepared_left),
         "iterations": {"median": float(np.median([r.iterations for r in warm])) if warm else None,
                        "max": int(max((r.iterations for r in warm), default=0))},
         "qp_iterations": _qp_iterations(warm),

@@ -241,6 +241,7 @@ class PassiveMPC:
         self._deadline_run = 0  # consecutive steps that ended on the deadline (status deadline)
         self._warned_deadline = False  # said once per run that deadlines used up the plan
         self._prepared_for = 0.0  # the prepare() call since the last step (last_preparation)
+        self._prepared_whole = True  # whether that call finished its work (with "cycle": not cut at the period's end)
         self.z = 0.0
         self.problem.instance.reset()
 
@@ -474,7 +475,13 @@ class PassiveMPC:
         call (half the period as a rule: a share that followed the feedback's budget fed back on
         itself, measured on the arm, and without iterations ahead the transient's QPs did not fit
         and the loop was lost in slow sittings; BENCHMARKS.md, "Iterating ahead at the predicted
-        state" and "The period's computation"). The results are the
+        state" and "The period's computation"). With `"cycle"` the call also ends by the period less
+        `CYCLE_MARGIN` of it and the step call before it: StageIPM then leaves the QP's first
+        factorisation, not begun or given up, to the next step, which does it after the measurement
+        (the same result, to the bit), and that step's budget counts the recent whole preparations'
+        time for the next one. Not twice running, and not after a step call that used up its period
+        (then the period is lost already): cut after cut, a slow stretch held the loop in cut
+        preparations and long feedbacks (BENCHMARKS.md, "The preparation's end"). The results are the
         same as without it to the QP's tolerances (to the bit where nothing is iterated ahead).
         Solvers with nothing to prepare (IPOPT) ignore it, and so does a controller with no plan to
         follow (before the first step, under the local feedback or the last resort). Takes no
@@ -484,11 +491,25 @@ class PassiveMPC:
             return
         t0 = time.perf_counter()
         if self.deadline is None:
-            self.problem.instance.prepare(self._shifted())
-        else:  # what it iterates ahead leaves the next step its budget (a solver that stops on time takes it)
-            self.problem.instance.prepare(self._shifted(), deadline=t0 + self._ahead_share())
+            whole = self.problem.instance.prepare(self._shifted())
+        elif not self._cycle:  # what it iterates ahead leaves the next step its budget (a solver that stops on time takes it)
+            whole = self.problem.instance.prepare(self._shifted(), deadline=t0 + self._ahead_share())
+        else:  # and with "cycle" it leaves the next step what it cannot finish within a period still to be
+            # kept, but not twice running (cut after cut, a slow stretch held the loop there)
+            left = self._period_left()
+            cut = left > 0.0 and self._prepared_whole
+            whole = self.problem.instance.prepare(self._shifted(), deadline=t0 + self._ahead_share(),
+                                                  end=t0 + left if cut else None)
         self._prepared_for = time.perf_counter() - t0
-        self._prepare_times.append(self._prepared_for)
+        self._prepared_whole = whole is not False
+        if self._prepared_whole:  # a cut preparation is no estimate of the next one's time
+            self._prepare_times.append(self._prepared_for)
+
+    def _period_left(self) -> float:
+        """With `"cycle"`, the seconds from its call by which a `prepare()` ends: what the step call
+        before it left of the period less `CYCLE_MARGIN` of it (0: none left, the period is lost)."""
+        spent = self._last.latency if self._last is not None else 0.0
+        return max((1.0 - CYCLE_MARGIN) * self.sampling_period - spent, 0.0)
 
     def _ahead_share(self) -> float:
         """The seconds from its call in which a `prepare()` with a deadline may iterate ahead: the
@@ -499,17 +520,25 @@ class PassiveMPC:
         period = self.sampling_period
         if not self._cycle:
             return max(period - self.deadline, 0.0)
-        spent = self._last.latency if self._last is not None else 0.0
-        return max(min(0.5 * period, (1.0 - CYCLE_MARGIN) * period - spent), 0.0)
+        return min(0.5 * period, self._period_left())
 
     def feedback_budget(self) -> float | None:
         """The seconds the next `step` may take from its call (None: no deadline): `deadline`, or with
         `deadline="cycle"` the period less `CYCLE_MARGIN` of it and the time of the `prepare()` call
-        made since the last step (without one, the lower median of the last preparations' times), at
-        least a quarter of the period."""
-        if self.deadline is None or not self._cycle or not self._prepare_times:
+        made since the last step (without one, the lower median of the last whole preparations'
+        times; after one cut at the period's end, the larger of the two), at least a quarter of the
+        period."""
+        if self.deadline is None or not self._cycle:
             return self.deadline
-        prepared = self._prepared_for if self._prepared_for > 0.0 else self._prepare_times.median()
+        recent = self._prepare_times.median() if self._prepare_times else None
+        if self._prepared_for <= 0.0:
+            if recent is None:
+                return self.deadline
+            prepared = recent
+        elif self._prepared_whole or recent is None:
+            prepared = self._prepared_for
+        else:  # the preparation cut at the period's end: the next one, whole, takes about the recent ones' time
+            prepared = max(self._prepared_for, recent)
         return max((1.0 - CYCLE_MARGIN) * self.deadline - prepared, 0.25 * self.deadline)
 
     def update_z(self, *, supply: float | None = None, outputs=None) -> float:

@@ -159,7 +159,7 @@ class HpipmInstance:
             ) from None
 
     def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool,
-                time_limit: float | None = None) -> None:
+                time_limit: float | None = None, prepare_limit: float | None = None) -> None:
         """Nothing to do ahead: CasADi's HPIPM interface solves a QP in one call."""
         return None
 

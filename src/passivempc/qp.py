@@ -122,11 +122,13 @@ class QPSolverInstance(Protocol):
         ...
 
     def prepare(self, qp: StageQP, warm: QPWarmStart | None, *, converge: bool,
-                time_limit: float | None = None) -> object | None:
+                time_limit: float | None = None, prepare_limit: float | None = None) -> object | None:
         """Do ahead the part of `solve(qp, warm, converge=...)` that does not depend on `qp.d0` (the
         measured state), for the preparation phase of a real-time step, within `time_limit` seconds
-        where it has work whose length it chooses (None: no limit); the returned token goes to
-        `solve(..., prepared=token)`. None: nothing was prepared (the solve does it all)."""
+        where it has work whose length it chooses (None: no limit); by `prepare_limit` seconds
+        (None: none) it leaves to the solve what it has not begun or cannot finish of the rest (a
+        solver that cannot ignores it). The returned token goes to `solve(..., prepared=token)`.
+        None: nothing was prepared (the solve does it all)."""
         ...
 
 

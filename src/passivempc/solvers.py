@@ -128,10 +128,11 @@ class SolverInstance(Protocol):
 
     def reset(self) -> None: ...
 
-    def prepare(self, w0: np.ndarray, *, deadline: float | None = None) -> None:
+    def prepare(self, w0: np.ndarray, *, deadline: float | None = None, end: float | None = None) -> bool | None:
         """Work for the next solve from w0 that needs no measurement (a real-time SQP's linearisation),
         ending by `deadline` (an absolute `time.perf_counter()` time; None: none) where its length is
-        its own choice."""
+        its own choice, and leaving to the solve what it cannot finish by `end` (absolute; None: none)
+        where it can. Returns False where `end` left work to the solve (True or None: it did not)."""
         ...
 
     @property
@@ -296,7 +297,7 @@ class IpoptInstance:
     def reset(self) -> None:
         return None
 
-    def prepare(self, w0, *, deadline: float | None = None) -> None:
+    def prepare(self, w0, *, deadline: float | None = None, end: float | None = None) -> None:
         return None  # IPOPT has no measurement-independent phase
 
     def solve(self, p, w0, *, lam_g0=None, lam_w0=None, deadline: float | None = None) -> SolverResult:

@@ -271,16 +271,19 @@ class SQPInstance:
     def memory(self, value: SQPMemory | None) -> None:
         self._memory = value
 
-    def prepare(self, w0, *, deadline: float | None = None) -> None:
+    def prepare(self, w0, *, deadline: float | None = None, end: float | None = None) -> bool:
         """The preparation phase of a real-time step, before the measurement arrives: the linearisation
         at the warm start w0 and the QP solver's `prepare` (StageIPM: the set-up and the first
         interior-point iteration's factorisation, and the iterations at the predicted state of
         `StageIPM(iterate_ahead=True)`, which end by `deadline`, an absolute `time.perf_counter()`
-        time), none of which depends on the measured state. The next `solve` from the same w0 and
-        memory then only finishes the QP (its feedback phase); any other call discards it."""
+        time), none of which depends on the measured state. By `end` (absolute, None: none) the QP
+        solver's preparation leaves to the solve what it cannot finish (StageIPM: the
+        factorisation). The next `solve` from the same w0 and memory then only finishes the QP (its
+        feedback phase); any other call discards it. Returns False where `end` left part of the
+        QP's preparation to the solve, else True."""
         self._prepared = None
         if self._memory is None or self.options.mode == "converged":
-            return  # the next solve converges from scratch: nothing to prepare
+            return True  # the next solve converges from scratch: nothing to prepare
         t0 = time.perf_counter()
         mem, lay = self._memory, self.layout
         w = self.project(w0)
@@ -291,9 +294,16 @@ class SQPInstance:
             qp = dataclasses.replace(qp, d0=mem.offset)
         warm = self._warm_start(mem, shift)
         prepare_qp = getattr(self.qp_solver, "prepare", None)  # optional in the QP-solver protocol
-        limit = None if deadline is None else deadline - time.perf_counter()
-        token = None if prepare_qp is None else prepare_qp(qp, warm, converge=False, time_limit=limit)
+        now = time.perf_counter()
+        limit = None if deadline is None else deadline - now
+        if prepare_qp is None:
+            token = None
+        elif end is None:
+            token = prepare_qp(qp, warm, converge=False, time_limit=limit)
+        else:
+            token = prepare_qp(qp, warm, converge=False, time_limit=limit, prepare_limit=end - now)
         self._prepared = (np.array(w0, dtype=float, copy=True), mem, w, shift, lz, qp, warm, token, time.perf_counter() - t0)
+        return not getattr(token, "factorisation_left", False)
 
     def _nlp_multipliers(self, res: QPResult | None, converge: bool) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(lam_g, lam_w) of a converging solve's last QP: the multipliers in the order of nlp.g

@@ -327,21 +327,29 @@ class StageIPMInstance:
         return StageIPMSolver.from_library(s.compile_report.library, s.N, s.nx, s.nu, s.eidx)
 
     def prepare(self, qp: StageQP, warm: QPWarmStart | None = None, *, converge: bool,
-                time_limit: float | None = None, ahead_iterations: int | None = None) -> PreparedQP:
+                time_limit: float | None = None, prepare_limit: float | None = None,
+                ahead_iterations: int | None = None) -> PreparedQP:
         """The part of `solve(qp, warm, converge=...)` that does not depend on `qp.d0` (the measured
         state): the set-up and the first interior-point iteration's Riccati factorisation, about two
         thirds of an iteration, and for a real-time QP with `iterate_ahead` the iterations at the
         predicted state d0 = 0 that the last QPs suggest (see `StageIPM`), within `time_limit`
         seconds (None: no limit); `ahead_iterations` (an integer >= 0) sets their number instead.
+        `prepare_limit` (seconds, None: none) bounds the call's end: the factorisation is not begun
+        where the clock has passed it and is given up where it passes it, and the solve then does it
+        (`PreparedQP.factorisation_left`; the result the same to the bit).
         `solve(..., prepared=...)` with a QP that differs in `d0` alone finishes it; without
         iterations ahead the result is identical to a solve in one call."""
+        t_enter = time.perf_counter()  # prepare_limit counts from here
         lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
         ahead = self.ahead_iterations(converge=converge) if ahead_iterations is None else ahead_iterations
+        if prepare_limit is not None:
+            prepare_limit = float(prepare_limit) - (time.perf_counter() - t_enter)
         return self._solver.prepare(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.e, multipliers0=lam0, d0=qp.d0,
                                     copy_multipliers0=False,  # lam0 is this call's own
                                     settings=self._settings_for(converge, lam0 is not None),
                                     soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic,
                                     time_limit=0.0 if time_limit is None else max(float(time_limit), 1e-9),
+                                    prepare_limit=0.0 if prepare_limit is None else max(float(prepare_limit), 1e-9),
                                     ahead_iterations=ahead)
 
     def _settings_for(self, converge: bool, warm: bool) -> IPMSettings:
