@@ -978,8 +978,8 @@ def test_a_preparation_with_no_time_for_iterations_ahead_is_the_one_call_solve_t
 def test_a_preparation_that_leaves_its_factorisation_to_the_feedback_is_the_one_call_solve_to_the_bit(centred, arm_solver):
     """`prepare_limit` bounds the preparation's end: a limit the set-up has passed already leaves the
     first factorisation to the feedback, which then factorises at its own first iteration; limits
-    across the preparation's time (which begin the factorisation and give it up, or finish it) too.
-    Whichever, the feedback is the one-call solve, bit for bit, and the token says which."""
+    across the preparation's time (which skip the factorisation, give it up or let it finish, as the
+    clock falls) too. Whichever, the feedback is the one-call solve, bit for bit."""
     for name in FEASIBLE[:3]:
         q = QPS[name]
         lam0 = q["multipliers0"] if q["multipliers0"].size else None
@@ -999,11 +999,9 @@ def test_a_preparation_that_leaves_its_factorisation_to_the_feedback_is_the_one_
                                   prepare_limit=0.0)  # 0: no limit, as in the settings
         assert not none.factorisation_left
         _same(whole, arm_solver.solve(**data, prepared=none, settings=settings))
-        left = []
         for limit in np.linspace(0.2, 1.5, 8) * took:
             token = arm_solver.prepare(**{k: v for k, v in data.items() if k != "d0"}, multipliers0=lam0, settings=settings,
                                        prepare_limit=limit)
-            left.append(token.factorisation_left)
             _same(whole, arm_solver.solve(**data, prepared=token, settings=settings))
 
 

@@ -339,16 +339,14 @@ class StageIPMInstance:
         (`PreparedQP.factorisation_left`; the result the same to the bit).
         `solve(..., prepared=...)` with a QP that differs in `d0` alone finishes it; without
         iterations ahead the result is identical to a solve in one call."""
-        t_enter = time.perf_counter()  # prepare_limit counts from here
         lam0 = None if warm is None else np.concatenate([warm.lower, warm.upper])
         ahead = self.ahead_iterations(converge=converge) if ahead_iterations is None else ahead_iterations
-        if prepare_limit is not None:
-            prepare_limit = float(prepare_limit) - (time.perf_counter() - t_enter)
         return self._solver.prepare(qp.H, qp.g, qp.A, qp.B, qp.c, qp.lb, qp.ub, qp.e, multipliers0=lam0, d0=qp.d0,
                                     copy_multipliers0=False,  # lam0 is this call's own
                                     settings=self._settings_for(converge, lam0 is not None),
                                     soft_linear=qp.soft_linear, soft_quadratic=qp.soft_quadratic,
                                     time_limit=0.0 if time_limit is None else max(float(time_limit), 1e-9),
+                                    # the solver counts it from its own call, its checks inside it
                                     prepare_limit=0.0 if prepare_limit is None else max(float(prepare_limit), 1e-9),
                                     ahead_iterations=ahead)
 
