@@ -75,6 +75,8 @@ def test_the_speed_probe_measures_iterations_without_touching_the_loop():
     assert line.split()[-1] == f"{row['ipm_iteration_s']['after'] * 1e3:.2f}"  # the probe's column
     per_it = row["qp_iterations"]["median_time_per_iteration_s"]
     assert line.split()[-2] == f"{per_it / 175 * 1e6:.2f}"  # us per interval and QP iteration
+    assert line.split()[-3] == f"{row['qp_iterations']['median']:.0f}"  # the steps' median QP iterations
+    assert line.split()[-4] == f"{row['solve_time_s']['median'] / 175 * 1e6:.3f}"  # us per interval: the target
 
 
 def test_the_speed_probe_checks_its_counts():

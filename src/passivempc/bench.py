@@ -431,7 +431,7 @@ def scaling(solvers: list[str], *, sizes=(175, 350, 875, 1750, 3500), steps: int
 def format_scaling(rows: list[dict]) -> str:
     sw = _solver_width(rows)
     head = (f"{'N':>6} {'solver':<{sw}} {'median':>8} {'p95':>8} {'max':>8} {'prep':>7} {'fdbk':>7} {'build s':>8} {'first s':>8} "
-            f"{'us/N/it':>8} {'probe':>7}")
+            f"{'us/N':>7} {'its':>4} {'us/N/it':>8} {'probe':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         st = r["solve_time_s"]
@@ -439,10 +439,14 @@ def format_scaling(rows: list[dict]) -> str:
         fb = (r.get("feedback_time_s") or {}).get("median")
         per_it = (r.get("qp_iterations") or {}).get("median_time_per_iteration_s")
         per_interval = "-" if per_it is None else f"{per_it / r['intervals'] * 1e6:.2f}"
+        its = (r.get("qp_iterations") or {}).get("median")
         speed = (r.get("ipm_iteration_s") or {}).get("after")
         lines.append(f"{r['intervals']:>6} {r['solver']:<{sw}} {_ms(st['median']):>8} {_ms(st['p95']):>8} {_ms(st['max']):>8} "
-                     f"{_ms(prep):>7} {_ms(fb):>7} {r['build_time_s']:>8.1f} {r['first_solve_s']:>8.2f} {per_interval:>8} {_ms(speed, 2):>7}")
-    lines.append("times in ms per step; us/N/it: the median of each step's time over its QP iterations, per interval (the target: flat in N); "
+                     f"{_ms(prep):>7} {_ms(fb):>7} {r['build_time_s']:>8.1f} {r['first_solve_s']:>8.2f} "
+                     f"{st['median'] / r['intervals'] * 1e6:>7.3f} {'-' if its is None else f'{its:.0f}':>4} {per_interval:>8} {_ms(speed, 2):>7}")
+    lines.append("times in ms per step; us/N: the median step per interval (the target: flat in N); its: the median QP iterations "
+                 "of a step; us/N/it: the median of each step's time over its QP iterations, per interval (a step's work outside the "
+                 "QP is counted once per iteration, so it reads higher where the steps take fewer iterations); "
                  "probe: one StageIPM interior-point iteration at that N after the loop (SpeedProbe, the machine's speed), ms")
     return "\n".join(lines)
 

@@ -127,8 +127,10 @@ class QPSolverInstance(Protocol):
         measured state), for the preparation phase of a real-time step, within `time_limit` seconds
         where it has work whose length it chooses (None: no limit); by `prepare_limit` seconds
         (None: none) it leaves to the solve what it has not begun or cannot finish of the rest (a
-        solver that cannot ignores it). The returned token goes to `solve(..., prepared=token)`.
-        None: nothing was prepared (the solve does it all)."""
+        solver that cannot ignores it). The returned token goes to `solve(..., prepared=token)`;
+        where `prepare_limit` left work to the solve it has `factorisation_left = True` (the SQP's
+        `prepare` reports that; a token without the attribute left nothing). None: nothing was
+        prepared (the solve does it all)."""
         ...
 
 
