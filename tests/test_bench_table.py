@@ -91,3 +91,23 @@ def test_the_speed_probe_checks_its_counts():
     for bad in ({"iterations": 0}, {"repeats": 1.5}, {"iterations": True}):
         with pytest.raises(pm.InvalidArgumentError, match=rf"SpeedProbe\({next(iter(bad))}="):
             SpeedProbe(mpc, **bad)
+
+
+def test_the_scaling_table_fits_a_straight_line_through_the_median_steps():
+    """bench --scaling's line t = a + b N: median steps on a line give it back with no deviation, one
+    size off the line by 10 % shows as the largest deviation, and fewer than three sizes give none."""
+    import pytest
+
+    from passivempc.bench import format_scaling, linear_fit
+
+    def row(N, t):
+        return {"intervals": N, "solver": "s", "steps": 20, "build_time_s": 0.0, "first_solve_s": 0.0,
+                "solve_time_s": {"median": t, "p95": t, "max": t}, "qp_iterations": {"median": 4.0}}
+
+    sizes = (175, 350, 875, 1750, 3500)
+    a, b, worst = linear_fit([row(N, 1e-4 + 2e-6 * N) for N in sizes], "s")
+    assert a == pytest.approx(1e-4) and b == pytest.approx(2e-6) and worst < 1e-9
+    bent = [row(N, (1e-4 + 2e-6 * N) * (1.1 if N == 3500 else 1.0)) for N in sizes]
+    assert linear_fit(bent, "s")[2] > 0.02  # the bend is not fitted away
+    assert linear_fit(bent[:2], "s") is None and linear_fit(bent, "other") is None
+    assert format_scaling(bent).splitlines()[-1].startswith("s: a straight line through the median steps")

@@ -640,8 +640,8 @@ def test_held_off_periods_count_the_periods_over_the_period_that_lost_the_core()
                for p, f in zip(np.append(0.0, after[:-1]), latency - 0.1 * ms)]
     # per solve (preparation CPU, feedback CPU), per prepare (wall, CPU): the third period's preparation lost 1.5 ms
     cpu = [(0.0, f) for f in latency - 0.1 * ms]
-    prepared = [(a, a) for a in after]
-    prepared[2] = (after[2], after[2] - 1.5 * ms)
+    prepared = [(a, a, False) for a in after]  # (wall, CPU, whether it left work to the solve)
+    prepared[2] = (after[2], after[2] - 1.5 * ms, False)
     instance = SimpleNamespace(results=records, cpu=cpu, prepared=prepared)
     assert list(res.latency[1:] + res.preparation_after[1:] > 0.01) == [True, True, False]
     assert held_off_periods(res, instance, 0.01) == 1

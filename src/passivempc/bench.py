@@ -96,9 +96,9 @@ class _RecordingInstance:
         self.inner = inner
         self.results = results
         self.cpu = [] if cpu is None else cpu
-        self.prepared: list[tuple[float, float]] = []  # per prepare call: its wall and its thread's CPU seconds
+        # per prepare call: its wall and its thread's CPU seconds, and whether `end` left work to the solve after it
+        self.prepared: list[tuple[float, float, bool]] = []
         self._prepared_cpu = 0.0
-        self.prepared_left = 0  # prepare calls whose `end` left work to the solve after them
         self.warm_start_multipliers = inner.warm_start_multipliers
         self.compile_report = inner.compile_report
         self.supports_deadline = inner.supports_deadline
@@ -118,9 +118,13 @@ class _RecordingInstance:
         t0, c0 = time.perf_counter(), time.thread_time()
         whole = self.inner.prepare(w0, deadline=deadline, end=end)
         self._prepared_cpu = time.thread_time() - c0
-        self.prepared.append((time.perf_counter() - t0, self._prepared_cpu))
-        self.prepared_left += whole is False
+        self.prepared.append((time.perf_counter() - t0, self._prepared_cpu, whole is False))
         return whole
+
+    @property
+    def prepared_left(self) -> int:
+        """The prepare calls whose `end` left work to the solve after them."""
+        return sum(left for _, _, left in self.prepared)
 
     @property
     def memory(self):
@@ -143,7 +147,7 @@ def held_off_periods(result, instance: _RecordingInstance, period: float) -> int
         return None
     cycle = cycle_times(result)
     feedback_lost = np.array([r.solve_time - (r.preparation_time or 0.0) - cpu for r, (_, cpu) in zip(instance.results, instance.cpu)])
-    prepare_lost = np.array([wall - cpu for wall, cpu in instance.prepared])
+    prepare_lost = np.array([wall - cpu for wall, cpu, _ in instance.prepared])
     held = feedback_lost[1:] + prepare_lost[1:] > 1e-3
     return int(np.sum((cycle > period) & held))
 
@@ -448,7 +452,24 @@ def format_scaling(rows: list[dict]) -> str:
                  "of a step; us/N/it: the median of each step's time over its QP iterations, per interval (a step's work outside the "
                  "QP is counted once per iteration, so it reads higher where the steps take fewer iterations); "
                  "probe: one StageIPM interior-point iteration at that N after the loop (SpeedProbe, the machine's speed), ms")
+    for name in dict.fromkeys(r["solver"] for r in rows):
+        fit = linear_fit(rows, name)
+        if fit is not None:
+            a, b, worst = fit
+            lines.append(f"{name}: a straight line through the median steps, t = {a * 1e3:.3f} ms + {b * 1e6:.3f} us x N, "
+                         f"leaves each N within {worst * 100:.1f} %")
     return "\n".join(lines)
+
+
+def linear_fit(rows: list[dict], solver: str) -> tuple[float, float, float] | None:
+    """The least-squares line t = a + b N through `solver`'s median step times of `scaling` rows, as
+    (a, b, the largest |t - (a + b N)| / t over the sizes) in seconds; None with fewer than three sizes."""
+    pts = [(r["intervals"], r["solve_time_s"]["median"]) for r in rows if r["solver"] == solver]
+    if len(pts) < 3:
+        return None
+    N, t = (np.array(v, dtype=float) for v in zip(*pts))
+    (a, b), *_ = np.linalg.lstsq(np.column_stack([np.ones_like(N), N]), t, rcond=None)
+    return float(a), float(b), float(np.max(np.abs(t - (a + b * N)) / t))
 
 
 def main(args) -> int:
